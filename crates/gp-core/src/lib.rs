@@ -1,0 +1,1 @@
+//! gp-core (under construction)

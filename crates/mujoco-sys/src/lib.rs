@@ -1,0 +1,1 @@
+//! mujoco-sys (under construction)

@@ -1,0 +1,6 @@
+//! One module per subcommand: clap arguments, validation into a library config, and the run.
+
+pub mod bandit;
+pub mod bench;
+pub mod compare;
+pub mod train;

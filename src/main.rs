@@ -1,0 +1,58 @@
+//! `offbpg`: train robot-arm policies with Off-BPG (active Bayesian-quadrature sampling) and
+//! compare how many simulated rollouts each method needs.
+//!
+//! The binary only parses arguments, draws progress bars and prints errors; every computation
+//! lives in the library crates (`gp-core`, `policy`, `sim`, `train`).
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod cmd;
+mod ui;
+
+/// Off-policy Bayesian policy gradient on simulated arms.
+///
+/// Off-BPG models the policy-gradient integral with a Gaussian process and picks each rollout
+/// where it shrinks the gradient's posterior (Bayesian-quadrature) variance most, instead of
+/// sampling passively from the policy. Every command is reproducible from its --seed.
+#[derive(Debug, Parser)]
+#[command(name = "offbpg", version, about, long_about)]
+struct Cli {
+    /// Hide progress bars (errors and final summaries are still printed).
+    #[arg(long, short, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Reproduce the seed paper's 1-D bandit experiments (Figs. 1-4).
+    #[command(subcommand)]
+    Bandit(cmd::bandit::BanditCommand),
+    /// Measure simulation speed: raw mj_step against our environment step, and rollouts/s.
+    Bench(cmd::bench::BenchArgs),
+    /// Train a policy on a MuJoCo task and log every episode to MCAP.
+    Train(Box<cmd::train::TrainArgs>),
+    /// Run several methods over several seeds and compare rollouts-to-threshold.
+    Compare(cmd::compare::CompareArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let ui = ui::Ui::new(cli.quiet);
+    let result = match cli.command {
+        Command::Bandit(c) => cmd::bandit::run(c, &ui),
+        Command::Bench(a) => cmd::bench::run(a, &ui),
+        Command::Train(a) => cmd::train::run(*a, &ui),
+        Command::Compare(a) => cmd::compare::run(a, &ui),
+    };
+    match result {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,399 @@
+//! Parameter-space Gaussian exploration (PGPE-style).
+
+use nalgebra::{DMatrix, DVector};
+use rand::Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{check_finite, check_len, check_min_std, check_stds, PolicyError, Result};
+use crate::{DEFAULT_MIN_STD, HALF_LN_2PI};
+
+/// Search distribution over controller parameters: w ~ N(m, diag s²), drawn once per episode;
+/// the episode then runs the deterministic controller a = W(w) φ(s) ([`linear_act`], W(w) the
+/// row-major reshaping of w, the same layout as [`crate::LinearGaussian`]'s W block).
+///
+/// Parameter vector θ (length 2·dim), in this fixed order: θ[i] = m_i, θ[dim + i] = log s_i.
+///
+/// With ε = (w − m)/s: score u_m = (w − m)/s² = ε/s, u_log s = (w − m)²/s² − 1 = ε² − 1;
+/// Fisher information G = diag(1/s², 2) (independent of the dynamics). The natural gradient
+/// G⁻¹ g is a cheap elementwise product.
+///
+/// s is floored at `min_std` (default [`DEFAULT_MIN_STD`]) by [`ParameterGaussian::set_params`],
+/// so it stays strictly positive after any update.
+///
+/// [`linear_act`]: crate::linear_act
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "ParameterRepr", into = "ParameterRepr")]
+pub struct ParameterGaussian {
+    mean: Vec<f64>,
+    log_std: Vec<f64>,
+    /// exp(log_std), cached.
+    std: Vec<f64>,
+    min_std: f64,
+}
+
+/// Serde form of [`ParameterGaussian`] (validated on load).
+#[derive(Serialize, Deserialize)]
+struct ParameterRepr {
+    mean: Vec<f64>,
+    log_std: Vec<f64>,
+    min_std: f64,
+}
+
+impl From<ParameterGaussian> for ParameterRepr {
+    fn from(p: ParameterGaussian) -> Self {
+        Self {
+            mean: p.mean,
+            log_std: p.log_std,
+            min_std: p.min_std,
+        }
+    }
+}
+
+impl TryFrom<ParameterRepr> for ParameterGaussian {
+    type Error = PolicyError;
+    fn try_from(r: ParameterRepr) -> Result<Self> {
+        check_min_std(r.min_std)?;
+        if r.mean.is_empty() {
+            return Err(PolicyError::ZeroDimension { name: "dim" });
+        }
+        check_len("log_std", r.mean.len(), r.log_std.len())?;
+        check_finite("mean", &r.mean)?;
+        check_finite("log_std", &r.log_std)?;
+        let std: Vec<f64> = r.log_std.iter().map(|l| l.exp()).collect();
+        check_stds("std", &std, r.min_std)?;
+        Ok(Self {
+            mean: r.mean,
+            log_std: r.log_std,
+            std,
+            min_std: r.min_std,
+        })
+    }
+}
+
+impl ParameterGaussian {
+    /// Builds N(mean, diag std²); every std finite and ≥ [`DEFAULT_MIN_STD`].
+    pub fn new(mean: &[f64], std: &[f64]) -> Result<Self> {
+        if mean.is_empty() {
+            return Err(PolicyError::ZeroDimension { name: "dim" });
+        }
+        check_len("std", mean.len(), std.len())?;
+        check_finite("mean", mean)?;
+        check_stds("std", std, DEFAULT_MIN_STD)?;
+        Ok(Self {
+            mean: mean.to_vec(),
+            log_std: std.iter().map(|s| s.ln()).collect(),
+            std: std.to_vec(),
+            min_std: DEFAULT_MIN_STD,
+        })
+    }
+
+    /// The same standard deviation `std` for every coordinate.
+    pub fn isotropic(mean: &[f64], std: f64) -> Result<Self> {
+        Self::new(mean, &vec![std; mean.len()])
+    }
+
+    /// Builds from a flat θ = (m, log s) (log s floored as in [`ParameterGaussian::set_params`]).
+    pub fn from_params(theta: &[f64]) -> Result<Self> {
+        if theta.is_empty() || !theta.len().is_multiple_of(2) {
+            return Err(PolicyError::LengthMismatch {
+                name: "theta",
+                expected: 2 * (theta.len() / 2).max(1),
+                got: theta.len(),
+            });
+        }
+        let mut p = Self::isotropic(&vec![0.0; theta.len() / 2], 1.0)?;
+        p.set_params(theta)?;
+        Ok(p)
+    }
+
+    /// Replaces the floor on s. Errors if the floor is not finite and > 0, or if a current s_i is
+    /// below it.
+    pub fn with_min_std(mut self, min_std: f64) -> Result<Self> {
+        check_min_std(min_std)?;
+        check_stds("std", &self.std, min_std)?;
+        self.min_std = min_std;
+        Ok(self)
+    }
+
+    /// Dimension of w.
+    pub fn dim(&self) -> usize {
+        self.mean.len()
+    }
+
+    /// Number of parameters, 2·dim.
+    pub fn n_params(&self) -> usize {
+        2 * self.mean.len()
+    }
+
+    /// Floor on s.
+    pub fn min_std(&self) -> f64 {
+        self.min_std
+    }
+
+    /// Mean m.
+    pub fn mean(&self) -> &[f64] {
+        &self.mean
+    }
+
+    /// Standard deviations s.
+    pub fn std(&self) -> &[f64] {
+        &self.std
+    }
+
+    /// log s.
+    pub fn log_std(&self) -> &[f64] {
+        &self.log_std
+    }
+
+    /// θ = (m, log s).
+    pub fn params(&self) -> DVector<f64> {
+        let mut out = DVector::zeros(self.n_params());
+        self.params_into(out.as_mut_slice());
+        out
+    }
+
+    /// Writes θ into `out` without allocating.
+    ///
+    /// # Panics
+    /// If `out.len() != n_params()`.
+    pub fn params_into(&self, out: &mut [f64]) {
+        assert_eq!(
+            out.len(),
+            self.n_params(),
+            "params_into: out has wrong length"
+        );
+        let d = self.dim();
+        out[..d].copy_from_slice(&self.mean);
+        out[d..].copy_from_slice(&self.log_std);
+    }
+
+    /// Sets θ = (m, log s). Errors (leaving `self` unchanged) on a wrong length or a non-finite
+    /// entry. Each log s_i below ln(min_std) is raised to ln(min_std).
+    pub fn set_params(&mut self, theta: &[f64]) -> Result<()> {
+        check_len("theta", self.n_params(), theta.len())?;
+        check_finite("theta", theta)?;
+        let d = self.dim();
+        self.mean.copy_from_slice(&theta[..d]);
+        let floor = self.min_std.ln();
+        for i in 0..d {
+            let l = theta[d + i].max(floor);
+            self.log_std[i] = l;
+            self.std[i] = l.exp();
+        }
+        Ok(())
+    }
+
+    /// Draws w ~ N(m, diag s²).
+    pub fn sample<R: Rng + ?Sized>(&self, rng: &mut R) -> DVector<f64> {
+        let mut w = DVector::zeros(self.dim());
+        for i in 0..self.dim() {
+            let e: f64 = rng.sample(StandardNormal);
+            w[i] = self.mean[i] + self.std[i] * e;
+        }
+        w
+    }
+
+    /// Draws ε ~ N(0, I) into `eps_out` and w = m + s ⊙ ε into `w_out`.
+    ///
+    /// # Panics
+    /// If an output's length differs from dim.
+    pub fn sample_into<R: Rng + ?Sized>(
+        &self,
+        rng: &mut R,
+        w_out: &mut [f64],
+        eps_out: &mut [f64],
+    ) {
+        assert_eq!(
+            w_out.len(),
+            self.dim(),
+            "sample_into: w_out has wrong length"
+        );
+        assert_eq!(
+            eps_out.len(),
+            self.dim(),
+            "sample_into: eps_out has wrong length"
+        );
+        for i in 0..self.dim() {
+            let e: f64 = rng.sample(StandardNormal);
+            eps_out[i] = e;
+            w_out[i] = self.mean[i] + self.std[i] * e;
+        }
+    }
+
+    /// ε = (w − m)/s.
+    ///
+    /// # Panics
+    /// If `w.len() != dim`.
+    pub fn eps_of(&self, w: &[f64]) -> DVector<f64> {
+        assert_eq!(w.len(), self.dim(), "eps_of: w has wrong length");
+        DVector::from_iterator(
+            self.dim(),
+            (0..self.dim()).map(|i| (w[i] - self.mean[i]) / self.std[i]),
+        )
+    }
+
+    /// w = m + s ⊙ ε.
+    ///
+    /// # Panics
+    /// If `eps.len() != dim`.
+    pub fn w_of(&self, eps: &[f64]) -> DVector<f64> {
+        assert_eq!(eps.len(), self.dim(), "w_of: eps has wrong length");
+        DVector::from_iterator(
+            self.dim(),
+            (0..self.dim()).map(|i| self.mean[i] + self.std[i] * eps[i]),
+        )
+    }
+
+    /// log N(w; m, diag s²).
+    ///
+    /// # Panics
+    /// If `w.len() != dim`.
+    pub fn log_density(&self, w: &[f64]) -> f64 {
+        assert_eq!(w.len(), self.dim(), "log_density: w has wrong length");
+        (0..self.dim())
+            .map(|i| {
+                let z = (w[i] - self.mean[i]) / self.std[i];
+                -0.5 * z * z - self.log_std[i] - HALF_LN_2PI
+            })
+            .sum()
+    }
+
+    /// Score u(w) = ((w − m)/s², (w − m)²/s² − 1) into `out` (length 2·dim), no allocation.
+    ///
+    /// # Panics
+    /// If a length is wrong.
+    pub fn score_into(&self, w: &[f64], out: &mut [f64]) {
+        assert_eq!(w.len(), self.dim(), "score_into: w has wrong length");
+        assert_eq!(
+            out.len(),
+            self.n_params(),
+            "score_into: out has wrong length"
+        );
+        let d = self.dim();
+        for i in 0..d {
+            let e = (w[i] - self.mean[i]) / self.std[i];
+            out[i] = e / self.std[i];
+            out[d + i] = e * e - 1.0;
+        }
+    }
+
+    /// Score u(w) = ∇_θ log N(w; m, diag s²).
+    pub fn score(&self, w: &[f64]) -> DVector<f64> {
+        let mut out = DVector::zeros(self.n_params());
+        self.score_into(w, out.as_mut_slice());
+        out
+    }
+
+    /// Score as a function of ε (w = m + s ⊙ ε): (ε/s, ε² − 1).
+    ///
+    /// # Panics
+    /// If `eps.len() != dim`.
+    pub fn score_of_eps(&self, eps: &[f64]) -> DVector<f64> {
+        assert_eq!(eps.len(), self.dim(), "score_of_eps: eps has wrong length");
+        let d = self.dim();
+        let mut out = DVector::zeros(2 * d);
+        for i in 0..d {
+            out[i] = eps[i] / self.std[i];
+            out[d + i] = eps[i] * eps[i] - 1.0;
+        }
+        out
+    }
+
+    /// Jacobian du/dw (2·dim × dim): ∂u_{m_i}/∂w_i = 1/s_i², ∂u_{log s_i}/∂w_i = 2(w_i − m_i)/s_i²,
+    /// zero elsewhere.
+    ///
+    /// # Panics
+    /// If `w.len() != dim`.
+    pub fn score_jacobian_w(&self, w: &[f64]) -> DMatrix<f64> {
+        assert_eq!(w.len(), self.dim(), "score_jacobian_w: w has wrong length");
+        let d = self.dim();
+        let mut j = DMatrix::zeros(2 * d, d);
+        for i in 0..d {
+            let inv_var = 1.0 / (self.std[i] * self.std[i]);
+            j[(i, i)] = inv_var;
+            j[(d + i, i)] = 2.0 * (w[i] - self.mean[i]) * inv_var;
+        }
+        j
+    }
+
+    /// Jacobian du/dε (2·dim × dim): ∂u_{m_i}/∂ε_i = 1/s_i, ∂u_{log s_i}/∂ε_i = 2 ε_i.
+    ///
+    /// # Panics
+    /// If `eps.len() != dim`.
+    pub fn score_jacobian_eps(&self, eps: &[f64]) -> DMatrix<f64> {
+        assert_eq!(
+            eps.len(),
+            self.dim(),
+            "score_jacobian_eps: eps has wrong length"
+        );
+        let d = self.dim();
+        let mut j = DMatrix::zeros(2 * d, d);
+        for i in 0..d {
+            j[(i, i)] = 1.0 / self.std[i];
+            j[(d + i, i)] = 2.0 * eps[i];
+        }
+        j
+    }
+
+    /// Diagonal of the Fisher information, (1/s², 2).
+    pub fn fisher_diag(&self) -> DVector<f64> {
+        let d = self.dim();
+        DVector::from_iterator(
+            2 * d,
+            (0..2 * d).map(|i| {
+                if i < d {
+                    1.0 / (self.std[i] * self.std[i])
+                } else {
+                    2.0
+                }
+            }),
+        )
+    }
+
+    /// Fisher information G = diag(1/s², 2) as a matrix.
+    pub fn fisher(&self) -> DMatrix<f64> {
+        DMatrix::from_diagonal(&self.fisher_diag())
+    }
+
+    /// Natural gradient G⁻¹ g = (s² ⊙ g_m, g_log s / 2).
+    ///
+    /// # Panics
+    /// If `g.len() != n_params()`.
+    pub fn natural_gradient(&self, g: &[f64]) -> DVector<f64> {
+        assert_eq!(
+            g.len(),
+            self.n_params(),
+            "natural_gradient: g has wrong length"
+        );
+        let d = self.dim();
+        DVector::from_iterator(
+            2 * d,
+            (0..2 * d).map(|i| {
+                if i < d {
+                    self.std[i] * self.std[i] * g[i]
+                } else {
+                    0.5 * g[i]
+                }
+            }),
+        )
+    }
+
+    /// √(gᵀ G⁻¹ g), the normaliser of a fixed-KL natural-gradient step.
+    ///
+    /// # Panics
+    /// If `g.len() != n_params()`.
+    pub fn fisher_norm(&self, g: &[f64]) -> f64 {
+        let ng = self.natural_gradient(g);
+        ng.iter().zip(g).map(|(a, b)| a * b).sum::<f64>().sqrt()
+    }
+
+    /// Deterministic controller a = W(w) φ (W(w) row-major, act_dim = `out.len()`,
+    /// feat_dim = `phi.len()`); the same as [`crate::linear_act`].
+    ///
+    /// # Panics
+    /// If `w.len() != out.len() * phi.len()`.
+    pub fn act(w: &[f64], phi: &[f64], out: &mut [f64]) {
+        crate::linear_act(w, phi, out);
+    }
+}

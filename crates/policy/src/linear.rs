@@ -472,3 +472,276 @@ impl LinearGaussian {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::{assert_close, fd_gradient, fd_jacobian, mc_check_score};
+    use proptest::prelude::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// act_dim 2, feat_dim 3, distinct entries.
+    fn example() -> LinearGaussian {
+        let w = DMatrix::from_row_slice(2, 3, &[0.5, -1.0, 0.25, 2.0, 0.1, -0.7]);
+        LinearGaussian::new(&w, &[0.6, 1.7]).unwrap()
+    }
+
+    const PHI: [f64; 3] = [0.9, -0.4, 1.0];
+
+    #[test]
+    fn construction_errors_carry_facts() {
+        let w = DMatrix::zeros(2, 3);
+        assert!(matches!(
+            LinearGaussian::new(&w, &[1.0]),
+            Err(PolicyError::LengthMismatch {
+                name: "std",
+                expected: 2,
+                got: 1
+            })
+        ));
+        assert!(matches!(
+            LinearGaussian::new(&w, &[1.0, 0.0]),
+            Err(PolicyError::NonPositiveStd { index: 1, .. })
+        ));
+        assert!(matches!(
+            LinearGaussian::new(&w, &[1.0, 1e-5]),
+            Err(PolicyError::BelowStdFloor { index: 1, .. })
+        ));
+        assert!(matches!(
+            LinearGaussian::zeros(0, 3, 1.0),
+            Err(PolicyError::ZeroDimension { name: "act_dim" })
+        ));
+        assert!(matches!(
+            LinearGaussian::zeros(2, 0, 1.0),
+            Err(PolicyError::ZeroDimension { name: "feat_dim" })
+        ));
+        let mut bad = w.clone();
+        bad[(1, 2)] = f64::NAN;
+        assert!(matches!(
+            LinearGaussian::new(&bad, &[1.0, 1.0]),
+            Err(PolicyError::NonFinite {
+                name: "w",
+                index: 5,
+                ..
+            })
+        ));
+        assert!(matches!(
+            example().with_min_std(0.0),
+            Err(PolicyError::InvalidMinStd { .. })
+        ));
+        assert!(
+            example().with_min_std(0.7).is_err(),
+            "σ_0 = 0.6 is below 0.7"
+        );
+        let mut p = example();
+        let before = p.clone();
+        let mut theta = p.params();
+        theta[4] = f64::INFINITY;
+        assert!(p.set_params(theta.as_slice()).is_err());
+        assert!(p.set_params(&[0.0; 3]).is_err());
+        assert_eq!(p, before, "failed set_params must not change the policy");
+    }
+
+    #[test]
+    fn parameter_layout_is_row_major_w_then_log_std() {
+        let p = example();
+        let th = p.params();
+        assert_eq!(p.n_params(), 8);
+        let w = p.w();
+        for j in 0..2 {
+            for k in 0..3 {
+                assert_eq!(th[j * 3 + k], w[(j, k)]);
+            }
+            assert_eq!(th[p.log_std_index(j)], p.std()[j].ln());
+        }
+        assert_eq!(th[1], -1.0);
+        assert_eq!(th[3], 2.0);
+        let q = LinearGaussian::from_params(2, 3, th.as_slice()).unwrap();
+        assert_eq!(q.w(), w);
+        assert_close(q.std(), p.std(), 1e-15, "std");
+    }
+
+    #[test]
+    fn mean_action_and_linear_act_match_matrix_product() {
+        let p = example();
+        let want = p.w() * DVector::from_row_slice(&PHI);
+        let mut out = [0.0; 2];
+        p.mean_action(&PHI, &mut out);
+        assert_close(&out, want.as_slice(), 1e-15, "W phi");
+    }
+
+    #[test]
+    fn sample_is_mean_plus_scaled_noise_and_seeded() {
+        let p = example();
+        let (mut a1, mut e1, mut a2, mut e2) = ([0.0; 2], [0.0; 2], [0.0; 2], [0.0; 2]);
+        p.sample(&PHI, &mut ChaCha8Rng::seed_from_u64(5), &mut a1, &mut e1);
+        p.sample(&PHI, &mut ChaCha8Rng::seed_from_u64(5), &mut a2, &mut e2);
+        assert_eq!(a1, a2);
+        assert_eq!(e1, e2);
+        let mut mean = [0.0; 2];
+        p.mean_action(&PHI, &mut mean);
+        for j in 0..2 {
+            assert!((a1[j] - (mean[j] + p.std()[j] * e1[j])).abs() < 1e-15);
+        }
+        let mut back = [0.0; 2];
+        p.eps_of(&PHI, &a1, &mut back);
+        assert_close(&back, &e1, 1e-12, "eps_of");
+    }
+
+    #[test]
+    fn log_prob_is_sum_of_one_dimensional_gaussians() {
+        let p = example();
+        let a = [0.3, -2.0];
+        let mut mean = [0.0; 2];
+        p.mean_action(&PHI, &mut mean);
+        let want: f64 = (0..2)
+            .map(|j| {
+                crate::GaussianBandit::new(mean[j], p.std()[j])
+                    .unwrap()
+                    .log_density(a[j])
+            })
+            .sum();
+        assert!((p.log_prob(&PHI, &a) - want).abs() < 1e-12);
+    }
+
+    #[test]
+    fn score_matches_finite_differences_of_log_prob() {
+        let p = example();
+        for a in [[0.3, -2.0], [1.5, 4.0], [-0.8, 0.0]] {
+            let fd = fd_gradient(p.params().as_slice(), |th| {
+                LinearGaussian::from_params(2, 3, th)
+                    .unwrap()
+                    .log_prob(&PHI, &a)
+            });
+            let mut eps = [0.0; 2];
+            p.eps_of(&PHI, &a, &mut eps);
+            let mut g = vec![0.0; 8];
+            p.add_score(&PHI, &eps, &mut g);
+            assert_close(&g, &fd, 1e-6, "linear score");
+            let mut g2 = vec![0.0; 8];
+            p.add_score_action(&PHI, &a, &mut g2);
+            assert_close(&g2, &g, 1e-12, "add_score_action");
+            // Accumulates: adding again doubles.
+            p.add_score(&PHI, &eps, &mut g);
+            assert_close(
+                &g,
+                &g2.iter().map(|v| 2.0 * v).collect::<Vec<_>>(),
+                1e-12,
+                "add",
+            );
+        }
+    }
+
+    #[test]
+    fn score_jacobian_in_eps_matches_finite_differences() {
+        let p = example();
+        let eps = [0.4, -1.3];
+        let fd = fd_jacobian(&eps, |e| {
+            let mut g = vec![0.0; 8];
+            p.add_score(&PHI, e, &mut g);
+            g
+        });
+        let mut jac = DMatrix::from_element(8, 2, 7.0);
+        p.score_jacobian_eps(&PHI, &eps, &mut jac);
+        assert_close(jac.as_slice(), fd.as_slice(), 1e-6, "du/deps");
+    }
+
+    #[test]
+    fn monte_carlo_mean_score_zero_and_fisher_per_state() {
+        let p = example();
+        let mut fisher = DMatrix::zeros(8, 8);
+        p.add_fisher(&PHI, &mut fisher);
+        let mut diag = vec![0.0; 8];
+        p.add_fisher_diag(&PHI, &mut diag);
+        assert_close(fisher.diagonal().as_slice(), &diag, 1e-15, "fisher diag");
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let (mut a, mut e) = ([0.0; 2], [0.0; 2]);
+        mc_check_score(
+            100_000,
+            &fisher,
+            || {
+                p.sample(&PHI, &mut rng, &mut a, &mut e);
+                let mut g = DVector::zeros(8);
+                p.add_score(&PHI, &e, g.as_mut_slice());
+                g
+            },
+            "linear",
+        );
+    }
+
+    #[test]
+    fn set_params_floors_log_std() {
+        let mut p = example().with_min_std(0.05).unwrap();
+        let mut th = p.params();
+        th[7] = -40.0;
+        p.set_params(th.as_slice()).unwrap();
+        assert!((p.std()[1] - 0.05).abs() < 1e-15);
+        assert_eq!(p.params()[7], 0.05f64.ln());
+    }
+
+    #[test]
+    fn serde_round_trip_and_corrupt_input() {
+        let p = example();
+        let s = serde_json::to_string(&p).unwrap();
+        let q: LinearGaussian = serde_json::from_str(&s).unwrap();
+        assert_eq!(p.params(), q.params());
+        assert_eq!(p.min_std(), q.min_std());
+        let bad = r#"{"act_dim":2,"feat_dim":3,"w":[1,2,3],"log_std":[0,0],"min_std":0.001}"#;
+        assert!(serde_json::from_str::<LinearGaussian>(bad).is_err());
+        let bad = r#"{"act_dim":1,"feat_dim":1,"w":[1],"log_std":[-20],"min_std":0.001}"#;
+        assert!(serde_json::from_str::<LinearGaussian>(bad).is_err());
+    }
+
+    fn policy_strategy() -> impl Strategy<Value = (usize, usize, Vec<f64>)> {
+        (1usize..4, 1usize..5).prop_flat_map(|(a, f)| {
+            (
+                Just(a),
+                Just(f),
+                prop::collection::vec(-3.0f64..3.0, a * f + a),
+            )
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        #[test]
+        fn params_round_trip_and_finite_log_prob(
+            (a, f, theta) in policy_strategy(), seed in any::<u64>()
+        ) {
+            let p = LinearGaussian::from_params(a, f, &theta).unwrap();
+            let got = p.params();
+            prop_assert_eq!(got.as_slice(), theta.as_slice());
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let phi: Vec<f64> = (0..f).map(|_| rng.random_range(-5.0..5.0)).collect();
+            let (mut act, mut eps) = (vec![0.0; a], vec![0.0; a]);
+            p.sample(&phi, &mut rng, &mut act, &mut eps);
+            prop_assert!(p.log_prob(&phi, &act).is_finite());
+            let mut g = vec![0.0; p.n_params()];
+            p.add_score(&phi, &eps, &mut g);
+            prop_assert!(g.iter().all(|v| v.is_finite()));
+        }
+
+        #[test]
+        fn score_averages_to_zero((a, f, theta) in policy_strategy(), seed in any::<u64>()) {
+            let p = LinearGaussian::from_params(a, f, &theta).unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let phi: Vec<f64> = (0..f).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let n = 4000;
+            let mut sum = vec![0.0; p.n_params()];
+            let (mut act, mut eps) = (vec![0.0; a], vec![0.0; a]);
+            for _ in 0..n {
+                p.sample(&phi, &mut rng, &mut act, &mut eps);
+                p.add_score(&phi, &eps, &mut sum);
+            }
+            let mut fd = vec![0.0; p.n_params()];
+            p.add_fisher_diag(&phi, &mut fd);
+            for i in 0..p.n_params() {
+                // Var(u_i) = F_ii, so the mean has standard error √(F_ii / n); allow 6 of them.
+                let tol = 6.0 * (fd[i] / n as f64).sqrt() + 1e-12;
+                prop_assert!((sum[i] / n as f64).abs() <= tol, "i={} mean={} tol={}", i, sum[i] / n as f64, tol);
+            }
+        }
+    }
+}

@@ -19,7 +19,6 @@ pub fn fd_gradient(x: &[f64], mut f: impl FnMut(&[f64]) -> f64) -> Vec<f64> {
 }
 
 /// Central finite-difference Jacobian of a vector function: result[(r, c)] = d f_r / d x_c.
-#[allow(dead_code)] // used by the linear and parameter tests that follow
 pub fn fd_jacobian(x: &[f64], mut f: impl FnMut(&[f64]) -> Vec<f64>) -> DMatrix<f64> {
     let rows = f(x).len();
     let mut jac = DMatrix::zeros(rows, x.len());

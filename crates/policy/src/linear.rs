@@ -685,7 +685,14 @@ mod tests {
         let p = example();
         let s = serde_json::to_string(&p).unwrap();
         let q: LinearGaussian = serde_json::from_str(&s).unwrap();
-        assert_eq!(p.params(), q.params());
+        // serde_json without its `float_roundtrip` feature may parse the last bit differently, so
+        // compare to 4 ulp here; bit-exact checkpoints need that feature (see the crate docs).
+        assert_close(
+            p.params().as_slice(),
+            q.params().as_slice(),
+            1e-15,
+            "serde round trip",
+        );
         assert_eq!(p.min_std(), q.min_std());
         let bad = r#"{"act_dim":2,"feat_dim":3,"w":[1,2,3],"log_std":[0,0],"min_std":0.001}"#;
         assert!(serde_json::from_str::<LinearGaussian>(bad).is_err());

@@ -397,3 +397,264 @@ impl ParameterGaussian {
         crate::linear_act(w, phi, out);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::{assert_close, fd_gradient, fd_jacobian, mc_check_score};
+    use crate::LinearGaussian;
+    use proptest::prelude::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn example() -> ParameterGaussian {
+        ParameterGaussian::new(&[0.5, -1.0, 2.0, 0.0], &[0.3, 1.0, 2.5, 0.05]).unwrap()
+    }
+
+    #[test]
+    fn construction_errors_carry_facts() {
+        assert!(matches!(
+            ParameterGaussian::new(&[], &[]),
+            Err(PolicyError::ZeroDimension { .. })
+        ));
+        assert!(matches!(
+            ParameterGaussian::new(&[0.0, 0.0], &[1.0]),
+            Err(PolicyError::LengthMismatch {
+                name: "std",
+                expected: 2,
+                got: 1
+            })
+        ));
+        assert!(matches!(
+            ParameterGaussian::new(&[0.0, 0.0], &[1.0, -1.0]),
+            Err(PolicyError::NonPositiveStd { index: 1, .. })
+        ));
+        assert!(matches!(
+            ParameterGaussian::new(&[0.0, f64::NAN], &[1.0, 1.0]),
+            Err(PolicyError::NonFinite {
+                name: "mean",
+                index: 1,
+                ..
+            })
+        ));
+        assert!(matches!(
+            ParameterGaussian::isotropic(&[0.0], 1e-4),
+            Err(PolicyError::BelowStdFloor { .. })
+        ));
+        assert!(matches!(
+            ParameterGaussian::from_params(&[0.0, 0.0, 0.0]),
+            Err(PolicyError::LengthMismatch { name: "theta", .. })
+        ));
+        assert!(example().with_min_std(f64::NAN).is_err());
+        assert!(
+            example().with_min_std(0.1).is_err(),
+            "s_3 = 0.05 is below 0.1"
+        );
+        let mut p = example();
+        let before = p.clone();
+        assert!(p.set_params(&[0.0; 3]).is_err());
+        let mut th = p.params();
+        th[6] = f64::NAN;
+        assert!(p.set_params(th.as_slice()).is_err());
+        assert_eq!(p, before);
+    }
+
+    #[test]
+    fn layout_eps_and_w_maps() {
+        let p = example();
+        let th = p.params();
+        assert_eq!(p.n_params(), 8);
+        assert_eq!(&th.as_slice()[..4], p.mean());
+        assert_eq!(&th.as_slice()[4..], p.log_std());
+        let w = [1.0, 0.0, -3.0, 0.2];
+        let eps = p.eps_of(&w);
+        assert_close(
+            p.w_of(eps.as_slice()).as_slice(),
+            &w,
+            1e-14,
+            "w_of(eps_of(w))",
+        );
+        assert_close(
+            p.score_of_eps(eps.as_slice()).as_slice(),
+            p.score(&w).as_slice(),
+            1e-12,
+            "score_of_eps",
+        );
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (mut w1, mut e1) = ([0.0; 4], [0.0; 4]);
+        p.sample_into(&mut rng, &mut w1, &mut e1);
+        assert_close(p.w_of(&e1).as_slice(), &w1, 1e-15, "sample_into");
+        let w2 = p.sample(&mut ChaCha8Rng::seed_from_u64(3));
+        assert_eq!(
+            w2.as_slice(),
+            &w1,
+            "sample and sample_into use the same stream"
+        );
+    }
+
+    #[test]
+    fn score_matches_finite_differences_of_log_density() {
+        let p = example();
+        for w in [
+            [1.0, 0.0, -3.0, 0.2],
+            [0.5, -1.0, 2.0, 0.0],
+            [0.1, 2.0, 6.0, -0.1],
+        ] {
+            let fd = fd_gradient(p.params().as_slice(), |th| {
+                ParameterGaussian::from_params(th).unwrap().log_density(&w)
+            });
+            assert_close(p.score(&w).as_slice(), &fd, 1e-6, "parameter score");
+            let mut out = vec![0.0; 8];
+            p.score_into(&w, &mut out);
+            assert_eq!(out.as_slice(), p.score(&w).as_slice());
+        }
+    }
+
+    #[test]
+    fn score_jacobians_match_finite_differences() {
+        let p = example();
+        let w = [1.0, 0.0, -3.0, 0.2];
+        let fd_w = fd_jacobian(&w, |x| p.score(x).as_slice().to_vec());
+        assert_close(
+            p.score_jacobian_w(&w).as_slice(),
+            fd_w.as_slice(),
+            1e-6,
+            "du/dw",
+        );
+        let eps = p.eps_of(&w);
+        let fd_e = fd_jacobian(eps.as_slice(), |e| {
+            p.score(p.w_of(e).as_slice()).as_slice().to_vec()
+        });
+        assert_close(
+            p.score_jacobian_eps(eps.as_slice()).as_slice(),
+            fd_e.as_slice(),
+            1e-6,
+            "du/deps",
+        );
+    }
+
+    #[test]
+    fn monte_carlo_mean_score_zero_and_fisher() {
+        let p = example();
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        mc_check_score(
+            100_000,
+            &p.fisher(),
+            || p.score(p.sample(&mut rng).as_slice()),
+            "parameter",
+        );
+    }
+
+    #[test]
+    fn natural_gradient_solves_fisher_system() {
+        let p = example();
+        let g = [1.0, -2.0, 0.5, 3.0, -1.0, 0.25, 4.0, -0.5];
+        let ng = p.natural_gradient(&g);
+        assert_close((p.fisher() * &ng).as_slice(), &g, 1e-13, "G G^-1 g");
+        let quad: f64 = ng.iter().zip(&g).map(|(a, b)| a * b).sum();
+        assert!((p.fisher_norm(&g) - quad.sqrt()).abs() < 1e-13);
+        assert_close(
+            p.fisher_diag().as_slice(),
+            &[1.0 / 0.09, 1.0, 1.0 / 6.25, 400.0, 2.0, 2.0, 2.0, 2.0],
+            1e-12,
+            "G diag",
+        );
+    }
+
+    #[test]
+    fn set_params_floors_std() {
+        let mut p = example().with_min_std(0.01).unwrap();
+        let mut th = p.params();
+        th[5] = -100.0;
+        p.set_params(th.as_slice()).unwrap();
+        assert_eq!(p.std()[1], 0.01f64.ln().exp());
+        assert!(p.std().iter().all(|&s| s >= 0.01 * (1.0 - 1e-15)));
+        assert!(p.log_density(p.mean()).is_finite());
+    }
+
+    #[test]
+    fn act_matches_linear_gaussian_mean_action() {
+        let mean = [0.5, -1.0, 0.25, 2.0, 0.1, -0.7];
+        let lin = LinearGaussian::new(&DMatrix::from_row_slice(2, 3, &mean), &[1.0, 1.0]).unwrap();
+        let phi = [0.9, -0.4, 1.0];
+        let (mut a, mut b) = ([0.0; 2], [0.0; 2]);
+        ParameterGaussian::act(&mean, &phi, &mut a);
+        lin.mean_action(&phi, &mut b);
+        assert_eq!(a, b);
+        assert!((a[1] - (2.0 * 0.9 + 0.1 * -0.4 - 0.7)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn serde_round_trip_and_corrupt_input() {
+        let p = example();
+        let s = serde_json::to_string(&p).unwrap();
+        let q: ParameterGaussian = serde_json::from_str(&s).unwrap();
+        // serde_json without its `float_roundtrip` feature may parse the last bit differently, so
+        // compare to 4 ulp here; bit-exact checkpoints need that feature (see the crate docs).
+        assert_close(
+            p.params().as_slice(),
+            q.params().as_slice(),
+            1e-15,
+            "serde round trip",
+        );
+        assert_eq!(p.min_std(), q.min_std());
+        let bad = r#"{"mean":[0.0,1.0],"log_std":[0.0],"min_std":0.001}"#;
+        assert!(serde_json::from_str::<ParameterGaussian>(bad).is_err());
+        let bad = r#"{"mean":[0.0],"log_std":[0.0],"min_std":-1.0}"#;
+        assert!(serde_json::from_str::<ParameterGaussian>(bad).is_err());
+    }
+
+    fn theta_strategy() -> impl Strategy<Value = Vec<f64>> {
+        (1usize..8).prop_flat_map(|d| {
+            (
+                prop::collection::vec(-10.0f64..10.0, d),
+                prop::collection::vec(-4.0f64..2.0, d),
+            )
+                .prop_map(|(m, l)| m.into_iter().chain(l).collect())
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        #[test]
+        fn params_round_trip_and_finite_values(theta in theta_strategy(), seed in any::<u64>()) {
+            let p = ParameterGaussian::from_params(&theta).unwrap();
+            let got = p.params();
+            prop_assert_eq!(got.as_slice(), theta.as_slice());
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let w = p.sample(&mut rng);
+            prop_assert!(p.log_density(w.as_slice()).is_finite());
+            prop_assert!(p.score(w.as_slice()).iter().all(|v| v.is_finite()));
+            let eps = p.eps_of(w.as_slice());
+            let back = p.w_of(eps.as_slice());
+            for i in 0..p.dim() {
+                prop_assert!((back[i] - w[i]).abs() <= 1e-12 * (1.0 + w[i].abs()));
+            }
+        }
+
+        #[test]
+        fn score_averages_to_zero(theta in theta_strategy(), seed in any::<u64>()) {
+            let p = ParameterGaussian::from_params(&theta).unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let n = 4000;
+            let mut sum = vec![0.0; p.n_params()];
+            let mut u = vec![0.0; p.n_params()];
+            let (mut w, mut e) = (vec![0.0; p.dim()], vec![0.0; p.dim()]);
+            for _ in 0..n {
+                p.sample_into(&mut rng, &mut w, &mut e);
+                p.score_into(&w, &mut u);
+                for (s, v) in sum.iter_mut().zip(&u) {
+                    *s += v;
+                }
+            }
+            let g = p.fisher_diag();
+            for i in 0..p.n_params() {
+                // Var(u_i) = G_ii: 6 standard errors of the mean.
+                let tol = 6.0 * (g[i] / n as f64).sqrt();
+                prop_assert!((sum[i] / n as f64).abs() <= tol, "i={} mean={} tol={}", i, sum[i] / n as f64, tol);
+            }
+            let _ = rng.random::<u64>();
+        }
+    }
+}

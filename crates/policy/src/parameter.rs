@@ -12,7 +12,7 @@ use crate::{DEFAULT_MIN_STD, HALF_LN_2PI};
 /// the episode then runs the deterministic controller a = W(w) φ(s) ([`linear_act`], W(w) the
 /// row-major reshaping of w, the same layout as [`crate::LinearGaussian`]'s W block).
 ///
-/// Parameter vector θ (length 2·dim), in this fixed order: θ[i] = m_i, θ[dim + i] = log s_i.
+/// Parameter vector θ (length 2·dim), in this fixed order: `θ[i] = m_i`, `θ[dim + i] = log s_i`.
 ///
 /// With ε = (w − m)/s: score u_m = (w − m)/s² = ε/s, u_log s = (w − m)²/s² − 1 = ε² − 1;
 /// Fisher information G = diag(1/s², 2) (independent of the dynamics). The natural gradient

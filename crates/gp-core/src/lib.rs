@@ -1,1 +1,46 @@
-//! gp-core (under construction)
+//! # gp-core: Gaussian processes, Bayesian quadrature and active sampling
+//!
+//! The numerical core of Off-BPG (seed paper §3–4, design.md §1–3).
+//!
+//! - A GP prior f ~ GP(0, k) observed at X with noise σ_n² has posterior mean k_X(x)ᵀ C y and
+//!   covariance k(x,x') − k_X(x)ᵀ C k_X(x'), C = (K + σ_n² I)⁻¹ (seed eqs. 1–2).
+//! - Bayesian quadrature of ρ = ∫ f dμ: mean Z C y, covariance z0 − Z C Zᵀ, with kernel means
+//!   z(x) = ∫ k(x, x') dμ(x') and z0 = ∫∫ k dμ dμ (eqs. 3–4). The variance needs no y.
+//! - Bayesian policy gradient: with the Fisher kernels over the policy score u(x), ∇η = ∫ R u p
+//!   is a quadrature with closed-form kernel means (Model 1: z = 1 + uᵀG⁻¹u, z0 = 1 + n;
+//!   Model 2: Z = u, Z0 = G).
+//! - Active sampling (Algorithm 1): choose x minimising V(x), the variance after adding x,
+//!   by projected steepest descent with analytic gradients inside a trust region.
+//!
+//! Modules by role:
+//! - [`measure`]: [`GaussianMeasure`] N(μ, diag σ²).
+//! - [`kernel`]: the [`Kernel`] / [`KernelMean`] traits, [`SquaredExponential`] and its
+//!   Bayes–Hermite kernel means, [`SeUnderGaussian`].
+//! - [`fisher`]: the [`ScoreMap`] trait, [`ParameterSpaceScore`], [`QuadraticFisher`],
+//!   [`LinearFisher`].
+//! - [`posterior`]: [`GpPosterior`] on an incrementally updated Cholesky factor with jitter
+//!   retries.
+//! - [`quadrature`]: [`Quadrature`] ([`SeQuadrature`], [`BpgModel1`], [`BpgModel2`]).
+//! - [`hyper`]: amplitude and noise, fixed or by maximum marginal likelihood ([`HyperSpec`]).
+//! - [`sampler`]: [`VarianceObjective`], [`SamplerConfig`] → [`ActiveSampler`], [`Pick`].
+//!
+//! Everything is concrete `f64` with nalgebra `DVector`/`DMatrix` at the boundaries; randomness
+//! is injected (`&mut impl Rng`).
+
+pub mod error;
+pub mod fisher;
+pub mod hyper;
+pub mod kernel;
+pub mod measure;
+pub mod posterior;
+pub mod quadrature;
+pub mod sampler;
+
+pub use error::GpError;
+pub use fisher::{FisherPoint, LinearFisher, ParameterSpaceScore, QuadraticFisher, ScoreMap};
+pub use hyper::{Fitted, Hyper, HyperSpec};
+pub use kernel::{Kernel, KernelMean, SeUnderGaussian, SquaredExponential};
+pub use measure::GaussianMeasure;
+pub use posterior::{GpPosterior, JitterPolicy};
+pub use quadrature::{BpgModel1, BpgModel2, Quadrature, SeQuadrature};
+pub use sampler::{ActiveSampler, Pick, SamplerConfig, VarianceObjective};

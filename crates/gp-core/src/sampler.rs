@@ -1,0 +1,231 @@
+//! The active sampler (seed Algorithm 1): steepest descent on the variance V(x) that the
+//! integral would have after adding a candidate x.
+//!
+//! Descent runs in standardised coordinates ξ = (x − μ)/σ of the measure, projected onto the
+//! trust region |ξ_j| ≤ r (default r = 3): with polynomial (Fisher) kernels V(x) can keep falling
+//! far from the policy, and a robot must not be sent there. Steps are along −∇_ξV/|∇_ξV| with a
+//! backtracking (Armijo) step length that doubles after a success and halves after a failure,
+//! so no learning rate has to be tuned. Several starts are drawn from the measure (injected RNG);
+//! the best end point wins.
+
+use nalgebra::DVector;
+use rand::Rng;
+
+use crate::{GaussianMeasure, GpError};
+
+/// Something whose variance after adding a candidate can be evaluated and differentiated.
+pub trait VarianceObjective {
+    /// Dimension of the candidate.
+    fn dim(&self) -> usize;
+    /// The current variance (no candidate).
+    fn variance(&self) -> f64;
+    /// V(x): the variance after adding `x` with the model's observation noise.
+    fn variance_after(&self, x: &[f64]) -> f64;
+    /// V(x), with ∇_x V written into `grad`.
+    fn variance_after_grad(&self, x: &[f64], grad: &mut [f64]) -> f64;
+    /// Add `x` to the design (no target needed: the variance does not depend on it).
+    fn add_point(&mut self, x: &[f64]) -> Result<(), GpError>;
+}
+
+/// Sampler settings; [`SamplerConfig::build`] validates them once.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SamplerConfig {
+    /// Number of starts drawn from the measure (default 6).
+    pub starts: usize,
+    /// Maximum descent iterations per start (default 60).
+    pub max_iterations: usize,
+    /// Trust-region radius r in standard deviations: |x_j − μ_j| ≤ r σ_j (default 3).
+    pub trust_radius: f64,
+    /// First step length in standardised units (default 0.5).
+    pub initial_step: f64,
+    /// Stop a start once the step length falls below this (standardised units, default 1e-6).
+    pub min_step: f64,
+    /// Armijo sufficient-decrease constant (default 1e-4).
+    pub armijo: f64,
+}
+
+impl Default for SamplerConfig {
+    fn default() -> Self {
+        Self {
+            starts: 6,
+            max_iterations: 60,
+            trust_radius: 3.0,
+            initial_step: 0.5,
+            min_step: 1e-6,
+            armijo: 1e-4,
+        }
+    }
+}
+
+impl SamplerConfig {
+    /// Validate and build the sampler.
+    pub fn build(self) -> Result<ActiveSampler, GpError> {
+        if self.starts == 0 {
+            return Err(GpError::InvalidParameter {
+                name: "starts",
+                value: 0.0,
+                reason: "at least one start is needed",
+            });
+        }
+        for (name, v) in [
+            ("trust_radius", self.trust_radius),
+            ("initial_step", self.initial_step),
+            ("min_step", self.min_step),
+        ] {
+            crate::kernel::check_positive(name, v)?;
+        }
+        if !(self.armijo > 0.0 && self.armijo < 1.0) {
+            return Err(GpError::InvalidParameter {
+                name: "armijo",
+                value: self.armijo,
+                reason: "must lie in (0, 1)",
+            });
+        }
+        Ok(ActiveSampler { cfg: self })
+    }
+}
+
+/// One chosen point.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pick {
+    /// The candidate x.
+    pub x: DVector<f64>,
+    /// Its predicted variance V(x) after adding it.
+    pub variance: f64,
+    /// Variance before adding it.
+    pub variance_before: f64,
+    /// Gradient evaluations spent (all starts).
+    pub evaluations: usize,
+}
+
+/// A validated active sampler.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActiveSampler {
+    cfg: SamplerConfig,
+}
+
+impl ActiveSampler {
+    /// The settings.
+    pub fn config(&self) -> &SamplerConfig {
+        &self.cfg
+    }
+
+    /// Choose the next point by multi-start projected steepest descent on V(x).
+    pub fn pick<T, R>(
+        &self,
+        obj: &T,
+        measure: &GaussianMeasure,
+        rng: &mut R,
+    ) -> Result<Pick, GpError>
+    where
+        T: VarianceObjective + ?Sized,
+        R: Rng + ?Sized,
+    {
+        let d = obj.dim();
+        if measure.dim() != d {
+            return Err(GpError::DimensionMismatch {
+                what: "sampler measure",
+                expected: d,
+                got: measure.dim(),
+            });
+        }
+        let r = self.cfg.trust_radius;
+        let mu = measure.mean();
+        let sd = measure.std();
+        let to_x = |xi: &[f64], x: &mut [f64]| {
+            for j in 0..d {
+                x[j] = mu[j] + sd[j] * xi[j];
+            }
+        };
+        let mut best: Option<(Vec<f64>, f64)> = None;
+        let mut evals = 0usize;
+        let mut x = vec![0.0; d];
+        let mut gx = vec![0.0; d];
+        let mut trial_xi = vec![0.0; d];
+        for _ in 0..self.cfg.starts {
+            let mut xi: Vec<f64> = measure
+                .sample(rng)
+                .iter()
+                .enumerate()
+                .map(|(j, v)| ((v - mu[j]) / sd[j]).clamp(-r, r))
+                .collect();
+            to_x(&xi, &mut x);
+            let mut f = obj.variance_after_grad(&x, &mut gx);
+            evals += 1;
+            let mut step = self.cfg.initial_step;
+            for _ in 0..self.cfg.max_iterations {
+                // Gradient in ξ: σ ⊙ ∇_x V.
+                let g: Vec<f64> = (0..d).map(|j| sd[j] * gx[j]).collect();
+                let gn = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+                if !(gn.is_finite() && gn > 0.0) {
+                    break;
+                }
+                let mut accepted = false;
+                while step >= self.cfg.min_step {
+                    for j in 0..d {
+                        trial_xi[j] = (xi[j] - step * g[j] / gn).clamp(-r, r);
+                    }
+                    let decrease: f64 = (0..d).map(|j| g[j] * (xi[j] - trial_xi[j])).sum();
+                    if decrease <= 0.0 {
+                        // Projected step does not move (stuck on the boundary).
+                        step = 0.0;
+                        break;
+                    }
+                    to_x(&trial_xi, &mut x);
+                    let mut g_new = vec![0.0; d];
+                    let f_new = obj.variance_after_grad(&x, &mut g_new);
+                    evals += 1;
+                    if f_new.is_finite() && f_new <= f - self.cfg.armijo * decrease {
+                        xi.copy_from_slice(&trial_xi);
+                        f = f_new;
+                        gx = g_new;
+                        accepted = true;
+                        step = (step * 2.0).min(2.0 * r);
+                        break;
+                    }
+                    step *= 0.5;
+                }
+                if !accepted {
+                    break;
+                }
+            }
+            if best.as_ref().is_none_or(|(_, bf)| f < *bf) {
+                best = Some((xi.clone(), f));
+            }
+        }
+        let (xi, f) = best.expect("starts >= 1 is validated at build");
+        to_x(&xi, &mut x);
+        if !f.is_finite() {
+            return Err(GpError::NonFinite {
+                what: "variance after candidate",
+            });
+        }
+        Ok(Pick {
+            x: DVector::from_column_slice(&x),
+            variance: f,
+            variance_before: obj.variance(),
+            evaluations: evals,
+        })
+    }
+
+    /// Build a design of `m` points by repeated picks, adding each chosen point to `obj`.
+    pub fn design<T, R>(
+        &self,
+        obj: &mut T,
+        measure: &GaussianMeasure,
+        m: usize,
+        rng: &mut R,
+    ) -> Result<Vec<Pick>, GpError>
+    where
+        T: VarianceObjective + ?Sized,
+        R: Rng + ?Sized,
+    {
+        let mut picks = Vec::with_capacity(m);
+        for _ in 0..m {
+            let p = self.pick(obj, measure, rng)?;
+            obj.add_point(p.x.as_slice())?;
+            picks.push(p);
+        }
+        Ok(picks)
+    }
+}

@@ -1,1 +1,3 @@
 //! train (under construction)
+
+pub mod mcap_log;

@@ -1,0 +1,912 @@
+//! Round-trip tests: write logs with synthetic scenes, read them back with the `mcap` crate.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use mcap::records::Record;
+use proptest::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde_json::Value;
+
+use super::messages::rotate;
+use super::*;
+
+/// A fresh, empty folder for one test.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("offbpg-mcap-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Self(dir)
+    }
+    fn path(&self) -> &Path {
+        &self.0
+    }
+    fn entries(&self) -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(&self.0)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+const DT: u64 = 20_000_000; // 20 ms
+const GAP: u64 = 200_000_000;
+
+fn quat_z(angle: f64) -> [f64; 4] {
+    [(angle / 2.0).cos(), 0.0, 0.0, (angle / 2.0).sin()]
+}
+
+/// `world` (a floor plane and a box) plus two bodies: an arm (capsule along x) and a target (sphere).
+fn two_body_scene() -> Scene {
+    // Capsule along local x: rotate the geom's z axis onto x (90° about y).
+    let s = std::f64::consts::FRAC_1_SQRT_2;
+    Scene {
+        bodies: vec!["world".into(), "arm".into(), "target".into()],
+        geoms: vec![
+            Geom {
+                name: "floor".into(),
+                body: 0,
+                kind: GeomKind::Plane,
+                size: [1.0, 0.0, 0.1],
+                pos: [0.0; 3],
+                quat: [1.0, 0.0, 0.0, 0.0],
+                rgba: [0.9, 0.9, 0.9, 1.0],
+            },
+            Geom {
+                name: "post".into(),
+                body: 0,
+                kind: GeomKind::Box,
+                size: [0.01, 0.02, 0.03],
+                pos: [0.0, 0.0, 0.03],
+                quat: [1.0, 0.0, 0.0, 0.0],
+                rgba: [0.2, 0.2, 0.2, 1.0],
+            },
+            Geom {
+                name: "link".into(),
+                body: 1,
+                kind: GeomKind::Capsule,
+                size: [0.01, 0.05, 0.0],
+                pos: [0.05, 0.0, 0.0],
+                quat: [s, 0.0, s, 0.0],
+                rgba: [0.0, 0.4, 0.6, 1.0],
+            },
+            Geom {
+                name: "".into(),
+                body: 1,
+                kind: GeomKind::Cylinder,
+                size: [0.02, 0.01, 0.0],
+                pos: [0.0; 3],
+                quat: [1.0, 0.0, 0.0, 0.0],
+                rgba: [0.5, 0.5, 0.5, 1.0],
+            },
+            Geom {
+                name: "target".into(),
+                body: 2,
+                kind: GeomKind::Sphere,
+                size: [0.009, 0.0, 0.0],
+                pos: [0.0; 3],
+                quat: [1.0, 0.0, 0.0, 0.0],
+                rgba: [0.9, 0.2, 0.2, 1.0],
+            },
+        ],
+    }
+}
+
+fn poses(episode: u64, t: usize) -> Vec<Pose> {
+    let a = 0.1 * t as f64 + episode as f64;
+    vec![
+        Pose::IDENTITY,
+        Pose {
+            pos: [0.0, 0.0, 0.01],
+            quat: quat_z(a),
+        },
+        Pose {
+            pos: [0.1 + 0.01 * episode as f64, -0.05, 0.01],
+            quat: [1.0, 0.0, 0.0, 0.0],
+        },
+    ]
+}
+
+fn config(log_every: u64) -> McapLogConfig {
+    let mut cfg = McapLogConfig::new(DT);
+    cfg.log_every = log_every;
+    cfg.episode_gap_ns = GAP;
+    cfg.metadata = BTreeMap::from([
+        ("env".to_string(), "reacher".to_string()),
+        ("seed".to_string(), "7".to_string()),
+    ]);
+    cfg
+}
+
+fn summary(episode: u64, length: usize) -> EpisodeSummary {
+    EpisodeSummary {
+        episode,
+        iteration: episode / 2,
+        ret: -(episode as f64) - 0.5,
+        length,
+        terminated: false,
+        truncated: true,
+        diverged: false,
+        active_pick: episode % 2 == 1,
+    }
+}
+
+/// `episodes` episodes of `len` steps, an iteration summary after every odd episode and one
+/// warning.
+fn write_log(path: &Path, log_every: u64, episodes: u64, len: usize) -> McapLogStats {
+    let scene = two_body_scene();
+    let mut log = McapLogger::create(path, config(log_every)).unwrap();
+    for e in 0..episodes {
+        let logged = log.begin_episode(e, &scene, Some(&poses(e, 0))).unwrap();
+        assert_eq!(logged, e % log_every == 0);
+        for t in 0..len {
+            let obs = [t as f64, e as f64, 0.25];
+            let act = [0.5, -0.5];
+            log.step(&StepRecord {
+                t,
+                observation: &obs,
+                action: &act,
+                reward: -0.1 * t as f64,
+                poses: &poses(e, t + 1),
+            })
+            .unwrap();
+        }
+        log.end_episode(&summary(e, len)).unwrap();
+        if e % 2 == 1 {
+            log.log_iteration(&IterationSummary {
+                iteration: e / 2,
+                rollouts: e + 1,
+                eval_return: (e % 4 == 1).then_some(-3.0),
+                grad_norm: 1.5,
+                bq_variance: Some(0.25),
+            })
+            .unwrap();
+        }
+    }
+    log.warn("synthetic warning").unwrap();
+    assert!(log.partial_path().exists());
+    assert!(!path.exists(), "final name appears only after finish");
+    log.finish().unwrap()
+}
+
+struct Msg {
+    topic: String,
+    log_time: u64,
+    publish_time: u64,
+    json: Value,
+}
+
+fn read_messages(bytes: &[u8]) -> Vec<Msg> {
+    mcap::MessageStream::new(bytes)
+        .unwrap()
+        .map(|m| {
+            let m = m.unwrap();
+            Msg {
+                topic: m.channel.topic.clone(),
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+                json: serde_json::from_slice(&m.data).unwrap(),
+            }
+        })
+        .collect()
+}
+
+fn ns_of(time: &Value) -> u64 {
+    time["sec"].as_u64().unwrap() * 1_000_000_000 + time["nsec"].as_u64().unwrap()
+}
+
+fn count(msgs: &[Msg], topic: &str) -> usize {
+    msgs.iter().filter(|m| m.topic == topic).count()
+}
+
+#[test]
+fn channels_schemas_summary_indexes_and_metadata() {
+    let dir = TempDir::new("structure");
+    let path = dir.path().join("episodes.mcap");
+    let stats = write_log(&path, 2, 5, 7);
+    assert_eq!(dir.entries(), vec!["episodes.mcap"]);
+    let bytes = std::fs::read(&path).unwrap();
+    assert_eq!(stats.bytes, bytes.len() as u64);
+
+    let summary = mcap::Summary::read(&bytes)
+        .unwrap()
+        .expect("summary section");
+    let mut topics: BTreeMap<String, (String, String, String)> = BTreeMap::new();
+    for c in summary.channels.values() {
+        let s = c.schema.as_ref().expect("every channel has a schema");
+        topics.insert(
+            c.topic.clone(),
+            (
+                s.name.clone(),
+                s.encoding.clone(),
+                c.message_encoding.clone(),
+            ),
+        );
+    }
+    let expect = |schema: &str| {
+        (
+            schema.to_string(),
+            "jsonschema".to_string(),
+            "json".to_string(),
+        )
+    };
+    let want = BTreeMap::from([
+        (
+            "/sim/transforms".to_string(),
+            expect("foxglove.FrameTransforms"),
+        ),
+        ("/sim/scene".to_string(), expect("foxglove.SceneUpdate")),
+        ("/rl/step".to_string(), expect("offbpg.Step")),
+        ("/rl/episode".to_string(), expect("offbpg.Episode")),
+        ("/train/iteration".to_string(), expect("offbpg.Iteration")),
+        ("/log".to_string(), expect("foxglove.Log")),
+    ]);
+    assert_eq!(topics, want);
+
+    // Summary: statistics, chunk indexes, metadata index; message indexes in the data section.
+    let st = summary.stats.as_ref().expect("statistics record");
+    assert!(!summary.chunk_indexes.is_empty());
+    let md_index = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == "config")
+        .expect("config metadata indexed");
+    let md = mcap::read::metadata(&bytes, md_index).unwrap();
+    assert_eq!(md.metadata, config(1).metadata);
+    let mut message_indexes = 0;
+    let mut footer_summary_start = 0;
+    for r in mcap::read::LinearReader::new(&bytes).unwrap() {
+        match r.unwrap() {
+            Record::MessageIndex(_) => message_indexes += 1,
+            Record::Footer(f) => footer_summary_start = f.summary_start,
+            _ => {}
+        }
+    }
+    assert!(
+        message_indexes >= 6,
+        "one message index per channel per chunk"
+    );
+    assert!(footer_summary_start > 0);
+
+    // Counts: episodes 0, 2, 4 logged (log_every 2); 7 steps + reset pose each.
+    let msgs = read_messages(&bytes);
+    assert_eq!(count(&msgs, TOPIC_TRANSFORMS), 3 * 8);
+    assert_eq!(count(&msgs, TOPIC_SCENE), 3);
+    assert_eq!(count(&msgs, TOPIC_STEP), 3 * 7);
+    assert_eq!(count(&msgs, TOPIC_EPISODE), 5);
+    assert_eq!(count(&msgs, TOPIC_ITERATION), 2);
+    assert_eq!(count(&msgs, TOPIC_LOG), 1);
+    assert_eq!(st.message_count, msgs.len() as u64);
+    assert_eq!(stats.messages[TOPIC_STEP], 21);
+    assert_eq!((stats.episodes, stats.episodes_with_steps), (5, 3));
+    let episodes: Vec<u64> = msgs
+        .iter()
+        .filter(|m| m.topic == TOPIC_STEP)
+        .map(|m| m.json["episode"].as_u64().unwrap())
+        .collect();
+    assert!(episodes.iter().all(|e| e % 2 == 0));
+}
+
+#[test]
+fn one_clock_episodes_end_to_end() {
+    let dir = TempDir::new("clock");
+    let path = dir.path().join("e.mcap");
+    let (n, len) = (4u64, 5usize);
+    write_log(&path, 1, n, len);
+    let msgs = read_messages(&std::fs::read(&path).unwrap());
+    // Log times never decrease, and publish time is the same clock.
+    assert!(msgs.windows(2).all(|w| w[0].log_time <= w[1].log_time));
+    assert!(msgs.iter().all(|m| m.publish_time == m.log_time));
+    let period = len as u64 * DT + GAP;
+    for m in &msgs {
+        match m.topic.as_str() {
+            TOPIC_TRANSFORMS => {
+                for tf in m.json["transforms"].as_array().unwrap() {
+                    assert_eq!(ns_of(&tf["timestamp"]), m.log_time);
+                }
+            }
+            TOPIC_SCENE => {
+                let e = m.log_time / period;
+                assert_eq!(m.log_time, e * period, "scene at the episode's start");
+                for ent in m.json["entities"].as_array().unwrap() {
+                    assert_eq!(ns_of(&ent["timestamp"]), m.log_time);
+                }
+            }
+            TOPIC_LOG => assert_eq!(ns_of(&m.json["timestamp"]), m.log_time),
+            TOPIC_STEP => {
+                let e = m.json["episode"].as_u64().unwrap();
+                let t = m.json["t"].as_u64().unwrap();
+                assert_eq!(m.log_time, e * period + (t + 1) * DT);
+            }
+            TOPIC_EPISODE => {
+                let e = m.json["episode"].as_u64().unwrap();
+                assert_eq!(m.log_time, e * period + len as u64 * DT);
+            }
+            _ => {}
+        }
+    }
+}
+
+/// Checks `value` against a (flat) JSON schema: types, required fields, and no field the schema
+/// does not declare.
+fn check(value: &Value, schema: &Value, at: &str) -> Result<(), String> {
+    let ty = schema["type"]
+        .as_str()
+        .ok_or(format!("{at}: schema without type"))?;
+    let ok = match ty {
+        "object" => {
+            let obj = value.as_object().ok_or(format!("{at}: not an object"))?;
+            let props = schema["properties"].as_object().unwrap();
+            for r in schema["required"].as_array().into_iter().flatten() {
+                let r = r.as_str().unwrap();
+                if !obj.contains_key(r) {
+                    return Err(format!("{at}: missing required field {r}"));
+                }
+            }
+            for (k, v) in obj {
+                let sub = props
+                    .get(k)
+                    .ok_or(format!("{at}: field {k} not in the schema"))?;
+                check(v, sub, &format!("{at}.{k}"))?;
+            }
+            true
+        }
+        "array" => {
+            let arr = value.as_array().ok_or(format!("{at}: not an array"))?;
+            for (i, v) in arr.iter().enumerate() {
+                check(v, &schema["items"], &format!("{at}[{i}]"))?;
+            }
+            true
+        }
+        "number" => value.is_number(),
+        "integer" => value.is_u64() || value.is_i64(),
+        "string" => value.is_string(),
+        "boolean" => value.is_boolean(),
+        other => return Err(format!("{at}: unexpected schema type {other}")),
+    };
+    if ok {
+        Ok(())
+    } else {
+        Err(format!("{at}: {value} is not of type {ty}"))
+    }
+}
+
+#[test]
+fn every_payload_matches_its_schema() {
+    let dir = TempDir::new("payloads");
+    let path = dir.path().join("e.mcap");
+    write_log(&path, 1, 4, 3);
+    let bytes = std::fs::read(&path).unwrap();
+    let mut seen = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let schema: Value =
+            serde_json::from_slice(&m.channel.schema.as_ref().unwrap().data).unwrap();
+        let json: Value = serde_json::from_slice(&m.data).unwrap();
+        check(&json, &schema, &m.channel.topic).unwrap();
+        *seen.entry(m.channel.topic.clone()).or_insert(0) += 1;
+    }
+    assert_eq!(seen.len(), 6, "every channel carried a message: {seen:?}");
+    // The checker itself rejects what it should.
+    let step = schemas::step();
+    assert!(check(
+        &serde_json::json!({"episode": 1, "t": 0, "observation": [], "action": []}),
+        &step,
+        "s"
+    )
+    .is_err());
+    assert!(check(&serde_json::json!({"episode": 1, "t": 0, "observation": [null], "action": [], "reward": 0}), &step, "s").is_err());
+    assert!(check(&serde_json::json!({"episode": 1, "t": 0, "observation": [], "action": [], "reward": 0, "extra": 1}), &step, "s").is_err());
+}
+
+/// What Lichtblick's JSON Schema reader accepts: one string `type` per property among
+/// object/array/string/number/integer/boolean, `properties` on objects, typed `items` on arrays,
+/// and no `$ref` or unions anywhere.
+fn assert_flat(schema: &Value, at: &str) {
+    let obj = schema.as_object().unwrap();
+    for banned in ["$ref", "oneOf", "anyOf", "allOf", "$defs", "definitions"] {
+        assert!(!obj.contains_key(banned), "{at}: has {banned}");
+    }
+    let ty = schema["type"]
+        .as_str()
+        .unwrap_or_else(|| panic!("{at}: type must be one string, got {}", schema["type"]));
+    match ty {
+        "object" => {
+            let props = schema["properties"]
+                .as_object()
+                .unwrap_or_else(|| panic!("{at}: object without properties"));
+            for (k, v) in props {
+                assert_flat(v, &format!("{at}.{k}"));
+            }
+            for r in schema["required"].as_array().into_iter().flatten() {
+                assert!(
+                    props.contains_key(r.as_str().unwrap()),
+                    "{at}: required {r} undeclared"
+                );
+            }
+        }
+        "array" => assert_flat(&schema["items"], &format!("{at}[]")),
+        "string" | "number" | "integer" | "boolean" => {}
+        other => panic!("{at}: unsupported type {other}"),
+    }
+}
+
+#[test]
+fn schemas_are_flat() {
+    for (name, s) in [
+        ("FrameTransforms", schemas::frame_transforms()),
+        ("SceneUpdate", schemas::scene_update()),
+        ("Log", schemas::log()),
+        ("Step", schemas::step()),
+        ("Episode", schemas::episode()),
+        ("Iteration", schemas::iteration()),
+    ] {
+        assert_flat(&s, name);
+    }
+}
+
+#[test]
+fn quaternions_are_reordered_to_xyzw() {
+    assert_eq!(foxglove_quat([1.0, 2.0, 3.0, 4.0]), [2.0, 3.0, 4.0, 1.0]);
+    let dir = TempDir::new("quat");
+    let path = dir.path().join("e.mcap");
+    write_log(&path, 1, 2, 3);
+    let msgs = read_messages(&std::fs::read(&path).unwrap());
+    let tf = msgs
+        .iter()
+        .filter(|m| m.topic == TOPIC_TRANSFORMS)
+        .nth(2)
+        .unwrap(); // episode 0, after step 1
+    let arr = tf.json["transforms"].as_array().unwrap();
+    assert_eq!(arr.len(), 2, "world gets no transform");
+    let arm = &arr[0];
+    assert_eq!(arm["parent_frame_id"], "world");
+    assert_eq!(arm["child_frame_id"], "arm");
+    let q = quat_z(0.2); // (w, x, y, z)
+    let r = &arm["rotation"];
+    assert_eq!(
+        [
+            r["x"].as_f64(),
+            r["y"].as_f64(),
+            r["z"].as_f64(),
+            r["w"].as_f64()
+        ],
+        [Some(q[1]), Some(q[2]), Some(q[3]), Some(q[0])]
+    );
+    assert_eq!(arm["translation"]["z"].as_f64(), Some(0.01));
+}
+
+#[test]
+fn rotation_matches_foxglove_example() {
+    // 90° about z maps (1, 0, 0) to (0, 1, 0).
+    let v = rotate(quat_z(std::f64::consts::FRAC_PI_2), [1.0, 0.0, 0.0]);
+    assert!((v[0]).abs() < 1e-12 && (v[1] - 1.0).abs() < 1e-12 && v[2].abs() < 1e-12);
+}
+
+proptest! {
+    /// Rotation by a unit quaternion equals multiplication by its rotation matrix.
+    #[test]
+    fn rotate_equals_matrix(w in -1.0f64..1.0, x in -1.0f64..1.0, y in -1.0f64..1.0, z in -1.0f64..1.0,
+                            v in prop::array::uniform3(-2.0f64..2.0)) {
+        let n = (w * w + x * x + y * y + z * z).sqrt();
+        prop_assume!(n > 0.1);
+        let (w, x, y, z) = (w / n, x / n, y / n, z / n);
+        let m = [
+            [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+            [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+            [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+        ];
+        let r = rotate([w, x, y, z], v);
+        for i in 0..3 {
+            let want = m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2];
+            prop_assert!((r[i] - want).abs() < 1e-12);
+        }
+    }
+}
+
+fn close(v: &Value, want: [f64; 3]) -> bool {
+    let got = [
+        v["x"].as_f64().unwrap(),
+        v["y"].as_f64().unwrap(),
+        v["z"].as_f64().unwrap(),
+    ];
+    got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-12)
+}
+
+#[test]
+fn scene_primitives_have_full_sizes_and_follow_their_bodies() {
+    let dir = TempDir::new("scene");
+    let path = dir.path().join("e.mcap");
+    write_log(&path, 1, 1, 1);
+    let msgs = read_messages(&std::fs::read(&path).unwrap());
+    let scene = &msgs.iter().find(|m| m.topic == TOPIC_SCENE).unwrap().json;
+    let ents = scene["entities"].as_array().unwrap();
+    assert_eq!(ents.len(), 3, "one entity per body, the target included");
+    for (e, body) in ents.iter().zip(["world", "arm", "target"]) {
+        assert_eq!(e["frame_id"], body);
+        assert_eq!(e["id"], body);
+        assert_eq!(e["frame_locked"], true);
+    }
+    let (world, arm, target) = (&ents[0], &ents[1], &ents[2]);
+    // Plane 1 m half-x, infinite y (drawn 10 m), 1 mm slab under z = 0; box of half-edges .01/.02/.03.
+    let cubes = world["cubes"].as_array().unwrap();
+    assert!(close(&cubes[0]["size"], [2.0, 10.0, 1e-3]));
+    assert!(close(&cubes[0]["pose"]["position"], [0.0, 0.0, -5e-4]));
+    assert!(close(&cubes[1]["size"], [0.02, 0.04, 0.06]));
+    // Capsule radius .01, half-length .05, along body x centred at x = .05: a cylinder of
+    // diameter .02 and length .1, caps of diameter .02 at x = 0 and x = .1.
+    let cyl = arm["cylinders"].as_array().unwrap();
+    assert_eq!(cyl.len(), 2);
+    assert!(close(&cyl[0]["size"], [0.02, 0.02, 0.1]));
+    assert!(close(&cyl[0]["pose"]["position"], [0.05, 0.0, 0.0]));
+    let s = std::f64::consts::FRAC_1_SQRT_2;
+    let o = &cyl[0]["pose"]["orientation"];
+    assert!(
+        (o["y"].as_f64().unwrap() - s).abs() < 1e-12
+            && (o["w"].as_f64().unwrap() - s).abs() < 1e-12
+    );
+    let caps = arm["spheres"].as_array().unwrap();
+    assert_eq!(caps.len(), 2);
+    assert!(close(&caps[0]["size"], [0.02; 3]));
+    assert!(close(&caps[0]["pose"]["position"], [0.0, 0.0, 0.0]));
+    assert!(close(&caps[1]["pose"]["position"], [0.1, 0.0, 0.0]));
+    // Plain cylinder: radius .02, half-length .01.
+    assert!(close(&cyl[1]["size"], [0.04, 0.04, 0.02]));
+    assert_eq!(cyl[1]["top_scale"].as_f64(), Some(1.0));
+    // Target sphere radius .009.
+    let ts = target["spheres"].as_array().unwrap();
+    assert!(close(&ts[0]["size"], [0.018; 3]));
+    assert_eq!(ts[0]["color"]["r"].as_f64(), Some(0.9));
+}
+
+#[test]
+fn unwritable_path_is_an_error_and_leaves_nothing() {
+    let dir = TempDir::new("unwritable");
+    let path = dir.path().join("missing-folder").join("e.mcap");
+    let err = McapLogger::create(&path, config(1)).expect_err("must fail");
+    assert!(
+        matches!(&err, McapLogError::Io { action: "create", path: p, .. } if p.ends_with("e.mcap.partial")),
+        "{err}"
+    );
+    assert!(err.to_string().contains("missing-folder"));
+    assert!(dir.entries().is_empty());
+    // Invalid settings: refused before anything is created.
+    let mut bad = config(1);
+    bad.log_every = 0;
+    let ok_path = dir.path().join("e.mcap");
+    assert!(matches!(
+        McapLogger::create(&ok_path, bad),
+        Err(McapLogError::InvalidConfig {
+            field: "log_every",
+            ..
+        })
+    ));
+    assert!(matches!(
+        McapLogger::create(&ok_path, McapLogConfig::new(0)),
+        Err(McapLogError::InvalidConfig {
+            field: "step_dt_ns",
+            ..
+        })
+    ));
+    assert!(McapLogConfig::dt_ns_from_secs(f64::NAN).is_err());
+    assert_eq!(McapLogConfig::dt_ns_from_secs(0.02).unwrap(), DT);
+    assert!(dir.entries().is_empty());
+}
+
+#[test]
+fn failed_rename_and_drop_without_finish_leave_no_file() {
+    let dir = TempDir::new("partial");
+    // The final name is taken by a folder: finish fails at the rename and cleans up.
+    let path = dir.path().join("taken.mcap");
+    std::fs::create_dir(&path).unwrap();
+    std::fs::write(path.join("keep"), b"x").unwrap();
+    let mut log = McapLogger::create(&path, config(1)).unwrap();
+    log.warn("w").unwrap();
+    let err = log
+        .finish()
+        .expect_err("rename onto a non-empty folder fails");
+    assert!(
+        matches!(
+            err,
+            McapLogError::Io {
+                action: "rename onto",
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert_eq!(dir.entries(), vec!["taken.mcap"]);
+    // Dropped mid-episode (e.g. an error in the trainer): the partial file goes away.
+    let path = dir.path().join("dropped.mcap");
+    {
+        let mut log = McapLogger::create(&path, config(1)).unwrap();
+        log.begin_episode(0, &two_body_scene(), None).unwrap();
+        assert!(log.partial_path().exists());
+    }
+    assert_eq!(dir.entries(), vec!["taken.mcap"]);
+}
+
+#[test]
+fn misuse_is_reported_with_the_facts() {
+    let dir = TempDir::new("misuse");
+    let mut log = McapLogger::create(dir.path().join("e.mcap"), config(1)).unwrap();
+    let scene = two_body_scene();
+    let p = poses(0, 0);
+    let rec = |t, poses: &'static [Pose]| StepRecord {
+        t,
+        observation: &[],
+        action: &[],
+        reward: 0.0,
+        poses,
+    };
+    assert!(matches!(
+        log.step(&rec(0, &[])),
+        Err(McapLogError::NoOpenEpisode { call: "step" })
+    ));
+    assert!(matches!(
+        log.begin_episode(0, &scene, Some(&p[..2])),
+        Err(McapLogError::PoseCount {
+            expected: 3,
+            got: 2,
+            t: StepLabel::Reset,
+            ..
+        })
+    ));
+    let mut bad = scene.clone();
+    bad.geoms[2].body = 9;
+    let err = log.begin_episode(0, &bad, None).unwrap_err();
+    assert!(
+        err.to_string().contains("\"link\"") && err.to_string().contains("body 9"),
+        "{err}"
+    );
+    let mut bad = scene.clone();
+    bad.bodies[2] = "arm".into();
+    assert!(matches!(
+        log.begin_episode(0, &bad, None),
+        Err(McapLogError::InvalidScene { .. })
+    ));
+    log.begin_episode(3, &scene, None).unwrap();
+    assert!(matches!(
+        log.begin_episode(4, &scene, None),
+        Err(McapLogError::EpisodeStillOpen {
+            open: 3,
+            requested: 4
+        })
+    ));
+    assert!(matches!(
+        log.step(&rec(1, &[])),
+        Err(McapLogError::StepOrder {
+            episode: 3,
+            expected: 0,
+            got: 1
+        })
+    ));
+    assert!(matches!(
+        log.step(&rec(0, &[Pose::IDENTITY])),
+        Err(McapLogError::PoseCount {
+            t: StepLabel::Step(0),
+            ..
+        })
+    ));
+    assert!(matches!(
+        log.end_episode(&summary(2, 1)),
+        Err(McapLogError::EpisodeMismatch { open: 3, got: 2 })
+    ));
+    assert!(matches!(
+        log.end_episode(&summary(3, 5)),
+        Err(McapLogError::LengthMismatch {
+            episode: 3,
+            length: 5,
+            logged: 1
+        })
+    ));
+    log.end_episode(&summary(3, 1)).unwrap();
+    assert!(matches!(
+        log.begin_episode(3, &scene, None),
+        Err(McapLogError::EpisodeOrder {
+            previous: 3,
+            requested: 3
+        })
+    ));
+    log.finish().unwrap();
+}
+
+#[test]
+fn non_finite_values_become_null_with_a_warning() {
+    let dir = TempDir::new("nan");
+    let path = dir.path().join("e.mcap");
+    let mut log = McapLogger::create(&path, config(1)).unwrap();
+    let scene = two_body_scene();
+    log.begin_episode(0, &scene, None).unwrap();
+    let good = poses(0, 1);
+    let mut nan = good.clone();
+    nan[1].pos[0] = f64::NAN;
+    for (t, p) in [&good, &nan].into_iter().enumerate() {
+        log.step(&StepRecord {
+            t,
+            observation: &[f64::NAN, 1.0],
+            action: &[0.0],
+            reward: 0.0,
+            poses: p,
+        })
+        .unwrap();
+    }
+    log.end_episode(&summary(0, 2)).unwrap();
+    log.finish().unwrap();
+    let msgs = read_messages(&std::fs::read(&path).unwrap());
+    assert_eq!(
+        count(&msgs, TOPIC_TRANSFORMS),
+        1,
+        "the NaN pose is not sent"
+    );
+    let step = &msgs.iter().find(|m| m.topic == TOPIC_STEP).unwrap().json;
+    assert!(step["observation"][0].is_null());
+    let warn = &msgs.iter().find(|m| m.topic == TOPIC_LOG).unwrap().json;
+    assert_eq!(warn["level"], 3);
+    assert!(warn["message"].as_str().unwrap().contains("2 step(s)"));
+}
+
+#[test]
+fn finish_with_an_open_episode_keeps_the_log_and_says_so() {
+    let dir = TempDir::new("open");
+    let path = dir.path().join("e.mcap");
+    let mut log = McapLogger::create(&path, config(1)).unwrap();
+    log.begin_episode(0, &two_body_scene(), None).unwrap();
+    log.finish().unwrap();
+    let msgs = read_messages(&std::fs::read(&path).unwrap());
+    assert_eq!(count(&msgs, TOPIC_EPISODE), 0);
+    let warn = &msgs.iter().find(|m| m.topic == TOPIC_LOG).unwrap().json;
+    assert!(warn["message"]
+        .as_str()
+        .unwrap()
+        .contains("episode 0 was not ended"));
+}
+
+/// Reacher-like episodes: world + 4 bodies (two links, fingertip, target), 50 steps, 10-D
+/// observation, 2-D action, full-precision values from a seeded random walk.
+fn write_reacher_like(path: &Path, log_every: u64, episodes: u64) -> McapLogStats {
+    let mut scene = two_body_scene();
+    scene.bodies = vec![
+        "world".into(),
+        "body0".into(),
+        "body1".into(),
+        "fingertip".into(),
+        "target".into(),
+    ];
+    scene.geoms[4].body = 4;
+    scene.geoms.push(Geom {
+        body: 2,
+        ..scene.geoms[2].clone()
+    });
+    scene.geoms.push(Geom {
+        body: 3,
+        ..scene.geoms[4].clone()
+    });
+    let mut cfg = config(log_every);
+    cfg.metadata
+        .insert("log_every".into(), log_every.to_string());
+    let mut log = McapLogger::create(path, cfg).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for e in 0..episodes {
+        let mut q: [f64; 2] = [rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1)];
+        let target: [f64; 2] = [rng.random_range(-0.2..0.2), rng.random_range(-0.2..0.2)];
+        let logged = log.begin_episode(e, &scene, None).unwrap();
+        let mut ret = 0.0;
+        for t in 0..50 {
+            let act = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
+            let qd = [act[0] * 0.3, act[1] * 0.3];
+            let obs = [
+                q[0].cos(),
+                q[1].cos(),
+                q[0].sin(),
+                q[1].sin(),
+                target[0],
+                target[1],
+                qd[0],
+                qd[1],
+                0.1 * q[0].cos() - target[0],
+                0.1 * q[0].sin() - target[1],
+            ];
+            q = [q[0] + 0.02 * qd[0], q[1] + 0.02 * qd[1]];
+            let reward = -(obs[8].hypot(obs[9])) - (act[0] * act[0] + act[1] * act[1]);
+            ret += reward;
+            if !logged {
+                log.step(&StepRecord {
+                    t,
+                    observation: &obs,
+                    action: &act,
+                    reward,
+                    poses: &[],
+                })
+                .unwrap();
+                continue;
+            }
+            let l1 = [0.1 * q[0].cos(), 0.1 * q[0].sin(), 0.01];
+            let a2 = q[0] + q[1];
+            let tip = [l1[0] + 0.11 * a2.cos(), l1[1] + 0.11 * a2.sin(), 0.01];
+            let p = [
+                Pose::IDENTITY,
+                Pose {
+                    pos: [0.0, 0.0, 0.01],
+                    quat: quat_z(q[0]),
+                },
+                Pose {
+                    pos: l1,
+                    quat: quat_z(a2),
+                },
+                Pose {
+                    pos: tip,
+                    quat: quat_z(a2),
+                },
+                Pose {
+                    pos: [target[0], target[1], 0.01],
+                    quat: [1.0, 0.0, 0.0, 0.0],
+                },
+            ];
+            log.step(&StepRecord {
+                t,
+                observation: &obs,
+                action: &act,
+                reward,
+                poses: &p,
+            })
+            .unwrap();
+        }
+        log.end_episode(&EpisodeSummary {
+            ret,
+            length: 50,
+            ..summary(e, 50)
+        })
+        .unwrap();
+        if e % 10 == 9 {
+            log.log_iteration(&IterationSummary {
+                iteration: e / 10,
+                rollouts: e + 1,
+                eval_return: Some(ret),
+                grad_norm: rng.random_range(0.0..2.0),
+                bq_variance: Some(rng.random_range(0.0..1.0)),
+            })
+            .unwrap();
+        }
+    }
+    log.finish().unwrap()
+}
+
+/// Size per 1000 reacher-like episodes (the figures in docs/mcap.md):
+/// `cargo test -p train --release mcap_log::tests::size_per_1000_episodes -- --nocapture`.
+#[test]
+fn size_per_1000_episodes() {
+    let dir = TempDir::new("size");
+    let all = write_reacher_like(&dir.path().join("k1.mcap"), 1, 1000);
+    let tenth = write_reacher_like(&dir.path().join("k10.mcap"), 10, 1000);
+    eprintln!(
+        "1000 reacher-like episodes: log_every 1: {} bytes ({:.2} MiB); log_every 10: {} bytes ({:.2} MiB)",
+        all.bytes,
+        all.bytes as f64 / 1048576.0,
+        tenth.bytes,
+        tenth.bytes as f64 / 1048576.0
+    );
+    assert_eq!(all.messages[TOPIC_STEP], 50_000);
+    assert_eq!(tenth.messages[TOPIC_STEP], 5_000);
+    assert_eq!(tenth.messages[TOPIC_EPISODE], 1000);
+    assert_eq!(tenth.messages[TOPIC_SCENE], 100);
+    // Steps dominate: a tenth of them costs well under a quarter of the bytes.
+    assert!(
+        tenth.bytes * 4 < all.bytes,
+        "{} vs {}",
+        tenth.bytes,
+        all.bytes
+    );
+}

@@ -285,54 +285,96 @@ impl ParameterGaussian {
         out
     }
 
+    /// Score as a function of ε (w = m + s ⊙ ε): (ε/s, ε² − 1), written into `out`
+    /// (length 2·dim), no allocation.
+    ///
+    /// # Panics
+    /// If a length is wrong.
+    pub fn score_of_eps_into(&self, eps: &[f64], out: &mut [f64]) {
+        assert_eq!(eps.len(), self.dim(), "score_of_eps: eps has wrong length");
+        assert_eq!(
+            out.len(),
+            self.n_params(),
+            "score_of_eps: out has wrong length"
+        );
+        let d = self.dim();
+        for i in 0..d {
+            out[i] = eps[i] / self.std[i];
+            out[d + i] = eps[i] * eps[i] - 1.0;
+        }
+    }
+
     /// Score as a function of ε (w = m + s ⊙ ε): (ε/s, ε² − 1).
     ///
     /// # Panics
     /// If `eps.len() != dim`.
     pub fn score_of_eps(&self, eps: &[f64]) -> DVector<f64> {
-        assert_eq!(eps.len(), self.dim(), "score_of_eps: eps has wrong length");
-        let d = self.dim();
-        let mut out = DVector::zeros(2 * d);
-        for i in 0..d {
-            out[i] = eps[i] / self.std[i];
-            out[d + i] = eps[i] * eps[i] - 1.0;
-        }
+        let mut out = DVector::zeros(self.n_params());
+        self.score_of_eps_into(eps, out.as_mut_slice());
         out
     }
 
-    /// Jacobian du/dw (2·dim × dim): ∂u_{m_i}/∂w_i = 1/s_i², ∂u_{log s_i}/∂w_i = 2(w_i − m_i)/s_i²,
-    /// zero elsewhere.
+    /// Writes du/dw (2·dim × dim) into `out`: ∂u_{m_i}/∂w_i = 1/s_i²,
+    /// ∂u_{log s_i}/∂w_i = 2(w_i − m_i)/s_i², zero elsewhere.
+    ///
+    /// # Panics
+    /// If `w.len() != dim` or `out` is not 2·dim × dim.
+    pub fn score_jacobian_w_into(&self, w: &[f64], out: &mut DMatrix<f64>) {
+        assert_eq!(w.len(), self.dim(), "score_jacobian_w: w has wrong length");
+        let d = self.dim();
+        assert_eq!(
+            out.shape(),
+            (2 * d, d),
+            "score_jacobian_w: out has wrong shape"
+        );
+        out.fill(0.0);
+        for i in 0..d {
+            let inv_var = 1.0 / (self.std[i] * self.std[i]);
+            out[(i, i)] = inv_var;
+            out[(d + i, i)] = 2.0 * (w[i] - self.mean[i]) * inv_var;
+        }
+    }
+
+    /// Jacobian du/dw (2·dim × dim), see [`ParameterGaussian::score_jacobian_w_into`].
     ///
     /// # Panics
     /// If `w.len() != dim`.
     pub fn score_jacobian_w(&self, w: &[f64]) -> DMatrix<f64> {
-        assert_eq!(w.len(), self.dim(), "score_jacobian_w: w has wrong length");
-        let d = self.dim();
-        let mut j = DMatrix::zeros(2 * d, d);
-        for i in 0..d {
-            let inv_var = 1.0 / (self.std[i] * self.std[i]);
-            j[(i, i)] = inv_var;
-            j[(d + i, i)] = 2.0 * (w[i] - self.mean[i]) * inv_var;
-        }
+        let mut j = DMatrix::zeros(self.n_params(), self.dim());
+        self.score_jacobian_w_into(w, &mut j);
         j
     }
 
-    /// Jacobian du/dε (2·dim × dim): ∂u_{m_i}/∂ε_i = 1/s_i, ∂u_{log s_i}/∂ε_i = 2 ε_i.
+    /// Writes du/dε (2·dim × dim) into `out`: ∂u_{m_i}/∂ε_i = 1/s_i, ∂u_{log s_i}/∂ε_i = 2 ε_i.
     ///
     /// # Panics
-    /// If `eps.len() != dim`.
-    pub fn score_jacobian_eps(&self, eps: &[f64]) -> DMatrix<f64> {
+    /// If `eps.len() != dim` or `out` is not 2·dim × dim.
+    pub fn score_jacobian_eps_into(&self, eps: &[f64], out: &mut DMatrix<f64>) {
         assert_eq!(
             eps.len(),
             self.dim(),
             "score_jacobian_eps: eps has wrong length"
         );
         let d = self.dim();
-        let mut j = DMatrix::zeros(2 * d, d);
+        assert_eq!(
+            out.shape(),
+            (2 * d, d),
+            "score_jacobian_eps: out has wrong shape"
+        );
+        out.fill(0.0);
         for i in 0..d {
-            j[(i, i)] = 1.0 / self.std[i];
-            j[(d + i, i)] = 2.0 * eps[i];
+            out[(i, i)] = 1.0 / self.std[i];
+            out[(d + i, i)] = 2.0 * eps[i];
         }
+    }
+
+    /// Jacobian du/dε (2·dim × dim), see [`ParameterGaussian::score_jacobian_eps_into`].
+    ///
+    /// # Panics
+    /// If `eps.len() != dim`.
+    pub fn score_jacobian_eps(&self, eps: &[f64]) -> DMatrix<f64> {
+        let mut j = DMatrix::zeros(self.n_params(), self.dim());
+        self.score_jacobian_eps_into(eps, &mut j);
         j
     }
 
@@ -531,6 +573,16 @@ mod tests {
             1e-6,
             "du/deps",
         );
+        // The _into forms overwrite whatever the buffer held.
+        let mut buf = DMatrix::from_element(8, 4, 9.0);
+        p.score_jacobian_w_into(&w, &mut buf);
+        assert_eq!(buf, p.score_jacobian_w(&w));
+        buf.fill(-3.0);
+        p.score_jacobian_eps_into(eps.as_slice(), &mut buf);
+        assert_close(buf.as_slice(), fd_e.as_slice(), 1e-6, "du/deps into");
+        let mut u = vec![5.0; 8];
+        p.score_of_eps_into(eps.as_slice(), &mut u);
+        assert_close(&u, p.score(&w).as_slice(), 1e-12, "score_of_eps_into");
     }
 
     #[test]

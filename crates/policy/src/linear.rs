@@ -731,23 +731,39 @@ mod tests {
         }
 
         #[test]
-        fn score_averages_to_zero((a, f, theta) in policy_strategy(), seed in any::<u64>()) {
+        fn score_averages_to_zero_and_squares_to_fisher(
+            (a, f, theta) in policy_strategy(), seed in any::<u64>()
+        ) {
             let p = LinearGaussian::from_params(a, f, &theta).unwrap();
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let phi: Vec<f64> = (0..f).map(|_| rng.random_range(-2.0..2.0)).collect();
-            let n = 4000;
-            let mut sum = vec![0.0; p.n_params()];
+            let n = 10_000;
+            let np = p.n_params();
+            let (mut sum, mut sum_sq, mut u) = (vec![0.0; np], vec![0.0; np], vec![0.0; np]);
             let (mut act, mut eps) = (vec![0.0; a], vec![0.0; a]);
             for _ in 0..n {
                 p.sample(&phi, &mut rng, &mut act, &mut eps);
-                p.add_score(&phi, &eps, &mut sum);
+                u.fill(0.0);
+                p.add_score(&phi, &eps, &mut u);
+                for i in 0..np {
+                    sum[i] += u[i];
+                    sum_sq[i] += u[i] * u[i];
+                }
             }
-            let mut fd = vec![0.0; p.n_params()];
+            let mut fd = vec![0.0; np];
             p.add_fisher_diag(&phi, &mut fd);
-            for i in 0..p.n_params() {
-                // Var(u_i) = F_ii, so the mean has standard error √(F_ii / n); allow 6 of them.
-                let tol = 6.0 * (fd[i] / n as f64).sqrt() + 1e-12;
-                prop_assert!((sum[i] / n as f64).abs() <= tol, "i={} mean={} tol={}", i, sum[i] / n as f64, tol);
+            let nf = n as f64;
+            for i in 0..np {
+                // Var(u_i) = F_ii: the mean has standard error √(F_ii / n); allow 6 of them.
+                let tol = 6.0 * (fd[i] / nf).sqrt() + 1e-12;
+                let mean = sum[i] / nf;
+                prop_assert!(mean.abs() <= tol, "E[u_{}] = {} tol {}", i, mean, tol);
+                // u_i² is F_ii ε² (W entries, variance 2 F_ii²) or (ε² − 1)² (log σ, mean 2,
+                // variance 56): 6 standard errors.
+                let sd = if i < a * f { 2f64.sqrt() * fd[i] } else { 56f64.sqrt() };
+                let tol = 6.0 * sd / nf.sqrt() + 1e-12;
+                let second = sum_sq[i] / nf;
+                prop_assert!((second - fd[i]).abs() <= tol, "E[u_{}^2] = {} vs {} tol {}", i, second, fd[i], tol);
             }
         }
     }

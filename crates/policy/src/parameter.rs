@@ -446,7 +446,7 @@ mod tests {
     use crate::testutil::{assert_close, fd_gradient, fd_jacobian, mc_check_score};
     use crate::LinearGaussian;
     use proptest::prelude::*;
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
     fn example() -> ParameterGaussian {
@@ -686,27 +686,36 @@ mod tests {
         }
 
         #[test]
-        fn score_averages_to_zero(theta in theta_strategy(), seed in any::<u64>()) {
+        fn score_averages_to_zero_and_squares_to_fisher(
+            theta in theta_strategy(), seed in any::<u64>()
+        ) {
             let p = ParameterGaussian::from_params(&theta).unwrap();
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let n = 4000;
-            let mut sum = vec![0.0; p.n_params()];
-            let mut u = vec![0.0; p.n_params()];
+            let n = 10_000;
+            let np = p.n_params();
+            let (mut sum, mut sum_sq, mut u) = (vec![0.0; np], vec![0.0; np], vec![0.0; np]);
             let (mut w, mut e) = (vec![0.0; p.dim()], vec![0.0; p.dim()]);
             for _ in 0..n {
                 p.sample_into(&mut rng, &mut w, &mut e);
                 p.score_into(&w, &mut u);
-                for (s, v) in sum.iter_mut().zip(&u) {
-                    *s += v;
+                for i in 0..np {
+                    sum[i] += u[i];
+                    sum_sq[i] += u[i] * u[i];
                 }
             }
             let g = p.fisher_diag();
-            for i in 0..p.n_params() {
+            let nf = n as f64;
+            for i in 0..np {
                 // Var(u_i) = G_ii: 6 standard errors of the mean.
-                let tol = 6.0 * (g[i] / n as f64).sqrt();
-                prop_assert!((sum[i] / n as f64).abs() <= tol, "i={} mean={} tol={}", i, sum[i] / n as f64, tol);
+                let tol = 6.0 * (g[i] / nf).sqrt();
+                let mean = sum[i] / nf;
+                prop_assert!(mean.abs() <= tol, "E[u_{}] = {} tol {}", i, mean, tol);
+                // u_m² = ε²/s² has variance 2 G_ii²; u_log s² = (ε² − 1)² has variance 56.
+                let sd = if i < p.dim() { 2f64.sqrt() * g[i] } else { 56f64.sqrt() };
+                let tol = 6.0 * sd / nf.sqrt();
+                let second = sum_sq[i] / nf;
+                prop_assert!((second - g[i]).abs() <= tol, "E[u_{}^2] = {} vs {} tol {}", i, second, g[i], tol);
             }
-            let _ = rng.random::<u64>();
         }
     }
 }

@@ -226,13 +226,23 @@ impl LinearGaussian {
         out[nw..].copy_from_slice(&self.log_std);
     }
 
-    /// Sets θ. Errors (leaving `self` unchanged) on a wrong length or a non-finite entry.
+    /// Sets θ. Errors (leaving `self` unchanged) on a wrong length, a non-finite entry, or a
+    /// log standard deviation whose exp overflows.
     /// Each log σ_j below ln(min_std) is raised to ln(min_std), so σ stays ≥ min_std after any
     /// update; then `params()` returns the floored value.
     pub fn set_params(&mut self, theta: &[f64]) -> Result<()> {
         check_len("theta", self.n_params(), theta.len())?;
         check_finite("theta", theta)?;
         let nw = self.w.len();
+        for (j, &l) in theta[nw..].iter().enumerate() {
+            if !l.exp().is_finite() {
+                return Err(PolicyError::NonFinite {
+                    name: "exp(theta log std)",
+                    index: nw + j,
+                    value: l.exp(),
+                });
+            }
+        }
         self.w.copy_from_slice(&theta[..nw]);
         let floor = self.min_std.ln();
         for j in 0..self.act_dim {
@@ -540,6 +550,12 @@ mod tests {
         theta[4] = f64::INFINITY;
         assert!(p.set_params(theta.as_slice()).is_err());
         assert!(p.set_params(&[0.0; 3]).is_err());
+        let mut th = p.params();
+        th[7] = 1000.0;
+        assert!(matches!(
+            p.set_params(th.as_slice()),
+            Err(PolicyError::NonFinite { index: 7, .. })
+        ));
         assert_eq!(p, before, "failed set_params must not change the policy");
     }
 

@@ -168,12 +168,23 @@ impl ParameterGaussian {
         out[d..].copy_from_slice(&self.log_std);
     }
 
-    /// Sets θ = (m, log s). Errors (leaving `self` unchanged) on a wrong length or a non-finite
-    /// entry. Each log s_i below ln(min_std) is raised to ln(min_std).
+    /// Sets θ = (m, log s). Errors (leaving `self` unchanged) on a wrong length, a non-finite
+    /// entry, or a log s_i whose exp overflows. Each log s_i below ln(min_std) is raised to
+    /// ln(min_std), so s stays ≥ min_std after any update; then `params()` returns the floored
+    /// value.
     pub fn set_params(&mut self, theta: &[f64]) -> Result<()> {
         check_len("theta", self.n_params(), theta.len())?;
         check_finite("theta", theta)?;
         let d = self.dim();
+        for (j, &l) in theta[d..].iter().enumerate() {
+            if !l.exp().is_finite() {
+                return Err(PolicyError::NonFinite {
+                    name: "exp(theta log std)",
+                    index: d + j,
+                    value: l.exp(),
+                });
+            }
+        }
         self.mean.copy_from_slice(&theta[..d]);
         let floor = self.min_std.ln();
         for i in 0..d {
@@ -498,6 +509,11 @@ mod tests {
         let mut th = p.params();
         th[6] = f64::NAN;
         assert!(p.set_params(th.as_slice()).is_err());
+        th[6] = 710.0;
+        assert!(matches!(
+            p.set_params(th.as_slice()),
+            Err(PolicyError::NonFinite { index: 6, .. })
+        ));
         assert_eq!(p, before);
     }
 

@@ -174,7 +174,7 @@ pub enum McapLogError {
         /// Poses given.
         got: usize,
     },
-    /// A logged episode's summary disagrees with the number of steps logged.
+    /// A logged episode got some steps, but not as many as its summary's length.
     #[error("episode {episode}: summary says length {length} but {logged} steps were logged")]
     LengthMismatch {
         /// The episode.
@@ -661,6 +661,13 @@ impl McapLogger {
         self.last_ns
     }
 
+    /// Where the next episode will start (simulated ns): the last episode's end plus the gap.
+    /// A resumed run passes this as [`McapLogConfig::start_time_ns`] of its new log to continue
+    /// the timeline.
+    pub fn next_episode_ns(&self) -> u64 {
+        self.cursor_ns
+    }
+
     /// Index of the open episode, if any.
     pub fn open_episode(&self) -> Option<u64> {
         self.open.as_ref().map(|o| o.episode)
@@ -802,7 +809,8 @@ impl McapLogger {
     }
 
     /// Closes the open episode with its summary, stamped at `start + length·dt`, and advances the
-    /// clock to the next episode's start.
+    /// clock to the next episode's start. A logged episode must have received either all its
+    /// steps or none (a record without a trace): anything in between is an error.
     pub fn end_episode(&mut self, summary: &EpisodeSummary) -> Result<(), McapLogError> {
         let o = self.open.as_ref().ok_or(McapLogError::NoOpenEpisode {
             call: "end_episode",
@@ -813,7 +821,7 @@ impl McapLogger {
                 got: summary.episode,
             });
         }
-        if o.logged && o.steps != summary.length {
+        if o.logged && o.steps > 0 && o.steps != summary.length {
             return Err(McapLogError::LengthMismatch {
                 episode: o.episode,
                 length: summary.length,

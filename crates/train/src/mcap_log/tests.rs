@@ -713,11 +713,15 @@ fn misuse_is_reported_with_the_facts() {
         })
     ));
     log.end_episode(&summary(3, 1)).unwrap();
+    // A logged episode without any steps (no trace recorded) still gets its summary.
+    log.begin_episode(4, &scene, None).unwrap();
+    log.end_episode(&summary(4, 50)).unwrap();
+    assert_eq!(log.next_episode_ns(), 2 * GAP + 51 * DT);
     assert!(matches!(
-        log.begin_episode(3, &scene, None),
+        log.begin_episode(4, &scene, None),
         Err(McapLogError::EpisodeOrder {
-            previous: 3,
-            requested: 3
+            previous: 4,
+            requested: 4
         })
     ));
     log.finish().unwrap();
@@ -909,4 +913,55 @@ fn size_per_1000_episodes() {
         tenth.bytes,
         all.bytes
     );
+}
+
+/// The shipped Foxglove layout is valid JSON and plots fields that the schemas declare.
+#[test]
+fn layout_refers_to_logged_topics_and_fields() {
+    let layout: Value =
+        serde_json::from_str(include_str!("../../../../foxglove/layout.json")).unwrap();
+    let panels = layout["configById"].as_object().unwrap();
+    let three_d = panels
+        .iter()
+        .find(|(k, _)| k.starts_with("3D!"))
+        .map(|(_, v)| v)
+        .expect("a 3D panel");
+    assert_eq!(three_d["followTf"], ROOT_FRAME);
+    for topic in [TOPIC_SCENE, TOPIC_TRANSFORMS] {
+        assert_eq!(three_d["topics"][topic]["visible"], true, "{topic}");
+    }
+    let mut plotted = Vec::new();
+    for (_, p) in panels.iter().filter(|(k, _)| k.starts_with("Plot!")) {
+        for path in p["paths"].as_array().unwrap() {
+            let value = path["value"].as_str().unwrap();
+            let (topic, field) = value.split_once('.').unwrap();
+            let schema = match topic {
+                TOPIC_EPISODE => schemas::episode(),
+                TOPIC_ITERATION => schemas::iteration(),
+                other => panic!("plot of unexpected topic {other}"),
+            };
+            assert_eq!(schema["properties"][field]["type"], "number", "{value}");
+            plotted.push(value.to_string());
+        }
+    }
+    plotted.sort();
+    assert_eq!(
+        plotted,
+        ["/rl/episode.return", "/train/iteration.eval_return"]
+    );
+    // Every panel named in the tree is configured.
+    fn leaves(v: &Value, out: &mut Vec<String>) {
+        match v {
+            Value::String(s) => out.push(s.clone()),
+            Value::Object(o) => {
+                leaves(&o["first"], out);
+                leaves(&o["second"], out);
+            }
+            _ => panic!("bad layout tree node {v}"),
+        }
+    }
+    let mut ids = Vec::new();
+    leaves(&layout["layout"], &mut ids);
+    assert_eq!(ids.len(), panels.len());
+    assert!(ids.iter().all(|id| panels.contains_key(id)));
 }

@@ -1,12 +1,371 @@
-//! `offbpg train` (being built: see its issue).
+//! `offbpg train`: train a linear policy on a MuJoCo task with one gradient estimator, log
+//! every episode to MCAP and write the run's results.
 
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::Context;
+use indicatif::ProgressBar;
+use train::episode_log::EpisodeLog;
+use train::run_dir::{self, CHECKPOINT, CONFIG, CURVE, EPISODES, SUMMARY};
+use train::sim_task::SimTask;
+use train::task::{Episode, Task};
+use train::trainer::{EpisodeInfo, IterationReport, Observer};
+use train::{Checkpoint, Method, RunEnd, TrainConfig, Trainer};
 
 use crate::ui::Ui;
 
+/// Train a policy on a simulated arm and log every episode for Foxglove.
+///
+/// With no flags: a short Off-BPG run on the reacher (about a minute in release) that writes
+/// logs/reacher-off-bpg-0/ with episodes.mcap, summary.json, curve.csv, config.json and
+/// checkpoint.json. Ctrl-C stops at the next episode boundary, finishes the log, writes the
+/// checkpoint and exits with 130; `--resume DIR` continues it bit-identically.
 #[derive(Debug, clap::Args)]
-pub struct TrainArgs {}
+pub struct TrainArgs {
+    /// Task: reacher or pendulum.
+    #[arg(long, default_value = "reacher")]
+    pub env: String,
+    /// Gradient estimator: off-bpg (active BQ), bpg (passive BQ), mc (PGPE/REINFORCE), ars.
+    #[arg(long, default_value = "off-bpg")]
+    pub method: String,
+    /// Where exploration noise enters: parameter (w ~ N(m, s²) per episode) or action.
+    #[arg(long, default_value = "parameter")]
+    pub exploration: String,
+    /// Rollouts per policy update, M [default: per task, pendulum 5, reacher 10].
+    #[arg(long)]
+    pub samples: Option<usize>,
+    /// Learning-rollout budget [default: per task, pendulum 200, reacher 2000].
+    #[arg(long)]
+    pub budget: Option<usize>,
+    /// Run seed: every random draw derives from it.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Rollout threads (results do not depend on it) [default: all cores].
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Output folder [default: logs/<env>-<method>-<seed>/].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// A user's MJCF variant of the task.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Continue the interrupted run in DIR (its config.json and checkpoint.json); only
+    /// --threads may be given with it.
+    #[arg(long, value_name = "DIR", conflicts_with_all = [
+        "env", "method", "exploration", "samples", "budget", "seed", "out", "model", "force",
+        "log_every", "update", "kl", "step_size", "init_std", "min_std", "eval_episodes",
+        "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
+        "sampler_starts", "sampler_steps", "ars_directions", "ars_top", "ars_step", "ars_noise",
+    ])]
+    pub resume: Option<PathBuf>,
+    /// Overwrite the results in an existing output folder.
+    #[arg(long)]
+    pub force: bool,
+    /// Log the steps and body poses of every K-th episode (summaries of all episodes).
+    #[arg(long, default_value_t = 10, value_name = "K")]
+    pub log_every: usize,
+    /// Policy update: natural (fixed-KL natural-gradient step) or plain (θ += α g, the paper's).
+    #[arg(long, default_value = "natural")]
+    pub update: String,
+    /// KL bound δ of the natural step [default: per task].
+    #[arg(long)]
+    pub kl: Option<f64>,
+    /// Step size α of the plain step [default: per task].
+    #[arg(long)]
+    pub step_size: Option<f64>,
+    /// Initial exploration std (s or σ) [default: per task].
+    #[arg(long)]
+    pub init_std: Option<f64>,
+    /// Floor of every exploration std.
+    #[arg(long, default_value_t = 1e-3)]
+    pub min_std: f64,
+    /// Held-out start states per evaluation [default: per task].
+    #[arg(long)]
+    pub eval_episodes: Option<usize>,
+    /// Evaluate the mean policy after every N updates.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub eval_every: usize,
+    /// Evaluation-return threshold [default: pendulum 950, reacher -6.0].
+    #[arg(long, allow_hyphen_values = true)]
+    pub threshold: Option<f64>,
+    /// Keep training after the threshold is reached (default: stop there).
+    #[arg(long)]
+    pub keep_going: bool,
+    /// BPG model: 1 (quadratic Fisher kernel) or 2 (linear Fisher kernel + constant).
+    #[arg(long, default_value_t = 1)]
+    pub bq_model: u8,
+    /// GP noise variance relative to the kernel's prior scale.
+    #[arg(long)]
+    pub bq_noise: Option<f64>,
+    /// Active sampler trust region: |ε_j| ≤ r standard deviations.
+    #[arg(long)]
+    pub trust_region: Option<f64>,
+    /// Active sampler: random starts per pick.
+    #[arg(long)]
+    pub sampler_starts: Option<usize>,
+    /// Active sampler: maximum descent steps per start.
+    #[arg(long)]
+    pub sampler_steps: Option<usize>,
+    /// ARS: directions per update (2 rollouts each) [default: per task].
+    #[arg(long)]
+    pub ars_directions: Option<usize>,
+    /// ARS: best directions kept [default: per task].
+    #[arg(long)]
+    pub ars_top: Option<usize>,
+    /// ARS: step size [default: per task].
+    #[arg(long)]
+    pub ars_step: Option<f64>,
+    /// ARS: perturbation scale ν [default: per task].
+    #[arg(long)]
+    pub ars_noise: Option<f64>,
+}
 
-pub fn run(_args: TrainArgs, _ui: &Ui) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`offbpg train` is not built yet")
+impl TrainArgs {
+    /// The resolved configuration (defaults of the task, then the flags), validated.
+    pub fn config(&self) -> anyhow::Result<TrainConfig> {
+        let method: Method = self.method.parse()?;
+        let mut c = TrainConfig::defaults(&self.env, method)?;
+        c.model = self.model.clone();
+        c.exploration = self.exploration.parse()?;
+        c.seed = self.seed;
+        c.update = self.update.parse()?;
+        if let Some(v) = self.samples {
+            c.samples = v;
+        }
+        if let Some(v) = self.budget {
+            c.budget = v;
+        }
+        c.threads = self.threads.unwrap_or_else(default_threads);
+        if let Some(v) = self.kl {
+            c.kl = v;
+        }
+        if let Some(v) = self.step_size {
+            c.step_size = v;
+        }
+        if let Some(v) = self.init_std {
+            c.init_std = v;
+        }
+        c.min_std = self.min_std;
+        if let Some(v) = self.eval_episodes {
+            c.eval_episodes = v;
+        }
+        c.eval_every = self.eval_every;
+        if let Some(v) = self.threshold {
+            c.threshold = v;
+        }
+        c.stop_at_threshold = !self.keep_going;
+        c.bq_model = self.bq_model;
+        if let Some(v) = self.bq_noise {
+            c.bq_noise = v;
+        }
+        if let Some(v) = self.trust_region {
+            c.trust_region = v;
+        }
+        if let Some(v) = self.sampler_starts {
+            c.sampler_starts = v;
+        }
+        if let Some(v) = self.sampler_steps {
+            c.sampler_steps = v;
+        }
+        if let Some(v) = self.ars_directions {
+            c.ars_directions = v;
+        }
+        if let Some(v) = self.ars_top {
+            c.ars_top = v;
+        }
+        if let Some(v) = self.ars_step {
+            c.ars_step = v;
+        }
+        if let Some(v) = self.ars_noise {
+            c.ars_noise = v;
+        }
+        c.log_every = self.log_every;
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// All cores (results do not depend on it).
+pub fn default_threads() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+}
+
+/// Progress bar plus episode log.
+struct Progress<'a> {
+    bar: ProgressBar,
+    log: &'a mut EpisodeLog,
+}
+
+impl Observer for Progress<'_> {
+    fn episode(&mut self, info: &EpisodeInfo, ep: &Episode) -> Result<(), train::TrainError> {
+        self.log.episode(info, ep)
+    }
+
+    fn iteration(&mut self, r: &IterationReport) -> Result<(), train::TrainError> {
+        self.bar.set_position(r.rollouts as u64);
+        let mut msg = String::new();
+        if let Some(e) = r.eval_return {
+            msg.push_str(&format!("eval {e:.2}"));
+        }
+        if let Some(v) = r.bq_variance {
+            msg.push_str(&format!("  BQ var {v:.3e}"));
+        }
+        self.bar.set_message(msg);
+        self.log.iteration(r)
+    }
+
+    fn warning(&mut self, t: u64, message: &str) {
+        self.bar.println(format!("warning: {message}"));
+        self.log.warning(t, message);
+    }
+}
+
+fn stop_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let f = flag.clone();
+    // A second handler cannot be installed in one process (tests run the binary instead).
+    let _ = ctrlc::set_handler(move || {
+        if f.swap(true, Ordering::SeqCst) {
+            eprintln!("second Ctrl-C: exiting without saving");
+            std::process::exit(130);
+        }
+        eprintln!("Ctrl-C: stopping at the next episode boundary (press again to abort)");
+    });
+    flag
+}
+
+/// The next free name for a resumed segment of the episode log.
+fn segment_path(dir: &Path) -> PathBuf {
+    for k in 1.. {
+        let p = dir.join(format!("episodes-resume-{k}.mcap"));
+        if !p.exists() {
+            return p;
+        }
+    }
+    unreachable!("some segment name is free")
+}
+
+pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
+    let (config, ckpt, dir, log_path) = match &args.resume {
+        Some(dir) => {
+            if let Some(t) = args.threads {
+                if t == 0 {
+                    anyhow::bail!("invalid value for --threads: 0 (must be at least 1)");
+                }
+            }
+            let config: TrainConfig = run_dir::read_json(&dir.join(CONFIG), "training config")?;
+            config.validate().with_context(|| {
+                format!(
+                    "{} holds an invalid configuration",
+                    dir.join(CONFIG).display()
+                )
+            })?;
+            let ckpt: Checkpoint = run_dir::read_json(&dir.join(CHECKPOINT), "checkpoint")?;
+            let mut a = ckpt.config.clone();
+            let mut b = config.clone();
+            a.threads = 0;
+            b.threads = 0;
+            if a != b {
+                anyhow::bail!(
+                    "{} does not belong to the run configured in {}",
+                    dir.join(CHECKPOINT).display(),
+                    dir.join(CONFIG).display()
+                );
+            }
+            if ckpt.state.finished {
+                ui.result(&format!(
+                    "{} has already finished; nothing to resume",
+                    dir.display()
+                ));
+                return Ok(ExitCode::SUCCESS);
+            }
+            (config, Some(ckpt), dir.clone(), segment_path(dir))
+        }
+        None => {
+            let config = args.config()?;
+            let dir = args.out.clone().unwrap_or_else(|| {
+                PathBuf::from(format!(
+                    "logs/{}-{}-{}",
+                    config.env, config.method, config.seed
+                ))
+            });
+            (config, None, dir.clone(), dir.join(EPISODES))
+        }
+    };
+    let threads = args.threads.unwrap_or(if ckpt.is_some() {
+        default_threads()
+    } else {
+        config.threads
+    });
+    // Load the model before creating anything: a bad --model must leave no output behind.
+    let task = SimTask::load(&config.env, config.model.as_deref())?;
+    let mut trainer = match ckpt {
+        Some(c) => Trainer::from_checkpoint(c, &task, threads)?,
+        None => {
+            run_dir::prepare(
+                &dir,
+                args.force,
+                &[EPISODES, SUMMARY, CURVE, CONFIG, CHECKPOINT],
+            )?;
+            let t = Trainer::new(config.clone(), &task)?;
+            run_dir::write_json(&dir.join(CONFIG), &config)?;
+            t
+        }
+    };
+    let start_ns = trainer.state().log_clock_ns;
+    let mut log = EpisodeLog::create(&log_path, &config, task.scene(), task.dt(), start_ns)?;
+    let stop = stop_flag();
+    let bar = ui.bar(config.budget as u64, "train");
+    bar.set_position(trainer.state().rollouts as u64);
+    let result = {
+        let mut obs = Progress {
+            bar: bar.clone(),
+            log: &mut log,
+        };
+        trainer.run(&mut obs, &stop)
+    };
+    bar.finish_and_clear();
+    trainer.set_log_clock(log.now_ns());
+    let stats = log.finish();
+    // Whatever happened, save what can continue the run.
+    run_dir::write_json(&dir.join(CHECKPOINT), &trainer.checkpoint())?;
+    run_dir::write_atomic(
+        &dir.join(CURVE),
+        run_dir::curve_csv(&trainer.state().curve).as_bytes(),
+    )?;
+    run_dir::write_json(&dir.join(SUMMARY), &trainer.summary())?;
+    let end = result?;
+    let stats = stats?;
+    let s = trainer.summary();
+    let reached = match s.rollouts_to_threshold {
+        Some(r) => format!("threshold {} reached after {r} rollouts", s.threshold),
+        None => format!("threshold {} not reached", s.threshold),
+    };
+    ui.result(&format!(
+        "{} {} seed {}: {} rollouts, {} env steps, final eval return {:.3}; {reached}; {:.1} s; log {} ({} bytes)",
+        s.env,
+        s.method,
+        s.seed,
+        s.rollouts,
+        s.env_steps,
+        s.final_eval_return.unwrap_or(f64::NAN),
+        s.wall_seconds,
+        stats.path.display(),
+        stats.bytes,
+    ));
+    match end {
+        RunEnd::Finished => Ok(ExitCode::SUCCESS),
+        RunEnd::Interrupted => {
+            ui.result(&format!(
+                "interrupted: continue with `offbpg train --resume {}`",
+                dir.display()
+            ));
+            Ok(ExitCode::from(130))
+        }
+    }
 }

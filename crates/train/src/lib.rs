@@ -1,3 +1,39 @@
-//! train (under construction)
+//! `train`: the learning loop of Off-BPG and its baselines on the simulated arms.
+//!
+//! - [`config`]: methods, exploration modes, per-environment defaults and the validated
+//!   [`TrainConfig`] every run writes as `config.json`.
+//! - [`estimator`]: the gradient estimators behind one trait ([`estimator::Estimator`]):
+//!   `off-bpg` (seed Algorithm 2, every sample picked by gp-core's active sampler), `bpg`
+//!   (passive, Model 1 or 2), `mc` (PGPE / REINFORCE with a baseline), `ars` (ARS V2-t).
+//! - [`update`]: plain and natural (fixed-KL) steps; [`policy_state`]: θ and controllers.
+//! - [`trainer`]: the loop, deterministic for any thread count, interruptible at episode
+//!   boundaries and resumable bit-identically from its checkpoint.
+//! - [`task`]: what the loop needs from an environment; [`sim_task`] implements it on the
+//!   MuJoCo tasks of `sim`, [`task::toy`] on closed-form tasks for tests.
+//! - [`run_dir`]: the files of a run (atomic writes, refusal to overwrite);
+//!   [`compare`]: many methods × seeds in one run, with its CSV, Markdown and SVG.
+//! - `mcap_log`: the Foxglove-ready MCAP episode log.
+//!
+//! Randomness is always derived from the run seed ([`seeds`]).
+
+pub mod bandit;
+pub mod config;
+pub mod episode_log;
+pub mod error;
+pub mod estimator;
+pub mod policy_state;
+pub mod run_dir;
+pub mod seeds;
+pub mod sim_task;
+pub mod stats;
+pub mod task;
+pub mod trainer;
+pub mod update;
 
 pub mod mcap_log;
+
+pub use config::{Exploration, Method, TrainConfig, UpdateRule};
+pub use error::TrainError;
+pub use trainer::{
+    Checkpoint, CurvePoint, IterationReport, Observer, RunEnd, Summary, TrainState, Trainer,
+};

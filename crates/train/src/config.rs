@@ -1,0 +1,447 @@
+//! Training configuration: names of methods and modes, per-environment defaults, and the
+//! validated, fully resolved [`TrainConfig`] that every run writes as `config.json`.
+
+use std::fmt;
+use std::path::PathBuf;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::TrainError;
+
+/// The gradient estimators (`--method`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// Off-policy BPG: Bayesian quadrature with every sample picked by the active sampler.
+    OffBpg,
+    /// Passive BPG: Bayesian quadrature on samples drawn from the policy.
+    Bpg,
+    /// Monte-Carlo policy gradient with a baseline (PGPE / REINFORCE).
+    Mc,
+    /// Augmented random search (ARS V2-t).
+    Ars,
+}
+
+impl Method {
+    /// All methods, in the order `compare` runs them.
+    pub const ALL: [Method; 4] = [Method::OffBpg, Method::Bpg, Method::Mc, Method::Ars];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::OffBpg => "off-bpg",
+            Method::Bpg => "bpg",
+            Method::Mc => "mc",
+            Method::Ars => "ars",
+        }
+    }
+}
+
+impl fmt::Display for Method {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Method {
+    type Err = TrainError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| TrainError::UnknownMethod {
+                name: s.to_string(),
+                known: Method::ALL.map(Method::name).join(", "),
+            })
+    }
+}
+
+/// Where exploration noise enters (`--exploration`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Exploration {
+    /// Controller parameters w ~ N(m, diag s²) drawn once per episode (PGPE-style).
+    Parameter,
+    /// Gaussian noise on every action, a = W φ(s) + σ ⊙ ε.
+    Action,
+}
+
+impl Exploration {
+    pub fn name(self) -> &'static str {
+        match self {
+            Exploration::Parameter => "parameter",
+            Exploration::Action => "action",
+        }
+    }
+}
+
+impl fmt::Display for Exploration {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Exploration {
+    type Err = TrainError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "parameter" => Ok(Exploration::Parameter),
+            "action" => Ok(Exploration::Action),
+            _ => Err(TrainError::invalid(
+                "--exploration",
+                s,
+                "expected parameter or action",
+            )),
+        }
+    }
+}
+
+/// The policy update (`--update`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum UpdateRule {
+    /// The seed paper's step θ ← θ + α E[∇η | D].
+    Plain,
+    /// Natural-gradient step of fixed KL: θ ← θ + √(2δ) G⁻¹g / √(gᵀG⁻¹g).
+    Natural,
+}
+
+impl UpdateRule {
+    pub fn name(self) -> &'static str {
+        match self {
+            UpdateRule::Plain => "plain",
+            UpdateRule::Natural => "natural",
+        }
+    }
+}
+
+impl FromStr for UpdateRule {
+    type Err = TrainError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "plain" => Ok(UpdateRule::Plain),
+            "natural" => Ok(UpdateRule::Natural),
+            _ => Err(TrainError::invalid(
+                "--update",
+                s,
+                "expected plain or natural",
+            )),
+        }
+    }
+}
+
+/// Environments known to the command line.
+pub const KNOWN_ENVS: [&str; 2] = ["reacher", "pendulum"];
+
+/// Defaults that depend on the task; chosen by measurement (see docs/results.md).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvDefaults {
+    /// Rollouts per policy update (M).
+    pub samples: usize,
+    /// Rollout budget of one run.
+    pub budget: usize,
+    /// Task threshold on the evaluation return.
+    pub threshold: f64,
+    /// Initial exploration std (parameter space: s; action space: σ).
+    pub init_std: f64,
+    /// KL bound of the natural step.
+    pub kl: f64,
+    /// Step size of the plain step.
+    pub step_size: f64,
+    /// Held-out evaluation episodes per evaluation.
+    pub eval_episodes: usize,
+    /// ARS step size and perturbation scale.
+    pub ars_step: f64,
+    pub ars_noise: f64,
+    /// ARS directions per iteration and how many of the best are kept.
+    pub ars_directions: usize,
+    pub ars_top: usize,
+}
+
+impl EnvDefaults {
+    /// Defaults for a known environment.
+    pub fn for_env(env: &str) -> Result<EnvDefaults, TrainError> {
+        match env {
+            "pendulum" => Ok(EnvDefaults {
+                samples: 5,
+                budget: 200,
+                threshold: 950.0,
+                init_std: 0.5,
+                kl: 0.2,
+                step_size: 0.05,
+                eval_episodes: 5,
+                ars_step: 0.02,
+                ars_noise: 0.03,
+                ars_directions: 4,
+                ars_top: 4,
+            }),
+            "reacher" => Ok(EnvDefaults {
+                samples: 10,
+                budget: 2000,
+                threshold: -6.0,
+                init_std: 0.5,
+                kl: 0.05,
+                step_size: 0.05,
+                eval_episodes: 10,
+                ars_step: 0.02,
+                ars_noise: 0.03,
+                ars_directions: 8,
+                ars_top: 4,
+            }),
+            other => Err(TrainError::UnknownEnv {
+                name: other.to_string(),
+                known: KNOWN_ENVS.join(", "),
+            }),
+        }
+    }
+}
+
+/// A fully resolved, validated training configuration (written as `config.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Environment name (`reacher`, `pendulum`).
+    pub env: String,
+    /// A user's MJCF variant of the environment, if any.
+    pub model: Option<PathBuf>,
+    pub method: Method,
+    pub exploration: Exploration,
+    pub seed: u64,
+    /// Rollouts per update (M); ARS uses 2 × `ars_directions` instead.
+    pub samples: usize,
+    /// Learning-rollout budget.
+    pub budget: usize,
+    /// Worker threads for rollouts (results do not depend on it).
+    pub threads: usize,
+    pub update: UpdateRule,
+    /// Plain-step size α.
+    pub step_size: f64,
+    /// KL bound δ of the natural step.
+    pub kl: f64,
+    /// Initial exploration std.
+    pub init_std: f64,
+    /// Floor of every exploration std (keeps σ strictly positive).
+    pub min_std: f64,
+    /// Held-out evaluation episodes per evaluation.
+    pub eval_episodes: usize,
+    /// Evaluate after every this many updates.
+    pub eval_every: usize,
+    /// Threshold on the evaluation return.
+    pub threshold: f64,
+    /// Stop as soon as the evaluation return reaches the threshold.
+    pub stop_at_threshold: bool,
+    /// BPG model (1: quadratic Fisher kernel on R·u; 2: linear Fisher kernel + constant on R).
+    pub bq_model: u8,
+    /// Observation-noise variance of the GP, relative to the kernel's mean prior variance.
+    pub bq_noise: f64,
+    /// Active sampler: trust region half-width in standard deviations, per coordinate.
+    pub trust_region: f64,
+    /// Active sampler: random starts and descent steps per pick.
+    pub sampler_starts: usize,
+    pub sampler_steps: usize,
+    /// ARS: directions per iteration, how many best are kept, step size, perturbation scale.
+    pub ars_directions: usize,
+    pub ars_top: usize,
+    pub ars_step: f64,
+    pub ars_noise: f64,
+    /// Damping added to the estimated action-space Fisher (relative to its mean diagonal).
+    pub fisher_damping: f64,
+    /// Log the steps of every K-th learning episode to MCAP (episode summaries always).
+    pub log_every: usize,
+}
+
+impl TrainConfig {
+    /// The default configuration for `env` with `method`, before flags override it.
+    pub fn defaults(env: &str, method: Method) -> Result<TrainConfig, TrainError> {
+        let d = EnvDefaults::for_env(env)?;
+        Ok(TrainConfig {
+            env: env.to_string(),
+            model: None,
+            method,
+            exploration: Exploration::Parameter,
+            seed: 0,
+            samples: d.samples,
+            budget: d.budget,
+            threads: 2,
+            update: UpdateRule::Natural,
+            step_size: d.step_size,
+            kl: d.kl,
+            init_std: d.init_std,
+            min_std: 1e-3,
+            eval_episodes: d.eval_episodes,
+            eval_every: 1,
+            threshold: d.threshold,
+            stop_at_threshold: true,
+            bq_model: 1,
+            bq_noise: 1e-2,
+            trust_region: 2.0,
+            sampler_starts: 8,
+            sampler_steps: 50,
+            ars_directions: d.ars_directions,
+            ars_top: d.ars_top,
+            ars_step: d.ars_step,
+            ars_noise: d.ars_noise,
+            fisher_damping: 1e-3,
+            log_every: 10,
+        })
+    }
+
+    /// Rollouts one update uses.
+    pub fn batch(&self) -> usize {
+        match self.method {
+            Method::Ars => 2 * self.ars_directions,
+            _ => self.samples,
+        }
+    }
+
+    /// Check every value, the environment name included; the error names the flag and the value.
+    pub fn validate(&self) -> Result<(), TrainError> {
+        if !KNOWN_ENVS.contains(&self.env.as_str()) {
+            return Err(TrainError::UnknownEnv {
+                name: self.env.clone(),
+                known: KNOWN_ENVS.join(", "),
+            });
+        }
+        self.validate_numbers()
+    }
+
+    /// Check every value except the environment name (library tasks may have other names).
+    pub fn validate_numbers(&self) -> Result<(), TrainError> {
+        let pos_f = |flag: &'static str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(TrainError::invalid(
+                    flag,
+                    v,
+                    "must be a positive finite number",
+                ))
+            }
+        };
+        let pos_u = |flag: &'static str, v: usize| {
+            if v > 0 {
+                Ok(())
+            } else {
+                Err(TrainError::invalid(flag, v, "must be at least 1"))
+            }
+        };
+        pos_u("--samples", self.samples)?;
+        if matches!(self.method, Method::OffBpg | Method::Bpg | Method::Mc) && self.samples < 2 {
+            return Err(TrainError::invalid(
+                "--samples",
+                self.samples,
+                "a baseline needs at least 2 rollouts per update",
+            ));
+        }
+        pos_u("--budget", self.budget)?;
+        pos_u("--threads", self.threads)?;
+        pos_u("--eval-episodes", self.eval_episodes)?;
+        pos_u("--eval-every", self.eval_every)?;
+        pos_u("--log-every", self.log_every)?;
+        pos_u("--sampler-starts", self.sampler_starts)?;
+        pos_u("--ars-directions", self.ars_directions)?;
+        pos_u("--ars-top", self.ars_top)?;
+        pos_f("--step-size", self.step_size)?;
+        pos_f("--kl", self.kl)?;
+        pos_f("--init-std", self.init_std)?;
+        pos_f("--min-std", self.min_std)?;
+        pos_f("--bq-noise", self.bq_noise)?;
+        pos_f("--trust-region", self.trust_region)?;
+        pos_f("--ars-step", self.ars_step)?;
+        pos_f("--ars-noise", self.ars_noise)?;
+        pos_f("--fisher-damping", self.fisher_damping)?;
+        if !self.threshold.is_finite() {
+            return Err(TrainError::invalid(
+                "--threshold",
+                self.threshold,
+                "must be finite",
+            ));
+        }
+        if self.min_std > self.init_std {
+            return Err(TrainError::invalid(
+                "--min-std",
+                self.min_std,
+                format!("must not exceed --init-std {}", self.init_std),
+            ));
+        }
+        if self.ars_top > self.ars_directions {
+            return Err(TrainError::invalid(
+                "--ars-top",
+                self.ars_top,
+                format!("must not exceed --ars-directions {}", self.ars_directions),
+            ));
+        }
+        if !(self.bq_model == 1 || self.bq_model == 2) {
+            return Err(TrainError::invalid(
+                "--bq-model",
+                self.bq_model,
+                "expected 1 or 2",
+            ));
+        }
+        if self.bq_model == 2 && !matches!(self.method, Method::Bpg | Method::OffBpg) {
+            return Err(TrainError::invalid(
+                "--bq-model",
+                self.bq_model,
+                "only the BQ methods (off-bpg, bpg) have a model",
+            ));
+        }
+        if self.method == Method::Ars && self.exploration == Exploration::Action {
+            return Err(TrainError::Unsupported {
+                method: self.method.name().into(),
+                exploration: self.exploration.name().into(),
+            });
+        }
+        if self.batch() > self.budget {
+            return Err(TrainError::invalid(
+                "--budget",
+                self.budget,
+                format!("smaller than one update's {} rollouts", self.batch()),
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_unknown_names_are_listed() {
+        for m in Method::ALL {
+            assert_eq!(m.name().parse::<Method>().unwrap(), m);
+        }
+        let err = "sgd".parse::<Method>().unwrap_err().to_string();
+        assert!(err.contains("sgd") && err.contains("off-bpg"), "{err}");
+    }
+
+    #[test]
+    fn defaults_validate_and_bad_values_name_their_flag() {
+        for env in KNOWN_ENVS {
+            for m in Method::ALL {
+                TrainConfig::defaults(env, m).unwrap().validate().unwrap();
+            }
+        }
+        let mut c = TrainConfig::defaults("pendulum", Method::OffBpg).unwrap();
+        c.samples = 0;
+        assert!(c.validate().unwrap_err().to_string().contains("--samples"));
+        let mut c = TrainConfig::defaults("pendulum", Method::Bpg).unwrap();
+        c.kl = f64::NAN;
+        assert!(c.validate().unwrap_err().to_string().contains("--kl"));
+        let mut c = TrainConfig::defaults("reacher", Method::Ars).unwrap();
+        c.exploration = Exploration::Action;
+        assert!(c.validate().is_err());
+        assert!(TrainConfig::defaults("cartpole", Method::Mc).is_err());
+    }
+
+    #[test]
+    fn config_json_round_trips_bit_exactly() {
+        let mut c = TrainConfig::defaults("reacher", Method::OffBpg).unwrap();
+        c.kl = 0.1 + 0.2; // not representable in short decimal
+        let s = serde_json::to_string(&c).unwrap();
+        let back: TrainConfig = serde_json::from_str(&s).unwrap();
+        assert_eq!(back.kl.to_bits(), c.kl.to_bits());
+        assert_eq!(back, c);
+    }
+}

@@ -1,0 +1,161 @@
+//! The [`Observer`] that writes a run's episodes to MCAP through [`crate::mcap_log`]: every
+//! episode's summary, the steps and body poses of every K-th, every iteration, and warnings
+//! (diverged episodes) on `/log`. The resolved configuration is the `config` metadata record.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use crate::config::TrainConfig;
+use crate::error::TrainError;
+use crate::mcap_log::{
+    self, EpisodeSummary, IterationSummary, McapLogConfig, McapLogStats, McapLogger, Scene,
+    StepRecord,
+};
+use crate::task::{Episode, Pose};
+use crate::trainer::{EpisodeInfo, IterationReport, Observer};
+
+/// An MCAP episode log being written.
+pub struct EpisodeLog {
+    logger: McapLogger,
+    scene: Scene,
+    path: std::path::PathBuf,
+    bodies: usize,
+}
+
+fn log_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
+    TrainError::Log {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    }
+}
+
+fn to_log_pose(p: &Pose) -> mcap_log::Pose {
+    mcap_log::Pose {
+        pos: p.pos,
+        quat: p.quat,
+    }
+}
+
+impl EpisodeLog {
+    /// Create the log at `path` (written as `<path>.partial` until [`EpisodeLog::finish`]);
+    /// `start_ns` continues the clock of a resumed run.
+    pub fn create(
+        path: &Path,
+        config: &TrainConfig,
+        scene: Scene,
+        dt: f64,
+        start_ns: u64,
+    ) -> Result<Self, TrainError> {
+        let mut cfg = McapLogConfig::new((dt * 1e9).round().max(1.0) as u64);
+        cfg.log_every = config.log_every as u64;
+        cfg.start_time_ns = start_ns;
+        let mut meta = BTreeMap::new();
+        if let Ok(serde_json::Value::Object(map)) = serde_json::to_value(config) {
+            for (k, v) in map {
+                let s = match v {
+                    serde_json::Value::String(s) => s,
+                    other => other.to_string(),
+                };
+                meta.insert(k, s);
+            }
+        }
+        meta.insert(
+            "config_json".into(),
+            serde_json::to_string(config).map_err(|e| log_err(path, e))?,
+        );
+        cfg.metadata = meta;
+        let logger = McapLogger::create(path, cfg).map_err(|e| log_err(path, e))?;
+        let bodies = scene.bodies.len();
+        Ok(EpisodeLog {
+            logger,
+            scene,
+            path: path.to_path_buf(),
+            bodies,
+        })
+    }
+
+    /// The log's clock (ns): where a resumed run continues.
+    pub fn now_ns(&self) -> u64 {
+        self.logger.now_ns()
+    }
+
+    /// Write summary, indexes and footer and move the file into place.
+    pub fn finish(self) -> Result<McapLogStats, TrainError> {
+        let path = self.path.clone();
+        self.logger.finish().map_err(|e| log_err(&path, e))
+    }
+}
+
+impl Observer for EpisodeLog {
+    fn episode(&mut self, info: &EpisodeInfo, ep: &Episode) -> Result<(), TrainError> {
+        let path = self.path.clone();
+        let trace = ep
+            .trace
+            .as_ref()
+            .filter(|t| t.reset_poses.len() == self.bodies);
+        let logged = self
+            .logger
+            .begin_episode(
+                info.episode,
+                &self.scene,
+                trace
+                    .map(|t| t.reset_poses.iter().map(to_log_pose).collect::<Vec<_>>())
+                    .as_deref(),
+            )
+            .map_err(|e| log_err(&path, e))?;
+        if logged {
+            if let Some(t) = trace {
+                let a = t.actions.len() / ep.length.max(1);
+                let mut poses = Vec::with_capacity(self.bodies);
+                for s in 0..ep.length {
+                    poses.clear();
+                    poses.extend(
+                        t.poses[s * self.bodies..(s + 1) * self.bodies]
+                            .iter()
+                            .map(to_log_pose),
+                    );
+                    self.logger
+                        .step(&StepRecord {
+                            t: s,
+                            observation: &t.observations[s * t.obs_dim..(s + 1) * t.obs_dim],
+                            action: &t.actions[s * a..(s + 1) * a],
+                            reward: t.rewards[s],
+                            poses: &poses,
+                        })
+                        .map_err(|e| log_err(&path, e))?;
+                }
+            }
+        }
+        self.logger
+            .end_episode(&EpisodeSummary {
+                episode: info.episode,
+                iteration: info.iteration as u64,
+                ret: ep.ret,
+                length: ep.length,
+                terminated: ep.terminated,
+                truncated: ep.truncated,
+                diverged: ep.diverged,
+                active_pick: info.active,
+            })
+            .map_err(|e| log_err(&path, e))
+    }
+
+    fn iteration(&mut self, r: &IterationReport) -> Result<(), TrainError> {
+        let path = self.path.clone();
+        self.logger
+            .log_iteration(&IterationSummary {
+                iteration: r.iteration as u64,
+                rollouts: r.rollouts as u64,
+                eval_return: r.eval_return,
+                grad_norm: r.gradient_norm,
+                bq_variance: r.bq_variance,
+            })
+            .map_err(|e| log_err(&path, e))
+    }
+
+    fn warning(&mut self, _time_ns: u64, message: &str) {
+        // A warning that cannot be written is not worth failing the run for; the run's summary
+        // still counts diverged episodes.
+        let _ = self.logger.warn(message);
+    }
+}

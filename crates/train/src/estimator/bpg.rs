@@ -1,0 +1,374 @@
+//! Bayesian policy gradient, passive (`bpg`: samples drawn from the policy) and active
+//! (`off-bpg`: seed Algorithm 2, every sample picked by Algorithm 1).
+//!
+//! Both use the same quadrature ([`super::bq`]) on the batch; they differ only in the plan.
+//!
+//! Parameter exploration: the measure is N(0, I) over ε = (w − m)/s and the Fisher kernel only
+//! sees ũ = G^{-1/2} u = (ε, (ε² − 1)/√2), which does not depend on θ. The BQ variance does not
+//! depend on returns, so the M picks of an iteration are chosen one after another on the growing
+//! design (gp-core's sampler: multi-start projected steepest descent inside |ε_j| ≤ r) before any
+//! rollout, and the M rollouts then run in parallel.
+//!
+//! Action exploration (an experiment, design.md §5): the path score u(x) is only known after the
+//! rollout. Off-BPG chooses the injected standard-normal noise ε_{1:T} of each episode against
+//! the score *predicted* along the states of the previous batch's episode in the same slot,
+//! û(ε) = Σ_t (ε_t ⊗ φ̂_t / σ, ε_t² − 1), with the Fisher estimated from that batch. The
+//! quadrature then uses the scores of the trajectories actually run, so the estimate is valid
+//! whatever the prediction error; only the quality of the design depends on it. The first batch
+//! has no states to predict from and is drawn passively.
+
+use gp_core::{
+    GaussianMeasure, LinearFisher, ParameterSpaceScore, QuadraticFisher, Quadrature, SamplerConfig,
+    ScoreMap, VarianceObjective,
+};
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use super::bq::{self, BqModel};
+use super::fisher::feature_gram;
+use super::{
+    batch_returns, combine, passive_plan, score_batch, Estimate, Estimator, Needs, Outcome,
+    PlanCtx, Planned,
+};
+use crate::config::Exploration;
+use crate::error::TrainError;
+use crate::seeds::{stream, stream_seed, Purpose};
+use crate::task::NoiseSeq;
+
+/// Active-sampler settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SamplerSettings {
+    /// Trust region half-width, in standard deviations per coordinate.
+    pub trust_region: f64,
+    pub starts: usize,
+    pub steps: usize,
+}
+
+/// What the action-space active plan remembers of the last batch.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+struct LastBatch {
+    /// Features of each episode (row-major step × feature).
+    features: Vec<Vec<f64>>,
+}
+
+/// Passive or active BPG.
+#[derive(Debug, Clone)]
+pub struct Bpg {
+    exploration: Exploration,
+    model: BqModel,
+    noise_rel: f64,
+    active: Option<SamplerSettings>,
+    last: LastBatch,
+}
+
+impl Bpg {
+    /// Passive BPG.
+    pub fn passive(exploration: Exploration, model: BqModel, noise_rel: f64) -> Self {
+        Bpg {
+            exploration,
+            model,
+            noise_rel,
+            active: None,
+            last: LastBatch::default(),
+        }
+    }
+
+    /// Off-BPG.
+    pub fn active(
+        exploration: Exploration,
+        model: BqModel,
+        noise_rel: f64,
+        sampler: SamplerSettings,
+    ) -> Self {
+        Bpg {
+            active: Some(sampler),
+            ..Bpg::passive(exploration, model, noise_rel)
+        }
+    }
+
+    fn sampler(&self, s: SamplerSettings) -> Result<gp_core::ActiveSampler, TrainError> {
+        SamplerConfig {
+            starts: s.starts,
+            max_iterations: s.steps,
+            trust_radius: s.trust_region,
+            ..SamplerConfig::default()
+        }
+        .build()
+        .map_err(gp)
+    }
+
+    /// Pick `count` points one after another on a growing design.
+    fn pick_all<S: ScoreMap + Clone>(
+        &self,
+        score: S,
+        dim_u: usize,
+        count: usize,
+        settings: SamplerSettings,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<Vec<Vec<f64>>, TrainError> {
+        let sampler = self.sampler(settings)?;
+        let measure = GaussianMeasure::standard(score.input_dim()).map_err(gp)?;
+        let noise = self.model.noise(self.noise_rel, dim_u);
+        fn run<Q: VarianceObjective>(
+            q: &mut Q,
+            sampler: &gp_core::ActiveSampler,
+            measure: &GaussianMeasure,
+            count: usize,
+            rng: &mut rand_chacha::ChaCha8Rng,
+        ) -> Result<Vec<Vec<f64>>, TrainError> {
+            let mut out = Vec::with_capacity(count);
+            for _ in 0..count {
+                let pick = sampler.pick(q, measure, rng).map_err(gp)?;
+                q.add_point(pick.x.as_slice()).map_err(gp)?;
+                out.push(pick.x.iter().copied().collect());
+            }
+            Ok(out)
+        }
+        match self.model {
+            BqModel::One => {
+                let mut q = Quadrature::new(QuadraticFisher::new(score, 1.0).map_err(gp)?, noise)
+                    .map_err(gp)?;
+                run(&mut q, &sampler, &measure, count, rng)
+            }
+            BqModel::Two => {
+                let mut q = Quadrature::new(LinearFisher::new(score, 1.0, 1.0).map_err(gp)?, noise)
+                    .map_err(gp)?;
+                run(&mut q, &sampler, &measure, count, rng)
+            }
+        }
+    }
+
+    fn active_parameter_plan(
+        &self,
+        ctx: &PlanCtx<'_>,
+        s: SamplerSettings,
+    ) -> Result<Vec<Planned>, TrainError> {
+        let p = ctx.policy;
+        let n = p.n_weights();
+        // The kernel in ε coordinates does not depend on s: pick with s = 1.
+        let score = ParameterSpaceScore::new(DVector::from_element(n, 1.0)).map_err(gp)?;
+        let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
+        let picks = self.pick_all(score, 2 * n, ctx.count, s, &mut rng)?;
+        let std = p.std();
+        Ok(picks
+            .into_iter()
+            .map(|eps| {
+                let weights = p
+                    .mean
+                    .iter()
+                    .zip(&eps)
+                    .zip(&std)
+                    .map(|((m, e), s)| m + s * e)
+                    .collect();
+                Planned {
+                    eps,
+                    weights,
+                    noise: None,
+                    active: true,
+                }
+            })
+            .collect())
+    }
+
+    fn active_action_plan(
+        &self,
+        ctx: &PlanCtx<'_>,
+        s: SamplerSettings,
+    ) -> Result<Vec<Planned>, TrainError> {
+        let p = ctx.policy;
+        if self.last.features.is_empty() {
+            return Ok(passive_plan(ctx));
+        }
+        let f = p.feature_dim;
+        let a = p.action_dim;
+        let sigma = p.std();
+        let map = PredictedActionScore::from_batch(&self.last.features, f, &sigma, ctx.horizon)?;
+        let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
+        let picks = self.pick_all(map, a * f + a, ctx.count, s, &mut rng)?;
+        Ok(picks
+            .into_iter()
+            .enumerate()
+            .map(|(i, eps)| {
+                let ep = ctx.first_episode + i as u64;
+                Planned {
+                    eps: eps.clone(),
+                    weights: p.mean.clone(),
+                    noise: Some(NoiseSeq::Given {
+                        eps,
+                        fallback: stream_seed(ctx.seed, Purpose::Explore, ep),
+                    }),
+                    active: true,
+                }
+            })
+            .collect())
+    }
+}
+
+/// The action-space path score predicted along a fixed feature sequence φ̂_1..φ̂_T:
+/// x = ε (T×A, row-major), û(ε) = Σ_t (ε_t ⊗ φ̂_t / σ, ε_t² − 1), with the Fisher of the same
+/// sequence, blockdiag_j(Σ_t φ̂ φ̂ᵀ / σ_j²) ⊕ 2T I (damped).
+#[derive(Debug, Clone)]
+pub struct PredictedActionScore {
+    phi: Vec<f64>,
+    f: usize,
+    sigma: Vec<f64>,
+    steps: usize,
+}
+
+impl PredictedActionScore {
+    /// The predicted sequence is the per-step mean of the features of the last batch's episodes
+    /// (over those still running at that step), cut to the horizon.
+    pub fn from_batch(
+        batch: &[Vec<f64>],
+        f: usize,
+        sigma: &[f64],
+        horizon: usize,
+    ) -> Result<Self, TrainError> {
+        let steps = batch
+            .iter()
+            .map(|x| x.len() / f)
+            .max()
+            .unwrap_or(0)
+            .min(horizon);
+        if steps == 0 || f == 0 {
+            return Err(TrainError::Gp(
+                "no states to predict the action-space score from".into(),
+            ));
+        }
+        let mut phi = vec![0.0; steps * f];
+        for t in 0..steps {
+            let rows: Vec<&[f64]> = batch
+                .iter()
+                .filter(|x| x.len() >= (t + 1) * f)
+                .map(|x| &x[t * f..(t + 1) * f])
+                .collect();
+            for k in 0..f {
+                phi[t * f + k] = rows.iter().map(|r| r[k]).sum::<f64>() / rows.len() as f64;
+            }
+        }
+        Ok(PredictedActionScore {
+            phi,
+            f,
+            sigma: sigma.to_vec(),
+            steps,
+        })
+    }
+}
+
+impl ScoreMap for PredictedActionScore {
+    fn input_dim(&self) -> usize {
+        self.steps * self.sigma.len()
+    }
+
+    fn param_dim(&self) -> usize {
+        self.sigma.len() * (self.f + 1)
+    }
+
+    fn score(&self, x: &[f64], out: &mut [f64]) {
+        let (a, f) = (self.sigma.len(), self.f);
+        out.iter_mut().for_each(|v| *v = 0.0);
+        for t in 0..self.steps {
+            let phi = &self.phi[t * f..(t + 1) * f];
+            for j in 0..a {
+                let e = x[t * a + j];
+                for k in 0..f {
+                    out[j * f + k] += e * phi[k] / self.sigma[j];
+                }
+                out[a * f + j] += e * e - 1.0;
+            }
+        }
+    }
+
+    fn score_jacobian(&self, x: &[f64], out: &mut DMatrix<f64>) {
+        let (a, f) = (self.sigma.len(), self.f);
+        out.fill(0.0);
+        for t in 0..self.steps {
+            let phi = &self.phi[t * f..(t + 1) * f];
+            for j in 0..a {
+                let col = t * a + j;
+                for k in 0..f {
+                    out[(j * f + k, col)] = phi[k] / self.sigma[j];
+                }
+                out[(a * f + j, col)] = 2.0 * x[col];
+            }
+        }
+    }
+
+    fn fisher(&self) -> DMatrix<f64> {
+        let (a, f) = (self.sigma.len(), self.f);
+        let gram = feature_gram(&self.phi, f);
+        let damp = 1e-3 * (0..f).map(|k| gram[k * f + k]).sum::<f64>() / f as f64 + 1e-12;
+        let n = a * f + a;
+        let mut g = DMatrix::zeros(n, n);
+        for j in 0..a {
+            let s2 = self.sigma[j] * self.sigma[j];
+            for r in 0..f {
+                for c in 0..f {
+                    g[(j * f + r, j * f + c)] =
+                        (gram[r * f + c] + if r == c { damp } else { 0.0 }) / s2;
+                }
+            }
+            g[(a * f + j, a * f + j)] = 2.0 * self.steps as f64;
+        }
+        g
+    }
+}
+
+fn gp(e: gp_core::GpError) -> TrainError {
+    TrainError::Gp(e.to_string())
+}
+
+impl Estimator for Bpg {
+    fn name(&self) -> &'static str {
+        if self.active.is_some() {
+            "off-bpg"
+        } else {
+            "bpg"
+        }
+    }
+
+    fn needs(&self) -> Needs {
+        let action = self.exploration == Exploration::Action;
+        Needs {
+            score: action,
+            feature_stats: false,
+            features: action && self.active.is_some(),
+        }
+    }
+
+    fn plan(&mut self, ctx: &PlanCtx<'_>) -> Result<Vec<Planned>, TrainError> {
+        match (self.active, self.exploration) {
+            (None, _) => Ok(passive_plan(ctx)),
+            (Some(s), Exploration::Parameter) => self.active_parameter_plan(ctx, s),
+            (Some(s), Exploration::Action) => self.active_action_plan(ctx, s),
+        }
+    }
+
+    fn estimate(
+        &mut self,
+        ctx: &PlanCtx<'_>,
+        plan: &[Planned],
+        outcomes: &[Outcome],
+    ) -> Result<Estimate, TrainError> {
+        let batch = score_batch(ctx.policy, plan, outcomes, super::ACTION_DAMPING)?;
+        let r = batch_returns(outcomes);
+        let (c, var) = bq::weights(self.model, &batch.uw, &r, self.noise_rel)?;
+        if self.needs().features {
+            self.last.features = outcomes.iter().map(|o| o.features.clone()).collect();
+        }
+        Ok(combine(&batch, &c, Some(var)))
+    }
+
+    fn save_state(&self) -> serde_json::Value {
+        serde_json::to_value(&self.last).unwrap_or(serde_json::Value::Null)
+    }
+
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
+        if state.is_null() {
+            self.last = LastBatch::default();
+            return Ok(());
+        }
+        self.last = serde_json::from_value(state.clone()).map_err(|e| e.to_string())?;
+        Ok(())
+    }
+}

@@ -1,0 +1,156 @@
+//! BPG's two Bayesian-quadrature models on whitened scores (design.md §3). Both return the
+//! gradient as weights c on the θ-space scores, E[∇η | D] = Σ_i c_i u_i, plus the BQ variance.
+//!
+//! - Model 1: k(x, x') = (1 + ũᵀũ')², integrand y_i = R̃_i u_i, z_i = 1 + |ũ_i|², z0 = 1 + d:
+//!   c_i = R̃_i (C z)_i; variance z0 − zᵀ C z (isotropic: one diagonal element).
+//! - Model 2: k(x, x') = 1 + ũᵀũ', integrand R̃: c = C R̃; whitened covariance I − Z̃ C Z̃ᵀ,
+//!   reported as its mean diagonal.
+//!
+//! The kernels carry no amplitude; the noise variance is `noise_rel` times the kernel's prior
+//! scale ((1 + d)² for Model 1, 1 + d for Model 2). The posterior mean is linear in the returns, so
+//! it does not depend on their units; with standardised returns the units are fixed anyway.
+
+use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
+
+use crate::error::TrainError;
+
+/// Which model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BqModel {
+    One,
+    Two,
+}
+
+impl BqModel {
+    pub fn from_number(n: u8) -> Self {
+        if n == 2 {
+            BqModel::Two
+        } else {
+            BqModel::One
+        }
+    }
+
+    /// The kernel between two whitened scores.
+    pub fn kernel(self, a: &[f64], b: &[f64]) -> f64 {
+        let dot: f64 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+        match self {
+            BqModel::One => (1.0 + dot) * (1.0 + dot),
+            BqModel::Two => 1.0 + dot,
+        }
+    }
+
+    /// The absolute noise variance for whitened dimension d.
+    pub fn noise(self, noise_rel: f64, d: usize) -> f64 {
+        let scale = 1.0 + d as f64;
+        match self {
+            BqModel::One => noise_rel * scale * scale,
+            BqModel::Two => noise_rel * scale,
+        }
+    }
+}
+
+/// Cholesky of K + σ² I, retrying with a growing (relative) jitter if needed.
+pub fn factor(mut k: DMatrix<f64>, noise: f64) -> Result<Cholesky<f64, Dyn>, TrainError> {
+    let n = k.nrows();
+    for i in 0..n {
+        k[(i, i)] += noise;
+    }
+    let scale = (k.trace() / n.max(1) as f64).max(1e-300);
+    let mut jitter = 0.0;
+    for _ in 0..6 {
+        let mut kj = k.clone();
+        for i in 0..n {
+            kj[(i, i)] += jitter;
+        }
+        if let Some(c) = Cholesky::new(kj) {
+            return Ok(c);
+        }
+        jitter = if jitter == 0.0 {
+            1e-10 * scale
+        } else {
+            jitter * 100.0
+        };
+    }
+    Err(TrainError::Gp(format!(
+        "Gram matrix of {n} samples is not positive definite"
+    )))
+}
+
+/// Gram matrix of whitened scores.
+pub fn gram(model: BqModel, uw: &[Vec<f64>]) -> DMatrix<f64> {
+    let m = uw.len();
+    DMatrix::from_fn(m, m, |i, j| model.kernel(&uw[i], &uw[j]))
+}
+
+/// Weights c with E[∇η | D] = Σ c_i u_i, and the BQ variance.
+pub fn weights(
+    model: BqModel,
+    uw: &[Vec<f64>],
+    returns: &[f64],
+    noise_rel: f64,
+) -> Result<(Vec<f64>, f64), TrainError> {
+    let m = uw.len();
+    if m == 0 {
+        return Ok((Vec::new(), f64::NAN));
+    }
+    let d = uw[0].len();
+    let k = gram(model, uw);
+    let chol = factor(k.clone(), model.noise(noise_rel, d))?;
+    match model {
+        BqModel::One => {
+            let z = DVector::from_iterator(
+                m,
+                uw.iter()
+                    .map(|u| 1.0 + u.iter().map(|v| v * v).sum::<f64>()),
+            );
+            let cz = chol.solve(&z);
+            let var = (1.0 + d as f64) - z.dot(&cz);
+            let c = (0..m).map(|i| cz[i] * returns[i]).collect();
+            Ok((c, var))
+        }
+        BqModel::Two => {
+            let y = DVector::from_column_slice(returns);
+            let cy = chol.solve(&y);
+            // tr(Z̃ C Z̃ᵀ) = Σ_ij C_ij ũ_iᵀũ_j = tr(C (K − 1))
+            let ones = DMatrix::from_element(m, m, 1.0);
+            let c_full = chol.solve(&(k - ones));
+            let var = 1.0 - c_full.trace() / d as f64;
+            Ok((cy.iter().copied().collect(), var))
+        }
+    }
+}
+
+/// The BQ variance (Model 1, or Model 2's mean diagonal) of a design, without returns.
+pub fn design_variance(model: BqModel, uw: &[Vec<f64>], noise_rel: f64) -> Result<f64, TrainError> {
+    let zeros = vec![0.0; uw.len()];
+    Ok(weights(model, uw, &zeros, noise_rel)?.1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn variance_starts_at_prior_and_shrinks_as_samples_are_added() {
+        let pts: Vec<Vec<f64>> = (0..6)
+            .map(|i| {
+                let e = [0.3 * i as f64 - 0.8, 1.0 - 0.4 * i as f64];
+                crate::estimator::fisher::parameter_whitened(&e)
+            })
+            .collect();
+        for model in [BqModel::One, BqModel::Two] {
+            let mut last = match model {
+                BqModel::One => 5.0,
+                BqModel::Two => 1.0,
+            };
+            for m in 1..=pts.len() {
+                let v = design_variance(model, &pts[..m], 1e-3).unwrap();
+                assert!(
+                    v >= -1e-9 && v <= last + 1e-9,
+                    "{model:?} m={m}: {v} after {last}"
+                );
+                last = v;
+            }
+        }
+    }
+}

@@ -1,0 +1,247 @@
+//! Scores and Fisher information of a batch in the coordinates the estimators need: θ-space
+//! scores u_i (for the gradient Σ c_i u_i), whitened scores ũ_i = L⁻¹ u_i with G = L Lᵀ (the
+//! Fisher kernels only see uᵀ G⁻¹ u' = ũᵀ ũ'), and G⁻¹ g for the natural step.
+
+use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
+
+use crate::error::TrainError;
+use crate::estimator::Outcome;
+use crate::policy_state::PolicyState;
+
+/// The Fisher information G of the current policy, factorised.
+#[derive(Debug, Clone)]
+pub enum FisherOp {
+    /// Parameter exploration, θ = (m, log s): G = diag(1/s², 2) (analytic).
+    Parameter { s: Vec<f64> },
+    /// Action exploration, θ = (W, log σ): G = blockdiag_j(S̄/σ_j²) ⊕ 2T̄ I, with
+    /// S̄ = mean over paths of Σ_t φ_t φ_tᵀ (damped) and T̄ the mean length.
+    Action {
+        chol: Cholesky<f64, Dyn>,
+        sigma: Vec<f64>,
+        tbar: f64,
+        features: usize,
+    },
+}
+
+impl FisherOp {
+    /// The analytic Fisher of parameter exploration.
+    pub fn parameter(policy: &PolicyState) -> Self {
+        FisherOp::Parameter { s: policy.std() }
+    }
+
+    /// The estimated Fisher of action exploration from a batch's path statistics.
+    pub fn action(
+        policy: &PolicyState,
+        outcomes: &[Outcome],
+        damping: f64,
+    ) -> Result<Self, TrainError> {
+        let f = policy.feature_dim;
+        let mut s = DMatrix::<f64>::zeros(f, f);
+        let mut tbar = 0.0;
+        for o in outcomes {
+            if o.fisher.len() != f * f {
+                return Err(TrainError::Gp(format!(
+                    "episode Fisher has {} entries, expected {}",
+                    o.fisher.len(),
+                    f * f
+                )));
+            }
+            for (i, v) in o.fisher.iter().enumerate() {
+                s[(i / f, i % f)] += v;
+            }
+            tbar += o.length as f64;
+        }
+        let count = outcomes.len().max(1) as f64;
+        s /= count;
+        tbar = (tbar / count).max(1.0);
+        let scale = (s.trace() / f as f64).max(1e-12);
+        let mut jitter = damping * scale;
+        for _ in 0..8 {
+            let mut d = s.clone();
+            for i in 0..f {
+                d[(i, i)] += jitter;
+            }
+            if let Some(chol) = Cholesky::new(d) {
+                return Ok(FisherOp::Action {
+                    chol,
+                    sigma: policy.std(),
+                    tbar,
+                    features: f,
+                });
+            }
+            jitter *= 10.0;
+        }
+        Err(TrainError::Gp(
+            "action-space Fisher is not positive definite even with damping".into(),
+        ))
+    }
+
+    /// ũ = L⁻¹ u.
+    pub fn whiten(&self, u: &[f64]) -> Vec<f64> {
+        match self {
+            FisherOp::Parameter { s } => {
+                let n = s.len();
+                let mut out = Vec::with_capacity(2 * n);
+                out.extend((0..n).map(|j| u[j] * s[j]));
+                out.extend((0..n).map(|j| u[n + j] / 2f64.sqrt()));
+                out
+            }
+            FisherOp::Action {
+                chol,
+                sigma,
+                tbar,
+                features,
+            } => {
+                let f = *features;
+                let a = sigma.len();
+                let l = chol.l();
+                let mut out = Vec::with_capacity(u.len());
+                for j in 0..a {
+                    let mut b = DVector::from_column_slice(&u[j * f..(j + 1) * f]);
+                    b *= sigma[j];
+                    let x = l
+                        .solve_lower_triangular(&b)
+                        .unwrap_or_else(|| DVector::zeros(f));
+                    out.extend(x.iter());
+                }
+                out.extend((0..a).map(|j| u[a * f + j] / (2.0 * tbar).sqrt()));
+                out
+            }
+        }
+    }
+
+    /// G⁻¹ g.
+    pub fn solve(&self, g: &[f64]) -> Vec<f64> {
+        match self {
+            FisherOp::Parameter { s } => {
+                let n = s.len();
+                let mut out = Vec::with_capacity(2 * n);
+                out.extend((0..n).map(|j| g[j] * s[j] * s[j]));
+                out.extend((0..n).map(|j| g[n + j] / 2.0));
+                out
+            }
+            FisherOp::Action {
+                chol,
+                sigma,
+                tbar,
+                features,
+            } => {
+                let f = *features;
+                let a = sigma.len();
+                let mut out = Vec::with_capacity(g.len());
+                for j in 0..a {
+                    let b = DVector::from_column_slice(&g[j * f..(j + 1) * f]);
+                    let x = chol.solve(&b) * (sigma[j] * sigma[j]);
+                    out.extend(x.iter());
+                }
+                out.extend((0..a).map(|j| g[a * f + j] / (2.0 * tbar)));
+                out
+            }
+        }
+    }
+}
+
+/// θ-space score of parameter exploration at ε: u = (ε/s, ε² − 1).
+pub fn parameter_score(eps: &[f64], s: &[f64]) -> Vec<f64> {
+    let mut u: Vec<f64> = eps.iter().zip(s).map(|(e, s)| e / s).collect();
+    u.extend(eps.iter().map(|e| e * e - 1.0));
+    u
+}
+
+/// Whitened parameter-space score ũ = G^{-1/2} u = (ε, (ε² − 1)/√2): independent of θ.
+pub fn parameter_whitened(eps: &[f64]) -> Vec<f64> {
+    let mut u = eps.to_vec();
+    u.extend(eps.iter().map(|e| (e * e - 1.0) / 2f64.sqrt()));
+    u
+}
+
+/// Path score of the action-space linear-Gaussian policy from the features and noise of one
+/// episode: ∂/∂W_jk = Σ_t ε_tj φ_tk / σ_j, ∂/∂log σ_j = Σ_t (ε_tj² − 1).
+pub fn action_score(features: &[f64], noise: &[f64], f: usize, sigma: &[f64]) -> Vec<f64> {
+    let a = sigma.len();
+    let steps = noise.len() / a.max(1);
+    let mut u = vec![0.0; a * f + a];
+    for t in 0..steps {
+        let phi = &features[t * f..(t + 1) * f];
+        for j in 0..a {
+            let e = noise[t * a + j];
+            let c = e / sigma[j];
+            for k in 0..f {
+                u[j * f + k] += c * phi[k];
+            }
+            u[a * f + j] += e * e - 1.0;
+        }
+    }
+    u
+}
+
+/// Σ_t φ_t φ_tᵀ (row-major f×f) of one episode.
+pub fn feature_gram(features: &[f64], f: usize) -> Vec<f64> {
+    let steps = features.len() / f.max(1);
+    let mut s = vec![0.0; f * f];
+    for t in 0..steps {
+        let phi = &features[t * f..(t + 1) * f];
+        for i in 0..f {
+            for k in 0..f {
+                s[i * f + k] += phi[i] * phi[k];
+            }
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Exploration;
+
+    #[test]
+    fn whitening_and_solve_agree_with_the_fisher_metric() {
+        // parameter space: ũᵀũ' = uᵀ G⁻¹ u' and solve(g) = G⁻¹ g
+        let p = PolicyState {
+            exploration: Exploration::Parameter,
+            action_dim: 1,
+            feature_dim: 2,
+            mean: vec![0.0; 2],
+            log_std: vec![0.3f64.ln(), 2.0f64.ln()],
+            normaliser: None,
+        };
+        let op = FisherOp::parameter(&p);
+        let u = parameter_score(&[0.5, -1.5], &p.std());
+        let v = parameter_score(&[1.2, 0.1], &p.std());
+        let dot: f64 = op
+            .whiten(&u)
+            .iter()
+            .zip(op.whiten(&v))
+            .map(|(a, b)| a * b)
+            .sum();
+        let ginv_v = op.solve(&v);
+        let direct: f64 = u.iter().zip(&ginv_v).map(|(a, b)| a * b).sum();
+        assert!((dot - direct).abs() < 1e-12);
+        let w = parameter_whitened(&[0.5, -1.5]);
+        for (a, b) in op.whiten(&u).iter().zip(&w) {
+            assert!((a - b).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn action_fisher_whitening_matches_solve() {
+        let p = PolicyState::action(2, 3, 0.7);
+        let feats = [1.0, 0.5, 1.0, -0.3, 2.0, 1.0, 0.8, -1.0, 1.0];
+        let noise = [0.3, -1.0, 1.2, 0.4, -0.7, 0.9];
+        let u = action_score(&feats, &noise, 3, &p.std());
+        let o = Outcome {
+            length: 3,
+            fisher: feature_gram(&feats, 3),
+            ..Outcome::default()
+        };
+        let op = FisherOp::action(&p, &[o], 1e-3).unwrap();
+        let wu = op.whiten(&u);
+        let direct: f64 = u.iter().zip(op.solve(&u)).map(|(a, b)| a * b).sum();
+        let dot: f64 = wu.iter().map(|a| a * a).sum();
+        assert!(
+            (dot - direct).abs() < 1e-9 * direct.abs().max(1.0),
+            "{dot} vs {direct}"
+        );
+    }
+}

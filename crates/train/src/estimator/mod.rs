@@ -1,0 +1,265 @@
+//! Policy-gradient estimators behind one trait, so that new ones (issue 5's `off-bpg-se`,
+//! rollout reuse) plug in as new files.
+//!
+//! An iteration is: [`Estimator::plan`] names the episodes of the batch (their exploration
+//! noise), the trainer runs them (in parallel), then [`Estimator::estimate`] turns the outcomes
+//! into a gradient. A plan may depend on the policy and on earlier batches but never on the
+//! returns of its own batch: Bayesian-quadrature variance does not depend on returns, so
+//! Off-BPG picks all M samples of an iteration before any is run.
+//!
+//! Every estimator works on the batch's standardised returns (baseline and scale, design.md §3)
+//! and returns the gradient as Σ c_i u_i in θ coordinates together with G⁻¹ g.
+
+pub mod ars;
+pub mod bpg;
+pub mod bq;
+pub mod fisher;
+pub mod mc;
+
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Exploration, Method, TrainConfig};
+use crate::error::TrainError;
+use crate::policy_state::PolicyState;
+use crate::seeds::{stream, stream_seed, Purpose};
+use crate::stats::standardise;
+use crate::task::NoiseSeq;
+use fisher::FisherOp;
+
+/// One planned episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Planned {
+    /// Exploration coordinates: ε of the parameters (w = m + s ⊙ ε), ARS's signed direction,
+    /// or (action exploration) the chosen noise sequence; empty for seeded action noise.
+    pub eps: Vec<f64>,
+    /// Raw controller weights (before any normaliser).
+    pub weights: Vec<f64>,
+    /// Action noise (action exploration only).
+    pub noise: Option<NoiseSeq>,
+    /// Chosen by the active sampler rather than drawn from the policy.
+    pub active: bool,
+}
+
+/// What the estimators keep of one episode (also stored for an interrupted batch).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Outcome {
+    pub ret: f64,
+    pub length: usize,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub diverged: bool,
+    /// Path score ∇_θ log p(x; θ) (action exploration).
+    pub score: Vec<f64>,
+    /// Σ_t φ_t φ_tᵀ, row-major (action exploration).
+    pub fisher: Vec<f64>,
+    /// Per-feature Σ_t φ_t and Σ_t φ_t² (ARS's normaliser).
+    pub feat_sum: Vec<f64>,
+    pub feat_sq: Vec<f64>,
+    /// Features of every step (kept only when an estimator asks, e.g. to predict scores).
+    pub features: Vec<f64>,
+}
+
+/// Which per-episode statistics an estimator needs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Needs {
+    pub score: bool,
+    pub feature_stats: bool,
+    pub features: bool,
+}
+
+/// A gradient estimate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimate {
+    /// E[∇η | D] in θ coordinates, or for a `direct` estimator the step itself.
+    pub gradient: Vec<f64>,
+    /// G⁻¹ g (None when there is no Fisher metric).
+    pub natural: Option<Vec<f64>>,
+    /// The BQ variance of the gradient (Bayesian estimators).
+    pub bq_variance: Option<f64>,
+    /// `gradient` is already the update (ARS).
+    pub direct: bool,
+}
+
+/// The context of one plan.
+#[derive(Debug, Clone, Copy)]
+pub struct PlanCtx<'a> {
+    pub policy: &'a PolicyState,
+    pub iteration: usize,
+    /// Episodes in this batch.
+    pub count: usize,
+    /// Global index of the batch's first learning episode.
+    pub first_episode: u64,
+    pub seed: u64,
+    /// Maximum episode length.
+    pub horizon: usize,
+}
+
+/// A policy-gradient estimator.
+pub trait Estimator: Send {
+    /// The method's command-line name.
+    fn name(&self) -> &'static str;
+    /// Per-episode statistics needed by `estimate`.
+    fn needs(&self) -> Needs;
+    /// The episodes of the next batch.
+    fn plan(&mut self, ctx: &PlanCtx<'_>) -> Result<Vec<Planned>, TrainError>;
+    /// The gradient from the batch's outcomes (same order as the plan).
+    fn estimate(
+        &mut self,
+        ctx: &PlanCtx<'_>,
+        plan: &[Planned],
+        outcomes: &[Outcome],
+    ) -> Result<Estimate, TrainError>;
+    /// State carried between iterations, for the checkpoint.
+    fn save_state(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
+    /// Restore what `save_state` gave.
+    fn load_state(&mut self, _state: &serde_json::Value) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+/// The estimator for a configuration.
+pub fn build(config: &TrainConfig) -> Result<Box<dyn Estimator>, TrainError> {
+    let model = bq::BqModel::from_number(config.bq_model);
+    Ok(match config.method {
+        Method::Mc => Box::new(mc::MonteCarlo::new(config.exploration)),
+        Method::Bpg => Box::new(bpg::Bpg::passive(
+            config.exploration,
+            model,
+            config.bq_noise,
+        )),
+        Method::OffBpg => Box::new(bpg::Bpg::active(
+            config.exploration,
+            model,
+            config.bq_noise,
+            bpg::SamplerSettings {
+                trust_region: config.trust_region,
+                starts: config.sampler_starts,
+                steps: config.sampler_steps,
+            },
+        )),
+        Method::Ars => {
+            if config.exploration == Exploration::Action {
+                return Err(TrainError::Unsupported {
+                    method: "ars".into(),
+                    exploration: "action".into(),
+                });
+            }
+            Box::new(ars::Ars::new(
+                config.ars_directions,
+                config.ars_top,
+                config.ars_step,
+                config.ars_noise,
+            ))
+        }
+    })
+}
+
+/// Passive exploration drawn from the policy: ε ~ N(0, I) per episode (parameter space) or a
+/// seeded action-noise stream per episode (action space).
+pub(crate) fn passive_plan(ctx: &PlanCtx<'_>) -> Vec<Planned> {
+    let p = ctx.policy;
+    (0..ctx.count)
+        .map(|i| {
+            let ep = ctx.first_episode + i as u64;
+            match p.exploration {
+                Exploration::Parameter => {
+                    let mut rng = stream(ctx.seed, Purpose::Explore, ep);
+                    let eps: Vec<f64> = (0..p.n_weights())
+                        .map(|_| StandardNormal.sample(&mut rng))
+                        .collect();
+                    let weights = p
+                        .mean
+                        .iter()
+                        .zip(&eps)
+                        .zip(p.std())
+                        .map(|((m, e), s)| m + s * e)
+                        .collect();
+                    Planned {
+                        eps,
+                        weights,
+                        noise: None,
+                        active: false,
+                    }
+                }
+                Exploration::Action => Planned {
+                    eps: Vec::new(),
+                    weights: p.mean.clone(),
+                    noise: Some(NoiseSeq::Seeded(stream_seed(
+                        ctx.seed,
+                        Purpose::Explore,
+                        ep,
+                    ))),
+                    active: false,
+                },
+            }
+        })
+        .collect()
+}
+
+/// θ-space scores, whitened scores and the Fisher operator of a batch.
+pub(crate) struct ScoreBatch {
+    pub u: Vec<Vec<f64>>,
+    pub uw: Vec<Vec<f64>>,
+    pub op: FisherOp,
+}
+
+pub(crate) fn score_batch(
+    policy: &PolicyState,
+    plan: &[Planned],
+    outcomes: &[Outcome],
+    damping: f64,
+) -> Result<ScoreBatch, TrainError> {
+    match policy.exploration {
+        Exploration::Parameter => {
+            let s = policy.std();
+            let u = plan
+                .iter()
+                .map(|p| fisher::parameter_score(&p.eps, &s))
+                .collect();
+            let uw = plan
+                .iter()
+                .map(|p| fisher::parameter_whitened(&p.eps))
+                .collect();
+            Ok(ScoreBatch {
+                u,
+                uw,
+                op: FisherOp::parameter(policy),
+            })
+        }
+        Exploration::Action => {
+            let op = FisherOp::action(policy, outcomes, damping)?;
+            let u: Vec<Vec<f64>> = outcomes.iter().map(|o| o.score.clone()).collect();
+            let uw = u.iter().map(|x| op.whiten(x)).collect();
+            Ok(ScoreBatch { u, uw, op })
+        }
+    }
+}
+
+/// g = Σ c_i u_i, with G⁻¹ g.
+pub(crate) fn combine(batch: &ScoreBatch, c: &[f64], bq_variance: Option<f64>) -> Estimate {
+    let dim = batch.u.first().map_or(0, Vec::len);
+    let mut g = vec![0.0; dim];
+    for (ci, ui) in c.iter().zip(&batch.u) {
+        for (gk, uk) in g.iter_mut().zip(ui) {
+            *gk += ci * uk;
+        }
+    }
+    let natural = batch.op.solve(&g);
+    Estimate {
+        gradient: g,
+        natural: Some(natural),
+        bq_variance,
+        direct: false,
+    }
+}
+
+/// Standardised returns of a batch.
+pub(crate) fn batch_returns(outcomes: &[Outcome]) -> Vec<f64> {
+    standardise(&outcomes.iter().map(|o| o.ret).collect::<Vec<_>>())
+}
+
+/// Damping of the action-space Fisher used by the estimators (relative to its mean diagonal).
+pub(crate) const ACTION_DAMPING: f64 = 1e-3;

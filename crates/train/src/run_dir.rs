@@ -1,0 +1,121 @@
+//! The files of a run folder: written atomically (temporary name in the same folder, then
+//! rename), never over existing results unless forced, and read back with errors that name the
+//! file.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+
+use crate::error::TrainError;
+use crate::trainer::CurvePoint;
+
+/// File names of a training run.
+pub const EPISODES: &str = "episodes.mcap";
+pub const SUMMARY: &str = "summary.json";
+pub const CURVE: &str = "curve.csv";
+pub const CONFIG: &str = "config.json";
+pub const CHECKPOINT: &str = "checkpoint.json";
+
+/// Make sure `dir` can receive new results: refuse a folder that exists and is not empty
+/// unless `force` (then the listed result files are removed). Creates the folder.
+pub fn prepare(dir: &Path, force: bool, files: &[&str]) -> Result<(), TrainError> {
+    if dir.exists() {
+        let non_empty = fs::read_dir(dir)
+            .map_err(|e| TrainError::io("read folder", dir, e))?
+            .next()
+            .is_some();
+        if non_empty && !force {
+            return Err(TrainError::OutputExists {
+                path: dir.to_path_buf(),
+            });
+        }
+        if !dir.is_dir() {
+            return Err(TrainError::io(
+                "use as output folder",
+                dir,
+                std::io::Error::other("exists and is not a folder"),
+            ));
+        }
+        for f in files {
+            let p = dir.join(f);
+            if p.exists() {
+                fs::remove_file(&p).map_err(|e| TrainError::io("remove", &p, e))?;
+            }
+        }
+    }
+    fs::create_dir_all(dir).map_err(|e| TrainError::io("create folder", dir, e))
+}
+
+/// The temporary name next to `path` that [`write_atomic`] uses.
+pub fn temp_path(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    path.with_file_name(format!(".{name}.part"))
+}
+
+/// Write `bytes` to `path` via a temporary file in the same folder and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
+    let tmp = temp_path(path);
+    fs::write(&tmp, bytes).map_err(|e| TrainError::io("write", &tmp, e))?;
+    fs::rename(&tmp, path).map_err(|e| TrainError::io("rename into", path, e))
+}
+
+/// Pretty JSON, written atomically.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), TrainError> {
+    let mut s = serde_json::to_string_pretty(value).map_err(|e| TrainError::Corrupt {
+        path: path.to_path_buf(),
+        what: "JSON value",
+        reason: e.to_string(),
+    })?;
+    s.push('\n');
+    write_atomic(path, s.as_bytes())
+}
+
+/// Read a JSON file; a missing, unreadable or malformed file is an error naming it.
+pub fn read_json<T: DeserializeOwned>(path: &Path, what: &'static str) -> Result<T, TrainError> {
+    let text = fs::read_to_string(path).map_err(|e| TrainError::io("read", path, e))?;
+    serde_json::from_str(&text).map_err(|e| TrainError::Corrupt {
+        path: path.to_path_buf(),
+        what,
+        reason: e.to_string(),
+    })
+}
+
+/// `curve.csv`: `rollouts,env_steps,eval_return,bq_variance` (last empty without BQ).
+pub fn curve_csv(curve: &[CurvePoint]) -> String {
+    let mut s = String::from("rollouts,env_steps,eval_return,bq_variance\n");
+    for p in curve {
+        let v = p.bq_variance.map(|v| format!("{v}")).unwrap_or_default();
+        s.push_str(&format!(
+            "{},{},{},{}\n",
+            p.rollouts, p.env_steps, p.eval_return, v
+        ));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prepare_refuses_results_unless_forced_and_reads_name_the_file() {
+        let dir = std::env::temp_dir().join(format!("offbpg-rundir-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        prepare(&dir, false, &[SUMMARY]).unwrap();
+        write_json(&dir.join(SUMMARY), &serde_json::json!({"a": 1})).unwrap();
+        assert!(!temp_path(&dir.join(SUMMARY)).exists());
+        let err = prepare(&dir, false, &[SUMMARY]).unwrap_err();
+        assert!(matches!(err, TrainError::OutputExists { .. }));
+        prepare(&dir, true, &[SUMMARY]).unwrap();
+        assert!(!dir.join(SUMMARY).exists());
+        fs::write(dir.join(CONFIG), "{ not json").unwrap();
+        let err = read_json::<serde_json::Value>(&dir.join(CONFIG), "config").unwrap_err();
+        assert!(err.to_string().contains("config.json"), "{err}");
+        fs::remove_dir_all(&dir).unwrap();
+    }
+}

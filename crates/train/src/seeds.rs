@@ -1,0 +1,70 @@
+//! Deterministic random streams: every random draw of a run comes from a stream named by
+//! (run seed, purpose, index), so results do not depend on thread count or scheduling, and a
+//! resumed run draws exactly what the uninterrupted run would have drawn.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// What a stream is used for; part of the stream's name so that purposes never share draws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u64)]
+pub enum Purpose {
+    /// Start state of learning episode `index` (global episode counter).
+    Start = 1,
+    /// Exploration noise (parameters or actions) of learning episode `index`.
+    Explore = 2,
+    /// Multi-start points of the active sampler in iteration `index`.
+    Pick = 3,
+    /// Random directions of ARS in iteration `index`.
+    Directions = 4,
+    /// Held-out evaluation start state `index` (independent of the run seed).
+    Eval = 5,
+}
+
+/// SplitMix64 finaliser: a bijective mixer with good avalanche.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Fixed salt of the evaluation start states: every run and method is evaluated on the same set.
+const EVAL_SALT: u64 = 0x0FFB_9E00_E7A1_0000;
+
+/// The 64-bit seed of stream (seed, purpose, index).
+pub fn stream_seed(seed: u64, purpose: Purpose, index: u64) -> u64 {
+    let seed = if purpose == Purpose::Eval {
+        EVAL_SALT
+    } else {
+        seed
+    };
+    mix(mix(mix(seed) ^ (purpose as u64)) ^ index)
+}
+
+/// A ChaCha8 generator for stream (seed, purpose, index).
+pub fn stream(seed: u64, purpose: Purpose, index: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(stream_seed(seed, purpose, index))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng;
+
+    #[test]
+    fn streams_differ_by_every_part_of_their_name() {
+        let a = stream_seed(1, Purpose::Start, 0);
+        assert_ne!(a, stream_seed(2, Purpose::Start, 0));
+        assert_ne!(a, stream_seed(1, Purpose::Explore, 0));
+        assert_ne!(a, stream_seed(1, Purpose::Start, 1));
+        // evaluation states do not depend on the run seed
+        assert_eq!(
+            stream_seed(1, Purpose::Eval, 3),
+            stream_seed(9, Purpose::Eval, 3)
+        );
+        let x: u64 = stream(5, Purpose::Pick, 7).random();
+        let y: u64 = stream(5, Purpose::Pick, 7).random();
+        assert_eq!(x, y);
+    }
+}

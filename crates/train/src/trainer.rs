@@ -1,0 +1,598 @@
+//! The training loop (seed Algorithm 2 generalised to every estimator):
+//! plan a batch → run its rollouts in parallel → estimate the gradient → update θ → evaluate the
+//! mean policy on held-out start states → repeat until the budget or the threshold.
+//!
+//! Everything random comes from streams named by (seed, purpose, index), and each rollout is a
+//! pure function of its spec, so results are bit-identical for any thread count. A stop request
+//! (Ctrl-C) is honoured at the next episode boundary: episodes already started finish, the
+//! outcomes of a partial batch are kept in the checkpoint, and [`Trainer::from_checkpoint`]
+//! continues exactly where the interrupted run was, so an interrupted and resumed run ends
+//! bit-identical to an uninterrupted one.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Exploration, Method, TrainConfig};
+use crate::error::TrainError;
+use crate::estimator::{self, fisher, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
+use crate::policy_state::PolicyState;
+use crate::seeds::{stream_seed, Purpose};
+use crate::task::{ActionNoise, Episode, EpisodeSpec, Task};
+use crate::update;
+
+/// One point of the learning curve.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    /// Learning rollouts used so far.
+    pub rollouts: usize,
+    /// Learning env steps so far.
+    pub env_steps: u64,
+    /// Mean return of the mean policy on the held-out start states.
+    pub eval_return: f64,
+    /// BQ variance of the last gradient estimate (Bayesian methods).
+    pub bq_variance: Option<f64>,
+}
+
+/// Everything a run needs to continue (saved in `checkpoint.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// Updates done.
+    pub iteration: usize,
+    /// Learning rollouts used.
+    pub rollouts: usize,
+    pub env_steps: u64,
+    /// Evaluation episodes run (never counted as rollouts).
+    pub eval_episodes: usize,
+    pub eval_env_steps: u64,
+    pub policy: PolicyState,
+    pub curve: Vec<CurvePoint>,
+    pub rollouts_to_threshold: Option<usize>,
+    /// Outcomes of the interrupted batch, by position in the batch.
+    pub pending: Vec<(usize, Outcome)>,
+    /// Estimator state carried between iterations.
+    pub estimator: serde_json::Value,
+    /// Simulated nanoseconds of the learning episodes so far (episodes laid end to end).
+    pub clock_ns: u64,
+    /// Where the episode log's clock stood when the run last stopped (set by the caller).
+    pub log_clock_ns: u64,
+    pub diverged_episodes: usize,
+    pub active_picks: usize,
+    /// The run has ended (budget or threshold).
+    pub finished: bool,
+    /// Wall-clock seconds spent so far (all segments).
+    pub wall_seconds: f64,
+}
+
+/// Facts about one learning episode, for observers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeInfo {
+    /// Global learning-episode index.
+    pub episode: u64,
+    pub iteration: usize,
+    pub active: bool,
+    /// Log time of the episode's first step (ns).
+    pub start_ns: u64,
+    /// Simulated seconds per step.
+    pub dt: f64,
+}
+
+/// Facts about one update, for observers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IterationReport {
+    pub iteration: usize,
+    pub rollouts: usize,
+    pub budget: usize,
+    pub env_steps: u64,
+    pub eval_return: Option<f64>,
+    pub bq_variance: Option<f64>,
+    pub gradient_norm: f64,
+    /// Log time at the end of the batch (ns).
+    pub time_ns: u64,
+}
+
+/// Receives progress; the binary draws bars, the MCAP logger writes records.
+pub trait Observer {
+    /// A learning episode finished (in batch order).
+    fn episode(&mut self, _info: &EpisodeInfo, _episode: &Episode) -> Result<(), TrainError> {
+        Ok(())
+    }
+    /// An update (and its evaluation) finished.
+    fn iteration(&mut self, _report: &IterationReport) -> Result<(), TrainError> {
+        Ok(())
+    }
+    /// Something the user should know (a diverged episode, ...), at log time `time_ns`.
+    fn warning(&mut self, _time_ns: u64, _message: &str) {}
+}
+
+/// An observer that ignores everything.
+pub struct NoObserver;
+impl Observer for NoObserver {}
+
+/// How a call to [`Trainer::run`] ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunEnd {
+    /// Budget used up or threshold reached.
+    Finished,
+    /// Stopped on request; the checkpoint continues it.
+    Interrupted,
+}
+
+/// Checkpoint file content.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Checkpoint {
+    pub format: String,
+    pub version: u32,
+    pub config: TrainConfig,
+    pub state: TrainState,
+}
+
+/// Name and version written into every checkpoint.
+pub const CHECKPOINT_FORMAT: &str = "offbpg-checkpoint";
+pub const CHECKPOINT_VERSION: u32 = 1;
+
+/// End-of-run numbers (`summary.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub env: String,
+    pub method: Method,
+    pub exploration: Exploration,
+    pub seed: u64,
+    pub rollouts: usize,
+    pub env_steps: u64,
+    pub iterations: usize,
+    pub eval_episodes: usize,
+    pub eval_env_steps: u64,
+    pub final_eval_return: Option<f64>,
+    pub best_eval_return: Option<f64>,
+    pub threshold: f64,
+    pub rollouts_to_threshold: Option<usize>,
+    pub reached: bool,
+    pub budget: usize,
+    pub diverged_episodes: usize,
+    pub active_picks: usize,
+    pub finished: bool,
+    pub wall_seconds: f64,
+}
+
+/// A training run on one task.
+pub struct Trainer<'t> {
+    config: TrainConfig,
+    task: &'t dyn Task,
+    estimator: Box<dyn Estimator>,
+    state: TrainState,
+    pool: rayon::ThreadPool,
+}
+
+fn build_pool(threads: usize) -> Result<rayon::ThreadPool, TrainError> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| TrainError::invalid("--threads", threads, e))
+}
+
+impl<'t> Trainer<'t> {
+    /// A fresh run. The configuration is validated here.
+    pub fn new(config: TrainConfig, task: &'t dyn Task) -> Result<Self, TrainError> {
+        config.validate_numbers()?;
+        let (a, f) = (task.action_dim(), task.feature_dim());
+        let policy = match (config.method, config.exploration) {
+            (Method::Ars, _) => PolicyState::ars(a, f, task.bias_feature()),
+            (_, Exploration::Parameter) => PolicyState::parameter(a, f, config.init_std),
+            (_, Exploration::Action) => PolicyState::action(a, f, config.init_std),
+        };
+        let estimator = estimator::build(&config)?;
+        let pool = build_pool(config.threads)?;
+        Ok(Trainer {
+            state: TrainState {
+                iteration: 0,
+                rollouts: 0,
+                env_steps: 0,
+                eval_episodes: 0,
+                eval_env_steps: 0,
+                policy,
+                curve: Vec::new(),
+                rollouts_to_threshold: None,
+                pending: Vec::new(),
+                estimator: serde_json::Value::Null,
+                clock_ns: 0,
+                log_clock_ns: 0,
+                diverged_episodes: 0,
+                active_picks: 0,
+                finished: false,
+                wall_seconds: 0.0,
+            },
+            config,
+            task,
+            estimator,
+            pool,
+        })
+    }
+
+    /// Continue a checkpointed run; `threads` may differ from the original run's.
+    pub fn from_checkpoint(
+        ckpt: Checkpoint,
+        task: &'t dyn Task,
+        threads: usize,
+    ) -> Result<Self, TrainError> {
+        let corrupt = |reason: String| TrainError::Corrupt {
+            path: "checkpoint.json".into(),
+            what: "checkpoint",
+            reason,
+        };
+        if ckpt.format != CHECKPOINT_FORMAT || ckpt.version != CHECKPOINT_VERSION {
+            return Err(corrupt(format!(
+                "format {} v{} is not {CHECKPOINT_FORMAT} v{CHECKPOINT_VERSION}",
+                ckpt.format, ckpt.version
+            )));
+        }
+        let mut config = ckpt.config;
+        config.threads = threads;
+        let mut t = Trainer::new(config, task)?;
+        let p = &ckpt.state.policy;
+        let expect = t.state.policy.clone();
+        if p.action_dim != expect.action_dim
+            || p.feature_dim != expect.feature_dim
+            || p.mean.len() != expect.mean.len()
+            || p.log_std.len() != expect.log_std.len()
+            || p.normaliser.is_some() != expect.normaliser.is_some()
+        {
+            return Err(corrupt(format!(
+                "policy shape {}x{} does not fit the task's {}x{}",
+                p.action_dim, p.feature_dim, expect.action_dim, expect.feature_dim
+            )));
+        }
+        if p.mean.iter().chain(&p.log_std).any(|v| !v.is_finite()) {
+            return Err(corrupt("policy parameters are not finite".into()));
+        }
+        t.estimator
+            .load_state(&ckpt.state.estimator)
+            .map_err(corrupt)?;
+        t.state = ckpt.state;
+        Ok(t)
+    }
+
+    pub fn config(&self) -> &TrainConfig {
+        &self.config
+    }
+
+    pub fn state(&self) -> &TrainState {
+        &self.state
+    }
+
+    /// Record where the episode log's clock stands (a resumed run continues from there).
+    pub fn set_log_clock(&mut self, ns: u64) {
+        self.state.log_clock_ns = ns;
+    }
+
+    /// The checkpoint of the current state.
+    pub fn checkpoint(&self) -> Checkpoint {
+        Checkpoint {
+            format: CHECKPOINT_FORMAT.into(),
+            version: CHECKPOINT_VERSION,
+            config: self.config.clone(),
+            state: self.state.clone(),
+        }
+    }
+
+    /// End-of-run numbers.
+    pub fn summary(&self) -> Summary {
+        let s = &self.state;
+        let c = &self.config;
+        Summary {
+            env: c.env.clone(),
+            method: c.method,
+            exploration: c.exploration,
+            seed: c.seed,
+            rollouts: s.rollouts,
+            env_steps: s.env_steps,
+            iterations: s.iteration,
+            eval_episodes: s.eval_episodes,
+            eval_env_steps: s.eval_env_steps,
+            final_eval_return: s.curve.last().map(|p| p.eval_return),
+            best_eval_return: s.curve.iter().map(|p| p.eval_return).reduce(f64::max),
+            threshold: c.threshold,
+            rollouts_to_threshold: s.rollouts_to_threshold,
+            reached: s.rollouts_to_threshold.is_some(),
+            budget: c.budget,
+            diverged_episodes: s.diverged_episodes,
+            active_picks: s.active_picks,
+            finished: s.finished,
+            wall_seconds: s.wall_seconds,
+        }
+    }
+
+    /// Run until the budget, the threshold, or a stop request (checked between episodes).
+    pub fn run(&mut self, obs: &mut dyn Observer, stop: &AtomicBool) -> Result<RunEnd, TrainError> {
+        let started = Instant::now();
+        let end = self.run_inner(obs, stop);
+        self.state.wall_seconds += started.elapsed().as_secs_f64();
+        end
+    }
+
+    fn run_inner(
+        &mut self,
+        obs: &mut dyn Observer,
+        stop: &AtomicBool,
+    ) -> Result<RunEnd, TrainError> {
+        if self.state.curve.is_empty() {
+            let ret = self.evaluate()?;
+            self.record_eval(ret, None);
+            if self.threshold_stop() {
+                self.state.finished = true;
+            }
+        }
+        while !self.state.finished {
+            let remaining = self.config.budget.saturating_sub(self.state.rollouts);
+            let count = self.config.batch().min(remaining);
+            let min_batch = if self.config.method == Method::Ars {
+                2
+            } else {
+                1
+            };
+            if count < min_batch {
+                self.state.finished = true;
+                break;
+            }
+            if stop.load(Ordering::SeqCst) {
+                return Ok(RunEnd::Interrupted);
+            }
+            match self.iterate(count, obs, stop)? {
+                RunEnd::Interrupted => return Ok(RunEnd::Interrupted),
+                RunEnd::Finished => {}
+            }
+        }
+        Ok(RunEnd::Finished)
+    }
+
+    fn threshold_stop(&self) -> bool {
+        self.config.stop_at_threshold && self.state.rollouts_to_threshold.is_some()
+    }
+
+    fn record_eval(&mut self, eval_return: f64, bq_variance: Option<f64>) {
+        let s = &mut self.state;
+        s.curve.push(CurvePoint {
+            rollouts: s.rollouts,
+            env_steps: s.env_steps,
+            eval_return,
+            bq_variance,
+        });
+        if s.rollouts_to_threshold.is_none() && eval_return >= self.config.threshold {
+            s.rollouts_to_threshold = Some(s.rollouts);
+        }
+    }
+
+    /// Mean return of the mean policy over the held-out start states.
+    pub fn evaluate(&mut self) -> Result<f64, TrainError> {
+        let weights = self.state.policy.eval_controller();
+        let specs: Vec<EpisodeSpec> = (0..self.config.eval_episodes)
+            .map(|i| EpisodeSpec {
+                start_seed: stream_seed(0, Purpose::Eval, i as u64),
+                weights: weights.clone(),
+                noise: None,
+                record: false,
+            })
+            .collect();
+        let task = self.task;
+        let results: Vec<Result<Episode, TrainError>> = self
+            .pool
+            .install(|| specs.par_iter().map(|s| task.run(s)).collect());
+        let mut total = 0.0;
+        for r in results {
+            let ep = r?;
+            total += ep.ret;
+            self.state.eval_env_steps += ep.length as u64;
+            self.state.eval_episodes += 1;
+        }
+        Ok(total / self.config.eval_episodes as f64)
+    }
+
+    fn spec(&self, plan: &Planned, episode: u64) -> EpisodeSpec {
+        let p = &self.state.policy;
+        EpisodeSpec {
+            start_seed: stream_seed(self.config.seed, Purpose::Start, episode),
+            weights: p.controller(&plan.weights),
+            noise: plan
+                .noise
+                .clone()
+                .map(|eps| ActionNoise { std: p.std(), eps }),
+            record: episode.is_multiple_of(self.config.log_every as u64),
+        }
+    }
+
+    fn outcome(&self, ep: &Episode, needs: Needs) -> Outcome {
+        let p = &self.state.policy;
+        let f = p.feature_dim;
+        let mut o = Outcome {
+            ret: ep.ret,
+            length: ep.length,
+            terminated: ep.terminated,
+            truncated: ep.truncated,
+            diverged: ep.diverged,
+            ..Outcome::default()
+        };
+        if needs.score || p.exploration == Exploration::Action {
+            o.score = fisher::action_score(&ep.features, &ep.noise, f, &p.std());
+            o.fisher = fisher::feature_gram(&ep.features, f);
+        }
+        if needs.feature_stats {
+            let mut sum = vec![0.0; f];
+            let mut sq = vec![0.0; f];
+            for t in 0..ep.features.len() / f.max(1) {
+                for k in 0..f {
+                    let v = ep.features[t * f + k];
+                    sum[k] += v;
+                    sq[k] += v * v;
+                }
+            }
+            o.feat_sum = sum;
+            o.feat_sq = sq;
+        }
+        if needs.features {
+            o.features = ep.features.clone();
+        }
+        o
+    }
+
+    fn iterate(
+        &mut self,
+        count: usize,
+        obs: &mut dyn Observer,
+        stop: &AtomicBool,
+    ) -> Result<RunEnd, TrainError> {
+        let plan = self
+            .estimator
+            .plan(&ctx(&self.state, &self.config, self.task, count))?;
+        let first = self.state.rollouts as u64;
+        let needs = self.estimator.needs();
+        let dt = self.task.dt();
+        let mut slots: Vec<Option<Outcome>> = vec![None; plan.len()];
+        for (i, o) in std::mem::take(&mut self.state.pending) {
+            if i < slots.len() {
+                slots[i] = Some(o);
+            }
+        }
+        let todo: Vec<(usize, EpisodeSpec)> = (0..plan.len())
+            .filter(|i| slots[*i].is_none())
+            .map(|i| (i, self.spec(&plan[i], first + i as u64)))
+            .collect();
+        let task = self.task;
+        let results: Vec<(usize, Option<Result<Episode, TrainError>>)> = self.pool.install(|| {
+            todo.par_iter()
+                .map(|(i, spec)| {
+                    if stop.load(Ordering::SeqCst) {
+                        (*i, None)
+                    } else {
+                        (*i, Some(task.run(spec)))
+                    }
+                })
+                .collect()
+        });
+        let mut interrupted = false;
+        let mut first_err = None;
+        for (i, r) in results {
+            match r {
+                None => interrupted = true,
+                Some(Err(e)) => {
+                    if first_err.is_none() {
+                        first_err = Some(e);
+                    }
+                }
+                Some(Ok(ep)) => {
+                    let episode = first + i as u64;
+                    let info = EpisodeInfo {
+                        episode,
+                        iteration: self.state.iteration,
+                        active: plan[i].active,
+                        start_ns: self.state.clock_ns,
+                        dt,
+                    };
+                    if ep.diverged {
+                        self.state.diverged_episodes += 1;
+                        obs.warning(
+                            self.state.clock_ns,
+                            &format!(
+                                "episode {episode} diverged at step {}: truncated and flagged, return {:.3} kept",
+                                ep.length, ep.ret
+                            ),
+                        );
+                    }
+                    obs.episode(&info, &ep)?;
+                    self.state.clock_ns += (ep.length as f64 * dt * 1e9).round() as u64;
+                    slots[i] = Some(self.outcome(&ep, needs));
+                }
+            }
+        }
+        if let Some(e) = first_err {
+            self.state.pending = keep_pending(slots);
+            return Err(e);
+        }
+        if interrupted {
+            self.state.pending = keep_pending(slots);
+            return Ok(RunEnd::Interrupted);
+        }
+        let outcomes: Vec<Outcome> = slots
+            .into_iter()
+            .map(|o| o.expect("all slots filled"))
+            .collect();
+        let est: Estimate = self.estimator.estimate(
+            &ctx(&self.state, &self.config, self.task, count),
+            &plan,
+            &outcomes,
+        )?;
+        if est.gradient.iter().any(|v| !v.is_finite()) {
+            return Err(TrainError::NonFinite {
+                what: "gradient estimate",
+                iteration: self.state.iteration,
+            });
+        }
+        let gradient_norm = est.gradient.iter().map(|v| v * v).sum::<f64>().sqrt();
+        update::apply(
+            &mut self.state.policy,
+            self.config.update,
+            &est,
+            self.config.step_size,
+            self.config.kl,
+            self.config.min_std,
+        );
+        if let Some(norm) = self.state.policy.normaliser.as_mut() {
+            for o in &outcomes {
+                norm.add(o.length, &o.feat_sum, &o.feat_sq);
+            }
+        }
+        self.state.estimator = self.estimator.save_state();
+        self.state.rollouts += outcomes.len();
+        self.state.env_steps += outcomes.iter().map(|o| o.length as u64).sum::<u64>();
+        self.state.active_picks += plan.iter().filter(|p| p.active).count();
+        self.state.iteration += 1;
+        let last = self.state.rollouts >= self.config.budget;
+        let eval_return = if self.state.iteration.is_multiple_of(self.config.eval_every) || last {
+            let r = self.evaluate()?;
+            self.record_eval(r, est.bq_variance);
+            Some(r)
+        } else {
+            None
+        };
+        if last || self.threshold_stop() {
+            self.state.finished = true;
+        }
+        obs.iteration(&IterationReport {
+            iteration: self.state.iteration,
+            rollouts: self.state.rollouts,
+            budget: self.config.budget,
+            env_steps: self.state.env_steps,
+            eval_return,
+            bq_variance: est.bq_variance,
+            gradient_norm,
+            time_ns: self.state.clock_ns,
+        })?;
+        Ok(RunEnd::Finished)
+    }
+}
+
+fn ctx<'a>(
+    state: &'a TrainState,
+    config: &TrainConfig,
+    task: &dyn Task,
+    count: usize,
+) -> PlanCtx<'a> {
+    PlanCtx {
+        policy: &state.policy,
+        iteration: state.iteration,
+        count,
+        first_episode: state.rollouts as u64,
+        seed: config.seed,
+        horizon: task.horizon(),
+    }
+}
+
+fn keep_pending(slots: Vec<Option<Outcome>>) -> Vec<(usize, Outcome)> {
+    slots
+        .into_iter()
+        .enumerate()
+        .filter_map(|(i, o)| o.map(|o| (i, o)))
+        .collect()
+}

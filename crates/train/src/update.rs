@@ -1,0 +1,92 @@
+//! Policy updates: the seed paper's plain step and the natural-gradient step of fixed KL.
+//!
+//! - Plain: θ ← θ + α g.
+//! - Natural: θ ← θ + √(2δ) G⁻¹g / √(gᵀ G⁻¹ g), so that the quadratic KL estimate
+//!   ½ Δθᵀ G Δθ equals δ. It does not depend on the scale of g, which makes it the default with
+//!   standardised returns (design.md §3).
+//!
+//! Every std is kept at or above its floor after the step.
+
+use crate::config::UpdateRule;
+use crate::estimator::Estimate;
+use crate::policy_state::PolicyState;
+
+/// The step Δθ of an estimate (zeros for a zero or non-finite gradient).
+pub fn step(rule: UpdateRule, est: &Estimate, step_size: f64, kl: f64) -> Vec<f64> {
+    if est.direct {
+        return est.gradient.clone();
+    }
+    let g = &est.gradient;
+    match (rule, &est.natural) {
+        (UpdateRule::Natural, Some(nat)) => {
+            let quad: f64 = g.iter().zip(nat).map(|(a, b)| a * b).sum();
+            if !(quad.is_finite() && quad > 1e-300) {
+                return vec![0.0; g.len()];
+            }
+            let scale = (2.0 * kl).sqrt() / quad.sqrt();
+            nat.iter().map(|v| scale * v).collect()
+        }
+        _ => g.iter().map(|v| step_size * v).collect(),
+    }
+}
+
+/// Apply an estimate to the policy; returns the step taken.
+pub fn apply(
+    policy: &mut PolicyState,
+    rule: UpdateRule,
+    est: &Estimate,
+    step_size: f64,
+    kl: f64,
+    min_std: f64,
+) -> Vec<f64> {
+    let d = step(rule, est, step_size, kl);
+    policy.step(&d, min_std);
+    d
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimator::fisher::FisherOp;
+
+    #[test]
+    fn natural_step_has_the_requested_kl() {
+        let p = PolicyState::parameter(1, 3, 0.4);
+        let op = FisherOp::parameter(&p);
+        let g = vec![1.0, -2.0, 0.5, 0.3, 0.1, -0.2];
+        let est = Estimate {
+            natural: Some(op.solve(&g)),
+            gradient: g.clone(),
+            bq_variance: None,
+            direct: false,
+        };
+        for kl in [0.01, 0.2] {
+            let d = step(UpdateRule::Natural, &est, 1.0, kl);
+            // ½ dᵀ G d with G = diag(1/s², 2)
+            let s = p.std();
+            let half_quad: f64 = 0.5
+                * (0..3)
+                    .map(|j| d[j] * d[j] / (s[j] * s[j]) + 2.0 * d[3 + j] * d[3 + j])
+                    .sum::<f64>();
+            assert!(
+                (half_quad - kl).abs() < 1e-12 * kl.max(1.0),
+                "{half_quad} vs {kl}"
+            );
+            // invariant to the scale of g
+            let est2 = Estimate {
+                gradient: g.iter().map(|v| 1e4 * v).collect(),
+                natural: est
+                    .natural
+                    .as_ref()
+                    .map(|n| n.iter().map(|v| 1e4 * v).collect()),
+                ..est.clone()
+            };
+            let d2 = step(UpdateRule::Natural, &est2, 1.0, kl);
+            for (a, b) in d.iter().zip(&d2) {
+                assert!((a - b).abs() < 1e-12);
+            }
+        }
+        let plain = step(UpdateRule::Plain, &est, 0.5, 0.1);
+        assert_eq!(plain, g.iter().map(|v| 0.5 * v).collect::<Vec<_>>());
+    }
+}

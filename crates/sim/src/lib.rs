@@ -1,1 +1,29 @@
-//! sim (under construction)
+//! Headless MuJoCo 2.2.2 environments for policy-gradient learning on simulated arms.
+//!
+//! - [`mj`]: safe owners of `mjModel` (read-only, shared across threads in an `Arc`) and
+//!   `mjData` (one per thread), the start-up version check and MuJoCo's error/warning handlers
+//!   (no process exit from C, no `MUJOCO_LOG.TXT`).
+//! - [`env`]: the [`Env`] trait every task implements.
+//! - [`tasks`]: `reacher` and `pendulum` on the MJCF of `models/` or a user's variant.
+//! - [`features`]: feature maps φ(s) for linear policies.
+//! - [`rollout`]: parallel deterministic episodes (parameter-space, action-space Gaussian,
+//!   evaluation) with full episode records.
+//! - [`bench`]: the raw `mj_step` loop and the environment loop timed on the same actions.
+
+pub mod bench;
+pub mod env;
+pub mod error;
+pub mod features;
+pub mod mj;
+pub mod rollout;
+pub mod tasks;
+
+pub use env::{Divergence, Env, EnvSpec, StepOutcome};
+pub use error::{Result, SimError};
+pub use features::{FeatureKind, FeatureMap};
+pub use mj::{init, library_version, BodyPose, Data, GeomInfo, GeomKind, Model};
+pub use rollout::{
+    episode_rng, from_row_major, row_major, run_episode, thread_pool, Controller, EpisodeJob,
+    EpisodeRecord, Noise, Runner, Start, Threads,
+};
+pub use tasks::{Task, TaskEnv, TaskKind};

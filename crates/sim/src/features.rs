@@ -1,0 +1,125 @@
+//! Feature maps φ(s) for linear policies a = W φ(s).
+
+/// Which feature map (a serialisable choice for configs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FeatureKind {
+    /// φ = (observation, 1).
+    RawBias,
+    /// Reacher only: φ = (Jᵀ(q)(target − tip)/L², q̇/10, 1), see [`FeatureMap::ReacherJacobian`].
+    JacobianTranspose,
+    /// Reacher only: φ = (q* − q, q̇/10, 1) with q* the inverse-kinematics solution for the
+    /// target, see [`FeatureMap::ReacherJointServo`].
+    JointServo,
+}
+
+impl std::str::FromStr for FeatureKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "raw-bias" => Ok(FeatureKind::RawBias),
+            "jacobian-transpose" => Ok(FeatureKind::JacobianTranspose),
+            "joint-servo" => Ok(FeatureKind::JointServo),
+            other => Err(format!(
+                "unknown feature map '{other}' (expected raw-bias, jacobian-transpose or joint-servo)"
+            )),
+        }
+    }
+}
+
+/// A feature map, computed from the observation alone.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub enum FeatureMap {
+    /// φ = (s, 1): the raw observation and a bias.
+    RawBias { obs_dim: usize },
+    /// Reacher: φ = (Jᵀ(q) e / L², q̇ / 10, 1), 5-D, with e = target − tip, J the planar
+    /// fingertip Jacobian of the two-link arm with link lengths `l1`, `l2` (read from the model)
+    /// and L = l1 + l2. A linear policy on it expresses Jacobian-transpose PD control
+    /// a = k Jᵀe − d q̇; the scalings keep good weights of order one (|Jᵀe|/L² ≤ |e|/L).
+    /// Everything comes from the reacher observation: cos/sin of both joint angles (q1 is the
+    /// elbow angle relative to the first link), q̇ and tip − target.
+    ReacherJacobian { l1: f64, l2: f64 },
+    /// Reacher: φ = (q0* − q0, q1* − q1, q̇0/10, q̇1/10, 1), 5-D, where q* solves the two-link
+    /// inverse kinematics for the target (elbow on the side of the current elbow angle; targets
+    /// out of reach clamp to the stretched or folded arm) and q0* − q0 is wrapped into (−π, π].
+    /// A linear policy on it is a joint-space PD servo; unlike Jacobian-transpose control it
+    /// does not stall near the stretched (singular) arm where every episode starts.
+    ReacherJointServo { l1: f64, l2: f64 },
+}
+
+impl FeatureMap {
+    /// Length of φ.
+    pub fn dim(&self) -> usize {
+        match self {
+            FeatureMap::RawBias { obs_dim } => obs_dim + 1,
+            FeatureMap::ReacherJacobian { .. } | FeatureMap::ReacherJointServo { .. } => 5,
+        }
+    }
+
+    /// Which kind this is.
+    pub fn kind(&self) -> FeatureKind {
+        match self {
+            FeatureMap::RawBias { .. } => FeatureKind::RawBias,
+            FeatureMap::ReacherJacobian { .. } => FeatureKind::JacobianTranspose,
+            FeatureMap::ReacherJointServo { .. } => FeatureKind::JointServo,
+        }
+    }
+
+    /// Writes φ(obs) into `out` (length [`FeatureMap::dim`]).
+    ///
+    /// # Panics
+    /// If `obs` or `out` is shorter than the map needs (a programming error: dimensions come
+    /// from the same task).
+    pub fn compute(&self, obs: &[f64], out: &mut [f64]) {
+        match *self {
+            FeatureMap::RawBias { obs_dim } => {
+                out[..obs_dim].copy_from_slice(&obs[..obs_dim]);
+                out[obs_dim] = 1.0;
+            }
+            FeatureMap::ReacherJacobian { l1, l2 } => {
+                let (c1, c2, s1, s2) = (obs[0], obs[1], obs[2], obs[3]);
+                let (c12, s12) = (c1 * c2 - s1 * s2, s1 * c2 + c1 * s2);
+                // e = target − tip = −(tip − target).
+                let (ex, ey) = (-obs[8], -obs[9]);
+                let inv_l2 = 1.0 / ((l1 + l2) * (l1 + l2));
+                // J = [[−l1 s1 − l2 s12, −l2 s12], [l1 c1 + l2 c12, l2 c12]].
+                out[0] = ((-l1 * s1 - l2 * s12) * ex + (l1 * c1 + l2 * c12) * ey) * inv_l2;
+                out[1] = (-l2 * s12 * ex + l2 * c12 * ey) * inv_l2;
+                out[2] = obs[6] * 0.1;
+                out[3] = obs[7] * 0.1;
+                out[4] = 1.0;
+            }
+            FeatureMap::ReacherJointServo { l1, l2 } => {
+                let (q0, q1) = (obs[2].atan2(obs[0]), obs[3].atan2(obs[1]));
+                let (tx, ty) = (obs[4], obs[5]);
+                let c =
+                    ((tx * tx + ty * ty - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)).clamp(-1.0, 1.0);
+                let q1s = if q1 >= 0.0 { c.acos() } else { -c.acos() };
+                let q0s = ty.atan2(tx) - (l2 * q1s.sin()).atan2(l1 + l2 * q1s.cos());
+                out[0] = wrap_angle(q0s - q0);
+                out[1] = q1s - q1;
+                out[2] = obs[6] * 0.1;
+                out[3] = obs[7] * 0.1;
+                out[4] = 1.0;
+            }
+        }
+    }
+
+    /// φ(obs) as a new vector.
+    pub fn features(&self, obs: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; self.dim()];
+        self.compute(obs, &mut out);
+        out
+    }
+}
+
+/// Wraps an angle into (−π, π].
+pub fn wrap_angle(x: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    let y = x.rem_euclid(TAU);
+    if y > PI {
+        y - TAU
+    } else {
+        y
+    }
+}

@@ -1,0 +1,821 @@
+//! Safe owners of MuJoCo's `mjModel` and `mjData`, the start-up version check and the
+//! replacement error/warning handlers.
+//!
+//! # Error handling in MuJoCo 2.2.2
+//!
+//! `mju_error` (engine_util_errmem.c) first calls a thread-local handler that only MuJoCo's
+//! model compiler installs (it `longjmp`s back into `mjCModel::Compile`, so XML and compile
+//! errors end up in `mj_loadXML`'s error buffer), else `mju_user_error`, else it prints, appends
+//! to `MUJOCO_LOG.TXT`, waits for Enter and calls `exit(1)`. If `mju_user_error` *returns*,
+//! `mju_error` returns to its caller, which continues as if nothing happened: for instance
+//! `mj_stackAlloc` then hands out memory past the end of the stack ("the behaviour is
+//! undefined", says the API reference). So our handler never returns: it unwinds (a Rust panic
+//! payload raised with [`std::panic::resume_unwind`], which skips the panic hook and prints
+//! nothing) out of the engine, like the compiler's `longjmp`, and every engine call that can
+//! reach `mju_error` runs inside [`guarded`], which turns that payload into
+//! [`SimError::Engine`] carrying MuJoCo's message. The `mjData` involved is then marked for a
+//! reset. (With `panic = "abort"` the process would abort instead: do not build so.)
+//!
+//! `mju_warning` goes to `mju_user_warning`, which we replace with a handler that keeps the
+//! latest message per thread ([`take_last_warning`]) and writes no file. `mj_warning` prints only
+//! the first occurrence of each kind but always bumps `d->warning[kind].number`, which is what
+//! the environments check after every step.
+
+use std::cell::RefCell;
+use std::ffi::{c_char, CStr, CString};
+use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
+use std::path::Path;
+use std::ptr::NonNull;
+use std::sync::{Arc, OnceLock};
+
+use mujoco_sys as sys;
+
+use crate::error::{Result, SimError};
+
+/// The payload our `mju_user_error` unwinds with.
+struct MjFatal(String);
+
+thread_local! {
+    static LAST_WARNING: RefCell<Option<String>> = const { RefCell::new(None) };
+}
+
+/// Copies a C message (NULL-safe).
+///
+/// # Safety
+/// `msg` is NULL or points to a NUL-terminated string valid for the call.
+unsafe fn message(msg: *const c_char) -> String {
+    if msg.is_null() {
+        return "(no message)".to_string();
+    }
+    // SAFETY: non-null and NUL-terminated by the caller's contract (MuJoCo passes a stack
+    // buffer it terminated itself).
+    unsafe { CStr::from_ptr(msg) }
+        .to_string_lossy()
+        .into_owned()
+}
+
+unsafe extern "C-unwind" fn on_mj_error(msg: *const c_char) {
+    // SAFETY: MuJoCo passes a NUL-terminated buffer.
+    let text = unsafe { message(msg) };
+    // Never return into MuJoCo (see the module docs): unwind to the nearest `guarded`.
+    resume_unwind(Box::new(MjFatal(text)));
+}
+
+unsafe extern "C-unwind" fn on_mj_warning(msg: *const c_char) {
+    // SAFETY: MuJoCo passes a NUL-terminated buffer.
+    let text = unsafe { message(msg) };
+    LAST_WARNING.with(|w| *w.borrow_mut() = Some(text));
+}
+
+/// The latest MuJoCo warning text raised on this thread, cleared by the call.
+pub fn take_last_warning() -> Option<String> {
+    LAST_WARNING.with(|w| w.borrow_mut().take())
+}
+
+/// Runs an engine call, turning a MuJoCo fatal error raised inside it into
+/// [`SimError::Engine`]; any other panic keeps unwinding.
+pub(crate) fn guarded<R>(call: &'static str, f: impl FnOnce() -> R) -> Result<R> {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(r) => Ok(r),
+        Err(payload) => match payload.downcast::<MjFatal>() {
+            Ok(fatal) => Err(SimError::Engine {
+                call,
+                message: fatal.0,
+            }),
+            Err(other) => resume_unwind(other),
+        },
+    }
+}
+
+/// Library version as `mj_version()` reports it (222 for 2.2.2) and its string.
+pub fn library_version() -> (i32, String) {
+    // SAFETY: both functions only read constants; the string is static and NUL-terminated.
+    unsafe {
+        let v = sys::mj_version();
+        let s = message(sys::mj_versionString());
+        (v, s)
+    }
+}
+
+/// Checks the library version and installs the handlers, once per process. Every model
+/// constructor calls it; calling it first at start-up gives the version error early.
+pub fn init() -> Result<()> {
+    static INIT: OnceLock<std::result::Result<(), (i32, String)>> = OnceLock::new();
+    let r = INIT.get_or_init(|| {
+        let (found, found_string) = library_version();
+        check_version(found).map_err(|_| (found, found_string.clone()))?;
+        // SAFETY: written once, before any model exists (every MuJoCo call in this crate goes
+        // through a Model, whose constructor calls init first), so no engine code reads these
+        // globals concurrently. The handler signatures match MuJoCo's `void (*)(const char*)`.
+        unsafe {
+            *std::ptr::addr_of_mut!(sys::mju_user_error) = Some(on_mj_error);
+            *std::ptr::addr_of_mut!(sys::mju_user_warning) = Some(on_mj_warning);
+        }
+        Ok(())
+    });
+    r.clone()
+        .map_err(|(found, found_string)| SimError::Version {
+            expected: sys::MUJOCO_VERSION,
+            found,
+            found_string,
+        })
+}
+
+/// The version rule on its own (testable without a second library).
+pub fn check_version(found: i32) -> Result<()> {
+    if found == sys::MUJOCO_VERSION {
+        Ok(())
+    } else {
+        Err(SimError::Version {
+            expected: sys::MUJOCO_VERSION,
+            found,
+            found_string: format!("{}.{}.{}", found / 100, (found / 10) % 10, found % 10),
+        })
+    }
+}
+
+const ERR_LEN: usize = 1000;
+
+/// Converts MuJoCo's error buffer to a string.
+fn err_text(buf: &[u8]) -> String {
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    let s = String::from_utf8_lossy(&buf[..end]).trim().to_string();
+    if s.is_empty() {
+        "unknown error (MuJoCo gave no message)".to_string()
+    } else {
+        s
+    }
+}
+
+/// A compiled MuJoCo model, read-only after loading and shared between threads via `Arc`.
+pub struct Model {
+    ptr: NonNull<sys::mjModel>,
+    origin: String,
+}
+
+// SAFETY: `mjModel` is a plain C struct with owned heap buffers and no thread affinity. After
+// loading, this crate never mutates it (no `&mut` access is exposed and every engine function we
+// call takes `const mjModel*`), so concurrent reads from several threads are data-race free,
+// which is also MuJoCo's documented threading model (one model, one mjData per thread).
+unsafe impl Send for Model {}
+// SAFETY: see `Send`: shared access is read-only.
+unsafe impl Sync for Model {}
+
+impl Drop for Model {
+    fn drop(&mut self) {
+        // SAFETY: `ptr` came from mj_loadXML, is owned uniquely by this value and freed once.
+        unsafe { sys::mj_deleteModel(self.ptr.as_ptr()) };
+    }
+}
+
+impl std::fmt::Debug for Model {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Model")
+            .field("origin", &self.origin)
+            .field("nq", &self.raw().nq)
+            .field("nv", &self.raw().nv)
+            .field("nu", &self.raw().nu)
+            .finish()
+    }
+}
+
+impl Model {
+    /// Loads and compiles an MJCF file. Errors carry MuJoCo's message and the path.
+    pub fn from_xml_path(path: &Path) -> Result<Arc<Model>> {
+        init()?;
+        // Checked first so that a missing file is reported as such, with the OS reason.
+        std::fs::metadata(path).map_err(|source| SimError::ModelFile {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let origin = path.display().to_string();
+        let cpath = path_cstring(path).ok_or_else(|| SimError::Xml {
+            origin: origin.clone(),
+            message: "the path contains a NUL byte".into(),
+        })?;
+        let mut err = vec![0u8; ERR_LEN];
+        let ptr = guarded("mj_loadXML", || {
+            // SAFETY: `cpath` is NUL-terminated, `err` is writable for ERR_LEN bytes, and a
+            // NULL VFS means "read from the file system".
+            unsafe {
+                sys::mj_loadXML(
+                    cpath.as_ptr(),
+                    std::ptr::null(),
+                    err.as_mut_ptr().cast(),
+                    ERR_LEN as i32,
+                )
+            }
+        })?;
+        Self::wrap(ptr, origin, &err)
+    }
+
+    /// Compiles an MJCF document held in memory; `label` names it in errors (e.g. the
+    /// built-in model's file name). Files it includes cannot be resolved.
+    pub fn from_xml_str(xml: &str, label: &str) -> Result<Arc<Model>> {
+        init()?;
+        let origin = label.to_string();
+        let bytes = xml.as_bytes();
+        if bytes.contains(&0) {
+            return Err(SimError::Xml {
+                origin,
+                message: "the document contains a NUL byte".into(),
+            });
+        }
+        let size = i32::try_from(bytes.len()).map_err(|_| SimError::Xml {
+            origin: origin.clone(),
+            message: format!("the document is too large ({} bytes)", bytes.len()),
+        })?;
+        // mjVFS is ~2 MB (2000 fixed-size names): keep it on the heap.
+        let mut vfs: Box<std::mem::MaybeUninit<sys::mjVFS>> = Box::new_uninit();
+        let name = c"offbpg_model.xml";
+        let mut err = vec![0u8; ERR_LEN];
+        let ptr = guarded("mj_loadXML", || {
+            // SAFETY: mj_defaultVFS initialises every field we later read (nfile = 0 and the
+            // name table). mj_makeEmptyFileVFS allocates `size` bytes for the file, which we fill
+            // with exactly `size` bytes; mj_loadXML then reads it through the VFS. Finally
+            // mj_deleteFileVFS frees that buffer. The VFS box outlives all these calls.
+            unsafe {
+                let v = vfs.as_mut_ptr();
+                sys::mj_defaultVFS(v);
+                if sys::mj_makeEmptyFileVFS(v, name.as_ptr(), size) != 0 {
+                    return Err("could not create an in-memory file");
+                }
+                let idx = sys::mj_findFileVFS(v, name.as_ptr());
+                if idx < 0 {
+                    return Err("in-memory file vanished");
+                }
+                let data = (*v).filedata[idx as usize].cast::<u8>();
+                std::ptr::copy_nonoverlapping(bytes.as_ptr(), data, bytes.len());
+                let m = sys::mj_loadXML(name.as_ptr(), v, err.as_mut_ptr().cast(), ERR_LEN as i32);
+                sys::mj_deleteFileVFS(v, name.as_ptr());
+                Ok(m)
+            }
+        })?
+        .map_err(|m| SimError::Xml {
+            origin: origin.clone(),
+            message: m.to_string(),
+        })?;
+        Self::wrap(ptr, origin, &err)
+    }
+
+    fn wrap(ptr: *mut sys::mjModel, origin: String, err: &[u8]) -> Result<Arc<Model>> {
+        match NonNull::new(ptr) {
+            Some(ptr) => Ok(Arc::new(Model { ptr, origin })),
+            None => Err(SimError::Xml {
+                origin,
+                message: err_text(err),
+            }),
+        }
+    }
+
+    /// Where the model came from (a path, or a label for in-memory models).
+    pub fn origin(&self) -> &str {
+        &self.origin
+    }
+
+    /// Read-only view of the raw struct.
+    pub fn raw(&self) -> &sys::mjModel {
+        // SAFETY: the pointer is valid for the life of self and never mutated.
+        unsafe { self.ptr.as_ref() }
+    }
+
+    pub(crate) fn as_ptr(&self) -> *const sys::mjModel {
+        self.ptr.as_ptr()
+    }
+
+    /// Number of generalised coordinates.
+    pub fn nq(&self) -> usize {
+        self.raw().nq as usize
+    }
+    /// Number of degrees of freedom.
+    pub fn nv(&self) -> usize {
+        self.raw().nv as usize
+    }
+    /// Number of actuators.
+    pub fn nu(&self) -> usize {
+        self.raw().nu as usize
+    }
+    /// Number of bodies, world (id 0) included.
+    pub fn nbody(&self) -> usize {
+        self.raw().nbody as usize
+    }
+    /// Number of geoms.
+    pub fn ngeom(&self) -> usize {
+        self.raw().ngeom as usize
+    }
+    /// Physics timestep in seconds.
+    pub fn timestep(&self) -> f64 {
+        self.raw().opt.timestep
+    }
+    /// Integrator (`mjINT_EULER` = 0, `mjINT_RK4` = 1, ...).
+    pub fn integrator(&self) -> i32 {
+        self.raw().opt.integrator
+    }
+
+    /// Id of a named object of type `obj` (`mjOBJ_BODY`, `mjOBJ_JOINT`...), if present.
+    pub fn name2id(&self, obj: ObjType, name: &str) -> Option<usize> {
+        let c = CString::new(name).ok()?;
+        // SAFETY: model pointer valid; `c` NUL-terminated. mj_name2id only reads.
+        let id = unsafe { sys::mj_name2id(self.as_ptr(), obj as i32, c.as_ptr()) };
+        usize::try_from(id).ok()
+    }
+
+    /// Name of object `id` of type `obj` (empty if unnamed or out of range).
+    pub fn id2name(&self, obj: ObjType, id: usize) -> String {
+        let Ok(id) = i32::try_from(id) else {
+            return String::new();
+        };
+        // SAFETY: model pointer valid; mj_id2name returns NULL for a bad id or a pointer into
+        // the model's name buffer, NUL-terminated and alive as long as the model.
+        unsafe {
+            let p = sys::mj_id2name(self.as_ptr(), obj as i32, id);
+            if p.is_null() {
+                String::new()
+            } else {
+                CStr::from_ptr(p).to_string_lossy().into_owned()
+            }
+        }
+    }
+
+    /// Model array `ptr` of `n * width` elements as a slice.
+    fn arr<T>(&self, ptr: *const T, n: usize, width: usize) -> &[T] {
+        if n * width == 0 || ptr.is_null() {
+            return &[];
+        }
+        // SAFETY: MuJoCo sizes every model array by one of its counts times a fixed width; the
+        // callers pass that count and width. The buffer lives as long as the model.
+        unsafe { std::slice::from_raw_parts(ptr, n * width) }
+    }
+
+    /// `jnt_qposadr[j]`: index of joint `j`'s first coordinate in qpos.
+    pub fn jnt_qposadr(&self, j: usize) -> usize {
+        self.arr(self.raw().jnt_qposadr, self.raw().njnt as usize, 1)[j] as usize
+    }
+    /// `jnt_dofadr[j]`: index of joint `j`'s first dof in qvel.
+    pub fn jnt_dofadr(&self, j: usize) -> usize {
+        self.arr(self.raw().jnt_dofadr, self.raw().njnt as usize, 1)[j] as usize
+    }
+    /// `body_parentid`.
+    pub fn body_parentid(&self, b: usize) -> usize {
+        self.arr(self.raw().body_parentid, self.nbody(), 1)[b] as usize
+    }
+    /// `body_pos[b]`: body frame offset in its parent frame.
+    pub fn body_pos(&self, b: usize) -> [f64; 3] {
+        let a = self.arr(self.raw().body_pos, self.nbody(), 3);
+        [a[3 * b], a[3 * b + 1], a[3 * b + 2]]
+    }
+    /// Control range of actuator `i`, if it is control-limited.
+    pub fn ctrl_range(&self, i: usize) -> Option<(f64, f64)> {
+        let limited = self.arr(self.raw().actuator_ctrllimited, self.nu(), 1)[i] != 0;
+        let r = self.arr(self.raw().actuator_ctrlrange, self.nu(), 2);
+        limited.then(|| (r[2 * i], r[2 * i + 1]))
+    }
+    /// Gear of actuator `i` (first of its six gear entries).
+    pub fn actuator_gear(&self, i: usize) -> f64 {
+        self.arr(self.raw().actuator_gear, self.nu(), 6)[6 * i]
+    }
+
+    /// Every geom with what a viewer needs to draw it.
+    pub fn geoms(&self) -> Vec<GeomInfo> {
+        let m = self.raw();
+        let n = self.ngeom();
+        let ty = self.arr(m.geom_type, n, 1);
+        let size = self.arr(m.geom_size, n, 3);
+        let body = self.arr(m.geom_bodyid, n, 1);
+        let pos = self.arr(m.geom_pos, n, 3);
+        let quat = self.arr(m.geom_quat, n, 4);
+        let rgba = self.arr(m.geom_rgba, n, 4);
+        (0..n)
+            .map(|g| GeomInfo {
+                name: self.id2name(ObjType::Geom, g),
+                kind: GeomKind::from_raw(ty[g]),
+                size: [size[3 * g], size[3 * g + 1], size[3 * g + 2]],
+                body: body[g] as usize,
+                pos: [pos[3 * g], pos[3 * g + 1], pos[3 * g + 2]],
+                quat: [
+                    quat[4 * g],
+                    quat[4 * g + 1],
+                    quat[4 * g + 2],
+                    quat[4 * g + 3],
+                ],
+                rgba: [
+                    rgba[4 * g],
+                    rgba[4 * g + 1],
+                    rgba[4 * g + 2],
+                    rgba[4 * g + 3],
+                ],
+            })
+            .collect()
+    }
+
+    /// Body names by id (id 0 is `world`).
+    pub fn body_names(&self) -> Vec<String> {
+        (0..self.nbody())
+            .map(|b| self.id2name(ObjType::Body, b))
+            .collect()
+    }
+}
+
+fn path_cstring(path: &Path) -> Option<CString> {
+    use std::os::unix::ffi::OsStrExt;
+    CString::new(path.as_os_str().as_bytes()).ok()
+}
+
+/// MuJoCo object types used for name look-ups (values of `mjtObj`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(i32)]
+pub enum ObjType {
+    Body = sys::mjOBJ_BODY as i32,
+    Joint = sys::mjOBJ_JOINT as i32,
+    Geom = sys::mjOBJ_GEOM as i32,
+    Site = sys::mjOBJ_SITE as i32,
+    Actuator = sys::mjOBJ_ACTUATOR as i32,
+}
+
+/// Geom shape (MuJoCo `mjtGeom`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GeomKind {
+    Plane,
+    Hfield,
+    Sphere,
+    Capsule,
+    Ellipsoid,
+    Cylinder,
+    Box,
+    Mesh,
+    Other(i32),
+}
+
+impl GeomKind {
+    fn from_raw(t: i32) -> Self {
+        match t as u32 {
+            sys::mjGEOM_PLANE => GeomKind::Plane,
+            sys::mjGEOM_HFIELD => GeomKind::Hfield,
+            sys::mjGEOM_SPHERE => GeomKind::Sphere,
+            sys::mjGEOM_CAPSULE => GeomKind::Capsule,
+            sys::mjGEOM_ELLIPSOID => GeomKind::Ellipsoid,
+            sys::mjGEOM_CYLINDER => GeomKind::Cylinder,
+            sys::mjGEOM_BOX => GeomKind::Box,
+            sys::mjGEOM_MESH => GeomKind::Mesh,
+            _ => GeomKind::Other(t),
+        }
+    }
+}
+
+/// A geom as MuJoCo describes it, for drawing. Sizes are MuJoCo's: half-sizes and radii
+/// (sphere: radius; capsule/cylinder: radius, half-length along local z; box: half-extents;
+/// plane: half-extents x, y and grid spacing). `pos`/`quat` (w, x, y, z) are in the frame of
+/// `body`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct GeomInfo {
+    pub name: String,
+    pub kind: GeomKind,
+    pub size: [f64; 3],
+    pub body: usize,
+    pub pos: [f64; 3],
+    pub quat: [f64; 4],
+    pub rgba: [f32; 4],
+}
+
+/// World pose of a body frame: position and unit quaternion (w, x, y, z), MuJoCo's order.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct BodyPose {
+    pub pos: [f64; 3],
+    pub quat: [f64; 4],
+}
+
+/// Warning kinds that mean the simulation state can no longer be trusted.
+pub const DIVERGENCE_WARNINGS: [(u32, &str); 6] = [
+    (sys::mjWARN_BADQPOS, "bad qpos (NaN/inf or huge)"),
+    (sys::mjWARN_BADQVEL, "bad qvel (NaN/inf or huge)"),
+    (sys::mjWARN_BADQACC, "bad qacc (NaN/inf or huge)"),
+    (sys::mjWARN_BADCTRL, "bad ctrl"),
+    (
+        sys::mjWARN_CONTACTFULL,
+        "contact buffer full (nconmax too small)",
+    ),
+    (
+        sys::mjWARN_CNSTRFULL,
+        "constraint buffer full (njmax too small)",
+    ),
+];
+
+/// Per-thread simulation state of one model.
+pub struct Data {
+    ptr: NonNull<sys::mjData>,
+    model: Arc<Model>,
+    /// Set when an engine error unwound out of a call: the data must be reset before use.
+    poisoned: bool,
+}
+
+// SAFETY: an `mjData` is plain heap memory with no thread affinity; `Data` owns it uniquely and
+// is not `Sync`, so it is used by one thread at a time. The `Arc<Model>` it holds is Send+Sync.
+unsafe impl Send for Data {}
+
+impl Drop for Data {
+    fn drop(&mut self) {
+        // SAFETY: `ptr` came from mj_makeData and is freed once, here.
+        unsafe { sys::mj_deleteData(self.ptr.as_ptr()) };
+    }
+}
+
+impl Data {
+    /// Allocates data for `model` (at its reference configuration qpos0).
+    pub fn new(model: &Arc<Model>) -> Result<Data> {
+        // SAFETY: the model pointer is valid; mj_makeData only reads it.
+        let ptr = guarded("mj_makeData", || unsafe {
+            sys::mj_makeData(model.as_ptr())
+        })?;
+        let ptr = NonNull::new(ptr).ok_or_else(|| SimError::DataAlloc {
+            origin: model.origin().to_string(),
+        })?;
+        Ok(Data {
+            ptr,
+            model: Arc::clone(model),
+            poisoned: false,
+        })
+    }
+
+    /// The model this data belongs to.
+    pub fn model(&self) -> &Arc<Model> {
+        &self.model
+    }
+
+    /// Read-only view of the raw struct.
+    pub fn raw(&self) -> &sys::mjData {
+        // SAFETY: valid for the life of self; `&self` excludes concurrent mutation.
+        unsafe { self.ptr.as_ref() }
+    }
+
+    /// Raw pointers for the engine (used by the benchmark's raw loop).
+    pub fn raw_ptrs(&mut self) -> (*const sys::mjModel, *mut sys::mjData) {
+        (self.model.as_ptr(), self.ptr.as_ptr())
+    }
+
+    /// Whether an engine error left this data mid-computation (cleared by [`Data::reset`]).
+    pub fn is_poisoned(&self) -> bool {
+        self.poisoned
+    }
+
+    fn call(
+        &mut self,
+        call: &'static str,
+        f: unsafe extern "C-unwind" fn(*const sys::mjModel, *mut sys::mjData),
+    ) -> Result<()> {
+        let (m, d) = (self.model.as_ptr(), self.ptr.as_ptr());
+        // SAFETY: both pointers are valid and match (the data was made for this model); `&mut
+        // self` gives exclusive access to the data. If MuJoCo raises an error the handler
+        // unwinds out of `f`; the data is then marked poisoned until reset.
+        let r = guarded(call, || unsafe { f(m, d) });
+        if r.is_err() {
+            self.poisoned = true;
+        }
+        r
+    }
+
+    /// `mj_resetData`: back to qpos0, zero velocities, controls, warnings and time.
+    pub fn reset(&mut self) -> Result<()> {
+        self.call("mj_resetData", sys::mj_resetData)?;
+        self.poisoned = false;
+        Ok(())
+    }
+
+    /// One physics step (`mj_step`).
+    pub fn step(&mut self) -> Result<()> {
+        if self.poisoned {
+            return Err(poisoned("mj_step"));
+        }
+        self.call("mj_step", sys::mj_step)
+    }
+
+    /// Full forward dynamics without integration (`mj_forward`).
+    pub fn forward(&mut self) -> Result<()> {
+        if self.poisoned {
+            return Err(poisoned("mj_forward"));
+        }
+        self.call("mj_forward", sys::mj_forward)
+    }
+
+    /// Forward kinematics only (`mj_kinematics`): body and geom poses from qpos.
+    pub fn kinematics(&mut self) -> Result<()> {
+        if self.poisoned {
+            return Err(poisoned("mj_kinematics"));
+        }
+        self.call("mj_kinematics", sys::mj_kinematics)
+    }
+
+    fn slice(&self, ptr: *mut f64, n: usize) -> &[f64] {
+        if n == 0 {
+            return &[];
+        }
+        // SAFETY: MuJoCo allocates qpos (nq), qvel (nv), ctrl (nu), xpos (3 nbody) and xquat
+        // (4 nbody) in the data buffer for the data's model; callers pass those sizes.
+        unsafe { std::slice::from_raw_parts(ptr, n) }
+    }
+
+    fn slice_mut(&mut self, ptr: *mut f64, n: usize) -> &mut [f64] {
+        if n == 0 {
+            return &mut [];
+        }
+        // SAFETY: as in `slice`; `&mut self` makes the borrow exclusive.
+        unsafe { std::slice::from_raw_parts_mut(ptr, n) }
+    }
+
+    /// Generalised positions.
+    pub fn qpos(&self) -> &[f64] {
+        self.slice(self.raw().qpos, self.model.nq())
+    }
+    /// Generalised positions, writable.
+    pub fn qpos_mut(&mut self) -> &mut [f64] {
+        let (p, n) = (self.raw().qpos, self.model.nq());
+        self.slice_mut(p, n)
+    }
+    /// Generalised velocities.
+    pub fn qvel(&self) -> &[f64] {
+        self.slice(self.raw().qvel, self.model.nv())
+    }
+    /// Generalised velocities, writable.
+    pub fn qvel_mut(&mut self) -> &mut [f64] {
+        let (p, n) = (self.raw().qvel, self.model.nv());
+        self.slice_mut(p, n)
+    }
+    /// Controls.
+    pub fn ctrl(&self) -> &[f64] {
+        self.slice(self.raw().ctrl, self.model.nu())
+    }
+    /// Controls, writable.
+    pub fn ctrl_mut(&mut self) -> &mut [f64] {
+        let (p, n) = (self.raw().ctrl, self.model.nu());
+        self.slice_mut(p, n)
+    }
+    /// Body frame positions in the world (3 per body), as of the last kinematics pass.
+    pub fn xpos(&self) -> &[f64] {
+        self.slice(self.raw().xpos, 3 * self.model.nbody())
+    }
+    /// Body frame orientations (w, x, y, z per body), as of the last kinematics pass.
+    pub fn xquat(&self) -> &[f64] {
+        self.slice(self.raw().xquat, 4 * self.model.nbody())
+    }
+    /// World pose of body `b`.
+    pub fn body_pose(&self, b: usize) -> BodyPose {
+        let p = &self.xpos()[3 * b..3 * b + 3];
+        let q = &self.xquat()[4 * b..4 * b + 4];
+        BodyPose {
+            pos: [p[0], p[1], p[2]],
+            quat: [q[0], q[1], q[2], q[3]],
+        }
+    }
+    /// Simulated time.
+    pub fn time(&self) -> f64 {
+        self.raw().time
+    }
+    /// How often warning `kind` (`mjWARN_*`) was raised since the last reset.
+    pub fn warning_count(&self, kind: u32) -> i32 {
+        self.raw().warning[kind as usize].number
+    }
+    /// The first divergence warning raised since the last reset, if any.
+    pub fn divergence(&self) -> Option<(u32, &'static str)> {
+        let w = &self.raw().warning;
+        DIVERGENCE_WARNINGS
+            .iter()
+            .copied()
+            .find(|&(k, _)| w[k as usize].number > 0)
+    }
+}
+
+fn poisoned(call: &'static str) -> SimError {
+    SimError::Engine {
+        call,
+        message: "the data was left inconsistent by an earlier engine error; reset it first".into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TINY: &str = r#"<mujoco><worldbody><body><joint type="hinge" axis="0 1 0"/>
+        <geom type="capsule" fromto="0 0 0 0 0 0.5" size="0.05"/></body></worldbody></mujoco>"#;
+
+    #[test]
+    fn library_is_2_2_2() {
+        let (v, s) = library_version();
+        assert_eq!(v, 222, "linked MuJoCo reports {v} ({s})");
+        assert!(init().is_ok());
+    }
+
+    #[test]
+    fn version_mismatch_is_a_clear_error() {
+        let e = check_version(310).unwrap_err().to_string();
+        assert!(
+            e.contains("310") && e.contains("222") && e.contains("libmujoco-dev"),
+            "{e}"
+        );
+        assert!(check_version(222).is_ok());
+    }
+
+    #[test]
+    fn mju_error_unwinds_into_an_error_value_instead_of_exiting() {
+        init().unwrap();
+        let r = guarded("mju_error", || {
+            // SAFETY: a NUL-terminated literal; our installed handler unwinds out of mju_error.
+            unsafe { sys::mju_error(c"deliberate test error".as_ptr()) };
+            7
+        });
+        match r {
+            Err(SimError::Engine { call, message }) => {
+                assert_eq!(call, "mju_error");
+                assert_eq!(message, "deliberate test error");
+            }
+            other => panic!("expected an engine error, got {other:?}"),
+        }
+        // The engine still works afterwards.
+        let m = Model::from_xml_str(TINY, "tiny").unwrap();
+        let mut d = Data::new(&m).unwrap();
+        d.step().unwrap();
+    }
+
+    #[test]
+    fn runtime_stack_overflow_in_mj_step_is_caught_and_poisons_the_data() {
+        let m = Model::from_xml_str(TINY, "tiny").unwrap();
+        let mut d = Data::new(&m).unwrap();
+        // Pretend the whole MuJoCo stack is in use, so mj_step's first mj_stackAlloc overflows
+        // (MuJoCo 2.2.2 calls mju_error("Stack overflow") there).
+        // SAFETY: writes one int field of our exclusively owned mjData.
+        unsafe { (*d.raw_ptrs().1).pstack = d.raw().nstack };
+        let e = d.step().unwrap_err().to_string();
+        assert!(e.contains("mj_step") && e.contains("Stack overflow"), "{e}");
+        assert!(d.is_poisoned());
+        assert!(d.step().unwrap_err().to_string().contains("reset it first"));
+        d.reset().unwrap();
+        assert!(!d.is_poisoned());
+        d.step().unwrap();
+    }
+
+    #[test]
+    fn xml_errors_carry_mujocos_message_and_the_origin() {
+        let e = Model::from_xml_str(
+            "<mujoco><worldbody><geom type=\"bogus\"/></worldbody></mujoco>",
+            "my label",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("my label"), "{e}");
+        assert!(
+            e.to_lowercase().contains("bogus") || e.contains("invalid"),
+            "{e}"
+        );
+        let e = Model::from_xml_str("<mujoco><worldbody>", "truncated doc")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("truncated doc") && e.contains("XML"), "{e}");
+    }
+
+    #[test]
+    fn file_errors_name_the_path() {
+        let dir = std::env::temp_dir().join(format!("sim-mj-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let missing = dir.join("missing.xml");
+        let e = Model::from_xml_path(&missing).unwrap_err().to_string();
+        assert!(
+            e.contains("missing.xml") && e.contains("cannot read"),
+            "{e}"
+        );
+        let bad = dir.join("bad.xml");
+        std::fs::write(
+            &bad,
+            "<mujoco><worldbody><body><joint type=\"nope\"/></body></worldbody></mujoco>",
+        )
+        .unwrap();
+        let e = Model::from_xml_path(&bad).unwrap_err().to_string();
+        assert!(
+            e.contains("bad.xml") && e.contains("MuJoCo could not load"),
+            "{e}"
+        );
+        let good = dir.join("good.xml");
+        std::fs::write(&good, TINY).unwrap();
+        let m = Model::from_xml_path(&good).unwrap();
+        assert_eq!((m.nq(), m.nv(), m.nbody()), (1, 1, 2));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn model_is_shared_across_threads_with_one_data_each() {
+        let m = Model::from_xml_str(TINY, "tiny").unwrap();
+        let run = |m: Arc<Model>| {
+            let mut d = Data::new(&m).unwrap();
+            d.qpos_mut()[0] = 0.3;
+            for _ in 0..100 {
+                d.step().unwrap();
+            }
+            d.qpos()[0]
+        };
+        let m2 = Arc::clone(&m);
+        let h = std::thread::spawn(move || run(m2));
+        let a = run(Arc::clone(&m));
+        let b = h.join().unwrap();
+        assert_eq!(a.to_bits(), b.to_bits());
+        assert!(a != 0.3, "the pendulum should have moved");
+    }
+}

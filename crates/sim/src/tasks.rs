@@ -1,0 +1,563 @@
+//! The two tasks, `reacher` and `pendulum`, on the built-in MJCF of `models/` or a user's
+//! variant of it.
+//!
+//! Semantics follow Gymnasium's v5 environments (Reacher-v5, InvertedPendulum-v5):
+//!
+//! - **reacher**: 10-D observation `(cos q0, cos q1, sin q0, sin q1, target x, target y,
+//!   q̇0, q̇1, (tip − target) x, (tip − target) y)`; reward `−‖tip − target‖ − ‖a‖²` where, as in
+//!   v5, the distance is taken *before* the step is simulated and `a` is the (clipped) applied
+//!   action; 50 steps, never terminates. Reset: joint angles `U(±0.1)`, joint velocities
+//!   `U(±0.005)`, target uniform in the disc of radius 0.2 (rejection sampling in the square).
+//! - **pendulum**: 4-D observation `(cart x, pole angle, cart ẋ, pole angular velocity)`;
+//!   reward 1 per step while alive and 0 on the terminating step (v5's `int(not terminated)`);
+//!   terminates when `|angle| > 0.2` or the observation is not finite; 1000 steps. Reset: every
+//!   position and velocity `U(±0.01)`.
+//!
+//! Both use frame skip 2. After every physics step the MuJoCo warning counters are checked
+//! ([`crate::mj::DIVERGENCE_WARNINGS`]); a divergence ends the episode as truncated and flagged.
+
+use std::path::Path;
+use std::str::FromStr;
+use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::env::{Divergence, Env, EnvSpec, StepOutcome};
+use crate::error::{Result, SimError};
+use crate::features::{FeatureKind, FeatureMap};
+use crate::mj::{take_last_warning, BodyPose, Data, Model, ObjType};
+
+/// The built-in reacher MJCF (`models/reacher.xml`).
+pub const REACHER_XML: &str = include_str!("../../../models/reacher.xml");
+/// The built-in pendulum MJCF (`models/pendulum.xml`).
+pub const PENDULUM_XML: &str = include_str!("../../../models/pendulum.xml");
+
+/// Which task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TaskKind {
+    Reacher,
+    Pendulum,
+}
+
+impl TaskKind {
+    /// All tasks.
+    pub const ALL: [TaskKind; 2] = [TaskKind::Reacher, TaskKind::Pendulum];
+
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            TaskKind::Reacher => "reacher",
+            TaskKind::Pendulum => "pendulum",
+        }
+    }
+    /// Episode length in environment steps.
+    pub fn horizon(self) -> usize {
+        match self {
+            TaskKind::Reacher => 50,
+            TaskKind::Pendulum => 1000,
+        }
+    }
+    /// Physics steps per environment step.
+    pub fn frame_skip(self) -> usize {
+        2
+    }
+    fn builtin(self) -> (&'static str, &'static str) {
+        match self {
+            TaskKind::Reacher => (REACHER_XML, "built-in models/reacher.xml"),
+            TaskKind::Pendulum => (PENDULUM_XML, "built-in models/pendulum.xml"),
+        }
+    }
+}
+
+impl std::fmt::Display for TaskKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for TaskKind {
+    type Err = SimError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "reacher" => Ok(TaskKind::Reacher),
+            "pendulum" => Ok(TaskKind::Pendulum),
+            other => Err(SimError::Config {
+                what: "env",
+                reason: format!("unknown task '{other}' (expected reacher or pendulum)"),
+            }),
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+struct ReacherLayout {
+    q: [usize; 2],
+    v: [usize; 2],
+    target_q: [usize; 2],
+    target_v: [usize; 2],
+    tip: usize,
+    target: usize,
+    l1: f64,
+    l2: f64,
+}
+
+#[derive(Debug, Clone)]
+struct PendulumLayout {
+    q: [usize; 2],
+    v: [usize; 2],
+}
+
+#[derive(Debug, Clone)]
+enum Layout {
+    Reacher(ReacherLayout),
+    Pendulum(PendulumLayout),
+}
+
+/// A task bound to a compiled model: cheap to clone (the model is shared), `Send + Sync`, and
+/// the factory of per-thread environments.
+#[derive(Debug, Clone)]
+pub struct Task {
+    kind: TaskKind,
+    model: Arc<Model>,
+    layout: Layout,
+    spec: EnvSpec,
+}
+
+impl Task {
+    /// The task on its built-in model, or on the MJCF at `model_path` (a user's variant).
+    pub fn new(kind: TaskKind, model_path: Option<&Path>) -> Result<Task> {
+        match model_path {
+            Some(p) => Task::from_path(kind, p),
+            None => Task::builtin(kind),
+        }
+    }
+
+    /// The task on its built-in model.
+    pub fn builtin(kind: TaskKind) -> Result<Task> {
+        let (xml, label) = kind.builtin();
+        Task::from_model(kind, Model::from_xml_str(xml, label)?)
+    }
+
+    /// The task on a user's MJCF file.
+    pub fn from_path(kind: TaskKind, path: &Path) -> Result<Task> {
+        Task::from_model(kind, Model::from_xml_path(path)?)
+    }
+
+    /// The task on an MJCF document in memory (`label` names it in errors).
+    pub fn from_xml_str(kind: TaskKind, xml: &str, label: &str) -> Result<Task> {
+        Task::from_model(kind, Model::from_xml_str(xml, label)?)
+    }
+
+    /// Binds a compiled model, checking that it has what the task needs.
+    pub fn from_model(kind: TaskKind, model: Arc<Model>) -> Result<Task> {
+        let bad = |reason: String| SimError::TaskModel {
+            origin: model.origin().to_string(),
+            task: kind.name(),
+            reason,
+        };
+        let joint = |name: &str, want: u32| -> Result<usize> {
+            let j = model
+                .name2id(ObjType::Joint, name)
+                .ok_or_else(|| bad(format!("no joint named '{name}'")))?;
+            // SAFETY-free read through the safe accessor of the raw struct's array.
+            let ty = joint_type(&model, j);
+            if ty != want {
+                return Err(bad(format!(
+                    "joint '{name}' has type {ty}, expected {}",
+                    joint_type_name(want)
+                )));
+            }
+            Ok(j)
+        };
+        let body = |name: &str| -> Result<usize> {
+            model
+                .name2id(ObjType::Body, name)
+                .ok_or_else(|| bad(format!("no body named '{name}'")))
+        };
+        let want_nu = match kind {
+            TaskKind::Reacher => 2,
+            TaskKind::Pendulum => 1,
+        };
+        if model.nu() != want_nu {
+            return Err(bad(format!(
+                "it has {} actuators, expected {want_nu}",
+                model.nu()
+            )));
+        }
+        let hinge = mujoco_sys::mjJNT_HINGE;
+        let slide = mujoco_sys::mjJNT_SLIDE;
+        let (layout, obs_dim) = match kind {
+            TaskKind::Reacher => {
+                let j0 = joint("joint0", hinge)?;
+                let j1 = joint("joint1", hinge)?;
+                let tx = joint("target_x", slide)?;
+                let ty = joint("target_y", slide)?;
+                let tip = body("fingertip")?;
+                let target = body("target")?;
+                let link2 = model.body_parentid(tip);
+                let p2 = model.body_pos(tip);
+                let p1 = model.body_pos(link2);
+                (
+                    Layout::Reacher(ReacherLayout {
+                        q: [model.jnt_qposadr(j0), model.jnt_qposadr(j1)],
+                        v: [model.jnt_dofadr(j0), model.jnt_dofadr(j1)],
+                        target_q: [model.jnt_qposadr(tx), model.jnt_qposadr(ty)],
+                        target_v: [model.jnt_dofadr(tx), model.jnt_dofadr(ty)],
+                        tip,
+                        target,
+                        l1: p1[0].hypot(p1[1]),
+                        l2: p2[0].hypot(p2[1]),
+                    }),
+                    10,
+                )
+            }
+            TaskKind::Pendulum => {
+                let s = joint("slider", slide)?;
+                let h = joint("hinge", hinge)?;
+                body("cart")?;
+                body("pole")?;
+                (
+                    Layout::Pendulum(PendulumLayout {
+                        q: [model.jnt_qposadr(s), model.jnt_qposadr(h)],
+                        v: [model.jnt_dofadr(s), model.jnt_dofadr(h)],
+                    }),
+                    4,
+                )
+            }
+        };
+        let (action_low, action_high) = (0..model.nu())
+            .map(|i| {
+                model
+                    .ctrl_range(i)
+                    .unwrap_or((f64::NEG_INFINITY, f64::INFINITY))
+            })
+            .unzip();
+        let timestep = model.timestep();
+        if !(timestep > 0.0 && timestep.is_finite()) {
+            return Err(bad(format!("timestep {timestep} is not positive")));
+        }
+        let spec = EnvSpec {
+            name: kind.name(),
+            obs_dim,
+            act_dim: want_nu,
+            horizon: kind.horizon(),
+            frame_skip: kind.frame_skip(),
+            timestep,
+            action_low,
+            action_high,
+            model_origin: model.origin().to_string(),
+        };
+        Ok(Task {
+            kind,
+            model,
+            layout,
+            spec,
+        })
+    }
+
+    /// Which task.
+    pub fn kind(&self) -> TaskKind {
+        self.kind
+    }
+    /// Dimensions, horizon, bounds.
+    pub fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+    /// The shared model.
+    pub fn model(&self) -> &Arc<Model> {
+        &self.model
+    }
+
+    /// A fresh environment with its own `mjData` (one per thread), already reset with seed 0.
+    pub fn make_env(&self) -> Result<TaskEnv> {
+        let mut env = TaskEnv {
+            task: self.clone(),
+            data: Data::new(&self.model)?,
+            obs: vec![0.0; self.spec.obs_dim],
+            t: 0,
+            kin_fresh: false,
+            ctrl: vec![0.0; self.spec.act_dim],
+        };
+        env.reset(0)?;
+        Ok(env)
+    }
+
+    /// A feature map for linear policies on this task. `JacobianTranspose` exists for the
+    /// reacher only; asking for it on the pendulum is an error.
+    pub fn feature_map(&self, kind: FeatureKind) -> Result<FeatureMap> {
+        match (kind, &self.layout) {
+            (FeatureKind::RawBias, _) => Ok(FeatureMap::RawBias {
+                obs_dim: self.spec.obs_dim,
+            }),
+            (FeatureKind::JacobianTranspose, Layout::Reacher(r)) => {
+                Ok(FeatureMap::ReacherJacobian { l1: r.l1, l2: r.l2 })
+            }
+            (FeatureKind::JointServo, Layout::Reacher(r)) => {
+                Ok(FeatureMap::ReacherJointServo { l1: r.l1, l2: r.l2 })
+            }
+            (k, Layout::Pendulum(_)) => Err(SimError::Config {
+                what: "features",
+                reason: format!("the {k:?} features exist for the reacher only"),
+            }),
+        }
+    }
+
+    /// The default feature map: the joint servo for the reacher (a linear policy on the raw
+    /// reacher observation cannot reach well, and Jacobian-transpose control stalls near the
+    /// stretched arm), raw observation plus bias for the pendulum.
+    pub fn default_feature_map(&self) -> FeatureMap {
+        match &self.layout {
+            Layout::Reacher(r) => FeatureMap::ReacherJointServo { l1: r.l1, l2: r.l2 },
+            Layout::Pendulum(_) => FeatureMap::RawBias {
+                obs_dim: self.spec.obs_dim,
+            },
+        }
+    }
+
+    /// Reacher only: body ids of the fingertip and the target (for logging and tests).
+    pub fn reacher_bodies(&self) -> Option<(usize, usize)> {
+        match &self.layout {
+            Layout::Reacher(r) => Some((r.tip, r.target)),
+            Layout::Pendulum(_) => None,
+        }
+    }
+}
+
+fn joint_type(model: &Model, j: usize) -> u32 {
+    let m = model.raw();
+    // SAFETY: jnt_type has njnt entries and `j` came from mj_name2id on this model.
+    unsafe { *m.jnt_type.add(j) as u32 }
+}
+
+fn joint_type_name(t: u32) -> &'static str {
+    match t {
+        mujoco_sys::mjJNT_FREE => "free",
+        mujoco_sys::mjJNT_BALL => "ball",
+        mujoco_sys::mjJNT_SLIDE => "slide",
+        mujoco_sys::mjJNT_HINGE => "hinge",
+        _ => "unknown",
+    }
+}
+
+/// One environment instance of a [`Task`]: owns its `mjData`.
+pub struct TaskEnv {
+    task: Task,
+    data: Data,
+    obs: Vec<f64>,
+    t: usize,
+    kin_fresh: bool,
+    ctrl: Vec<f64>,
+}
+
+impl TaskEnv {
+    /// The task this environment runs.
+    pub fn task(&self) -> &Task {
+        &self.task
+    }
+
+    /// The underlying MuJoCo data (read-only).
+    pub fn data(&self) -> &Data {
+        &self.data
+    }
+
+    /// Reacher only: `(tip, target)` world positions at the current state.
+    pub fn reacher_points(&mut self) -> Result<Option<([f64; 3], [f64; 3])>> {
+        let Layout::Reacher(r) = &self.task.layout else {
+            return Ok(None);
+        };
+        let (tip, target) = (r.tip, r.target);
+        self.fresh_kinematics()?;
+        Ok(Some((
+            self.data.body_pose(tip).pos,
+            self.data.body_pose(target).pos,
+        )))
+    }
+
+    fn fresh_kinematics(&mut self) -> Result<()> {
+        if !self.kin_fresh {
+            self.data.kinematics()?;
+            self.kin_fresh = true;
+        }
+        Ok(())
+    }
+
+    fn write_obs(&mut self) {
+        let q = self.data.qpos();
+        let v = self.data.qvel();
+        match &self.task.layout {
+            Layout::Reacher(r) => {
+                let (q0, q1) = (q[r.q[0]], q[r.q[1]]);
+                let x = self.data.xpos();
+                let (t, g) = (3 * r.tip, 3 * r.target);
+                let o = &mut self.obs;
+                o[0] = q0.cos();
+                o[1] = q1.cos();
+                o[2] = q0.sin();
+                o[3] = q1.sin();
+                o[4] = q[r.target_q[0]];
+                o[5] = q[r.target_q[1]];
+                o[6] = v[r.v[0]];
+                o[7] = v[r.v[1]];
+                o[8] = x[t] - x[g];
+                o[9] = x[t + 1] - x[g + 1];
+            }
+            Layout::Pendulum(p) => {
+                let o = &mut self.obs;
+                o[0] = q[p.q[0]];
+                o[1] = q[p.q[1]];
+                o[2] = v[p.v[0]];
+                o[3] = v[p.v[1]];
+            }
+        }
+    }
+}
+
+impl Env for TaskEnv {
+    fn spec(&self) -> &EnvSpec {
+        &self.task.spec
+    }
+
+    fn reset(&mut self, seed: u64) -> Result<()> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        self.data.reset()?;
+        let _ = take_last_warning();
+        match &self.task.layout {
+            Layout::Reacher(r) => {
+                let (tq, tv) = (r.target_q, r.target_v);
+                let goal = loop {
+                    let g: [f64; 2] = [rng.random_range(-0.2..0.2), rng.random_range(-0.2..0.2)];
+                    if g[0].hypot(g[1]) < 0.2 {
+                        break g;
+                    }
+                };
+                let q = self.data.qpos_mut();
+                for x in q.iter_mut() {
+                    *x += rng.random_range(-0.1..0.1);
+                }
+                q[tq[0]] = goal[0];
+                q[tq[1]] = goal[1];
+                let v = self.data.qvel_mut();
+                for x in v.iter_mut() {
+                    *x += rng.random_range(-0.005..0.005);
+                }
+                v[tv[0]] = 0.0;
+                v[tv[1]] = 0.0;
+            }
+            Layout::Pendulum(_) => {
+                for x in self.data.qpos_mut() {
+                    *x += rng.random_range(-0.01..0.01);
+                }
+                for x in self.data.qvel_mut() {
+                    *x += rng.random_range(-0.01..0.01);
+                }
+            }
+        }
+        self.kin_fresh = false;
+        self.fresh_kinematics()?;
+        self.write_obs();
+        self.t = 0;
+        Ok(())
+    }
+
+    fn step(&mut self, action: &[f64]) -> Result<StepOutcome> {
+        let (act_dim, horizon, frame_skip) = (
+            self.task.spec.act_dim,
+            self.task.spec.horizon,
+            self.task.spec.frame_skip,
+        );
+        if action.len() != act_dim {
+            return Err(SimError::Dimension {
+                what: "action",
+                expected: act_dim,
+                found: action.len(),
+            });
+        }
+        if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
+            return Err(SimError::NonFiniteAction {
+                step: self.t,
+                index,
+                value,
+            });
+        }
+        self.ctrl.copy_from_slice(action);
+        self.task.spec.clip(&mut self.ctrl);
+
+        // Reacher reward on the pre-step state, as Gymnasium v5 does.
+        let pre_reward = match &self.task.layout {
+            Layout::Reacher(r) => {
+                let x = self.data.xpos();
+                let (t, g) = (3 * r.tip, 3 * r.target);
+                let d = ((x[t] - x[g]).powi(2)
+                    + (x[t + 1] - x[g + 1]).powi(2)
+                    + (x[t + 2] - x[g + 2]).powi(2))
+                .sqrt();
+                let ctrl_cost: f64 = self.ctrl.iter().map(|a| a * a).sum();
+                -d - ctrl_cost
+            }
+            Layout::Pendulum(_) => 0.0,
+        };
+
+        self.data.ctrl_mut().copy_from_slice(&self.ctrl);
+        let mut diverged = None;
+        for _ in 0..frame_skip {
+            self.data.step()?;
+            if let Some((warning, what)) = self.data.divergence() {
+                diverged = Some(Divergence {
+                    step: self.t,
+                    warning,
+                    what,
+                    message: take_last_warning(),
+                });
+                break;
+            }
+        }
+        self.kin_fresh = false;
+        let reward = match &self.task.layout {
+            Layout::Reacher(_) => {
+                self.fresh_kinematics()?;
+                self.write_obs();
+                pre_reward
+            }
+            Layout::Pendulum(_) => {
+                self.write_obs();
+                0.0
+            }
+        };
+        let (reward, terminated) = match &self.task.layout {
+            Layout::Reacher(_) => (reward, false),
+            Layout::Pendulum(_) => {
+                let fell = !self.obs.iter().all(|x| x.is_finite()) || self.obs[1].abs() > 0.2;
+                (if fell { 0.0 } else { 1.0 }, fell)
+            }
+        };
+        self.t += 1;
+        let truncated = diverged.is_some() || (!terminated && self.t >= horizon);
+        Ok(StepOutcome {
+            reward,
+            terminated,
+            truncated,
+            diverged,
+        })
+    }
+
+    fn observation(&self) -> &[f64] {
+        &self.obs
+    }
+
+    fn steps_taken(&self) -> usize {
+        self.t
+    }
+
+    fn model(&self) -> &Arc<Model> {
+        &self.task.model
+    }
+
+    fn body_poses(&mut self, out: &mut Vec<BodyPose>) -> Result<()> {
+        self.fresh_kinematics()?;
+        out.clear();
+        out.extend((0..self.task.model.nbody()).map(|b| self.data.body_pose(b)));
+        Ok(())
+    }
+}

@@ -146,18 +146,6 @@ pub struct EpisodeRecord {
     pub poses: Option<Vec<Vec<BodyPose>>>,
 }
 
-/// y = W x for row-major W (rows = y.len()).
-fn matvec(w: &[f64], x: &[f64], y: &mut [f64]) {
-    let n = x.len();
-    for (j, yj) in y.iter_mut().enumerate() {
-        *yj = w[j * n..(j + 1) * n]
-            .iter()
-            .zip(x)
-            .map(|(a, b)| a * b)
-            .sum();
-    }
-}
-
 fn rows(data: Vec<f64>, ncols: usize) -> DMatrix<f64> {
     let nrows = data.len().checked_div(ncols).unwrap_or(0);
     DMatrix::from_row_slice(nrows, ncols, &data)
@@ -247,7 +235,7 @@ pub fn run_episode(
     let (mut terminated, mut truncated, mut diverged) = (false, false, None);
     for t in 0..horizon {
         features.compute(env.observation(), &mut phi);
-        matvec(w.as_slice(), &phi, &mut a);
+        policy::linear_act(w.as_slice(), &phi, &mut a);
         if let (Some(std), Some(noise)) = (std, noise) {
             for j in 0..act_dim {
                 let e = match noise {

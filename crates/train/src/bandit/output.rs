@@ -1,0 +1,267 @@
+//! Output folder handling for the bandit experiments: checked before any work, files written to
+//! a temporary name in the same folder and renamed, existing results refused unless forced.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+
+use crate::TrainError;
+
+/// Make sure `dir` exists (creating it) and is writable, and that none of `files` exists unless
+/// `force`. Called before any computation.
+pub fn prepare_dir(dir: &Path, files: &[&str], force: bool) -> Result<(), TrainError> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(TrainError::invalid(
+            "--out",
+            dir.display(),
+            "exists and is not a folder",
+        ));
+    }
+    if !force {
+        for f in files {
+            let p = dir.join(f);
+            if p.exists() {
+                return Err(TrainError::invalid(
+                    "--out",
+                    dir.display(),
+                    format!("{} already exists (pass --force to overwrite)", p.display()),
+                ));
+            }
+        }
+    }
+    std::fs::create_dir_all(dir)
+        .map_err(|e| TrainError::io("cannot create output folder", dir, e))?;
+    let probe = dir.join(format!(".offbpg-write-test-{}", std::process::id()));
+    std::fs::write(&probe, b"")
+        .map_err(|e| TrainError::io("cannot write into output folder", dir, e))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// Write `contents` to `dir/name` atomically (temporary file + rename).
+pub fn write_atomic(dir: &Path, name: &str, contents: &[u8]) -> Result<PathBuf, TrainError> {
+    let path = dir.join(name);
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    std::fs::write(&tmp, contents).map_err(|e| TrainError::io("cannot write", &tmp, e))?;
+    std::fs::rename(&tmp, &path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        TrainError::io("cannot rename into", &path, e)
+    })?;
+    Ok(path)
+}
+
+/// Format a float for CSV (shortest round-trip representation; empty for None).
+pub fn fmt_opt(v: Option<f64>) -> String {
+    v.map(|x| format!("{x}")).unwrap_or_default()
+}
+
+/// A CSV table with a fixed header.
+#[derive(Debug, Clone)]
+pub struct Csv {
+    text: String,
+}
+
+impl Csv {
+    /// Start a table with these column names.
+    pub fn new(header: &[&str]) -> Self {
+        Self {
+            text: format!("{}\n", header.join(",")),
+        }
+    }
+
+    /// Append a row.
+    pub fn row(&mut self, cells: &[String]) {
+        let _ = writeln!(self.text, "{}", cells.join(","));
+    }
+
+    /// The text.
+    pub fn as_str(&self) -> &str {
+        &self.text
+    }
+}
+
+/// One line of a plot.
+#[derive(Debug, Clone)]
+pub struct Series {
+    /// Legend label.
+    pub label: String,
+    /// Points (x, y); non-finite points are skipped.
+    pub points: Vec<(f64, f64)>,
+    /// Draw markers as well as the line.
+    pub markers: bool,
+    /// Only markers, no line.
+    pub scatter: bool,
+}
+
+impl Series {
+    /// A line.
+    pub fn line(label: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            label: label.into(),
+            points,
+            markers: false,
+            scatter: false,
+        }
+    }
+
+    /// A line with markers.
+    pub fn marked(label: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            markers: true,
+            ..Self::line(label, points)
+        }
+    }
+
+    /// Markers only.
+    pub fn scatter(label: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            scatter: true,
+            markers: true,
+            ..Self::line(label, points)
+        }
+    }
+}
+
+/// One panel of a figure.
+#[derive(Debug, Clone)]
+pub struct Panel {
+    /// Caption.
+    pub title: String,
+    /// X axis label.
+    pub x_label: String,
+    /// Y axis label.
+    pub y_label: String,
+    /// Log10 y axis.
+    pub log_y: bool,
+    /// Lines.
+    pub series: Vec<Series>,
+}
+
+const COLORS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(100, 100, 100),
+];
+
+fn plot_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
+    TrainError::Plot {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    }
+}
+
+/// Render panels side by side into an SVG string.
+pub fn render_svg(panels: &[Panel], path_for_errors: &Path) -> Result<String, TrainError> {
+    let mut svg = String::new();
+    {
+        let w = 520 * panels.len() as u32;
+        let root = SVGBackend::with_string(&mut svg, (w, 400)).into_drawing_area();
+        root.fill(&WHITE)
+            .map_err(|e| plot_err(path_for_errors, e))?;
+        let areas = root.split_evenly((1, panels.len()));
+        for (panel, area) in panels.iter().zip(areas.iter()) {
+            draw_panel(panel, area).map_err(|e| plot_err(path_for_errors, e))?;
+        }
+        root.present().map_err(|e| plot_err(path_for_errors, e))?;
+    }
+    Ok(svg)
+}
+
+fn draw_panel<DB: DrawingBackend>(
+    panel: &Panel,
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let tr = |y: f64| if panel.log_y { y.log10() } else { y };
+    let pts: Vec<(f64, f64)> = panel
+        .series
+        .iter()
+        .flat_map(|s| s.points.iter().copied())
+        .filter(|(x, y)| x.is_finite() && tr(*y).is_finite())
+        .map(|(x, y)| (x, tr(y)))
+        .collect();
+    let (mut x0, mut x1, mut y0, mut y1) = pts.iter().fold(
+        (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ),
+        |(a, b, c, d), (x, y)| (a.min(*x), b.max(*x), c.min(*y), d.max(*y)),
+    );
+    if !x0.is_finite() {
+        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+    }
+    if x1 - x0 < 1e-12 {
+        x1 = x0 + 1.0;
+    }
+    let pad = ((y1 - y0) * 0.05).max(1e-9);
+    let (y0, y1) = (y0 - pad, y1 + pad);
+    let mut chart = ChartBuilder::on(area)
+        .caption(&panel.title, ("sans-serif", 16))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(55)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| e.to_string())?;
+    let ylab = if panel.log_y {
+        format!("log10 {}", panel.y_label)
+    } else {
+        panel.y_label.clone()
+    };
+    chart
+        .configure_mesh()
+        .x_desc(panel.x_label.as_str())
+        .y_desc(ylab.as_str())
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for (i, s) in panel.series.iter().enumerate() {
+        let color = COLORS[i % COLORS.len()];
+        let data: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .filter(|(x, y)| x.is_finite() && tr(*y).is_finite())
+            .map(|(x, y)| (*x, tr(*y)))
+            .collect();
+        if !s.scatter {
+            chart
+                .draw_series(LineSeries::new(data.clone(), color.stroke_width(2)))
+                .map_err(|e| e.to_string())?
+                .label(s.label.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+                });
+        }
+        if s.markers {
+            let series = chart
+                .draw_series(
+                    data.iter()
+                        .map(|&(x, y)| Circle::new((x, y), 3, color.filled())),
+                )
+                .map_err(|e| e.to_string())?;
+            if s.scatter {
+                series
+                    .label(s.label.as_str())
+                    .legend(move |(x, y)| Circle::new((x + 9, y), 3, color.filled()));
+            }
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// The pretty-printed JSON of `value`.
+pub fn to_json<T: serde::Serialize>(value: &T) -> Result<String, TrainError> {
+    serde_json::to_string_pretty(value).map_err(|e| TrainError::invalid("config", "", e))
+}

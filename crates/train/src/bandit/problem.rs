@@ -1,0 +1,334 @@
+//! The seed's bandit (§5): policy N(μ, σ²) with θ = (μ, σ), reward r(a) = −(a − 3)², and the
+//! three gradient estimators compared in its Figs. 3–4.
+
+use gp_core::{
+    ActiveSampler, GaussianMeasure, GpError, Hyper, HyperSpec, QuadraticFisher, Quadrature,
+    SamplerConfig, ScoreMap,
+};
+use nalgebra::{DMatrix, DVector};
+use policy::GaussianBandit;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::TrainError;
+
+/// The optimum θ_opt = (3, 0) (σ → 0 at a = 3).
+pub const THETA_OPT: [f64; 2] = [3.0, 0.0];
+/// The paper's starting policy θ_0 = (0, 3).
+pub const THETA_0: [f64; 2] = [0.0, 3.0];
+
+/// r(a) = −(a − 3)².
+pub fn reward(a: f64) -> f64 {
+    -(a - 3.0) * (a - 3.0)
+}
+
+/// ∇η(θ) for η = E[r] = −((μ − 3)² + σ²): (2(3 − μ), −2σ).
+pub fn true_gradient(mu: f64, sigma: f64) -> [f64; 2] {
+    [2.0 * (3.0 - mu), -2.0 * sigma]
+}
+
+/// How a gradient is estimated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Method {
+    /// Off-BPG: BPG Model 1 with every sample picked by the active sampler (Algorithm 1).
+    #[serde(rename = "off-bpg")]
+    OffBpg,
+    /// BPG Model 1 with samples drawn from the policy.
+    #[serde(rename = "bpg")]
+    Bpg,
+    /// Monte Carlo (1/M) Σ r(a_i) u(a_i).
+    #[serde(rename = "mc")]
+    Mc,
+}
+
+impl Method {
+    /// All methods, in report order.
+    pub const ALL: [Method; 3] = [Method::OffBpg, Method::Bpg, Method::Mc];
+
+    /// The CLI / CSV name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::OffBpg => "off-bpg",
+            Method::Bpg => "bpg",
+            Method::Mc => "mc",
+        }
+    }
+
+    /// Parse a CLI name.
+    pub fn parse(s: &str) -> Result<Self, TrainError> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| TrainError::UnknownMethod {
+                name: s.to_string(),
+                known: Self::ALL.map(Method::name).join(", "),
+            })
+    }
+
+    /// Parse a comma-separated list (no duplicates, at least one).
+    pub fn parse_list(s: &str) -> Result<Vec<Self>, TrainError> {
+        let mut out = Vec::new();
+        for part in s.split(',').map(str::trim) {
+            let m = Self::parse(part)?;
+            if out.contains(&m) {
+                return Err(TrainError::invalid(
+                    "--methods",
+                    s,
+                    format!("`{part}` is listed twice"),
+                ));
+            }
+            out.push(m);
+        }
+        Ok(out)
+    }
+}
+
+/// Which Fisher information the kernel uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FisherSource {
+    /// The analytic G = diag(1/σ², 2/σ²).
+    Known,
+    /// Ĝ = (1/M) Σ u_i u_iᵀ + δ I from the passive samples (δ = 1e-3 · tr(Ĝ)/2); Off-BPG's
+    /// samples are not draws of the policy, so Off-BPG always uses the analytic G.
+    Estimated,
+}
+
+/// A hyperparameter as given on the command line: a number or `fit`.
+pub fn parse_hyper(flag: &'static str, s: &str, allow_zero: bool) -> Result<Hyper, TrainError> {
+    if s == "fit" {
+        return Ok(Hyper::Fit);
+    }
+    let v: f64 = s
+        .parse()
+        .map_err(|_| TrainError::invalid(flag, s, "expected a number or `fit`"))?;
+    let ok = v.is_finite() && (v > 0.0 || (allow_zero && v == 0.0));
+    if !ok {
+        let need = if allow_zero { ">= 0" } else { "> 0" };
+        return Err(TrainError::invalid(
+            flag,
+            s,
+            format!("must be finite and {need}, or `fit`"),
+        ));
+    }
+    Ok(Hyper::Fixed(v))
+}
+
+/// The Bayesian model shared by `bpg` and `off-bpg`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ModelSettings {
+    /// Observation-noise variance of the GP on y = r u (fixed, or fitted by marginal likelihood).
+    pub noise: Hyper,
+    /// Amplitude of the quadratic Fisher kernel (1 = the paper's kernel, or fitted).
+    pub amplitude: Hyper,
+    /// Known or estimated Fisher information (the latter for `bpg` only).
+    pub fisher: FisherSource,
+    /// The active sampler (trust region, starts, iterations).
+    pub sampler: SamplerConfig,
+}
+
+impl Default for ModelSettings {
+    fn default() -> Self {
+        Self {
+            noise: Hyper::Fixed(1e-6),
+            amplitude: Hyper::Fixed(1.0),
+            fisher: FisherSource::Known,
+            sampler: SamplerConfig {
+                starts: 4,
+                max_iterations: 30,
+                ..SamplerConfig::default()
+            },
+        }
+    }
+}
+
+impl ModelSettings {
+    /// Validate once and keep the built sampler.
+    pub fn validate(&self) -> Result<ValidModel, TrainError> {
+        let sampler = self
+            .sampler
+            .build()
+            .map_err(|e| TrainError::invalid("sampler", "", e))?;
+        let spec = HyperSpec {
+            amplitude: self.amplitude,
+            noise_var: self.noise,
+            ..HyperSpec::default()
+        };
+        spec.validate()
+            .map_err(|e| TrainError::invalid("--noise/--amplitude", "", e))?;
+        Ok(ValidModel {
+            settings: *self,
+            sampler,
+            spec,
+        })
+    }
+}
+
+/// Validated [`ModelSettings`].
+#[derive(Debug, Clone, Copy)]
+pub struct ValidModel {
+    /// The settings.
+    pub settings: ModelSettings,
+    sampler: ActiveSampler,
+    spec: HyperSpec,
+}
+
+/// The bandit policy's score as a gp-core [`ScoreMap`] (x = action), with the Fisher information
+/// the kernel should use.
+#[derive(Debug, Clone)]
+pub struct BanditScore {
+    policy: GaussianBandit,
+    fisher: DMatrix<f64>,
+}
+
+impl BanditScore {
+    /// With the analytic G.
+    pub fn known(policy: GaussianBandit) -> Self {
+        Self {
+            policy,
+            fisher: policy.fisher(),
+        }
+    }
+
+    /// With a given G (e.g. an estimate).
+    pub fn with_fisher(policy: GaussianBandit, fisher: DMatrix<f64>) -> Self {
+        Self { policy, fisher }
+    }
+}
+
+impl ScoreMap for BanditScore {
+    fn input_dim(&self) -> usize {
+        1
+    }
+
+    fn param_dim(&self) -> usize {
+        2
+    }
+
+    fn score(&self, x: &[f64], out: &mut [f64]) {
+        out.copy_from_slice(&self.policy.score_array(x[0]));
+    }
+
+    fn score_jacobian(&self, x: &[f64], out: &mut DMatrix<f64>) {
+        let j = self.policy.score_jacobian_array(x[0]);
+        out[(0, 0)] = j[0];
+        out[(1, 0)] = j[1];
+    }
+
+    fn fisher(&self) -> DMatrix<f64> {
+        self.fisher.clone()
+    }
+}
+
+/// Ĝ = (1/M) Σ u uᵀ + δ I with δ = 1e-3 · tr(Ĝ)/2.
+pub fn estimated_fisher(policy: &GaussianBandit, actions: &[f64]) -> DMatrix<f64> {
+    let mut g = DMatrix::zeros(2, 2);
+    for &a in actions {
+        let u = policy.score(a);
+        g += &u * u.transpose();
+    }
+    g /= actions.len().max(1) as f64;
+    let delta = 1e-3 * g.trace() / 2.0;
+    let delta = if delta > 0.0 { delta } else { 1e-12 };
+    g + DMatrix::identity(2, 2) * delta
+}
+
+/// A gradient estimate after M samples.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// E[∇η | D] (or the MC average).
+    pub gradient: [f64; 2],
+    /// The BQ variance (one diagonal element of the isotropic covariance); None for `mc`.
+    pub bq_variance: Option<f64>,
+}
+
+fn gp_err(e: GpError) -> TrainError {
+    TrainError::Gp(e.to_string())
+}
+
+/// Estimates of ∇η at `policy` after each of M = 1..=n samples (one sequential design per call,
+/// as in the seed's Algorithm 2 policy-evaluation loop).
+pub fn estimate_sequence<R: Rng + ?Sized>(
+    method: Method,
+    policy: &GaussianBandit,
+    n: usize,
+    model: &ValidModel,
+    rng: &mut R,
+) -> Result<Vec<Estimate>, TrainError> {
+    let mut out = Vec::with_capacity(n);
+    let mut actions: Vec<f64> = Vec::with_capacity(n);
+    match method {
+        Method::Mc => {
+            let mut sum = [0.0; 2];
+            for m in 1..=n {
+                let a = policy.sample(rng);
+                let u = policy.score_array(a);
+                let r = reward(a);
+                sum[0] += r * u[0];
+                sum[1] += r * u[1];
+                out.push(Estimate {
+                    gradient: [sum[0] / m as f64, sum[1] / m as f64],
+                    bq_variance: None,
+                });
+            }
+        }
+        Method::Bpg | Method::OffBpg => {
+            let measure = GaussianMeasure::scalar(policy.mu(), policy.sigma()).map_err(gp_err)?;
+            let initial_amp = match model.spec.amplitude {
+                Hyper::Fixed(a) => a,
+                Hyper::Fit => 1.0,
+            };
+            let initial_noise = match model.spec.noise_var {
+                Hyper::Fixed(s) => s,
+                Hyper::Fit => 1e-2,
+            };
+            let estimated =
+                method == Method::Bpg && model.settings.fisher == FisherSource::Estimated;
+            let kernel =
+                QuadraticFisher::new(BanditScore::known(*policy), initial_amp).map_err(gp_err)?;
+            let mut quad = Quadrature::new(kernel, initial_noise).map_err(gp_err)?;
+            let fit = !matches!(
+                model.spec,
+                HyperSpec {
+                    amplitude: Hyper::Fixed(_),
+                    noise_var: Hyper::Fixed(_),
+                    ..
+                }
+            );
+            for _ in 1..=n {
+                let a = match method {
+                    Method::OffBpg => {
+                        model.sampler.pick(&quad, &measure, rng).map_err(gp_err)?.x[0]
+                    }
+                    _ => policy.sample(rng),
+                };
+                actions.push(a);
+                let returns =
+                    DVector::from_iterator(actions.len(), actions.iter().map(|&a| reward(a)));
+                if estimated {
+                    let g = estimated_fisher(policy, &actions);
+                    let k = QuadraticFisher::new(BanditScore::with_fisher(*policy, g), initial_amp)
+                        .map_err(gp_err)?;
+                    let xs: Vec<DVector<f64>> = actions
+                        .iter()
+                        .map(|&a| DVector::from_element(1, a))
+                        .collect();
+                    quad = Quadrature::with_points(k, initial_noise, &xs).map_err(gp_err)?;
+                } else {
+                    quad.push(&[a]).map_err(gp_err)?;
+                }
+                // The design is chosen before y is seen; a fit (if asked) only changes the model
+                // used for this estimate and the next pick.
+                if fit {
+                    quad.fit_to_returns(&returns, &model.spec).map_err(gp_err)?;
+                }
+                let g = quad.gradient_mean(&returns).map_err(gp_err)?;
+                out.push(Estimate {
+                    gradient: [g[0], g[1]],
+                    bq_variance: Some(quad.variance()),
+                });
+            }
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,184 @@
+//! End-to-end checks of `offbpg bench` and of how the binary reports bad MJCF models.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn offbpg(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_offbpg"))
+        .args(args)
+        .output()
+        .expect("run offbpg")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("offbpg-sim-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn malformed_mjcf_via_model_is_a_clear_error_with_nonzero_exit() {
+    let dir = scratch("malformed");
+    let bad = dir.join("broken_reacher.xml");
+    std::fs::write(
+        &bad,
+        "<mujoco model=\"x\"><worldbody><body name=\"a\"></worldbody></mujoco>",
+    )
+    .unwrap();
+    let out = offbpg(&[
+        "bench",
+        "--env",
+        "reacher",
+        "--model",
+        bad.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--model") && err.contains("broken_reacher.xml"),
+        "{err}"
+    );
+    assert!(
+        err.contains("MuJoCo could not load") && err.contains("XML"),
+        "{err}"
+    );
+    assert!(
+        out.stdout.is_empty(),
+        "nothing printed on stdout: {:?}",
+        out.stdout
+    );
+    assert!(
+        !dir.join("MUJOCO_LOG.TXT").exists() && !std::path::Path::new("MUJOCO_LOG.TXT").exists()
+    );
+
+    // A valid MJCF that is not a reacher is refused with the missing name.
+    let other = dir.join("not_a_reacher.xml");
+    std::fs::write(&other, "<mujoco><worldbody><body><joint name=\"j\"/><geom size=\"0.1\"/></body></worldbody></mujoco>").unwrap();
+    let out = offbpg(&[
+        "bench",
+        "--env",
+        "reacher",
+        "--model",
+        other.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("not_a_reacher.xml") && err.contains("not a valid reacher model"),
+        "{err}"
+    );
+
+    let missing = dir.join("missing.xml");
+    let out = offbpg(&[
+        "bench",
+        "--env",
+        "pendulum",
+        "--model",
+        missing.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("missing.xml") && err.contains("cannot read"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_flags_are_refused_before_any_work() {
+    for (args, needle) in [
+        (vec!["bench", "--steps", "0"], "--steps"),
+        (vec!["bench", "--episodes", "1"], "--episodes"),
+        (vec!["bench", "--rounds", "0"], "--rounds"),
+        (vec!["bench", "--env", "walker"], "walker"),
+    ] {
+        let out = offbpg(&args);
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn bench_json_has_exactly_the_documented_keys() {
+    let out = offbpg(&[
+        "bench",
+        "--env",
+        "pendulum",
+        "--json",
+        "--quiet",
+        "--steps",
+        "2000",
+        "--episodes",
+        "4",
+        "--rounds",
+        "1",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let obj = v.as_object().unwrap();
+    let mut keys: Vec<&str> = obj.keys().map(|k| k.as_str()).collect();
+    keys.sort();
+    assert_eq!(
+        keys,
+        [
+            "env",
+            "env_steps_per_s",
+            "raw_steps_per_s",
+            "rollouts_per_s_1thread",
+            "rollouts_per_s_2threads",
+            "speedup",
+            "step_cost_ratio"
+        ]
+    );
+    assert_eq!(obj["env"], "pendulum");
+    for k in [
+        "raw_steps_per_s",
+        "env_steps_per_s",
+        "rollouts_per_s_1thread",
+        "rollouts_per_s_2threads",
+    ] {
+        assert!(obj[k].as_f64().unwrap() > 0.0, "{k}");
+    }
+    let ratio = obj["raw_steps_per_s"].as_f64().unwrap() / obj["env_steps_per_s"].as_f64().unwrap();
+    assert!((ratio - obj["step_cost_ratio"].as_f64().unwrap()).abs() < 1e-9 * ratio);
+}
+
+#[test]
+fn bench_accepts_a_valid_user_variant() {
+    let dir = scratch("variant");
+    let variant = dir.join("heavy_pole.xml");
+    let xml = include_str!("../models/pendulum.xml").replace("size=\"0.049\"", "size=\"0.06\"");
+    std::fs::write(&variant, xml).unwrap();
+    let out = offbpg(&[
+        "bench",
+        "--env",
+        "pendulum",
+        "--model",
+        variant.to_str().unwrap(),
+        "--quiet",
+        "--steps",
+        "1000",
+        "--episodes",
+        "2",
+        "--rounds",
+        "1",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("heavy_pole.xml") && text.contains("step cost ratio"),
+        "{text}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

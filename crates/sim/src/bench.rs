@@ -105,13 +105,15 @@ pub fn time_env(task: &Task, actions: &[f64]) -> Result<Timing> {
     })
 }
 
-/// A hand-tuned linear controller for the task's default feature map (reacher: joint servo
-/// `a = 0.3 Δq − 0.5 q̇/10`, mean return ≈ −4.3; pendulum: `a = 0.1 x + 3 θ + 0.1 ẋ + 0.3 θ̇`,
-/// balances for the full 1000 steps). Useful as a sanity baseline and for benchmarks.
+/// A hand-tuned linear controller for the task's default feature map. Reacher (joint servo,
+/// gains from a grid search): `a0 = 0.25 Δq0 − 0.5 q̇0/10`, `a1 = 0.2 Δq1 − 0.4 q̇1/10`, mean
+/// return −4.20 over start seeds 0..1000 (−4.14 over 1000..1200). Pendulum (raw + bias):
+/// `a = 0.1 x + 3 θ + 0.1 ẋ + 0.3 θ̇`, balances for the full 1000 steps. A sanity baseline for
+/// training and the controller the benchmarks run.
 pub fn reference_controller(kind: TaskKind) -> DMatrix<f64> {
     match kind {
         TaskKind::Reacher => {
-            DMatrix::from_row_slice(2, 5, &[0.3, 0.0, -0.5, 0.0, 0.0, 0.0, 0.3, 0.0, -0.5, 0.0])
+            DMatrix::from_row_slice(2, 5, &[0.25, 0.0, -0.5, 0.0, 0.0, 0.0, 0.2, 0.0, -0.4, 0.0])
         }
         TaskKind::Pendulum => DMatrix::from_row_slice(1, 5, &[0.1, 3.0, 0.1, 0.3, 0.0]),
     }

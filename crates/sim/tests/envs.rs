@@ -191,12 +191,12 @@ fn hand_tuned_reacher_controllers() {
         let recs = Runner::new(&t, fm).evaluate(w, &seeds).unwrap();
         recs.iter().map(|r| r.episode_return).sum::<f64>() / recs.len() as f64
     };
-    // Joint servo (the default): measured -4.28 on these 200 starts.
+    // Joint servo (the default): measured -4.14 on these 200 starts.
     let servo = mean(
         t.feature_map(FeatureKind::JointServo).unwrap(),
         &reference_controller(TaskKind::Reacher),
     );
-    assert!(servo > -4.5, "joint servo mean return {servo}");
+    assert!(servo > -4.3, "joint servo mean return {servo}");
     // Jacobian transpose a = Jᵀe/L² − q̇/10: measured -5.6 (stalls near the stretched arm).
     let jt = DMatrix::from_row_slice(2, 5, &[1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0]);
     let jt = mean(t.feature_map(FeatureKind::JacobianTranspose).unwrap(), &jt);

@@ -123,3 +123,88 @@ pub fn wrap_angle(x: f64) -> f64 {
         y
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Reacher observation at angles q with target t, from the planar forward kinematics.
+    fn obs(l1: f64, l2: f64, q0: f64, q1: f64, t: [f64; 2], qd: [f64; 2]) -> Vec<f64> {
+        let tip = [
+            l1 * q0.cos() + l2 * (q0 + q1).cos(),
+            l1 * q0.sin() + l2 * (q0 + q1).sin(),
+        ];
+        vec![
+            q0.cos(),
+            q1.cos(),
+            q0.sin(),
+            q1.sin(),
+            t[0],
+            t[1],
+            qd[0],
+            qd[1],
+            tip[0] - t[0],
+            tip[1] - t[1],
+        ]
+    }
+
+    proptest! {
+        #[test]
+        fn wrap_angle_lands_in_half_open_interval_and_keeps_the_angle(x in -50.0f64..50.0) {
+            let y = wrap_angle(x);
+            prop_assert!(y > -std::f64::consts::PI - 1e-12 && y <= std::f64::consts::PI + 1e-12);
+            prop_assert!(((x - y) / std::f64::consts::TAU - ((x - y) / std::f64::consts::TAU).round()).abs() < 1e-9);
+        }
+
+        #[test]
+        fn joint_servo_is_zero_exactly_when_the_target_is_on_the_tip(
+            q0 in -3.0f64..3.0, q1 in 0.05f64..3.0, side in proptest::bool::ANY,
+        ) {
+            let (l1, l2) = (0.1, 0.11);
+            let q1 = if side { q1 } else { -q1 };
+            let fm = FeatureMap::ReacherJointServo { l1, l2 };
+            let o = obs(l1, l2, q0, q1, [0.0, 0.0], [0.3, -0.2]);
+            // Target on the fingertip.
+            let (tx, ty) = (o[8], o[9]);
+            let o = obs(l1, l2, q0, q1, [tx, ty], [0.3, -0.2]);
+            let phi = fm.features(&o);
+            prop_assert!(phi[0].abs() < 1e-7 && phi[1].abs() < 1e-7, "{:?}", phi);
+            prop_assert_eq!((phi[2], phi[3], phi[4]), (0.3 * 0.1, -0.2 * 0.1, 1.0));
+        }
+
+        #[test]
+        fn jacobian_transpose_features_equal_jt_times_error(
+            q0 in -3.0f64..3.0, q1 in -3.0f64..3.0, tx in -0.2f64..0.2, ty in -0.2f64..0.2,
+        ) {
+            let (l1, l2) = (0.1, 0.11);
+            let o = obs(l1, l2, q0, q1, [tx, ty], [0.0, 0.0]);
+            let phi = FeatureMap::ReacherJacobian { l1, l2 }.features(&o);
+            // Central differences of the forward kinematics.
+            let h = 1e-6;
+            let tip = |a: f64, b: f64| [l1 * a.cos() + l2 * (a + b).cos(), l1 * a.sin() + l2 * (a + b).sin()];
+            let e = [-o[8], -o[9]];
+            let big = (l1 + l2) * (l1 + l2);
+            for j in 0..2 {
+                let (p, m) = if j == 0 { (tip(q0 + h, q1), tip(q0 - h, q1)) } else { (tip(q0, q1 + h), tip(q0, q1 - h)) };
+                let jt_e = ((p[0] - m[0]) * e[0] + (p[1] - m[1]) * e[1]) / (2.0 * h);
+                prop_assert!((phi[j] - jt_e / big).abs() < 1e-7);
+            }
+        }
+    }
+
+    #[test]
+    fn raw_bias_appends_one_and_kinds_parse() {
+        let fm = FeatureMap::RawBias { obs_dim: 3 };
+        assert_eq!(fm.features(&[1.0, 2.0, 3.0]), vec![1.0, 2.0, 3.0, 1.0]);
+        assert_eq!(fm.kind(), FeatureKind::RawBias);
+        assert_eq!(
+            "joint-servo".parse::<FeatureKind>(),
+            Ok(FeatureKind::JointServo)
+        );
+        assert!("nope"
+            .parse::<FeatureKind>()
+            .unwrap_err()
+            .contains("raw-bias"));
+    }
+}

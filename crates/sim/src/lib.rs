@@ -11,6 +11,22 @@
 //! - [`fisher`]: trajectory-level path scores and Fisher information (action space and
 //!   parameter space), and a gp-core score map over precomputed path scores.
 //! - [`bench`]: the raw `mj_step` loop and the environment loop timed on the same actions.
+//!
+//! ```
+//! use sim::{bench::reference_controller, row_major, Runner, Task, TaskKind, Threads};
+//!
+//! sim::init()?; // MuJoCo 2.2.2 present, handlers installed
+//! let task = Task::builtin(TaskKind::Pendulum)?; // or Task::from_path(kind, path)
+//! let runner = Runner::new(&task, task.default_feature_map()).threads(Threads::Count(2));
+//! let w = reference_controller(TaskKind::Pendulum); // act_dim x feat_dim
+//! // Parameter-space batch: one parameter vector per episode, streams from (seed 7, index).
+//! let recs = runner.parameter_episodes(&[row_major(&w)], 7, 0)?;
+//! assert_eq!(recs[0].episode_return, 1000.0);
+//! // Evaluation of the mean policy from held-out start seeds, no noise.
+//! let eval = runner.evaluate(&w, &[101, 102])?;
+//! assert!(eval.iter().all(|r| r.length == 1000 && r.diverged.is_none()));
+//! # Ok::<(), sim::SimError>(())
+//! ```
 
 pub mod bench;
 pub mod env;

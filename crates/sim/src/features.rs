@@ -56,6 +56,14 @@ impl FeatureMap {
         }
     }
 
+    /// Observation length the map reads.
+    pub fn obs_dim(&self) -> usize {
+        match self {
+            FeatureMap::RawBias { obs_dim } => *obs_dim,
+            FeatureMap::ReacherJacobian { .. } | FeatureMap::ReacherJointServo { .. } => 10,
+        }
+    }
+
     /// Which kind this is.
     pub fn kind(&self) -> FeatureKind {
         match self {

@@ -175,6 +175,13 @@ pub fn run_episode(
         } => (episode, reset_seed, None),
     };
 
+    if features.obs_dim() != obs_dim {
+        return Err(SimError::Dimension {
+            what: "feature map input (observation length)",
+            expected: obs_dim,
+            found: features.obs_dim(),
+        });
+    }
     let (w, std, noise) = match &job.controller {
         Controller::Linear { w } => (w, None, None),
         Controller::Gaussian { w, std, noise } => (w, Some(std), Some(noise)),

@@ -204,6 +204,14 @@ fn wrong_parameter_lengths_and_zero_threads_are_refused() {
         .parameter_episodes(&[DVector::zeros(10)], 0, 0)
         .unwrap_err();
     assert!(e.to_string().contains("threads"), "{e}");
+    // A feature map of another task is refused, not a panic.
+    let p = Task::builtin(TaskKind::Pendulum).unwrap();
+    let wrong = Runner::new(&p, t.default_feature_map());
+    let e = wrong
+        .parameter_episodes(&[DVector::zeros(5)], 0, 0)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("observation length"), "{e}");
     let w = DMatrix::from_row_slice(2, 3, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
     assert_eq!(
         sim::from_row_major(row_major(&w).as_slice(), 2, 3).unwrap(),

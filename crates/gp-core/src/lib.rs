@@ -29,6 +29,7 @@
 
 pub mod error;
 pub mod fisher;
+pub mod gradient_bq;
 pub mod hyper;
 pub mod kernel;
 pub mod measure;
@@ -38,6 +39,7 @@ pub mod sampler;
 
 pub use error::GpError;
 pub use fisher::{FisherPoint, LinearFisher, ParameterSpaceScore, QuadraticFisher, ScoreMap};
+pub use gradient_bq::{fit_se, GradientBq, SeFit, SeHyperSpec};
 pub use hyper::{Fitted, Hyper, HyperSpec};
 pub use kernel::{Kernel, KernelMean, SeUnderGaussian, SquaredExponential};
 pub use measure::GaussianMeasure;

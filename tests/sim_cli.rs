@@ -182,3 +182,29 @@ fn bench_accepts_a_valid_user_variant() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn train_refuses_a_malformed_model_too_and_writes_nothing() {
+    let dir = scratch("train");
+    let bad = dir.join("broken.xml");
+    std::fs::write(&bad, "<mujoco><worldbody><body></worldbody></mujoco>").unwrap();
+    let out_dir = dir.join("run");
+    let out = offbpg(&[
+        "train",
+        "--env",
+        "reacher",
+        "--model",
+        bad.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("broken.xml") && err.contains("MuJoCo could not load"),
+        "{err}"
+    );
+    assert!(!out_dir.exists(), "no output folder for a failed load");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

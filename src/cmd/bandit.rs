@@ -56,10 +56,10 @@ pub struct ModelArgs {
     methods: String,
     /// Observation-noise variance of the GP on y = r(a) u(a): a number >= 0, or `fit`
     /// (maximum marginal likelihood). The rewards are noiseless.
-    #[arg(long, default_value = "1e-6")]
+    #[arg(long, default_value = "1e-6", allow_hyphen_values = true)]
     noise: String,
     /// Amplitude of the quadratic Fisher kernel: a number > 0 (1 = the paper's kernel) or `fit`.
-    #[arg(long, default_value = "1")]
+    #[arg(long, default_value = "1", allow_hyphen_values = true)]
     amplitude: String,
     /// Fisher information in the kernel: `known` (analytic diag(1/sigma^2, 2/sigma^2)) or
     /// `estimated` (sample average of u u^T over the bpg samples; off-bpg always uses the known G).

@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::output::{fmt_opt, Csv, Panel, Series};
+use super::output::{fmt_opt, Csv, Legend, Panel, Series};
 use super::problem::{
     estimate_sequence, true_gradient, Method, ModelSettings, ValidModel, THETA_0, THETA_OPT,
 };
@@ -257,6 +257,7 @@ pub fn evaluate_panels(rows: &[EvaluateRow], methods: &[Method]) -> Vec<Panel> {
             y_label: "mean ‖E[∇η|D] − (6, −6)‖".into(),
             log_y: true,
             series: err,
+            legend: Legend::UpperRight,
         },
         Panel {
             title: "(b) BQ variance".into(),
@@ -264,6 +265,7 @@ pub fn evaluate_panels(rows: &[EvaluateRow], methods: &[Method]) -> Vec<Panel> {
             y_label: "mean BQ variance".into(),
             log_y: true,
             series: var,
+            legend: Legend::UpperRight,
         },
     ]
 }
@@ -537,6 +539,7 @@ pub fn improve_panels(rows: &[ImproveRow], cfg: &ImproveConfig) -> Vec<Panel> {
             y_label: "median ‖θ_opt − θ‖".into(),
             log_y: true,
             series: dist,
+            legend: Legend::UpperRight,
         },
         Panel {
             title: "(b) policy standard deviation σ".into(),
@@ -544,6 +547,7 @@ pub fn improve_panels(rows: &[ImproveRow], cfg: &ImproveConfig) -> Vec<Panel> {
             y_label: "median σ".into(),
             log_y: false,
             series: sigma,
+            legend: Legend::UpperRight,
         },
     ]
 }

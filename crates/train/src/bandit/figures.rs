@@ -2,8 +2,12 @@
 //! active samples) and Fig. 2 (Bayesian quadrature of ρ = ∫ (x⁴ − x²) N(x; 0, 1) dx = 2 as
 //! samples are added, active against random).
 //!
-//! Model: SE kernel with length-scale 1 (fixed), amplitude and noise by maximum marginal
-//! likelihood with the noise-to-amplitude ratio in [1e-8, 1e-2] (the data are noiseless).
+//! Model: SE kernel with length-scale 1 and noise variance 1e-6 · amplitude (the data are
+//! noiseless). Fig. 1 fits the amplitude by maximum marginal likelihood on all of its samples
+//! and uses it in both panels (so the panels are comparable; the choice of the active samples,
+//! argmax of the posterior variance, does not depend on the amplitude). Fig. 2 keeps the
+//! amplitude at 1, as the paper's BQ variance does not depend on y: its variances are in units
+//! of the prior amplitude, and its means do not depend on the amplitude at all.
 
 use gp_core::{
     GaussianMeasure, GpError, GpPosterior, Hyper, HyperSpec, Quadrature, SamplerConfig,
@@ -15,7 +19,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::experiments::run_rng;
-use super::output::{Csv, Panel, Series};
+use super::output::{Csv, Legend, Panel, Series};
 use crate::TrainError;
 
 /// f(x) = x⁴ − x².
@@ -101,12 +105,15 @@ fn gp_err(e: GpError) -> TrainError {
     TrainError::Gp(e.to_string())
 }
 
+/// Noise variance relative to the kernel amplitude.
+const NOISE_RATIO: f64 = 1e-6;
+
 fn spec() -> HyperSpec {
     HyperSpec {
         amplitude: Hyper::Fit,
         noise_var: Hyper::Fit,
-        min_noise_ratio: 1e-8,
-        max_noise_ratio: 1e-2,
+        min_noise_ratio: NOISE_RATIO,
+        max_noise_ratio: NOISE_RATIO * (1.0 + 1e-12),
     }
 }
 
@@ -155,8 +162,9 @@ pub fn figure1<R: Rng + ?Sized>(cfg: &FiguresConfig, rng: &mut R) -> Result<Figu
     let mut active = Vec::new();
     let cand: Vec<f64> = (0..=400).map(|i| -2.0 + 4.0 * i as f64 / 400.0).collect();
     for _ in 0..cfg.active_samples {
-        let ys: Vec<f64> = xs.iter().map(|&x| seed_function(x)).collect();
-        let gp = fitted_gp(ls, &xs, &ys)?;
+        let pts: Vec<DVector<f64>> = xs.iter().map(|&x| DVector::from_element(1, x)).collect();
+        let k = SquaredExponential::isotropic(1, 1.0, ls).map_err(gp_err)?;
+        let gp = GpPosterior::with_points(k, NOISE_RATIO, &pts).map_err(gp_err)?;
         let mut best = (cand[0], f64::NEG_INFINITY);
         for &c in &cand {
             let v = gp.variance(&[c]).map_err(gp_err)?;
@@ -168,9 +176,14 @@ pub fn figure1<R: Rng + ?Sized>(cfg: &FiguresConfig, rng: &mut R) -> Result<Figu
         active.push(best.0);
     }
     let before_y: Vec<f64> = initial.iter().map(|&x| seed_function(x)).collect();
-    let before = fitted_gp(ls, &initial, &before_y)?;
     let after_y: Vec<f64> = xs.iter().map(|&x| seed_function(x)).collect();
     let after = fitted_gp(ls, &xs, &after_y)?;
+    let init_pts: Vec<DVector<f64>> = initial
+        .iter()
+        .map(|&x| DVector::from_element(1, x))
+        .collect();
+    let before = GpPosterior::with_points(after.kernel().clone(), after.noise_var(), &init_pts)
+        .map_err(gp_err)?;
     let (yb, ya) = (DVector::from_vec(before_y), DVector::from_vec(after_y));
     let mut grid = Vec::new();
     for i in 0..=200 {
@@ -220,7 +233,7 @@ fn bq_run<R: Rng + ?Sized>(
         measure.clone(),
     )
     .map_err(gp_err)?;
-    let mut q = Quadrature::new(k, 1e-6).map_err(gp_err)?;
+    let mut q = Quadrature::new(k, NOISE_RATIO).map_err(gp_err)?;
     let sampler = SamplerConfig::default().build().map_err(gp_err)?;
     let mut ys = Vec::new();
     let mut out = Vec::new();
@@ -233,7 +246,6 @@ fn bq_run<R: Rng + ?Sized>(
         q.push(&[x]).map_err(gp_err)?;
         ys.push(seed_function(x));
         let y = DVector::from_vec(ys.clone());
-        q.fit_to_targets(&y, &spec()).map_err(gp_err)?;
         out.push((q.mean(&y).map_err(gp_err)?[0], q.variance()));
     }
     Ok(out)
@@ -310,9 +322,8 @@ pub fn figure2_candidates(cfg: &FiguresConfig) -> Result<Vec<[f64; 3]>, TrainErr
             .chain(std::iter::once(&x))
             .map(|&v| DVector::from_element(1, v))
             .collect();
-        let mut q = Quadrature::with_points(k.clone(), 1e-6, &pts).map_err(gp_err)?;
+        let q = Quadrature::with_points(k.clone(), NOISE_RATIO, &pts).map_err(gp_err)?;
         let y = DVector::from_iterator(3, pts.iter().map(|p| seed_function(p[0])));
-        q.fit_to_targets(&y, &spec()).map_err(gp_err)?;
         out.push([x, q.mean(&y).map_err(gp_err)?[0], q.variance()]);
     }
     Ok(out)
@@ -374,9 +385,10 @@ pub fn figure1_panels(f: &Figure1) -> Vec<Panel> {
                 Series::line("true f", col(1)),
                 Series::line("posterior mean", col(2)),
                 Series::line("mean ± 2 sd", band(2, 3, 2.0)),
-                Series::line("", band(2, 3, -2.0)),
-                Series::scatter("samples", pts(&f.initial)),
+                Series::line("", band(2, 3, -2.0)).colored(2),
+                Series::scatter("samples", pts(&f.initial)).colored(3),
             ],
+            legend: Legend::UpperMiddle,
         },
         Panel {
             title: format!("(b) after {} active samples", f.active.len()),
@@ -387,9 +399,10 @@ pub fn figure1_panels(f: &Figure1) -> Vec<Panel> {
                 Series::line("true f", col(1)),
                 Series::line("posterior mean", col(4)),
                 Series::line("mean ± 2 sd", band(4, 5, 2.0)),
-                Series::line("", band(4, 5, -2.0)),
-                Series::scatter("samples", pts(&all)),
+                Series::line("", band(4, 5, -2.0)).colored(2),
+                Series::scatter("samples", pts(&all)).colored(3),
             ],
+            legend: Legend::UpperMiddle,
         },
     ]
 }
@@ -431,24 +444,33 @@ pub fn figure2_panels(rows: &[Figure2Row], cand: &[[f64; 3]]) -> Vec<Panel> {
     };
     vec![
         Panel {
-            title: "(a) third sample at x (samples at −1, 0.5)".into(),
+            title: "(a) BQ mean with a third sample at x (samples at −1, 0.5)".into(),
             x_label: "candidate x".into(),
-            y_label: "BQ mean / variance".into(),
+            y_label: "BQ mean".into(),
             log_y: false,
             series: vec![
                 Series::line(
                     "BQ mean after x",
                     cand.iter().map(|r| (r[0], r[1])).collect(),
                 ),
-                Series::line(
-                    "BQ variance after x",
-                    cand.iter().map(|r| (r[0], r[2])).collect(),
-                ),
-                Series::line("ρ = 2", vec![(-3.0, RHO), (3.0, RHO)]),
+                Series::line("ρ = 2", vec![(-3.0, RHO), (3.0, RHO)]).colored(2),
             ],
+            legend: Legend::UpperMiddle,
         },
         Panel {
-            title: "(b) |BQ mean − 2|".into(),
+            title: "(b) BQ variance with a third sample at x".into(),
+            x_label: "candidate x".into(),
+            y_label: "BQ variance (units of amplitude)".into(),
+            log_y: false,
+            series: vec![Series::line(
+                "BQ variance after x",
+                cand.iter().map(|r| (r[0], r[2])).collect(),
+            )
+            .colored(1)],
+            legend: Legend::UpperMiddle,
+        },
+        Panel {
+            title: "(c) |BQ mean − 2| against M".into(),
             x_label: "samples M".into(),
             y_label: "median |error|".into(),
             log_y: true,
@@ -456,9 +478,10 @@ pub fn figure2_panels(rows: &[Figure2Row], cand: &[[f64; 3]]) -> Vec<Panel> {
                 Series::marked("active", sel("active", |r| r.median_abs_error.max(1e-300))),
                 Series::marked("random", sel("random", |r| r.median_abs_error.max(1e-300))),
             ],
+            legend: Legend::UpperRight,
         },
         Panel {
-            title: "(c) BQ variance".into(),
+            title: "(d) BQ variance against M".into(),
             x_label: "samples M".into(),
             y_label: "mean BQ variance".into(),
             log_y: true,
@@ -466,6 +489,7 @@ pub fn figure2_panels(rows: &[Figure2Row], cand: &[[f64; 3]]) -> Vec<Panel> {
                 Series::marked("active", sel("active", |r| r.mean_bq_variance.max(1e-300))),
                 Series::marked("random", sel("random", |r| r.mean_bq_variance.max(1e-300))),
             ],
+            legend: Legend::UpperRight,
         },
     ]
 }

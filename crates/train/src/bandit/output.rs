@@ -92,6 +92,8 @@ pub struct Series {
     pub markers: bool,
     /// Only markers, no line.
     pub scatter: bool,
+    /// Colour index (defaults to the series' position).
+    pub color: Option<usize>,
 }
 
 impl Series {
@@ -102,7 +104,15 @@ impl Series {
             points,
             markers: false,
             scatter: false,
+            color: None,
         }
+    }
+
+    /// The same series drawn in the colour of series `index` (an empty label hides it from the
+    /// legend).
+    pub fn colored(mut self, index: usize) -> Self {
+        self.color = Some(index);
+        self
     }
 
     /// A line with markers.
@@ -136,6 +146,22 @@ pub struct Panel {
     pub log_y: bool,
     /// Lines.
     pub series: Vec<Series>,
+    /// Where the legend goes.
+    pub legend: Legend,
+}
+
+/// Legend position of a panel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Legend {
+    /// Top right corner.
+    #[default]
+    UpperRight,
+    /// Top left corner.
+    UpperLeft,
+    /// Top centre.
+    UpperMiddle,
+    /// Bottom right corner.
+    LowerRight,
 }
 
 const COLORS: [RGBColor; 6] = [
@@ -222,7 +248,8 @@ where
         .draw()
         .map_err(|e| e.to_string())?;
     for (i, s) in panel.series.iter().enumerate() {
-        let color = COLORS[i % COLORS.len()];
+        let color = COLORS[s.color.unwrap_or(i) % COLORS.len()];
+        let legend = !s.label.is_empty();
         let data: Vec<(f64, f64)> = s
             .points
             .iter()
@@ -230,13 +257,14 @@ where
             .map(|(x, y)| (*x, tr(*y)))
             .collect();
         if !s.scatter {
-            chart
+            let drawn = chart
                 .draw_series(LineSeries::new(data.clone(), color.stroke_width(2)))
-                .map_err(|e| e.to_string())?
-                .label(s.label.as_str())
-                .legend(move |(x, y)| {
+                .map_err(|e| e.to_string())?;
+            if legend {
+                drawn.label(s.label.as_str()).legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
                 });
+            }
         }
         if s.markers {
             let series = chart
@@ -245,15 +273,22 @@ where
                         .map(|&(x, y)| Circle::new((x, y), 3, color.filled())),
                 )
                 .map_err(|e| e.to_string())?;
-            if s.scatter {
+            if s.scatter && legend {
                 series
                     .label(s.label.as_str())
                     .legend(move |(x, y)| Circle::new((x + 9, y), 3, color.filled()));
             }
         }
     }
+    let pos = match panel.legend {
+        Legend::UpperRight => SeriesLabelPosition::UpperRight,
+        Legend::UpperLeft => SeriesLabelPosition::UpperLeft,
+        Legend::UpperMiddle => SeriesLabelPosition::UpperMiddle,
+        Legend::LowerRight => SeriesLabelPosition::LowerRight,
+    };
     chart
         .configure_series_labels()
+        .position(pos)
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()

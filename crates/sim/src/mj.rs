@@ -355,6 +355,10 @@ impl Model {
     pub fn jnt_dofadr(&self, j: usize) -> usize {
         self.arr(self.raw().jnt_dofadr, self.raw().njnt as usize, 1)[j] as usize
     }
+    /// `jnt_type[j]` (`mjJNT_FREE`, `mjJNT_BALL`, `mjJNT_SLIDE`, `mjJNT_HINGE`).
+    pub fn jnt_type(&self, j: usize) -> u32 {
+        self.arr(self.raw().jnt_type, self.raw().njnt as usize, 1)[j] as u32
+    }
     /// `body_parentid`.
     pub fn body_parentid(&self, b: usize) -> usize {
         self.arr(self.raw().body_parentid, self.nbody(), 1)[b] as usize

@@ -161,8 +161,7 @@ impl Task {
             let j = model
                 .name2id(ObjType::Joint, name)
                 .ok_or_else(|| bad(format!("no joint named '{name}'")))?;
-            // SAFETY-free read through the safe accessor of the raw struct's array.
-            let ty = joint_type(&model, j);
+            let ty = model.jnt_type(j);
             if ty != want {
                 return Err(bad(format!(
                     "joint '{name}' has type {ty}, expected {}",
@@ -323,12 +322,6 @@ impl Task {
             Layout::Pendulum(_) => None,
         }
     }
-}
-
-fn joint_type(model: &Model, j: usize) -> u32 {
-    let m = model.raw();
-    // SAFETY: jnt_type has njnt entries and `j` came from mj_name2id on this model.
-    unsafe { *m.jnt_type.add(j) as u32 }
 }
 
 fn joint_type_name(t: u32) -> &'static str {

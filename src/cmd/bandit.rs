@@ -15,8 +15,8 @@ use train::bandit::figures::{
     figure1, figure1_csv, figure1_panels, figure2, figure2_candidates, figure2_csv, figure2_panels,
 };
 use train::bandit::output::{prepare_dir, render_svg, to_json, write_atomic};
-use train::bandit::problem::{parse_hyper, FisherSource, Method, ModelSettings};
-use train::bandit::{EvaluateConfig, FiguresConfig, ImproveConfig};
+use train::bandit::problem::{parse_hyper, Baseline, FisherSource, Method, ModelSettings};
+use train::bandit::{Diagnostics, EvaluateConfig, FiguresConfig, ImproveConfig};
 
 use crate::ui::Ui;
 
@@ -65,6 +65,10 @@ pub struct ModelArgs {
     /// `estimated` (sample average of u u^T over the bpg samples; off-bpg always uses the known G).
     #[arg(long, default_value = "known", value_parser = ["known", "estimated"])]
     fisher: String,
+    /// Baseline subtracted from the rewards: `none` (the paper) or `mean` (the batch's mean
+    /// reward; any constant leaves the true gradient unchanged).
+    #[arg(long, default_value = "none", value_parser = ["none", "mean"])]
+    baseline: String,
     /// Trust region of the active sampler: |a - mu| <= r sigma.
     #[arg(long, default_value_t = 3.0)]
     trust_radius: f64,
@@ -85,6 +89,11 @@ impl ModelArgs {
             noise: parse_hyper("--noise", &self.noise, true)?,
             amplitude: parse_hyper("--amplitude", &self.amplitude, false)?,
             fisher,
+            baseline: if self.baseline == "mean" {
+                Baseline::Mean
+            } else {
+                Baseline::None
+            },
             sampler: SamplerConfig {
                 trust_radius: self.trust_radius,
                 starts: self.starts,
@@ -146,6 +155,7 @@ struct Resolved<'a, T: Serialize> {
     command: &'a str,
     version: &'a str,
     config: &'a T,
+    diagnostics: Option<&'a Diagnostics>,
     files: &'a [&'a str],
 }
 
@@ -235,7 +245,7 @@ fn run_figures(a: FiguresArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     out.write("fig2_bq.csv", c2.as_str().as_bytes())?;
     out.write("fig2_candidates.csv", d2.as_str().as_bytes())?;
     svg(&out, "fig2_bq.svg", &figure2_panels(&rows, &cand))?;
-    write_config(&out, "figures", &cfg, &FILES)?;
+    write_config(&out, "figures", &cfg, None, &FILES)?;
     ui.result(&format!(
         "Fig. 1: initial samples {:?}, active samples {:?}",
         f1.initial, f1.active
@@ -266,12 +276,14 @@ fn write_config<T: Serialize>(
     out: &OutDir,
     command: &str,
     cfg: &T,
+    diagnostics: Option<&Diagnostics>,
     files: &[&str],
 ) -> anyhow::Result<()> {
     let json = to_json(&Resolved {
         command,
         version: env!("CARGO_PKG_VERSION"),
         config: cfg,
+        diagnostics,
         files,
     })?;
     out.write(&format!("{command}_config.json"), json.as_bytes())
@@ -296,7 +308,7 @@ fn run_evaluate(a: EvaluateArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     ];
     let out = OutDir::prepare(&a.common.out, &FILES, a.common.force)?;
     let bar = ui.bar(cfg.work(), "evaluate");
-    let rows = with_out(&out, || Ok(train::bandit::evaluate(&cfg, &|| bar.inc(1))?))?;
+    let (rows, diag) = with_out(&out, || Ok(train::bandit::evaluate(&cfg, &|| bar.inc(1))?))?;
     bar.finish_and_clear();
     out.write(
         "bandit_evaluate.csv",
@@ -307,7 +319,7 @@ fn run_evaluate(a: EvaluateArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         "bandit_evaluate.svg",
         &evaluate_panels(&rows, &cfg.methods),
     )?;
-    write_config(&out, "evaluate", &cfg, &FILES)?;
+    write_config(&out, "evaluate", &cfg, Some(&diag), &FILES)?;
     ui.result(&format!(
         "gradient error at theta = (0, 3), true gradient (6, -6), {} runs",
         cfg.runs
@@ -331,12 +343,22 @@ fn run_evaluate(a: EvaluateArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
                 .unwrap_or_else(|| "-".into())
         ));
     }
+    report_diagnostics(ui, &diag);
     ui.result(&format!(
         "wrote {} files to {}",
         FILES.len(),
         out.path.display()
     ));
     Ok(ExitCode::SUCCESS)
+}
+
+fn report_diagnostics(ui: &Ui, d: &Diagnostics) {
+    if d.runs_with_jitter > 0 || d.factorisation_failures > 0 {
+        ui.result(&format!(
+            "numerics: {} of {} runs needed Cholesky jitter (largest {:.1e}); {} stopped on a failed factorisation (counted as diverged)",
+            d.runs_with_jitter, d.runs, d.max_jitter, d.factorisation_failures
+        ));
+    }
 }
 
 fn run_improve(a: ImproveArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
@@ -359,11 +381,11 @@ fn run_improve(a: ImproveArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     ];
     let out = OutDir::prepare(&a.common.out, &FILES, a.common.force)?;
     let bar = ui.bar(cfg.work(), "improve");
-    let rows = with_out(&out, || Ok(train::bandit::improve(&cfg, &|| bar.inc(1))?))?;
+    let (rows, diag) = with_out(&out, || Ok(train::bandit::improve(&cfg, &|| bar.inc(1))?))?;
     bar.finish_and_clear();
     out.write("bandit_improve.csv", improve_csv(&rows).as_str().as_bytes())?;
     svg(&out, "bandit_improve.svg", &improve_panels(&rows, &cfg))?;
-    write_config(&out, "improve", &cfg, &FILES)?;
+    write_config(&out, "improve", &cfg, Some(&diag), &FILES)?;
     ui.result(&format!(
         "policy improvement from theta = (0, 3), alpha = {}, {} runs",
         cfg.learning_rate, cfg.runs
@@ -385,6 +407,7 @@ fn run_improve(a: ImproveArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
             r.diverged_runs
         ));
     }
+    report_diagnostics(ui, &diag);
     ui.result(&format!(
         "wrote {} files to {}",
         FILES.len(),

@@ -15,6 +15,32 @@ use super::problem::{
 };
 use crate::TrainError;
 
+/// Numerical events of a whole experiment, reported beside the results.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct Diagnostics {
+    /// Runs (method × run, and × M for improve) whose Cholesky factor needed diagonal jitter.
+    pub runs_with_jitter: usize,
+    /// Largest jitter added anywhere.
+    pub max_jitter: f64,
+    /// Runs stopped because a factorisation failed even with jitter (counted as diverged).
+    pub factorisation_failures: usize,
+    /// Runs in total.
+    pub runs: usize,
+}
+
+impl Diagnostics {
+    fn add(&mut self, jitter: f64, failed: bool) {
+        self.runs += 1;
+        if jitter > 0.0 {
+            self.runs_with_jitter += 1;
+        }
+        self.max_jitter = self.max_jitter.max(jitter);
+        if failed {
+            self.factorisation_failures += 1;
+        }
+    }
+}
+
 /// The random stream of one run.
 pub fn run_rng(seed: u64, run: usize, salt: u64) -> ChaCha8Rng {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ salt.wrapping_mul(0x9E37_79B9_7F4A_7C15));
@@ -146,7 +172,7 @@ pub const EVALUATE_HEADER: [&str; 6] = [
 pub fn evaluate(
     cfg: &EvaluateConfig,
     progress: &(dyn Fn() + Sync),
-) -> Result<Vec<EvaluateRow>, TrainError> {
+) -> Result<(Vec<EvaluateRow>, Diagnostics), TrainError> {
     let model = cfg.validate()?;
     let policy = GaussianBandit::new(cfg.theta[0], cfg.theta[1])
         .map_err(|e| TrainError::invalid("theta", "", e))?;
@@ -156,7 +182,7 @@ pub fn evaluate(
         .iter()
         .flat_map(|&m| (0..cfg.runs).map(move |r| (m, r)))
         .collect();
-    type RunResult = Result<Vec<(f64, Option<f64>)>, TrainError>;
+    type RunResult = Result<Vec<(f64, Option<f64>, f64)>, TrainError>;
     let results: Vec<RunResult> = jobs
         .par_iter()
         .map(|&(method, run)| {
@@ -168,14 +194,17 @@ pub fn evaluate(
                 .map(|e| {
                     let d0 = e.gradient[0] - truth[0];
                     let d1 = e.gradient[1] - truth[1];
-                    ((d0 * d0 + d1 * d1).sqrt(), e.bq_variance)
+                    ((d0 * d0 + d1 * d1).sqrt(), e.bq_variance, e.jitter)
                 })
                 .collect())
         })
         .collect();
     let mut per_job = Vec::with_capacity(results.len());
+    let mut diag = Diagnostics::default();
     for r in results {
-        per_job.push(r?);
+        let r = r?;
+        diag.add(r.iter().map(|e| e.2).fold(0.0, f64::max), false);
+        per_job.push(r);
     }
     let mut rows = Vec::new();
     for &method in &cfg.methods {
@@ -201,7 +230,7 @@ pub fn evaluate(
             });
         }
     }
-    Ok(rows)
+    Ok((rows, diag))
 }
 
 /// `bandit_evaluate.csv`.
@@ -393,7 +422,7 @@ fn improve_run(
     cfg: &ImproveConfig,
     model: &ValidModel,
     run: usize,
-) -> Result<Vec<(f64, f64, bool)>, TrainError> {
+) -> Result<ImproveRun, TrainError> {
     let mut rng = run_rng(cfg.seed, run, 2 + m as u64 * 16);
     let mut policy = GaussianBandit::new(THETA_0[0], THETA_0[1])
         .map_err(|e| TrainError::invalid("theta", "", e))?;
@@ -403,13 +432,22 @@ fn improve_run(
     let limit = cfg.divergence_factor * dist(&policy);
     let mut out = vec![(dist(&policy), policy.sigma(), false)];
     let mut diverged = false;
+    let mut max_jitter: f64 = 0.0;
+    let mut failed = false;
     for _ in 0..cfg.iterations {
         if !diverged {
             let est = estimate_sequence(method, &policy, m, model, &mut rng);
             let g = match est {
-                Ok(seq) => seq.last().map(|e| e.gradient),
-                // A model that cannot be factorised at this θ counts as a diverged run.
-                Err(TrainError::Gp(_)) => None,
+                Ok(seq) => seq.last().map(|e| {
+                    max_jitter = max_jitter.max(e.jitter);
+                    e.gradient
+                }),
+                // A model that cannot be factorised at this θ stops the run: it counts as
+                // diverged and is reported in the diagnostics.
+                Err(TrainError::Gp(_)) => {
+                    failed = true;
+                    None
+                }
                 Err(e) => return Err(e),
             };
             match g {
@@ -432,14 +470,25 @@ fn improve_run(
         };
         out.push((d, policy.sigma(), diverged));
     }
-    Ok(out)
+    Ok(ImproveRun {
+        trace: out,
+        max_jitter,
+        failed,
+    })
+}
+
+/// One improve run: per-iteration (distance, σ, diverged) and its numerical events.
+struct ImproveRun {
+    trace: Vec<(f64, f64, bool)>,
+    max_jitter: f64,
+    failed: bool,
 }
 
 /// Run the Fig. 4 experiment.
 pub fn improve(
     cfg: &ImproveConfig,
     progress: &(dyn Fn() + Sync),
-) -> Result<Vec<ImproveRow>, TrainError> {
+) -> Result<(Vec<ImproveRow>, Diagnostics), TrainError> {
     let model = cfg.validate()?;
     let jobs: Vec<(Method, usize, usize)> = cfg
         .methods
@@ -450,7 +499,7 @@ pub fn improve(
                 .flat_map(move |&m| (0..cfg.runs).map(move |r| (me, m, r)))
         })
         .collect();
-    type RunResult = Result<Vec<(f64, f64, bool)>, TrainError>;
+    type RunResult = Result<ImproveRun, TrainError>;
     let results: Vec<RunResult> = jobs
         .par_iter()
         .map(|&(method, m, run)| {
@@ -460,8 +509,11 @@ pub fn improve(
         })
         .collect();
     let mut per_job = Vec::with_capacity(results.len());
+    let mut diag = Diagnostics::default();
     for r in results {
-        per_job.push(r?);
+        let r = r?;
+        diag.add(r.max_jitter, r.failed);
+        per_job.push(r.trace);
     }
     let mut rows = Vec::new();
     for &method in &cfg.methods {
@@ -487,7 +539,7 @@ pub fn improve(
             }
         }
     }
-    Ok(rows)
+    Ok((rows, diag))
 }
 
 /// `bandit_improve.csv`.
@@ -550,4 +602,97 @@ pub fn improve_panels(rows: &[ImproveRow], cfg: &ImproveConfig) -> Vec<Panel> {
             legend: Legend::UpperRight,
         },
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn results_do_not_depend_on_the_thread_count() {
+        let cfg = ImproveConfig {
+            runs: 4,
+            iterations: 5,
+            samples: vec![3],
+            ..ImproveConfig::default()
+        };
+        let go = |threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| improve(&cfg, &|| {}).unwrap().0)
+        };
+        let (a, b) = (go(1), go(2));
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.median_distance.to_bits(), y.median_distance.to_bits());
+            assert_eq!(x.median_sigma.to_bits(), y.median_sigma.to_bits());
+        }
+    }
+
+    #[test]
+    fn exact_gradients_follow_the_closed_form_path() {
+        // Off-BPG with >= 3 samples is exact here, so θ follows θ_k+1 = θ_k + α ∇η(θ_k):
+        // μ − 3 and σ both shrink by (1 − 2α) per step.
+        let cfg = ImproveConfig {
+            runs: 3,
+            iterations: 10,
+            samples: vec![5],
+            methods: vec![Method::OffBpg],
+            ..ImproveConfig::default()
+        };
+        let (rows, diag) = improve(&cfg, &|| {}).unwrap();
+        let expect = 18f64.sqrt() * (1.0 - 2.0 * cfg.learning_rate).powi(10);
+        let last = rows.last().unwrap();
+        assert!(
+            (last.median_distance - expect).abs() < 1e-4 * expect,
+            "{last:?} vs {expect}"
+        );
+        assert_eq!(last.diverged_runs, 0);
+        assert_eq!(diag.factorisation_failures, 0);
+    }
+
+    #[test]
+    fn evaluate_aggregates_one_row_per_method_and_m() {
+        let cfg = EvaluateConfig {
+            runs: 3,
+            max_samples: 4,
+            ..EvaluateConfig::default()
+        };
+        let (rows, _) = evaluate(&cfg, &|| {}).unwrap();
+        assert_eq!(rows.len(), 3 * 4);
+        assert!(rows
+            .iter()
+            .all(|r| (r.method == Method::Mc) == r.mean_bq_variance.is_none()));
+        assert!(EvaluateConfig {
+            runs: 0,
+            ..cfg.clone()
+        }
+        .validate()
+        .is_err());
+        assert!(ImproveConfig {
+            learning_rate: -1.0,
+            ..ImproveConfig::default()
+        }
+        .validate()
+        .is_err());
+        assert!(ImproveConfig {
+            samples: vec![5, 0],
+            ..ImproveConfig::default()
+        }
+        .validate()
+        .is_err());
+    }
+
+    #[test]
+    fn median_handles_even_counts_and_infinities() {
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&mut [4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert_eq!(median(&mut [1.0, f64::INFINITY]), f64::INFINITY);
+        assert_eq!(
+            median(&mut [f64::INFINITY, f64::INFINITY, 1.0]),
+            f64::INFINITY
+        );
+    }
 }

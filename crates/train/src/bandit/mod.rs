@@ -17,6 +17,8 @@ pub mod figures;
 pub mod output;
 pub mod problem;
 
-pub use experiments::{evaluate, improve, EvaluateConfig, EvaluateRow, ImproveConfig, ImproveRow};
+pub use experiments::{
+    evaluate, improve, Diagnostics, EvaluateConfig, EvaluateRow, ImproveConfig, ImproveRow,
+};
 pub use figures::FiguresConfig;
-pub use problem::{FisherSource, Method, ModelSettings};
+pub use problem::{Baseline, FisherSource, Method, ModelSettings};

@@ -94,6 +94,17 @@ pub enum FisherSource {
     Estimated,
 }
 
+/// What is subtracted from the rewards before estimating (∫ b u p = 0, so any constant leaves
+/// the true gradient unchanged; design.md §3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Baseline {
+    /// Nothing (the paper).
+    None,
+    /// The mean reward of the current batch of M samples.
+    Mean,
+}
+
 /// A hyperparameter as given on the command line: a number or `fit`.
 pub fn parse_hyper(flag: &'static str, s: &str, allow_zero: bool) -> Result<Hyper, TrainError> {
     if s == "fit" {
@@ -123,6 +134,8 @@ pub struct ModelSettings {
     pub amplitude: Hyper,
     /// Known or estimated Fisher information (the latter for `bpg` only).
     pub fisher: FisherSource,
+    /// Baseline subtracted from the rewards (all methods).
+    pub baseline: Baseline,
     /// The active sampler (trust region, starts, iterations).
     pub sampler: SamplerConfig,
 }
@@ -133,6 +146,7 @@ impl Default for ModelSettings {
             noise: Hyper::Fixed(1e-6),
             amplitude: Hyper::Fixed(1.0),
             fisher: FisherSource::Known,
+            baseline: Baseline::None,
             sampler: SamplerConfig {
                 starts: 4,
                 max_iterations: 30,
@@ -240,6 +254,15 @@ pub struct Estimate {
     pub gradient: [f64; 2],
     /// The BQ variance (one diagonal element of the isotropic covariance); None for `mc`.
     pub bq_variance: Option<f64>,
+    /// Largest diagonal jitter the Cholesky factor needed so far (0 when none).
+    pub jitter: f64,
+}
+
+fn baseline_of(b: Baseline, rewards: &[f64]) -> f64 {
+    match b {
+        Baseline::None => 0.0,
+        Baseline::Mean => rewards.iter().sum::<f64>() / rewards.len().max(1) as f64,
+    }
 }
 
 fn gp_err(e: GpError) -> TrainError {
@@ -259,16 +282,20 @@ pub fn estimate_sequence<R: Rng + ?Sized>(
     let mut actions: Vec<f64> = Vec::with_capacity(n);
     match method {
         Method::Mc => {
-            let mut sum = [0.0; 2];
             for m in 1..=n {
-                let a = policy.sample(rng);
-                let u = policy.score_array(a);
-                let r = reward(a);
-                sum[0] += r * u[0];
-                sum[1] += r * u[1];
+                actions.push(policy.sample(rng));
+                let rewards: Vec<f64> = actions.iter().map(|&a| reward(a)).collect();
+                let b = baseline_of(model.settings.baseline, &rewards);
+                let mut sum = [0.0; 2];
+                for (&a, &r) in actions.iter().zip(&rewards) {
+                    let u = policy.score_array(a);
+                    sum[0] += (r - b) * u[0];
+                    sum[1] += (r - b) * u[1];
+                }
                 out.push(Estimate {
                     gradient: [sum[0] / m as f64, sum[1] / m as f64],
                     bq_variance: None,
+                    jitter: 0.0,
                 });
             }
         }
@@ -303,8 +330,9 @@ pub fn estimate_sequence<R: Rng + ?Sized>(
                     _ => policy.sample(rng),
                 };
                 actions.push(a);
-                let returns =
-                    DVector::from_iterator(actions.len(), actions.iter().map(|&a| reward(a)));
+                let rewards: Vec<f64> = actions.iter().map(|&a| reward(a)).collect();
+                let b = baseline_of(model.settings.baseline, &rewards);
+                let returns = DVector::from_iterator(rewards.len(), rewards.iter().map(|r| r - b));
                 if estimated {
                     let g = estimated_fisher(policy, &actions);
                     let k = QuadraticFisher::new(BanditScore::with_fisher(*policy, g), initial_amp)
@@ -323,12 +351,156 @@ pub fn estimate_sequence<R: Rng + ?Sized>(
                     quad.fit_to_returns(&returns, &model.spec).map_err(gp_err)?;
                 }
                 let g = quad.gradient_mean(&returns).map_err(gp_err)?;
+                let jitter = quad.gp().jitter().iter().copied().fold(0.0, f64::max);
                 out.push(Estimate {
                     gradient: [g[0], g[1]],
                     bq_variance: Some(quad.variance()),
+                    jitter,
                 });
             }
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn model(noise: f64, baseline: Baseline) -> ValidModel {
+        ModelSettings {
+            noise: Hyper::Fixed(noise),
+            baseline,
+            ..ModelSettings::default()
+        }
+        .validate()
+        .unwrap()
+    }
+
+    fn err(e: &Estimate, mu: f64, sigma: f64) -> f64 {
+        let t = true_gradient(mu, sigma);
+        ((e.gradient[0] - t[0]).powi(2) + (e.gradient[1] - t[1]).powi(2)).sqrt()
+    }
+
+    #[test]
+    fn score_adapter_jacobian_matches_finite_differences() {
+        let s = BanditScore::known(GaussianBandit::new(0.4, 1.7).unwrap());
+        let mut j = DMatrix::zeros(2, 1);
+        s.score_jacobian(&[0.9], &mut j);
+        let h = 1e-6;
+        let (mut up, mut dn) = ([0.0; 2], [0.0; 2]);
+        s.score(&[0.9 + h], &mut up);
+        s.score(&[0.9 - h], &mut dn);
+        for i in 0..2 {
+            let fd = (up[i] - dn[i]) / (2.0 * h);
+            assert!((j[(i, 0)] - fd).abs() < 1e-6 * (1.0 + fd.abs()));
+        }
+    }
+
+    #[test]
+    fn off_bpg_builds_an_exact_quadrature_rule_from_three_samples() {
+        // R(a) u(a) is a polynomial of degree 4 in a, inside the span of the quadratic Fisher
+        // kernel's features; 3 well-placed nodes with free weights integrate degree 4 exactly.
+        let p = GaussianBandit::new(0.0, 3.0).unwrap();
+        let m = model(1e-6, Baseline::None);
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let seq = estimate_sequence(Method::OffBpg, &p, 3, &m, &mut rng).unwrap();
+        assert!(
+            err(&seq[2], 0.0, 3.0) < 1e-3,
+            "error after 3 active samples: {:?}",
+            seq[2]
+        );
+        assert!(seq[2].bq_variance.unwrap() < 1e-5);
+        assert!(
+            seq[1].bq_variance.unwrap() > 0.5,
+            "two samples cannot pin the integral down"
+        );
+        // The design itself is a 3-node quadrature rule for N(μ, σ²) that is exact up to degree
+        // 4 (the span of the kernel's features): the weights C z integrate every monomial.
+        let kernel = QuadraticFisher::new(BanditScore::known(p), 1.0).unwrap();
+        let mut q = Quadrature::new(kernel, 1e-6).unwrap();
+        let measure = GaussianMeasure::scalar(0.0, 3.0).unwrap();
+        let picks = m.sampler.design(&mut q, &measure, 3, &mut rng).unwrap();
+        let w = q.weights().column(0).clone_owned();
+        for (k, moment) in [1.0, 0.0, 1.0, 0.0, 3.0].into_iter().enumerate() {
+            let est: f64 = picks
+                .iter()
+                .zip(w.iter())
+                .map(|(p, wi)| wi * (p.x[0] / 3.0).powi(k as i32))
+                .sum();
+            assert!(
+                (est - moment).abs() < 1e-4,
+                "E[t^{k}]: rule gives {est}, exact {moment}"
+            );
+        }
+        assert!(picks.iter().all(|p| p.x[0].abs() <= 9.0 + 1e-12));
+    }
+
+    #[test]
+    fn bpg_with_known_fisher_is_exact_from_five_random_samples() {
+        let p = GaussianBandit::new(0.5, 2.0).unwrap();
+        let m = model(1e-9, Baseline::None);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let seq = estimate_sequence(Method::Bpg, &p, 6, &m, &mut rng).unwrap();
+        assert!(err(&seq[5], 0.5, 2.0) < 1e-3, "{:?}", seq[5]);
+        // With four samples the degree-4 feature space is not pinned down.
+        assert!(err(&seq[3], 0.5, 2.0) > 1e-2);
+    }
+
+    #[test]
+    fn baseline_does_not_change_an_exact_estimate_and_helps_a_noisy_one() {
+        // Far from the optimum with a narrow policy, R ≈ −9 is mostly a constant, which a noisy
+        // GP leaks into the σ-component of the gradient unless it is subtracted.
+        let p = GaussianBandit::new(0.0, 0.3).unwrap();
+        let run = |noise, b| {
+            let mut rng = ChaCha8Rng::seed_from_u64(6);
+            estimate_sequence(Method::OffBpg, &p, 5, &model(noise, b), &mut rng).unwrap()[4]
+        };
+        let (a, b) = (run(1e-9, Baseline::None), run(1e-9, Baseline::Mean));
+        assert!(
+            (a.gradient[0] - b.gradient[0]).abs() < 1e-4
+                && (a.gradient[1] - b.gradient[1]).abs() < 1e-4
+        );
+        let (c, d) = (run(1.0, Baseline::None), run(1.0, Baseline::Mean));
+        assert!(
+            err(&d, 0.0, 0.3) < 0.5 * err(&c, 0.0, 0.3),
+            "baseline should reduce the noisy bias: {c:?} vs {d:?}"
+        );
+    }
+
+    #[test]
+    fn method_lists_are_validated() {
+        assert_eq!(
+            Method::parse_list("mc,off-bpg").unwrap(),
+            vec![Method::Mc, Method::OffBpg]
+        );
+        assert!(matches!(
+            Method::parse_list("mc,nope"),
+            Err(TrainError::UnknownMethod { .. })
+        ));
+        assert!(Method::parse_list("mc,mc").is_err());
+        assert!(parse_hyper("--noise", "-1", true).is_err());
+        assert!(parse_hyper("--amplitude", "0", false).is_err());
+        assert_eq!(
+            parse_hyper("--noise", "0", true).unwrap(),
+            Hyper::Fixed(0.0)
+        );
+        assert_eq!(parse_hyper("--noise", "fit", true).unwrap(), Hyper::Fit);
+    }
+
+    #[test]
+    fn estimated_fisher_converges_to_the_analytic_one() {
+        let p = GaussianBandit::new(1.0, 0.5).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let a: Vec<f64> = (0..200_000).map(|_| p.sample(&mut rng)).collect();
+        let g = estimated_fisher(&p, &a);
+        let t = p.fisher();
+        // Relative Monte-Carlo error of E[u_σ²] with 2e5 draws is ~0.5 %; damping adds 0.1 %.
+        for i in 0..2 {
+            assert!((g[(i, i)] / t[(i, i)] - 1.0).abs() < 0.03, "{g} vs {t}");
+        }
+        assert!(g[(0, 1)].abs() < 0.03 * t[(0, 0)]);
+    }
 }

@@ -51,7 +51,11 @@ fn default_dirs() -> Vec<PathBuf> {
     let os = env::var("CARGO_CFG_TARGET_OS").unwrap_or_default();
     let gnu_env = env::var("CARGO_CFG_TARGET_ENV").unwrap_or_default();
     if !arch.is_empty() && os == "linux" {
-        let abi = if gnu_env.is_empty() { "gnu".to_string() } else { gnu_env };
+        let abi = if gnu_env.is_empty() {
+            "gnu".to_string()
+        } else {
+            gnu_env
+        };
         dirs.push(PathBuf::from(format!("/usr/lib/{arch}-{os}-{abi}")));
     }
     dirs.push(PathBuf::from("/usr/lib"));

@@ -28,7 +28,8 @@ pub struct TrainArgs {
     /// Task: reacher or pendulum.
     #[arg(long, default_value = "reacher")]
     pub env: String,
-    /// Gradient estimator: off-bpg (active BQ), bpg (passive BQ), mc (PGPE/REINFORCE), ars.
+    /// Gradient estimator: off-bpg (active BQ), bpg (passive BQ), mc (PGPE/REINFORCE), ars,
+    /// off-bpg-se (active BQ with an SE kernel over the controller parameters).
     #[arg(long, default_value = "off-bpg")]
     pub method: String,
     /// Where exploration noise enters: parameter (w ~ N(m, s²) per episode) or action.
@@ -59,6 +60,7 @@ pub struct TrainArgs {
         "log_every", "update", "kl", "step_size", "init_std", "min_std", "eval_episodes",
         "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
         "sampler_starts", "sampler_steps", "ars_directions", "ars_top", "ars_step", "ars_noise",
+        "reuse",
     ])]
     pub resume: Option<PathBuf>,
     /// Overwrite the results in an existing output folder.
@@ -121,6 +123,10 @@ pub struct TrainArgs {
     /// ARS: perturbation scale ν [default: per task].
     #[arg(long)]
     pub ars_noise: Option<f64>,
+    /// Keep the N most useful past rollouts in the BQ design (off-bpg, bpg, off-bpg-se with
+    /// parameter exploration) [default: off-bpg-se 50, others 0].
+    #[arg(long, value_name = "N")]
+    pub reuse: Option<usize>,
 }
 
 impl TrainArgs {
@@ -183,6 +189,9 @@ impl TrainArgs {
             c.ars_noise = v;
         }
         c.log_every = self.log_every;
+        if let Some(v) = self.reuse {
+            c.reuse = v;
+        }
         c.validate()?;
         Ok(c)
     }

@@ -21,11 +21,20 @@ pub enum Method {
     Mc,
     /// Augmented random search (ARS V2-t).
     Ars,
+    /// Off-BPG with a squared-exponential kernel over the controller parameters and the
+    /// gradient-covariance (GIBO) acquisition (issue 5; parameter exploration only).
+    OffBpgSe,
 }
 
 impl Method {
     /// All methods, in the order `compare` runs them.
-    pub const ALL: [Method; 4] = [Method::OffBpg, Method::Bpg, Method::Mc, Method::Ars];
+    pub const ALL: [Method; 5] = [
+        Method::OffBpg,
+        Method::Bpg,
+        Method::Mc,
+        Method::Ars,
+        Method::OffBpgSe,
+    ];
 
     /// The command-line name.
     pub fn name(self) -> &'static str {
@@ -34,6 +43,7 @@ impl Method {
             Method::Bpg => "bpg",
             Method::Mc => "mc",
             Method::Ars => "ars",
+            Method::OffBpgSe => "off-bpg-se",
         }
     }
 }
@@ -249,6 +259,10 @@ pub struct TrainConfig {
     pub fisher_damping: f64,
     /// Log the steps of every K-th learning episode to MCAP (episode summaries always).
     pub log_every: usize,
+    /// Past rollouts kept in the BQ design (`--reuse N`; off-bpg, bpg, off-bpg-se in parameter
+    /// exploration; 0 = none).
+    #[serde(default)]
+    pub reuse: usize,
 }
 
 impl TrainConfig {
@@ -284,6 +298,13 @@ impl TrainConfig {
             ars_noise: d.ars_noise,
             fisher_damping: 1e-3,
             log_every: 10,
+            reuse: 0,
+        })
+        .map(|mut c| {
+            if method == Method::OffBpgSe {
+                crate::estimator::se::apply_defaults(&mut c);
+            }
+            c
         })
     }
 
@@ -327,7 +348,11 @@ impl TrainConfig {
             }
         };
         pos_u("--samples", self.samples)?;
-        if matches!(self.method, Method::OffBpg | Method::Bpg | Method::Mc) && self.samples < 2 {
+        if matches!(
+            self.method,
+            Method::OffBpg | Method::Bpg | Method::Mc | Method::OffBpgSe
+        ) && self.samples < 2
+        {
             return Err(TrainError::invalid(
                 "--samples",
                 self.samples,
@@ -391,6 +416,22 @@ impl TrainConfig {
                 method: self.method.name().into(),
                 exploration: self.exploration.name().into(),
             });
+        }
+        if self.method == Method::OffBpgSe && self.exploration == Exploration::Action {
+            return Err(TrainError::Unsupported {
+                method: self.method.name().into(),
+                exploration: self.exploration.name().into(),
+            });
+        }
+        if self.reuse > 0
+            && !(matches!(self.method, Method::OffBpg | Method::Bpg | Method::OffBpgSe)
+                && self.exploration == Exploration::Parameter)
+        {
+            return Err(TrainError::invalid(
+                "--reuse",
+                self.reuse,
+                "past rollouts can only be reused by off-bpg, bpg and off-bpg-se in parameter exploration",
+            ));
         }
         if self.batch() > self.budget {
             return Err(TrainError::invalid(

@@ -15,6 +15,8 @@ pub mod bpg;
 pub mod bq;
 pub mod fisher;
 pub mod mc;
+pub mod reuse;
+pub mod se;
 
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -123,7 +125,32 @@ pub trait Estimator: Send {
 /// The estimator for a configuration.
 pub fn build(config: &TrainConfig) -> Result<Box<dyn Estimator>, TrainError> {
     let model = bq::BqModel::from_number(config.bq_model);
+    let sampler = bpg::SamplerSettings {
+        trust_region: config.trust_region,
+        starts: config.sampler_starts,
+        steps: config.sampler_steps,
+    };
     Ok(match config.method {
+        Method::Bpg | Method::OffBpg
+            if config.reuse > 0 && config.exploration == Exploration::Parameter =>
+        {
+            let active = (config.method == Method::OffBpg).then_some(sampler);
+            Box::new(reuse::ReuseBpg::new(
+                model,
+                config.bq_noise,
+                active,
+                config.reuse,
+            ))
+        }
+        Method::OffBpgSe => {
+            if config.exploration == Exploration::Action {
+                return Err(TrainError::Unsupported {
+                    method: "off-bpg-se".into(),
+                    exploration: "action".into(),
+                });
+            }
+            Box::new(se::OffBpgSe::new(se::SeSettings::from_config(config)))
+        }
         Method::Mc => Box::new(mc::MonteCarlo::new(config.exploration)),
         Method::Bpg => Box::new(bpg::Bpg::passive(
             config.exploration,

@@ -1,0 +1,354 @@
+//! Rollout reuse in parameter-space exploration (issue 5, design.md §5 "Off-policy reuse").
+//!
+//! With parameter exploration an episode is the pair (w_i, R_i): the controller weights it ran
+//! and its return. The path score u(w; θ) = ((w − m)/s², (w − m)²/s² − 1) depends on θ only
+//! through m and s, so an old pair is still a valid sample of the integrand once θ moves: its
+//! score and G are recomputed at the new θ. Bayesian quadrature integrates the measure
+//! analytically and needs no importance weights — the old w_i are simply design points.
+//!
+//! - [`Memory`]: a bounded window of past pairs (at most [`pool_capacity`]`(N)` of the most recent
+//!   ones, so memory is O(N d)), from which the N most useful are chosen at every update. For the
+//!   Fisher kernels "useful" is the density of w_i under the current policy (smallest
+//!   |ε'|², ε' = (w − m)/s, which also keeps the polynomial kernel well conditioned); for the SE
+//!   kernel ([`super::se`]) it is the kernel mean z(w_i) under the current measure. Ties go to the
+//!   more recent episode, so the choice is deterministic.
+//! - [`ReuseBpg`]: `bpg` and `off-bpg` with `--reuse N`. The active plan (`off-bpg`) starts the
+//!   design from the reused points, so Algorithm 1 only fills what they leave uncertain; the
+//!   estimate runs BQ on the reused pairs plus the batch, with the returns standardised over all
+//!   of them (a valid baseline and scale for the whole design).
+//!
+//! The memory is the estimator's checkpointed state: a resumed run selects the same points.
+
+use gp_core::{
+    GaussianMeasure, LinearFisher, ParameterSpaceScore, QuadraticFisher, Quadrature, SamplerConfig,
+    VarianceObjective,
+};
+use nalgebra::DVector;
+use serde::{Deserialize, Serialize};
+
+use super::bpg::SamplerSettings;
+use super::bq::{self, BqModel};
+use super::fisher::{parameter_score, parameter_whitened, FisherOp};
+use super::ScoreBatch;
+use super::{combine, passive_plan, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
+use crate::error::TrainError;
+use crate::policy_state::PolicyState;
+use crate::seeds::{stream, Purpose};
+use crate::stats::standardise;
+
+/// One past rollout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Past {
+    /// The controller weights w it ran (before any normaliser).
+    pub weights: Vec<f64>,
+    /// Its return.
+    pub ret: f64,
+    /// Global learning-episode index (orders by recency).
+    pub episode: u64,
+}
+
+/// How many past rollouts are kept to choose the N most useful from.
+pub fn pool_capacity(reuse: usize) -> usize {
+    4 * reuse
+}
+
+/// A bounded window of past rollouts.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Memory {
+    /// Oldest first.
+    pub entries: Vec<Past>,
+}
+
+impl Memory {
+    /// Append a batch and drop the oldest entries beyond `capacity`.
+    pub fn extend(&mut self, batch: impl IntoIterator<Item = Past>, capacity: usize) {
+        self.entries.extend(batch);
+        if self.entries.len() > capacity {
+            let drop = self.entries.len() - capacity;
+            self.entries.drain(..drop);
+        }
+    }
+
+    /// Indices of the `n` entries with the highest `usefulness`, ties to the more recent, in
+    /// chronological order.
+    pub fn select(&self, n: usize, usefulness: impl Fn(&Past) -> f64) -> Vec<usize> {
+        if n == 0 || self.entries.is_empty() {
+            return Vec::new();
+        }
+        let mut scored: Vec<(f64, u64, usize)> = self
+            .entries
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let u = usefulness(p);
+                (if u.is_nan() { f64::NEG_INFINITY } else { u }, p.episode, i)
+            })
+            .collect();
+        scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1)));
+        let mut idx: Vec<usize> = scored.into_iter().take(n).map(|t| t.2).collect();
+        idx.sort_unstable();
+        idx
+    }
+
+    /// The past pairs of a batch that has just been run.
+    pub fn batch(ctx: &PlanCtx<'_>, plan: &[Planned], outcomes: &[Outcome]) -> Vec<Past> {
+        plan.iter()
+            .zip(outcomes)
+            .enumerate()
+            .map(|(i, (p, o))| Past {
+                weights: p.weights.clone(),
+                ret: o.ret,
+                episode: ctx.first_episode + i as u64,
+            })
+            .collect()
+    }
+}
+
+/// ε' = (w − m)/s of a stored pair at the current policy.
+pub fn standardised(policy: &PolicyState, w: &[f64]) -> Vec<f64> {
+    policy
+        .mean
+        .iter()
+        .zip(policy.log_std.iter())
+        .zip(w)
+        .map(|((m, ls), w)| (w - m) / ls.exp())
+        .collect()
+}
+
+/// Usefulness for the Fisher kernels: log-density (up to a constant) under the current policy.
+pub fn fisher_usefulness(policy: &PolicyState, p: &Past) -> f64 {
+    -0.5 * standardised(policy, &p.weights)
+        .iter()
+        .map(|e| e * e)
+        .sum::<f64>()
+}
+
+/// `bpg` / `off-bpg` with reuse of the N most useful past rollouts (parameter exploration).
+#[derive(Debug, Clone)]
+pub struct ReuseBpg {
+    model: BqModel,
+    noise_rel: f64,
+    active: Option<SamplerSettings>,
+    reuse: usize,
+    memory: Memory,
+}
+
+fn gp(e: gp_core::GpError) -> TrainError {
+    TrainError::Gp(e.to_string())
+}
+
+impl ReuseBpg {
+    /// Passive (`active = None`) or active BPG keeping `reuse` past rollouts.
+    pub fn new(
+        model: BqModel,
+        noise_rel: f64,
+        active: Option<SamplerSettings>,
+        reuse: usize,
+    ) -> Self {
+        ReuseBpg {
+            model,
+            noise_rel,
+            active,
+            reuse,
+            memory: Memory::default(),
+        }
+    }
+
+    /// The stored window.
+    pub fn memory(&self) -> &Memory {
+        &self.memory
+    }
+
+    /// ε' of the reused pairs at the current policy, with their returns.
+    fn reused(&self, policy: &PolicyState) -> Vec<(Vec<f64>, f64)> {
+        self.memory
+            .select(self.reuse, |p| fisher_usefulness(policy, p))
+            .into_iter()
+            .map(|i| {
+                let p = &self.memory.entries[i];
+                (standardised(policy, &p.weights), p.ret)
+            })
+            .collect()
+    }
+
+    fn active_plan(
+        &self,
+        ctx: &PlanCtx<'_>,
+        s: SamplerSettings,
+    ) -> Result<Vec<Planned>, TrainError> {
+        let p = ctx.policy;
+        let n = p.n_weights();
+        let sampler = SamplerConfig {
+            starts: s.starts,
+            max_iterations: s.steps,
+            trust_radius: s.trust_region,
+            ..SamplerConfig::default()
+        }
+        .build()
+        .map_err(gp)?;
+        let measure = GaussianMeasure::standard(n).map_err(gp)?;
+        // In ε coordinates the kernel does not depend on s: s = 1.
+        let score = ParameterSpaceScore::new(DVector::from_element(n, 1.0)).map_err(gp)?;
+        let noise = self.model.noise(self.noise_rel, 2 * n);
+        let reused = self.reused(p);
+        let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
+        fn run<Q: VarianceObjective>(
+            q: &mut Q,
+            reused: &[(Vec<f64>, f64)],
+            sampler: &gp_core::ActiveSampler,
+            measure: &GaussianMeasure,
+            count: usize,
+            rng: &mut rand_chacha::ChaCha8Rng,
+        ) -> Result<Vec<Vec<f64>>, TrainError> {
+            for (e, _) in reused {
+                q.add_point(e).map_err(gp)?;
+            }
+            let mut out = Vec::with_capacity(count);
+            for _ in 0..count {
+                let pick = sampler.pick(q, measure, rng).map_err(gp)?;
+                q.add_point(pick.x.as_slice()).map_err(gp)?;
+                out.push(pick.x.iter().copied().collect());
+            }
+            Ok(out)
+        }
+        let picks = match self.model {
+            BqModel::One => {
+                let mut q = Quadrature::new(QuadraticFisher::new(score, 1.0).map_err(gp)?, noise)
+                    .map_err(gp)?;
+                run(&mut q, &reused, &sampler, &measure, ctx.count, &mut rng)?
+            }
+            BqModel::Two => {
+                let mut q = Quadrature::new(LinearFisher::new(score, 1.0, 1.0).map_err(gp)?, noise)
+                    .map_err(gp)?;
+                run(&mut q, &reused, &sampler, &measure, ctx.count, &mut rng)?
+            }
+        };
+        let std = p.std();
+        Ok(picks
+            .into_iter()
+            .map(|eps| {
+                let weights = p
+                    .mean
+                    .iter()
+                    .zip(&eps)
+                    .zip(&std)
+                    .map(|((m, e), s)| m + s * e)
+                    .collect();
+                Planned {
+                    eps,
+                    weights,
+                    noise: None,
+                    active: true,
+                }
+            })
+            .collect())
+    }
+}
+
+impl Estimator for ReuseBpg {
+    fn name(&self) -> &'static str {
+        if self.active.is_some() {
+            "off-bpg"
+        } else {
+            "bpg"
+        }
+    }
+
+    fn needs(&self) -> Needs {
+        Needs::default()
+    }
+
+    fn plan(&mut self, ctx: &PlanCtx<'_>) -> Result<Vec<Planned>, TrainError> {
+        match self.active {
+            None => Ok(passive_plan(ctx)),
+            Some(s) => self.active_plan(ctx, s),
+        }
+    }
+
+    fn estimate(
+        &mut self,
+        ctx: &PlanCtx<'_>,
+        plan: &[Planned],
+        outcomes: &[Outcome],
+    ) -> Result<Estimate, TrainError> {
+        let p = ctx.policy;
+        let s = p.std();
+        let mut eps: Vec<Vec<f64>> = Vec::new();
+        let mut rets: Vec<f64> = Vec::new();
+        for (e, r) in self.reused(p) {
+            eps.push(e);
+            rets.push(r);
+        }
+        for (pl, o) in plan.iter().zip(outcomes) {
+            eps.push(pl.eps.clone());
+            rets.push(o.ret);
+        }
+        let batch = ScoreBatch {
+            u: eps.iter().map(|e| parameter_score(e, &s)).collect(),
+            uw: eps.iter().map(|e| parameter_whitened(e)).collect(),
+            op: FisherOp::parameter(p),
+        };
+        let r = standardise(&rets);
+        let (c, var) = bq::weights(self.model, &batch.uw, &r, self.noise_rel)?;
+        self.memory.extend(
+            Memory::batch(ctx, plan, outcomes),
+            pool_capacity(self.reuse),
+        );
+        Ok(combine(&batch, &c, Some(var)))
+    }
+
+    fn save_state(&self) -> serde_json::Value {
+        serde_json::to_value(&self.memory).unwrap_or(serde_json::Value::Null)
+    }
+
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
+        if state.is_null() {
+            self.memory = Memory::default();
+            return Ok(());
+        }
+        self.memory = serde_json::from_value(state.clone()).map_err(|e| e.to_string())?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn past(w: &[f64], ep: u64) -> Past {
+        Past {
+            weights: w.to_vec(),
+            ret: ep as f64,
+            episode: ep,
+        }
+    }
+
+    #[test]
+    fn window_is_bounded_and_selection_prefers_near_then_recent() {
+        let mut m = Memory::default();
+        m.extend((0..10).map(|i| past(&[i as f64], i)), 6);
+        assert_eq!(m.entries.len(), 6);
+        assert_eq!(m.entries[0].episode, 4);
+        // usefulness = −|w − 6.2|: nearest are 6, 7, 5 (then 8 and 4 tie at distance 1.8 / 2.2)
+        let idx = m.select(3, |p| -(p.weights[0] - 6.2).abs());
+        let eps: Vec<u64> = idx.iter().map(|&i| m.entries[i].episode).collect();
+        assert_eq!(eps, vec![5, 6, 7]);
+        // exact ties go to the more recent episode
+        let idx = m.select(2, |_| 1.0);
+        let eps: Vec<u64> = idx.iter().map(|&i| m.entries[i].episode).collect();
+        assert_eq!(eps, vec![8, 9]);
+        assert!(m.select(0, |_| 1.0).is_empty());
+        assert_eq!(m.select(100, |_| 1.0).len(), 6);
+    }
+
+    #[test]
+    fn reused_pairs_are_rescored_at_the_new_policy() {
+        let mut p = PolicyState::parameter(1, 2, 0.5);
+        let w = [0.5, -1.0];
+        assert_eq!(standardised(&p, &w), vec![1.0, -2.0]);
+        p.mean = vec![0.5, 0.0];
+        p.log_std = vec![0.25f64.ln(), 1.0f64.ln()];
+        assert_eq!(standardised(&p, &w), vec![0.0, -1.0]);
+        assert_eq!(fisher_usefulness(&p, &past(&w, 0)), -0.5);
+    }
+}

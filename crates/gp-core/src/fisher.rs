@@ -2,7 +2,7 @@
 //!
 //! A [`ScoreMap`] gives the score u(x) = ∇_θ log p(x; θ) of the measure being integrated against,
 //! its Jacobian ∂u/∂x (for the active sampler's gradients) and the Fisher information
-//! G = E[u uᵀ] (analytic or estimated: the kernels only assume E[u] = 0 and E[u uᵀ] = G).
+//! G = E[u uᵀ] (analytic or estimated: the kernels only assume E\[u\] = 0 and E[u uᵀ] = G).
 //!
 //! - [`QuadraticFisher`]: k = a (1 + u(x)ᵀ G⁻¹ u(x'))², BPG Model 1 (measure p, q = 1):
 //!   z(x) = a (1 + u(x)ᵀ G⁻¹ u(x)), z0 = a (1 + n).

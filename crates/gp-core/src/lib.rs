@@ -23,6 +23,13 @@
 //! - [`quadrature`]: [`Quadrature`] ([`SeQuadrature`], [`BpgModel1`], [`BpgModel2`]).
 //! - [`hyper`]: amplitude and noise, fixed or by maximum marginal likelihood ([`HyperSpec`]).
 //! - [`sampler`]: [`VarianceObjective`], [`SamplerConfig`] → [`ActiveSampler`], [`Pick`].
+//! - [`gradient_bq`]: BQ of the policy gradient ∇_m ∫ f dN(m, S) with an SE kernel over
+//!   controller parameters and its GIBO-style trace acquisition ([`GradientBq`], [`fit_se`]).
+//!
+//! Defaults: GP noise and kernel amplitude are whatever the caller passes; [`HyperSpec::default`]
+//! fits both by maximum marginal likelihood with σ_n²/a in [1e-8, 1e2]; jitter retries start at
+//! 1e-10 · mean diagonal ([`JitterPolicy::default`]); the sampler uses 6 starts, ≤ 60 descent
+//! steps and a trust region of 3 standard deviations ([`SamplerConfig::default`]).
 //!
 //! Everything is concrete `f64` with nalgebra `DVector`/`DMatrix` at the boundaries; randomness
 //! is injected (`&mut impl Rng`).

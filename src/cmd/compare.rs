@@ -1,12 +1,201 @@
-//! `offbpg compare` (being built: see its issue).
+//! `offbpg compare`: every method × seed on one task in one run, in parallel, aggregated into
+//! rollouts-to-threshold tables and learning curves.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use train::compare::{self, RunResult};
+use train::run_dir;
+use train::sim_task::SimTask;
+use train::{Method, TrainConfig};
 
 use crate::ui::Ui;
 
+/// Compare how many learning rollouts each method needs to reach the task threshold.
+///
+/// Runs every (method, seed) with the per-task defaults of `offbpg train` (each run on one
+/// thread, runs spread over --threads; results do not depend on the thread count) and writes
+/// compare.csv, compare.md, learning_curves.svg, curves.csv and config.json into --out.
 #[derive(Debug, clap::Args)]
-pub struct CompareArgs {}
+pub struct CompareArgs {
+    /// Task: reacher or pendulum.
+    #[arg(long)]
+    pub env: String,
+    /// Comma-separated methods (off-bpg, bpg, mc, ars).
+    #[arg(long, default_value = "off-bpg,bpg,mc,ars", value_delimiter = ',')]
+    pub methods: Vec<String>,
+    /// Number of seeds per method (seeds first-seed .. first-seed + N − 1).
+    #[arg(long, default_value_t = 10)]
+    pub seeds: usize,
+    /// First seed.
+    #[arg(long, default_value_t = 0)]
+    pub first_seed: u64,
+    /// Learning-rollout budget per run [default: per task, pendulum 200, reacher 2000].
+    #[arg(long)]
+    pub budget: Option<usize>,
+    /// Evaluation-return threshold [default: pendulum 950, reacher -6.0].
+    #[arg(long, allow_hyphen_values = true)]
+    pub threshold: Option<f64>,
+    /// Exploration mode of every method: parameter or action (ars: parameter only).
+    #[arg(long, default_value = "parameter")]
+    pub exploration: String,
+    /// Rollouts per update for the gradient methods [default: per task].
+    #[arg(long)]
+    pub samples: Option<usize>,
+    /// KL bound of the natural step [default: per task].
+    #[arg(long)]
+    pub kl: Option<f64>,
+    /// Initial exploration std [default: per task].
+    #[arg(long)]
+    pub init_std: Option<f64>,
+    /// Keep the exploration std fixed (only the mean is learned).
+    #[arg(long)]
+    pub fixed_std: bool,
+    /// BPG model for off-bpg and bpg: 1 or 2.
+    #[arg(long, default_value_t = 1)]
+    pub bq_model: u8,
+    /// Active sampler trust region (standard deviations per coordinate).
+    #[arg(long)]
+    pub trust_region: Option<f64>,
+    /// Output folder [default: logs/compare-<env>/].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Worker threads [default: all cores].
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Overwrite the results in an existing output folder.
+    #[arg(long)]
+    pub force: bool,
+}
 
-pub fn run(_args: CompareArgs, _ui: &Ui) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`offbpg compare` is not built yet")
+const FILES: [&str; 5] = [
+    "compare.csv",
+    "compare.md",
+    "learning_curves.svg",
+    "curves.csv",
+    "config.json",
+];
+
+pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
+    if args.seeds == 0 {
+        anyhow::bail!("invalid value for --seeds: 0 (must be at least 1)");
+    }
+    if args.methods.is_empty() {
+        anyhow::bail!("--methods is empty");
+    }
+    let threads = args.threads.unwrap_or_else(super::train::default_threads);
+    if threads == 0 {
+        anyhow::bail!("invalid value for --threads: 0 (must be at least 1)");
+    }
+    let mut methods: Vec<Method> = Vec::new();
+    for m in &args.methods {
+        let m: Method = m.trim().parse()?;
+        if !methods.contains(&m) {
+            methods.push(m);
+        }
+    }
+    let exploration = args.exploration.parse()?;
+    let mut configs = Vec::new();
+    for &m in &methods {
+        for k in 0..args.seeds {
+            let mut c = TrainConfig::defaults(&args.env, m)?;
+            c.exploration = exploration;
+            c.seed = args.first_seed + k as u64;
+            c.threads = 1;
+            if let Some(v) = args.budget {
+                c.budget = v;
+            }
+            if let Some(v) = args.threshold {
+                c.threshold = v;
+            }
+            if let Some(v) = args.samples {
+                c.samples = v;
+            }
+            if let Some(v) = args.kl {
+                c.kl = v;
+            }
+            if let Some(v) = args.init_std {
+                c.init_std = v;
+            }
+            if args.fixed_std {
+                c.adapt_std = false;
+            }
+            if let Some(v) = args.trust_region {
+                c.trust_region = v;
+            }
+            if matches!(m, Method::OffBpg | Method::Bpg) {
+                c.bq_model = args.bq_model;
+            }
+            c.validate()?;
+            configs.push(c);
+        }
+    }
+    let budget = configs.iter().map(|c| c.budget).max().unwrap_or(0);
+    let threshold = configs[0].threshold;
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("logs/compare-{}", args.env)));
+    let task = SimTask::load(&args.env, None)?;
+    run_dir::prepare(&dir, args.force, &FILES)?;
+    run_dir::write_json(&dir.join("config.json"), &configs)?;
+
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        let _ = ctrlc::set_handler(move || s.store(true, Ordering::SeqCst));
+    }
+    let bar = ui.bar(configs.len() as u64, "compare");
+    let done = |r: &RunResult| {
+        bar.inc(1);
+        bar.set_message(format!("{} seed {}", r.method, r.seed));
+    };
+    let results = compare::run_all(&configs, &task, threads, &done, &stop)?;
+    bar.finish_and_clear();
+    if stop.load(Ordering::SeqCst) || results.iter().any(|r| r.interrupted) {
+        ui.result("interrupted: no comparison written (only config.json)");
+        return Ok(ExitCode::from(130));
+    }
+    let rows = compare::aggregate(&results);
+    let command = std::env::args()
+        .enumerate()
+        .map(|(i, a)| match i {
+            0 => "offbpg".to_string(),
+            _ if a.contains(' ') => format!("'{a}'"),
+            _ => a,
+        })
+        .collect::<Vec<_>>()
+        .join(" ");
+    let md = compare::compare_md(&rows, &args.env, threshold, budget, &command);
+    let mut curves = String::from("method,seed,rollouts,env_steps,eval_return,bq_variance\n");
+    for r in &results {
+        for p in &r.curve {
+            curves.push_str(&format!(
+                "{},{},{},{},{},{}\n",
+                r.method,
+                r.seed,
+                p.rollouts,
+                p.env_steps,
+                p.eval_return,
+                p.bq_variance.map(|v| v.to_string()).unwrap_or_default()
+            ));
+        }
+    }
+    run_dir::write_atomic(
+        &dir.join("compare.csv"),
+        compare::compare_csv(&results).as_bytes(),
+    )?;
+    run_dir::write_atomic(&dir.join("compare.md"), md.as_bytes())?;
+    run_dir::write_atomic(&dir.join("curves.csv"), curves.as_bytes())?;
+    compare::curves_svg(
+        &results,
+        &dir.join("learning_curves.svg"),
+        &format!("{}: evaluation return, {} seeds", args.env, args.seeds),
+        threshold,
+    )?;
+    ui.result(&md);
+    ui.result(&format!("written to {}", dir.display()));
+    Ok(ExitCode::SUCCESS)
 }

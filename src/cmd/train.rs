@@ -57,7 +57,7 @@ pub struct TrainArgs {
     /// --threads may be given with it.
     #[arg(long, value_name = "DIR", conflicts_with_all = [
         "env", "method", "exploration", "samples", "budget", "seed", "out", "model", "force",
-        "log_every", "update", "kl", "step_size", "init_std", "min_std", "eval_episodes",
+        "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "eval_episodes",
         "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
         "sampler_starts", "sampler_steps", "ars_directions", "ars_top", "ars_step", "ars_noise",
         "reuse",
@@ -84,6 +84,9 @@ pub struct TrainArgs {
     /// Floor of every exploration std.
     #[arg(long, default_value_t = 1e-3)]
     pub min_std: f64,
+    /// Keep the exploration std fixed (only the mean is learned).
+    #[arg(long)]
+    pub fixed_std: bool,
     /// Held-out start states per evaluation [default: per task].
     #[arg(long)]
     pub eval_episodes: Option<usize>,
@@ -155,6 +158,7 @@ impl TrainArgs {
             c.init_std = v;
         }
         c.min_std = self.min_std;
+        c.adapt_std = !self.fixed_std;
         if let Some(v) = self.eval_episodes {
             c.eval_episodes = v;
         }

@@ -178,7 +178,7 @@ impl EnvDefaults {
                 budget: 200,
                 threshold: 950.0,
                 init_std: 0.5,
-                kl: 0.2,
+                kl: 1.0,
                 step_size: 0.05,
                 eval_episodes: 5,
                 ars_step: 0.02,
@@ -190,7 +190,7 @@ impl EnvDefaults {
                 samples: 10,
                 budget: 2000,
                 threshold: -6.0,
-                init_std: 0.5,
+                init_std: 0.3,
                 kl: 0.05,
                 step_size: 0.05,
                 eval_episodes: 10,
@@ -233,6 +233,9 @@ pub struct TrainConfig {
     pub init_std: f64,
     /// Floor of every exploration std (keeps σ strictly positive).
     pub min_std: f64,
+    /// Learn the exploration std too (false: only the mean moves; the whole KL budget of a
+    /// natural step goes to it).
+    pub adapt_std: bool,
     /// Held-out evaluation episodes per evaluation.
     pub eval_episodes: usize,
     /// Evaluate after every this many updates.
@@ -283,6 +286,7 @@ impl TrainConfig {
             kl: d.kl,
             init_std: d.init_std,
             min_std: 1e-3,
+            adapt_std: true,
             eval_episodes: d.eval_episodes,
             eval_every: 1,
             threshold: d.threshold,

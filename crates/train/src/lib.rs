@@ -17,6 +17,7 @@
 //! Randomness is always derived from the run seed ([`seeds`]).
 
 pub mod bandit;
+pub mod compare;
 pub mod config;
 pub mod episode_log;
 pub mod error;

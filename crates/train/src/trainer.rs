@@ -537,6 +537,7 @@ impl<'t> Trainer<'t> {
             self.config.step_size,
             self.config.kl,
             self.config.min_std,
+            self.config.adapt_std,
         );
         if let Some(norm) = self.state.policy.normaliser.as_mut() {
             for o in &outcomes {

@@ -30,6 +30,18 @@ pub fn step(rule: UpdateRule, est: &Estimate, step_size: f64, kl: f64) -> Vec<f6
     }
 }
 
+/// The estimate restricted to the mean parameters (the first `n` of θ): the std components of
+/// g and G⁻¹g are zeroed (G is block-diagonal between mean and std for both exploration modes,
+/// so this is the natural gradient of the mean alone).
+pub fn mean_only(est: &Estimate, n: usize) -> Estimate {
+    let mut e = est.clone();
+    e.gradient.iter_mut().skip(n).for_each(|v| *v = 0.0);
+    if let Some(nat) = e.natural.as_mut() {
+        nat.iter_mut().skip(n).for_each(|v| *v = 0.0);
+    }
+    e
+}
+
 /// Apply an estimate to the policy; returns the step taken.
 pub fn apply(
     policy: &mut PolicyState,
@@ -38,8 +50,13 @@ pub fn apply(
     step_size: f64,
     kl: f64,
     min_std: f64,
+    adapt_std: bool,
 ) -> Vec<f64> {
-    let d = step(rule, est, step_size, kl);
+    let d = if adapt_std || est.direct {
+        step(rule, est, step_size, kl)
+    } else {
+        step(rule, &mean_only(est, policy.n_weights()), step_size, kl)
+    };
     policy.step(&d, min_std);
     d
 }

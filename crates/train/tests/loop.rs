@@ -1,0 +1,181 @@
+//! The training loop: same results for any thread count, and an interrupted-then-resumed run
+//! ends bit-identical to an uninterrupted one (also when interrupted inside a batch).
+
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use train::task::toy::PointMass;
+use train::task::{Episode, EpisodeSpec, Task};
+use train::trainer::NoObserver;
+use train::{
+    Checkpoint, Exploration, Method, RunEnd, TrainConfig, TrainError, TrainState, Trainer,
+};
+
+fn config(method: Method, exploration: Exploration, threads: usize) -> TrainConfig {
+    let mut c = TrainConfig::defaults("pendulum", method).unwrap();
+    c.exploration = exploration;
+    c.threads = threads;
+    c.seed = 7;
+    c.budget = 60;
+    c.samples = 6;
+    c.ars_directions = 3;
+    c.ars_top = 2;
+    c.eval_episodes = 3;
+    c.stop_at_threshold = false;
+    c.sampler_starts = 3;
+    c.sampler_steps = 20;
+    c.kl = 0.1;
+    c
+}
+
+fn bits(v: &[f64]) -> Vec<u64> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+/// Everything that defines a run's result, as bits (wall time excluded).
+fn fingerprint(s: &TrainState) -> (Vec<u64>, Vec<u64>, Vec<u64>, usize, u64, usize, usize) {
+    let curve: Vec<f64> = s
+        .curve
+        .iter()
+        .flat_map(|p| {
+            [
+                p.rollouts as f64,
+                p.eval_return,
+                p.bq_variance.unwrap_or(-1.0),
+            ]
+        })
+        .collect();
+    (
+        bits(&s.policy.mean),
+        bits(&s.policy.log_std),
+        bits(&curve),
+        s.rollouts,
+        s.env_steps,
+        s.iteration,
+        s.eval_episodes,
+    )
+}
+
+fn run_full(c: TrainConfig, task: &dyn Task) -> TrainState {
+    let mut t = Trainer::new(c, task).unwrap();
+    assert_eq!(
+        t.run(&mut NoObserver, &AtomicBool::new(false)).unwrap(),
+        RunEnd::Finished
+    );
+    t.state().clone()
+}
+
+const CASES: [(Method, Exploration); 6] = [
+    (Method::OffBpg, Exploration::Parameter),
+    (Method::Bpg, Exploration::Parameter),
+    (Method::Mc, Exploration::Parameter),
+    (Method::Ars, Exploration::Parameter),
+    (Method::OffBpg, Exploration::Action),
+    (Method::Mc, Exploration::Action),
+];
+
+#[test]
+fn results_do_not_depend_on_threads() {
+    let task = PointMass::default();
+    for (m, e) in CASES {
+        let a = run_full(config(m, e, 1), &task);
+        let b = run_full(config(m, e, 2), &task);
+        assert_eq!(fingerprint(&a), fingerprint(&b), "{m} {e}");
+        assert_eq!(a.rollouts, 60, "{m} {e}");
+        // it learned something: the mean policy beats the initial one
+        let first = a.curve.first().unwrap().eval_return;
+        let best = a
+            .curve
+            .iter()
+            .map(|p| p.eval_return)
+            .fold(f64::MIN, f64::max);
+        assert!(best > first, "{m} {e}: {first} -> best {best}");
+    }
+}
+
+/// A task that raises the stop flag once `after` episodes have started (a Ctrl-C that lands
+/// inside a batch).
+struct StopAfter<'a> {
+    inner: PointMass,
+    started: AtomicUsize,
+    after: usize,
+    flag: &'a AtomicBool,
+}
+
+impl Task for StopAfter<'_> {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn action_dim(&self) -> usize {
+        self.inner.action_dim()
+    }
+    fn feature_dim(&self) -> usize {
+        self.inner.feature_dim()
+    }
+    fn horizon(&self) -> usize {
+        self.inner.horizon()
+    }
+    fn dt(&self) -> f64 {
+        self.inner.dt()
+    }
+    fn bias_feature(&self) -> Option<usize> {
+        self.inner.bias_feature()
+    }
+    fn run(&self, spec: &EpisodeSpec) -> Result<Episode, TrainError> {
+        if self.started.fetch_add(1, Ordering::SeqCst) + 1 >= self.after {
+            self.flag.store(true, Ordering::SeqCst);
+        }
+        self.inner.run(spec)
+    }
+}
+
+#[test]
+fn interrupted_and_resumed_runs_end_bit_identical() {
+    let task = PointMass::default();
+    for (m, e) in CASES {
+        let full = run_full(config(m, e, 2), &task);
+        // episodes 1-3 evaluate, 4-9 are batch 1, 10-12 evaluate, 13-18 are batch 2: stop in it
+        let flag = AtomicBool::new(false);
+        let stopper = StopAfter {
+            inner: PointMass::default(),
+            started: AtomicUsize::new(0),
+            after: 16,
+            flag: &flag,
+        };
+        let ckpt_json = {
+            let mut t = Trainer::new(config(m, e, 1), &stopper).unwrap();
+            assert_eq!(
+                t.run(&mut NoObserver, &flag).unwrap(),
+                RunEnd::Interrupted,
+                "{m} {e}"
+            );
+            assert!(t.state().rollouts < 60);
+            serde_json::to_string(&t.checkpoint()).unwrap()
+        };
+        let ckpt: Checkpoint = serde_json::from_str(&ckpt_json).unwrap();
+        assert_eq!(
+            ckpt.state.pending.len(),
+            4,
+            "{m} {e}: the stop should land inside batch 2"
+        );
+        let mut t = Trainer::from_checkpoint(ckpt, &task, 2).unwrap();
+        assert_eq!(
+            t.run(&mut NoObserver, &AtomicBool::new(false)).unwrap(),
+            RunEnd::Finished
+        );
+        assert_eq!(fingerprint(t.state()), fingerprint(&full), "{m} {e}");
+    }
+}
+
+#[test]
+fn a_checkpoint_of_another_shape_is_refused() {
+    let task = PointMass::default();
+    let mut t = Trainer::new(config(Method::Mc, Exploration::Parameter, 1), &task).unwrap();
+    t.run(&mut NoObserver, &AtomicBool::new(true)).unwrap();
+    let mut ckpt = t.checkpoint();
+    ckpt.state.policy.mean.push(0.0);
+    let err = Trainer::from_checkpoint(ckpt, &task, 1)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("checkpoint"), "{err}");
+}

@@ -282,6 +282,7 @@ fn bad_input_is_refused_and_writes_nothing() {
     assert_rejected(&["improve", "--learning-rate", "-0.1"], "--learning-rate");
     assert_rejected(&["improve", "--learning-rate", "0"], "--learning-rate");
     assert_rejected(&["evaluate", "--methods", "off-bpg,nope"], "nope");
+    assert_rejected(&["improve", "--methods", "bpg,bpg"], "--methods");
     assert_rejected(&["evaluate", "--noise", "-1"], "--noise");
     assert_rejected(&["evaluate", "--amplitude", "0"], "--amplitude");
     assert_rejected(&["improve", "--iterations", "0"], "--iterations");
@@ -306,8 +307,8 @@ fn unwritable_out_is_refused() {
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains("plain-file"),
-        "message should name the path: {err}"
+        err.contains("plain-file") && err.contains("--out"),
+        "message should name the flag and the path: {err}"
     );
     assert_eq!(files_in(t.path()), vec!["plain-file".to_string()]);
 }

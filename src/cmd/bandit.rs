@@ -79,7 +79,7 @@ pub struct ModelArgs {
 
 impl ModelArgs {
     fn resolve(&self) -> anyhow::Result<(Vec<Method>, ModelSettings)> {
-        let methods = Method::parse_list(&self.methods)?;
+        let methods = Method::parse_list(&self.methods).context("invalid value for --methods")?;
         let fisher = match self.fisher.as_str() {
             "estimated" => FisherSource::Estimated,
             _ => FisherSource::Known,

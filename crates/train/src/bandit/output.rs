@@ -31,10 +31,10 @@ pub fn prepare_dir(dir: &Path, files: &[&str], force: bool) -> Result<(), TrainE
         }
     }
     std::fs::create_dir_all(dir)
-        .map_err(|e| TrainError::io("cannot create output folder", dir, e))?;
+        .map_err(|e| TrainError::io("--out: cannot create output folder", dir, e))?;
     let probe = dir.join(format!(".offbpg-write-test-{}", std::process::id()));
     std::fs::write(&probe, b"")
-        .map_err(|e| TrainError::io("cannot write into output folder", dir, e))?;
+        .map_err(|e| TrainError::io("--out: cannot write into output folder", dir, e))?;
     let _ = std::fs::remove_file(&probe);
     Ok(())
 }

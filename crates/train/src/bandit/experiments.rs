@@ -563,6 +563,7 @@ pub fn improve_csv(rows: &[ImproveRow]) -> Csv {
 pub fn improve_panels(rows: &[ImproveRow], cfg: &ImproveConfig) -> Vec<Panel> {
     let mut dist = Vec::new();
     let mut sigma = Vec::new();
+    let mut per_rollout = Vec::new();
     for &method in &cfg.methods {
         for &m in &cfg.samples {
             let sel: Vec<&ImproveRow> = rows
@@ -577,9 +578,15 @@ pub fn improve_panels(rows: &[ImproveRow], cfg: &ImproveConfig) -> Vec<Panel> {
                     .collect(),
             ));
             sigma.push(Series::line(
-                label,
+                label.clone(),
                 sel.iter()
                     .map(|r| (r.iteration as f64, r.median_sigma))
+                    .collect(),
+            ));
+            per_rollout.push(Series::line(
+                label,
+                sel.iter()
+                    .map(|r| (r.rollouts as f64, r.median_distance))
                     .collect(),
             ));
         }
@@ -599,6 +606,14 @@ pub fn improve_panels(rows: &[ImproveRow], cfg: &ImproveConfig) -> Vec<Panel> {
             y_label: "median σ".into(),
             log_y: false,
             series: sigma,
+            legend: Legend::UpperRight,
+        },
+        Panel {
+            title: "(c) distance against rollouts".into(),
+            x_label: "rollouts (iteration × M)".into(),
+            y_label: "median ‖θ_opt − θ‖".into(),
+            log_y: true,
+            series: per_rollout,
             legend: Legend::UpperRight,
         },
     ]

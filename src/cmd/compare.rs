@@ -41,6 +41,9 @@ pub struct CompareArgs {
     /// Exploration mode of every method: parameter or action (ars: parameter only).
     #[arg(long, default_value = "parameter")]
     pub exploration: String,
+    /// Controller features: raw-bias, jacobian-transpose or joint-servo (reacher only).
+    #[arg(long)]
+    pub features: Option<String>,
     /// Rollouts per update for the gradient methods [default: per task].
     #[arg(long)]
     pub samples: Option<usize>,
@@ -104,6 +107,9 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
             c.exploration = exploration;
             c.seed = args.first_seed + k as u64;
             c.threads = 1;
+            if let Some(f) = &args.features {
+                c.features = f.clone();
+            }
             if let Some(v) = args.budget {
                 c.budget = v;
             }
@@ -138,7 +144,7 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("logs/compare-{}", args.env)));
-    let task = SimTask::load(&args.env, None)?;
+    let task = SimTask::load(&args.env, None, &configs[0].features)?;
     run_dir::prepare(&dir, args.force, &FILES)?;
     run_dir::write_json(&dir.join("config.json"), &configs)?;
 

@@ -35,6 +35,10 @@ pub struct TrainArgs {
     /// Where exploration noise enters: parameter (w ~ N(m, s²) per episode) or action.
     #[arg(long, default_value = "parameter")]
     pub exploration: String,
+    /// Controller features: raw-bias, jacobian-transpose or joint-servo (reacher only)
+    /// [default: reacher joint-servo, pendulum raw-bias].
+    #[arg(long)]
+    pub features: Option<String>,
     /// Rollouts per policy update, M [default: per task, pendulum 5, reacher 10].
     #[arg(long)]
     pub samples: Option<usize>,
@@ -56,7 +60,7 @@ pub struct TrainArgs {
     /// Continue the interrupted run in DIR (its config.json and checkpoint.json); only
     /// --threads may be given with it.
     #[arg(long, value_name = "DIR", conflicts_with_all = [
-        "env", "method", "exploration", "samples", "budget", "seed", "out", "model", "force",
+        "env", "method", "exploration", "features", "samples", "budget", "seed", "out", "model", "force",
         "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "eval_episodes",
         "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
         "sampler_starts", "sampler_steps", "ars_directions", "ars_top", "ars_step", "ars_noise",
@@ -138,6 +142,9 @@ impl TrainArgs {
         let method: Method = self.method.parse()?;
         let mut c = TrainConfig::defaults(&self.env, method)?;
         c.model = self.model.clone();
+        if let Some(f) = &self.features {
+            c.features = f.clone();
+        }
         c.exploration = self.exploration.parse()?;
         c.seed = self.seed;
         c.update = self.update.parse()?;
@@ -316,7 +323,7 @@ pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         config.threads
     });
     // Load the model before creating anything: a bad --model must leave no output behind.
-    let task = SimTask::load(&config.env, config.model.as_deref())?;
+    let task = SimTask::load(&config.env, config.model.as_deref(), &config.features)?;
     let mut trainer = match ckpt {
         Some(c) => Trainer::from_checkpoint(c, &task, threads)?,
         None => {

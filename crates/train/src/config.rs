@@ -215,6 +215,8 @@ pub struct TrainConfig {
     pub env: String,
     /// A user's MJCF variant of the environment, if any.
     pub model: Option<PathBuf>,
+    /// Feature map of the linear controller (`raw-bias`, `jacobian-transpose`, `joint-servo`).
+    pub features: String,
     pub method: Method,
     pub exploration: Exploration,
     pub seed: u64,
@@ -275,6 +277,12 @@ impl TrainConfig {
         Ok(TrainConfig {
             env: env.to_string(),
             model: None,
+            features: if env == "reacher" {
+                "joint-servo"
+            } else {
+                "raw-bias"
+            }
+            .to_string(),
             method,
             exploration: Exploration::Parameter,
             seed: 0,

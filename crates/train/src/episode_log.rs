@@ -74,9 +74,9 @@ impl EpisodeLog {
         })
     }
 
-    /// The log's clock (ns): where a resumed run continues.
+    /// Where the next episode would start (ns): a resumed run continues its log from there.
     pub fn now_ns(&self) -> u64 {
-        self.logger.now_ns()
+        self.logger.next_episode_ns()
     }
 
     /// Write summary, indexes and footer and move the file into place.

@@ -24,8 +24,9 @@ fn sim_err(e: sim::SimError) -> TrainError {
 }
 
 impl SimTask {
-    /// Load `env` (`reacher` or `pendulum`), on its built-in model or on `model` (a user's MJCF).
-    pub fn load(env: &str, model: Option<&Path>) -> Result<SimTask, TrainError> {
+    /// Load `env` (`reacher` or `pendulum`), on its built-in model or on `model` (a user's MJCF),
+    /// with the feature map named `features` (`raw-bias`, `jacobian-transpose`, `joint-servo`).
+    pub fn load(env: &str, model: Option<&Path>, features: &str) -> Result<SimTask, TrainError> {
         let kind = sim::TaskKind::ALL
             .into_iter()
             .find(|k| k.name() == env)
@@ -35,7 +36,12 @@ impl SimTask {
             })?;
         sim::init().map_err(sim_err)?;
         let task = sim::Task::new(kind, model).map_err(sim_err)?;
-        let features = task.default_feature_map();
+        let kind: sim::FeatureKind = features
+            .parse()
+            .map_err(|e: String| TrainError::invalid("--features", features, e))?;
+        let features = task
+            .feature_map(kind)
+            .map_err(|e| TrainError::invalid("--features", features_name(kind), e))?;
         Ok(SimTask {
             task,
             features,
@@ -84,6 +90,14 @@ impl SimTask {
     }
 }
 
+fn features_name(kind: sim::FeatureKind) -> &'static str {
+    match kind {
+        sim::FeatureKind::RawBias => "raw-bias",
+        sim::FeatureKind::JacobianTranspose => "jacobian-transpose",
+        sim::FeatureKind::JointServo => "joint-servo",
+    }
+}
+
 fn row_major(m: &DMatrix<f64>) -> Vec<f64> {
     let mut out = Vec::with_capacity(m.len());
     for r in 0..m.nrows() {
@@ -122,7 +136,7 @@ impl Task for SimTask {
         self.task.spec().timestep * self.task.spec().frame_skip as f64
     }
 
-    /// Both feature maps end with the constant 1.
+    /// Every feature map ends with the constant 1.
     fn bias_feature(&self) -> Option<usize> {
         Some(self.features.dim() - 1)
     }

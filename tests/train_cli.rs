@@ -1,0 +1,309 @@
+//! End-to-end tests of `offbpg train` and `offbpg compare` on the built binary.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_offbpg"))
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("offbpg-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn run(args: &[&str]) -> Output {
+    bin().args(args).output().expect("binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn tiny(out: &Path) -> Vec<String> {
+    [
+        "--quiet",
+        "train",
+        "--env",
+        "pendulum",
+        "--budget",
+        "10",
+        "--samples",
+        "5",
+        "--eval-episodes",
+        "2",
+        "--log-every",
+        "3",
+        "--out",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .chain([out.display().to_string()])
+    .collect()
+}
+
+#[test]
+fn bad_flags_fail_and_write_nothing() {
+    let cases: [(&[&str], &str); 5] = [
+        (&["--env", "cartpole"], "cartpole"),
+        (&["--samples", "0"], "--samples"),
+        (&["--method", "sgd"], "sgd"),
+        (&["--kl=-1"], "--kl"),
+        (&["--exploration", "joint"], "--exploration"),
+    ];
+    for (i, (flags, needle)) in cases.iter().enumerate() {
+        let out = scratch(&format!("bad{i}"));
+        let mut args = vec!["train", "--out", out.to_str().unwrap()];
+        args.extend_from_slice(flags);
+        let o = run(&args);
+        assert!(!o.status.success(), "{flags:?} should fail");
+        assert!(stderr(&o).contains(needle), "{flags:?}: {}", stderr(&o));
+        assert!(!out.exists(), "{flags:?} created {}", out.display());
+    }
+    let out = scratch("badmodel");
+    let bad = std::env::temp_dir().join(format!("offbpg-cli-{}-bad.xml", std::process::id()));
+    std::fs::write(&bad, "<mujoco><worldbody><body></mujoco>").unwrap();
+    let o = run(&[
+        "train",
+        "--model",
+        bad.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(!out.exists(), "a bad --model must leave no output");
+    let _ = std::fs::remove_file(bad);
+}
+
+#[test]
+fn tiny_run_writes_five_files_and_a_readable_mcap_then_refuses_to_overwrite() {
+    let out = scratch("tiny");
+    let o = bin().args(tiny(&out)).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in [
+        "episodes.mcap",
+        "summary.json",
+        "curve.csv",
+        "config.json",
+        "checkpoint.json",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    for k in [
+        "env",
+        "method",
+        "seed",
+        "rollouts",
+        "env_steps",
+        "eval_episodes",
+        "final_eval_return",
+        "threshold",
+        "rollouts_to_threshold",
+        "wall_seconds",
+    ] {
+        assert!(summary.get(k).is_some(), "summary.json lacks {k}");
+    }
+    assert_eq!(summary["rollouts"], 10);
+    assert_eq!(summary["env"], "pendulum");
+    assert_eq!(summary["method"], "off-bpg");
+    // 3 evaluations (before, after each of 2 updates) of 2 episodes, never counted as rollouts
+    assert_eq!(summary["eval_episodes"], 6);
+    let curve = std::fs::read_to_string(out.join("curve.csv")).unwrap();
+    assert_eq!(
+        curve.lines().next().unwrap(),
+        "rollouts,env_steps,eval_return,bq_variance"
+    );
+    assert_eq!(curve.lines().count(), 4);
+
+    // the MCAP: every episode summarised, steps of episodes 0, 3, 6, 9, iterations, metadata
+    let bytes = std::fs::read(out.join("episodes.mcap")).unwrap();
+    let mut topics = std::collections::BTreeMap::<String, usize>::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        *topics.entry(m.channel.topic.clone()).or_default() += 1;
+    }
+    assert_eq!(topics.get("/rl/episode"), Some(&10), "{topics:?}");
+    assert_eq!(topics.get("/train/iteration"), Some(&2), "{topics:?}");
+    assert_eq!(topics.get("/sim/scene"), Some(&4), "{topics:?}");
+    assert!(
+        topics.get("/rl/step").copied().unwrap_or(0) >= 4,
+        "{topics:?}"
+    );
+    assert!(
+        topics.get("/sim/transforms").copied().unwrap_or(0) > topics["/rl/step"],
+        "{topics:?}"
+    );
+    let summary_section = mcap::Summary::read(&bytes)
+        .unwrap()
+        .expect("summary section written");
+    assert!(
+        !summary_section.metadata_indexes.is_empty(),
+        "config metadata record"
+    );
+
+    // an existing folder is refused without --force, and its results stay untouched
+    let before = std::fs::read(out.join("summary.json")).unwrap();
+    let o = bin().args(tiny(&out)).output().unwrap();
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--force"), "{}", stderr(&o));
+    assert_eq!(std::fs::read(out.join("summary.json")).unwrap(), before);
+    let mut forced = tiny(&out);
+    forced.push("--force".into());
+    assert!(bin().args(forced).output().unwrap().status.success());
+
+    // a corrupt checkpoint is reported by name and nothing is written
+    std::fs::write(out.join("checkpoint.json"), "{\"format\": 3").unwrap();
+    let o = run(&["train", "--resume", out.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("checkpoint.json"), "{}", stderr(&o));
+    assert!(!out.join("episodes-resume-1.mcap").exists());
+    // and so is a corrupt config
+    std::fs::write(out.join("config.json"), "[]").unwrap();
+    let o = run(&["train", "--resume", out.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("config.json"), "{}", stderr(&o));
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// Ctrl-C (SIGINT) stops at an episode boundary with exit code 130 and a checkpoint; the
+/// resumed run ends with the same policy, curve and summary as an uninterrupted one.
+#[test]
+fn sigint_then_resume_matches_an_uninterrupted_run() {
+    let args = |out: &Path| -> Vec<String> {
+        [
+            "--quiet",
+            "train",
+            "--env",
+            "reacher",
+            "--budget",
+            "1500",
+            "--keep-going",
+            "--eval-episodes",
+            "2",
+            "--log-every",
+            "50",
+            "--threads",
+            "1",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([out.display().to_string()])
+        .collect()
+    };
+    let full = scratch("full");
+    let o = bin().args(args(&full)).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+
+    let cut = scratch("cut");
+    let mut child = bin()
+        .args(args(&cut))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // wait until training has started (the log exists), then interrupt
+    let partial = cut.join("episodes.mcap.partial");
+    for _ in 0..400 {
+        if partial.exists() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let killed = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let status = child.wait().unwrap();
+    let ckpt: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(cut.join("checkpoint.json")).unwrap())
+            .unwrap();
+    if status.code() == Some(130) {
+        assert!(
+            cut.join("episodes.mcap").is_file(),
+            "the log is finished on Ctrl-C"
+        );
+        assert_eq!(ckpt["state"]["finished"], false);
+        let o = run(&[
+            "--quiet",
+            "train",
+            "--resume",
+            cut.to_str().unwrap(),
+            "--threads",
+            "2",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(cut.join("episodes-resume-1.mcap").is_file());
+    } else {
+        // the run finished before the signal arrived: nothing to resume, still comparable
+        assert!(status.success(), "{status:?}");
+    }
+    let read = |d: &Path, f: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(d.join(f)).unwrap()).unwrap()
+    };
+    let (a, b) = (
+        read(&full, "checkpoint.json"),
+        read(&cut, "checkpoint.json"),
+    );
+    assert_eq!(a["state"]["policy"], b["state"]["policy"]);
+    assert_eq!(a["state"]["curve"], b["state"]["curve"]);
+    let (mut sa, mut sb) = (read(&full, "summary.json"), read(&cut, "summary.json"));
+    sa["wall_seconds"] = 0.into();
+    sb["wall_seconds"] = 0.into();
+    assert_eq!(sa, sb);
+    assert_eq!(
+        std::fs::read(full.join("curve.csv")).unwrap(),
+        std::fs::read(cut.join("curve.csv")).unwrap()
+    );
+    std::fs::remove_dir_all(&full).unwrap();
+    std::fs::remove_dir_all(&cut).unwrap();
+}
+
+#[test]
+fn compare_writes_its_three_files() {
+    let out = scratch("compare");
+    let o = run(&[
+        "--quiet",
+        "compare",
+        "--env",
+        "pendulum",
+        "--methods",
+        "off-bpg,bpg,mc,ars",
+        "--seeds",
+        "2",
+        "--budget",
+        "20",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let csv = std::fs::read_to_string(out.join("compare.csv")).unwrap();
+    assert_eq!(
+        csv.lines().next().unwrap(),
+        "method,seed,rollouts_to_threshold,reached,final_eval_return,rollouts"
+    );
+    assert_eq!(csv.lines().count(), 1 + 4 * 2);
+    let md = std::fs::read_to_string(out.join("compare.md")).unwrap();
+    assert!(
+        md.contains("| off-bpg |") && md.contains("ratio to bpg"),
+        "{md}"
+    );
+    let svg = std::fs::read_to_string(out.join("learning_curves.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("off-bpg"));
+    let o = run(&[
+        "compare",
+        "--env",
+        "pendulum",
+        "--seeds",
+        "0",
+        "--out",
+        scratch("c0").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success() && stderr(&o).contains("--seeds"));
+    std::fs::remove_dir_all(&out).unwrap();
+}

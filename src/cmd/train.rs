@@ -131,7 +131,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub ars_noise: Option<f64>,
     /// Keep the N most useful past rollouts in the BQ design (off-bpg, bpg, off-bpg-se with
-    /// parameter exploration) [default: off-bpg-se 50, others 0].
+    /// parameter exploration) [default: off-bpg-se 100, others 0].
     #[arg(long, value_name = "N")]
     pub reuse: Option<usize>,
 }

@@ -48,11 +48,23 @@ pub const LENGTHSCALE_FACTOR: f64 = 2.0;
 /// Initial noise-to-amplitude ratio σ_n²/a.
 pub const INITIAL_NOISE_RATIO: f64 = 0.1;
 /// Default `--reuse` of `off-bpg-se`.
-pub const DEFAULT_REUSE: usize = 50;
+pub const DEFAULT_REUSE: usize = 100;
+/// Default rollouts per update of `off-bpg-se` (with reuse, small batches update more often).
+pub const DEFAULT_SAMPLES: usize = 5;
+/// Default trust region of the picks, in exploration stds per coordinate.
+pub const DEFAULT_TRUST_REGION: f64 = 3.0;
 
-/// `off-bpg-se`'s defaults, applied by [`TrainConfig::defaults`] before flags override them.
+/// `off-bpg-se`'s defaults, applied by [`TrainConfig::defaults`] before flags override them
+/// (chosen by the measurements in docs/issue5.md): 5 rollouts per update, 100 reused, trust
+/// region 3; on the pendulum an initial exploration std of 1 (its balancing gains are of order
+/// 3, far from the initial m = 0).
 pub fn apply_defaults(c: &mut TrainConfig) {
     c.reuse = DEFAULT_REUSE;
+    c.samples = DEFAULT_SAMPLES;
+    c.trust_region = DEFAULT_TRUST_REGION;
+    if c.env == "pendulum" {
+        c.init_std = 1.0;
+    }
 }
 
 /// The length-scale search of `off-bpg-se`.

@@ -33,6 +33,8 @@ enum Command {
     Bandit(cmd::bandit::BanditCommand),
     /// Measure simulation speed: raw mj_step against our environment step, and rollouts/s.
     Bench(cmd::bench::BenchArgs),
+    /// Measure the cost of one active pick as the design grows against one pendulum rollout.
+    BenchPick(cmd::bench_pick::BenchPickArgs),
     /// Train a policy on a MuJoCo task and log every episode to MCAP.
     Train(Box<cmd::train::TrainArgs>),
     /// Run several methods over several seeds and compare rollouts-to-threshold.
@@ -45,6 +47,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Bandit(c) => cmd::bandit::run(c, &ui),
         Command::Bench(a) => cmd::bench::run(a, &ui),
+        Command::BenchPick(a) => cmd::bench_pick::run(a, &ui),
         Command::Train(a) => cmd::train::run(*a, &ui),
         Command::Compare(a) => cmd::compare::run(a, &ui),
     };

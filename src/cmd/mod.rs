@@ -2,5 +2,6 @@
 
 pub mod bandit;
 pub mod bench;
+pub mod bench_pick;
 pub mod compare;
 pub mod train;

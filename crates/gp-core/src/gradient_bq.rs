@@ -32,9 +32,42 @@
 use nalgebra::{Cholesky, DMatrix, DVector};
 
 use crate::kernel::check_positive;
-use crate::posterior::{backward_solve, forward_solve, GpPosterior};
+use crate::posterior::GpPosterior;
 use crate::sampler::VarianceObjective;
 use crate::{GaussianMeasure, GpError, SquaredExponential};
+
+/// L⁻¹ b in place, column-oriented (L lower triangular, column-major): reads L one contiguous
+/// column at a time, which is what keeps a pick at M = 1000 memory-bound rather than
+/// cache-miss-bound.
+fn forward_cols(l: &DMatrix<f64>, b: &mut [f64]) {
+    let m = l.nrows();
+    let data = l.as_slice();
+    for k in 0..m {
+        let col = &data[k * m..(k + 1) * m];
+        let bk = b[k] / col[k];
+        b[k] = bk;
+        if bk != 0.0 {
+            for (bi, lik) in b[k + 1..].iter_mut().zip(&col[k + 1..]) {
+                *bi -= lik * bk;
+            }
+        }
+    }
+}
+
+/// L⁻ᵀ b in place (column i of L below the diagonal is contiguous).
+fn backward_cols(l: &DMatrix<f64>, b: &mut [f64]) {
+    let m = l.nrows();
+    let data = l.as_slice();
+    for i in (0..m).rev() {
+        let col = &data[i * m..(i + 1) * m];
+        let s: f64 = col[i + 1..]
+            .iter()
+            .zip(&b[i + 1..])
+            .map(|(a, x)| a * x)
+            .sum();
+        b[i] = (b[i] - s) / col[i];
+    }
+}
 
 /// BQ of η(m) = ∫ f dN(m, S) and of its gradient, with an SE kernel over the parameters.
 #[derive(Debug, Clone)]
@@ -296,26 +329,30 @@ impl GradientBq {
         self.trace
     }
 
-    /// (c(x), v(x), a = L⁻¹ k_X(x)).
-    fn candidate(&self, x: &[f64]) -> (Vec<f64>, f64, DVector<f64>) {
+    /// (c(x), v(x), a = L⁻¹ k_X(x), k_X(x)).
+    fn candidate(&self, x: &[f64]) -> (Vec<f64>, f64, DVector<f64>, DVector<f64>) {
         let d = self.dim();
         let mut c = vec![0.0; d];
         self.grad_mean_into(x, &mut c);
-        let p = x.to_vec();
-        let mut a = self.gp.kernel_vector(&p);
-        forward_solve(self.gp.factor(), a.as_mut_slice());
+        let kern = self.gp.kernel();
+        let kx = DVector::from_iterator(
+            self.len(),
+            self.gp.inputs().iter().map(|xi| kern.eval(xi.as_slice(), x)),
+        );
+        let mut a = kx.clone();
+        forward_cols(self.gp.factor(), a.as_mut_slice());
         for j in 0..d {
             c[j] -= a.dot(&self.ljt.column(j));
         }
         let v = crate::Kernel::amplitude(self.gp.kernel()) + self.gp.noise_var() - a.dot(&a);
-        (c, v, a)
+        (c, v, a, kx)
     }
 
     /// The cross-covariance c(x) = Cov[∇_m η, f(x) | D] and the predictive variance v(x) of a
     /// noisy observation at x.
     pub fn cross_covariance(&self, x: &[f64]) -> Result<(DVector<f64>, f64), GpError> {
         self.check_x(x)?;
-        let (c, v, _) = self.candidate(x);
+        let (c, v, _, _) = self.candidate(x);
         Ok((DVector::from_vec(c), v))
     }
 
@@ -337,7 +374,7 @@ impl GradientBq {
 
     fn after(&self, x: &[f64], grad: Option<&mut [f64]>) -> f64 {
         let d = self.dim();
-        let (c, v, a) = self.candidate(x);
+        let (c, v, a, kx) = self.candidate(x);
         let w = &self.trace_weights;
         if !(v > 0.0 && v.is_finite()) {
             if let Some(g) = grad {
@@ -361,7 +398,7 @@ impl GradientBq {
             }
             rho[i] = -2.0 / v * s + 2.0 * c2 / (v * v) * a[i];
         }
-        backward_solve(self.gp.factor(), &mut rho);
+        backward_cols(self.gp.factor(), &mut rho);
         // ∇R = (2/v) Σ_j ω_j c_j ∇h_j + Σ_i ρ_i ∇k(x_i, x);  ∇V = −∇R.
         let z = self.kernel_mean(x);
         let mu = self.measure.mean();
@@ -375,7 +412,7 @@ impl GradientBq {
             if rho[i] == 0.0 {
                 continue;
             }
-            let k = self.gp.kernel().eval(xi.as_slice(), x);
+            let k = kx[i];
             for l in 0..d {
                 // ∂k(x_i, x)/∂x_l = −k (x_l − x_il)/ℓ_l²
                 grad[l] += rho[i] * k * (x[l] - xi[l]) / (ls[l] * ls[l]);
@@ -510,7 +547,7 @@ impl Profile<'_> {
         // Only the lower triangle and the diagonal are read.
         let l = c.l_dirty();
         let mut b = self.y.clone_owned();
-        forward_solve(l, b.as_mut_slice());
+        forward_cols(l, b.as_mut_slice());
         let q = b.dot(&b);
         let a = (q / m as f64).max(f64::MIN_POSITIVE);
         let logdet: f64 = (0..m).map(|i| 2.0 * l[(i, i)].ln()).sum();

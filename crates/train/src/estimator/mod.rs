@@ -15,6 +15,7 @@ pub mod bpg;
 pub mod bq;
 pub mod fisher;
 pub mod mc;
+pub mod pick_bench;
 pub mod reuse;
 pub mod se;
 

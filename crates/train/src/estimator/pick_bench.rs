@@ -1,0 +1,235 @@
+//! The cost of one active pick as the design grows, beside the cost of one full pendulum rollout
+//! measured in the same process (issue 5: a pick at M = 100 must cost less than the rollout it
+//! chooses). Used by `offbpg bench-pick`; measurements only, nothing here is asserted on in tests.
+//!
+//! For each design size M, M points are drawn from the policy's measure N(0, diag s²) (d weights,
+//! s = 0.5) and added to the estimator's quadrature incrementally (not timed); one pick — the
+//! multi-start projected descent that `offbpg train` runs, with its default settings — is then
+//! timed `repeats` times from different start streams and the median is reported.
+//!
+//! - `off-bpg-se`: gp-core's [`GradientBq`] (SE kernel, ℓ = 1, noise ratio 0.1, trace weights s²)
+//!   with trust region 3 (its default).
+//! - `off-bpg`: BPG Model 1 (quadratic Fisher kernel on ε = (w − m)/s) with trust region 2.
+//!
+//! The rollout is the pendulum under sim's hand-tuned balancing controller (full 1000 steps,
+//! 2000 physics steps), single-threaded through sim's [`sim::rollout::Runner`]; the best of
+//! several rounds is used.
+
+use std::time::Instant;
+
+use gp_core::{
+    ActiveSampler, GaussianMeasure, GpError, GradientBq, ParameterSpaceScore, QuadraticFisher,
+    Quadrature, SamplerConfig, SquaredExponential, VarianceObjective,
+};
+use nalgebra::DVector;
+use serde::Serialize;
+
+use crate::error::TrainError;
+use crate::seeds::{stream, Purpose};
+
+/// Whose pick is timed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PickMethod {
+    OffBpgSe,
+    OffBpg,
+}
+
+impl PickMethod {
+    pub fn name(self) -> &'static str {
+        match self {
+            PickMethod::OffBpgSe => "off-bpg-se",
+            PickMethod::OffBpg => "off-bpg",
+        }
+    }
+
+    /// From the command-line name.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "off-bpg-se" => Some(PickMethod::OffBpgSe),
+            "off-bpg" => Some(PickMethod::OffBpg),
+            _ => None,
+        }
+    }
+}
+
+/// What to measure.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PickBench {
+    pub sizes: Vec<usize>,
+    pub dim: usize,
+    pub methods: Vec<PickMethod>,
+    pub repeats: usize,
+    pub episodes: usize,
+    pub rounds: usize,
+    pub starts: usize,
+    pub steps: usize,
+    pub seed: u64,
+}
+
+/// One (method, M) measurement.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PickRow {
+    pub method: &'static str,
+    pub m: usize,
+    /// Median seconds of one pick.
+    pub pick_seconds: f64,
+    /// Mean objective evaluations (value and gradient) per pick.
+    pub evaluations: f64,
+    /// pick_seconds / rollout_seconds.
+    pub ratio_to_rollout: f64,
+}
+
+/// Everything measured.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PickReport {
+    pub dim: usize,
+    pub starts: usize,
+    pub steps: usize,
+    pub repeats: usize,
+    /// Seconds of one full pendulum rollout (best round, one thread).
+    pub rollout_seconds: f64,
+    /// Its length in environment steps.
+    pub rollout_env_steps: usize,
+    pub picks: Vec<PickRow>,
+}
+
+fn gp(e: GpError) -> TrainError {
+    TrainError::Gp(e.to_string())
+}
+
+fn sim_err(e: sim::SimError) -> TrainError {
+    TrainError::Sim(e.to_string())
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Median seconds and mean evaluations of `repeats` picks on `obj`.
+fn time_picks<T: VarianceObjective>(
+    obj: &T,
+    sampler: &ActiveSampler,
+    measure: &GaussianMeasure,
+    repeats: usize,
+    seed: u64,
+) -> Result<(f64, f64), TrainError> {
+    let mut times = Vec::with_capacity(repeats);
+    let mut evals = 0usize;
+    for r in 0..repeats {
+        let mut rng = stream(seed, Purpose::Pick, 1_000_000 + r as u64);
+        let t = Instant::now();
+        let pick = sampler.pick(obj, measure, &mut rng).map_err(gp)?;
+        times.push(t.elapsed().as_secs_f64());
+        evals += pick.evaluations;
+        std::hint::black_box(pick.variance);
+    }
+    Ok((median(times), evals as f64 / repeats as f64))
+}
+
+fn sampler(starts: usize, steps: usize, trust: f64) -> Result<ActiveSampler, TrainError> {
+    SamplerConfig {
+        starts,
+        max_iterations: steps,
+        trust_radius: trust,
+        ..SamplerConfig::default()
+    }
+    .build()
+    .map_err(gp)
+}
+
+/// Seconds of one full pendulum rollout (best round) and its length.
+pub fn rollout_cost(episodes: usize, rounds: usize, seed: u64) -> Result<(f64, usize), TrainError> {
+    use sim::rollout::{row_major, Runner};
+    sim::init().map_err(sim_err)?;
+    let task = sim::Task::builtin(sim::TaskKind::Pendulum).map_err(sim_err)?;
+    let runner = Runner::new(&task, task.default_feature_map());
+    let w = row_major(&sim::bench::reference_controller(sim::TaskKind::Pendulum));
+    let params = vec![w; episodes.max(1)];
+    // Warm-up (first environment allocation).
+    runner
+        .parameter_episodes(&params[..1], seed, 0)
+        .map_err(sim_err)?;
+    let mut best = f64::INFINITY;
+    let mut steps = 0usize;
+    for round in 0..rounds.max(1) {
+        let t = Instant::now();
+        let recs = runner
+            .parameter_episodes(&params, seed, (round * params.len()) as u64)
+            .map_err(sim_err)?;
+        let s = t.elapsed().as_secs_f64();
+        steps = recs.iter().map(|r| r.length).sum::<usize>() / params.len();
+        best = best.min(s / params.len() as f64);
+    }
+    Ok((best, steps))
+}
+
+impl PickBench {
+    /// Run the measurements; `progress` is called after each (method, M).
+    pub fn run(&self, progress: &mut dyn FnMut(&PickRow)) -> Result<PickReport, TrainError> {
+        let se_sampler = sampler(self.starts, self.steps, super::se::DEFAULT_TRUST_REGION)?;
+        let bpg_sampler = sampler(self.starts, self.steps, 2.0)?;
+        let (rollout_seconds, rollout_env_steps) =
+            rollout_cost(self.episodes, self.rounds, self.seed)?;
+        let d = self.dim;
+        let s = 0.5;
+        let measure =
+            GaussianMeasure::new(DVector::zeros(d), DVector::from_element(d, s)).map_err(gp)?;
+        let standard = GaussianMeasure::standard(d).map_err(gp)?;
+        let mut rows = Vec::new();
+        for &m in &self.sizes {
+            let mut rng = stream(self.seed, Purpose::Explore, m as u64);
+            let points: Vec<DVector<f64>> = (0..m).map(|_| measure.sample(&mut rng)).collect();
+            for &method in &self.methods {
+                let (secs, evals) = match method {
+                    PickMethod::OffBpgSe => {
+                        let kernel = SquaredExponential::isotropic(d, 1.0, 1.0).map_err(gp)?;
+                        let omega = DVector::from_element(d, s * s);
+                        let mut bq =
+                            GradientBq::new(kernel, 0.1, measure.clone(), omega).map_err(gp)?;
+                        for p in &points {
+                            bq.push(p.as_slice()).map_err(gp)?;
+                        }
+                        time_picks(&bq, &se_sampler, &measure, self.repeats, self.seed)?
+                    }
+                    PickMethod::OffBpg => {
+                        let score =
+                            ParameterSpaceScore::new(DVector::from_element(d, 1.0)).map_err(gp)?;
+                        let noise = super::bq::BqModel::One.noise(1e-2, 2 * d);
+                        let mut q =
+                            Quadrature::new(QuadraticFisher::new(score, 1.0).map_err(gp)?, noise)
+                                .map_err(gp)?;
+                        for p in &points {
+                            let eps: Vec<f64> = p.iter().map(|w| w / s).collect();
+                            q.push(&eps).map_err(gp)?;
+                        }
+                        time_picks(&q, &bpg_sampler, &standard, self.repeats, self.seed)?
+                    }
+                };
+                let row = PickRow {
+                    method: method.name(),
+                    m,
+                    pick_seconds: secs,
+                    evaluations: evals,
+                    ratio_to_rollout: secs / rollout_seconds,
+                };
+                progress(&row);
+                rows.push(row);
+            }
+        }
+        Ok(PickReport {
+            dim: d,
+            starts: self.starts,
+            steps: self.steps,
+            repeats: self.repeats,
+            rollout_seconds,
+            rollout_env_steps,
+            picks: rows,
+        })
+    }
+}

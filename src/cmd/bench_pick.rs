@@ -1,0 +1,129 @@
+//! `offbpg bench-pick`: the cost of one active pick as the design grows (M = 10 … 1000), beside
+//! the cost of one full pendulum rollout measured in the same process. The measurement itself is
+//! `train::estimator::pick_bench` (see its docs for the set-up); this file parses the flags and
+//! prints a table or JSON. Nothing is written to disk.
+
+use std::process::ExitCode;
+
+use anyhow::bail;
+use train::estimator::pick_bench::{PickBench, PickMethod};
+
+use crate::ui::Ui;
+
+/// Measure the cost of one active pick (off-bpg-se and off-bpg) for growing designs against
+/// one full pendulum rollout.
+#[derive(Debug, clap::Args)]
+pub struct BenchPickArgs {
+    /// Design sizes M (comma-separated).
+    #[arg(long, default_value = "10,30,100,300,1000", value_delimiter = ',')]
+    sizes: Vec<usize>,
+    /// Controller weights d (reacher's policy has 10, the pendulum's 5).
+    #[arg(long, default_value_t = 10, value_name = "D")]
+    dim: usize,
+    /// Methods to measure (off-bpg-se, off-bpg).
+    #[arg(long, default_value = "off-bpg-se,off-bpg", value_delimiter = ',')]
+    methods: Vec<String>,
+    /// Timed picks per (method, M); the median is reported.
+    #[arg(long, default_value_t = 5, value_name = "N")]
+    repeats: usize,
+    /// Pendulum rollouts per timing round.
+    #[arg(long, default_value_t = 20, value_name = "N")]
+    episodes: usize,
+    /// Timing rounds of the rollout; the best round is used.
+    #[arg(long, default_value_t = 3, value_name = "N")]
+    rounds: usize,
+    /// Random starts of each pick.
+    #[arg(long, default_value_t = 8)]
+    starts: usize,
+    /// Maximum descent steps per start.
+    #[arg(long, default_value_t = 50)]
+    steps: usize,
+    /// Seed of the designs and of the picks' starts.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: BenchPickArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
+    // Validate every flag before doing any work.
+    if args.sizes.is_empty() || args.sizes.contains(&0) {
+        bail!(
+            "--sizes must list design sizes of at least 1, got {:?}",
+            args.sizes
+        );
+    }
+    if args.dim == 0 {
+        bail!("--dim must be at least 1, got 0");
+    }
+    for (flag, v) in [
+        ("--repeats", args.repeats),
+        ("--episodes", args.episodes),
+        ("--rounds", args.rounds),
+        ("--starts", args.starts),
+    ] {
+        if v == 0 {
+            bail!("{flag} must be at least 1, got 0");
+        }
+    }
+    let mut methods = Vec::new();
+    for m in &args.methods {
+        let Some(m) = PickMethod::parse(m.trim()) else {
+            bail!("--methods: unknown method '{m}' (expected off-bpg-se or off-bpg)");
+        };
+        if !methods.contains(&m) {
+            methods.push(m);
+        }
+    }
+    if methods.is_empty() {
+        bail!("--methods is empty");
+    }
+    let bench = PickBench {
+        sizes: args.sizes.clone(),
+        dim: args.dim,
+        methods,
+        repeats: args.repeats,
+        episodes: args.episodes,
+        rounds: args.rounds,
+        starts: args.starts,
+        steps: args.steps,
+        seed: args.seed,
+    };
+    let bar = ui.bar(
+        (bench.sizes.len() * bench.methods.len()) as u64,
+        "bench-pick",
+    );
+    let report = bench.run(&mut |r| {
+        bar.inc(1);
+        bar.set_message(format!("{} M = {}", r.method, r.m));
+    })?;
+    bar.finish_and_clear();
+    let d = report.dim;
+    if args.json {
+        ui.result(&serde_json::to_string_pretty(&report)?);
+    } else {
+        ui.result(&format!(
+            "one pendulum rollout ({} steps): {:.3} ms; picks in d = {} ({} starts, ≤ {} steps, median of {})",
+            report.rollout_env_steps,
+            report.rollout_seconds * 1e3,
+            d,
+            args.starts,
+            args.steps,
+            args.repeats
+        ));
+        ui.result("| method | M | pick (ms) | evaluations | pick / rollout |");
+        ui.result("|---|---:|---:|---:|---:|");
+        for r in &report.picks {
+            ui.result(&format!(
+                "| {} | {} | {:.3} | {:.0} | {:.3} |",
+                r.method,
+                r.m,
+                r.pick_seconds * 1e3,
+                r.evaluations,
+                r.ratio_to_rollout
+            ));
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -56,6 +56,9 @@ pub struct CompareArgs {
     /// Keep the exploration std fixed (only the mean is learned).
     #[arg(long)]
     pub fixed_std: bool,
+    /// All episodes of a batch start from the same start state (common random numbers).
+    #[arg(long)]
+    pub shared_starts: bool,
     /// BPG model for off-bpg and bpg: 1 or 2.
     #[arg(long, default_value_t = 1)]
     pub bq_model: u8,
@@ -128,6 +131,7 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
             if args.fixed_std {
                 c.adapt_std = false;
             }
+            c.shared_starts = args.shared_starts;
             if let Some(v) = args.trust_region {
                 c.trust_region = v;
             }

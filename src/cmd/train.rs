@@ -61,7 +61,7 @@ pub struct TrainArgs {
     /// --threads may be given with it.
     #[arg(long, value_name = "DIR", conflicts_with_all = [
         "env", "method", "exploration", "features", "samples", "budget", "seed", "out", "model", "force",
-        "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "eval_episodes",
+        "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "shared_starts", "eval_episodes",
         "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
         "sampler_starts", "sampler_steps", "ars_directions", "ars_top", "ars_step", "ars_noise",
         "reuse",
@@ -91,6 +91,9 @@ pub struct TrainArgs {
     /// Keep the exploration std fixed (only the mean is learned).
     #[arg(long)]
     pub fixed_std: bool,
+    /// All episodes of a batch start from the same start state (common random numbers).
+    #[arg(long)]
+    pub shared_starts: bool,
     /// Held-out start states per evaluation [default: per task].
     #[arg(long)]
     pub eval_episodes: Option<usize>,
@@ -166,6 +169,7 @@ impl TrainArgs {
         }
         c.min_std = self.min_std;
         c.adapt_std = !self.fixed_std;
+        c.shared_starts = self.shared_starts;
         if let Some(v) = self.eval_episodes {
             c.eval_episodes = v;
         }

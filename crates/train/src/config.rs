@@ -235,6 +235,9 @@ pub struct TrainConfig {
     pub init_std: f64,
     /// Floor of every exploration std (keeps σ strictly positive).
     pub min_std: f64,
+    /// Every episode of a batch starts from the same start state (common random numbers:
+    /// the returns of a batch then differ only through the exploration).
+    pub shared_starts: bool,
     /// Learn the exploration std too (false: only the mean moves; the whole KL budget of a
     /// natural step goes to it).
     pub adapt_std: bool,
@@ -295,6 +298,7 @@ impl TrainConfig {
             init_std: d.init_std,
             min_std: 1e-3,
             adapt_std: true,
+            shared_starts: false,
             eval_episodes: d.eval_episodes,
             eval_every: 1,
             threshold: d.threshold,

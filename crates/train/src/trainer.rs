@@ -392,8 +392,14 @@ impl<'t> Trainer<'t> {
 
     fn spec(&self, plan: &Planned, episode: u64) -> EpisodeSpec {
         let p = &self.state.policy;
+        // shared starts: every episode of a batch starts from the batch's first episode's state
+        let start = if self.config.shared_starts {
+            self.state.rollouts as u64
+        } else {
+            episode
+        };
         EpisodeSpec {
-            start_seed: stream_seed(self.config.seed, Purpose::Start, episode),
+            start_seed: stream_seed(self.config.seed, Purpose::Start, start),
             weights: p.controller(&plan.weights),
             noise: plan
                 .noise

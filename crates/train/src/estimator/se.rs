@@ -325,3 +325,325 @@ impl Estimator for OffBpgSe {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+    use super::*;
+    use crate::config::{Exploration, Method};
+    use crate::estimator;
+    use crate::task::toy::{PointMass, Quadratic};
+    use crate::task::{Episode, EpisodeSpec, Task};
+    use crate::trainer::{Checkpoint, NoObserver, RunEnd, TrainState, Trainer};
+
+    fn policy() -> PolicyState {
+        let mut p = PolicyState::parameter(1, 3, 0.5);
+        p.mean = vec![0.5, -0.3, 0.2];
+        p.log_std = vec![0.5f64.ln(), 0.8f64.ln(), 0.3f64.ln()];
+        p
+    }
+
+    /// Plan, run and estimate one batch of `count` on `task` at `p`; the gradient is rescaled by
+    /// the spread of the design's returns (the estimators work on standardised returns).
+    fn batch(
+        e: &mut dyn Estimator,
+        p: &PolicyState,
+        task: &Quadratic,
+        iteration: usize,
+        count: usize,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let ctx = PlanCtx {
+            policy: p,
+            iteration,
+            count,
+            first_episode: (iteration * count) as u64,
+            seed: 3,
+            horizon: 1,
+        };
+        let plan = e.plan(&ctx).unwrap();
+        let outs: Vec<Outcome> = plan
+            .iter()
+            .enumerate()
+            .map(|(i, q)| Outcome {
+                ret: task
+                    .run(&EpisodeSpec {
+                        start_seed: (iteration * count + i) as u64,
+                        weights: q.weights.clone(),
+                        noise: None,
+                        record: false,
+                    })
+                    .unwrap()
+                    .ret,
+                length: 1,
+                ..Outcome::default()
+            })
+            .collect();
+        let est = e.estimate(&ctx, &plan, &outs).unwrap();
+        (est.gradient, outs.iter().map(|o| o.ret).collect())
+    }
+
+    fn rel_err(a: &[f64], b: &[f64]) -> f64 {
+        let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>();
+        (d / b.iter().map(|x| x * x).sum::<f64>()).sqrt()
+    }
+
+    #[test]
+    fn se_gradient_matches_the_quadratic_task_and_reuse_keeps_it_right_after_a_move() {
+        // R(w) = −|w|²: ∇_m η = −2m, ∂η/∂log s = −2s². 30 active picks without noise must give
+        // both within 25%; then after θ moves, 10 new picks plus the 30 reused pairs (rescored at
+        // the new θ, no importance weights) must again match the new true gradient.
+        let task = Quadratic {
+            target: vec![0.0; 3],
+            noise: 0.0,
+        };
+        let mut c = TrainConfig::defaults("pendulum", Method::OffBpgSe).unwrap();
+        c.init_std = 0.5;
+        c.reuse = 30;
+        let mut e = OffBpgSe::new(SeSettings::from_config(&c));
+        let p = policy();
+        let (g, rets) = batch(&mut e, &p, &task, 0, 30);
+        let sd = crate::stats::std_dev(&rets);
+        let g: Vec<f64> = g.iter().map(|v| v * sd).collect();
+        let truth = task.true_gradient(&p.mean, &p.std());
+        assert!(rel_err(&g, &truth) < 0.25, "{g:?} vs {truth:?}");
+        assert_eq!(e.state().memory.entries.len(), 30);
+        assert_eq!(e.state().lengthscales.len(), 3);
+
+        let mut q = p.clone();
+        q.mean = vec![0.2, 0.1, -0.1];
+        let (g2, _) = batch(&mut e, &q, &task, 1, 10);
+        // the design is the 30 reused + 10 new: rescale by the spread over all of them
+        let all: Vec<f64> = e.state().memory.entries.iter().map(|x| x.ret).collect();
+        let sd = crate::stats::std_dev(&all);
+        let g2: Vec<f64> = g2.iter().map(|v| v * sd).collect();
+        let truth2 = task.true_gradient(&q.mean, &q.std());
+        assert!(
+            rel_err(&g2[..3], &truth2[..3]) < 0.25,
+            "{g2:?} vs {truth2:?}"
+        );
+    }
+
+    #[test]
+    fn reuse_bpg_uses_rescored_old_pairs() {
+        // Passive BPG with reuse: after a move, the estimate from 100 reused + 20 new samples is
+        // closer to the truth than the one from the 20 new samples alone (seeds fixed).
+        let task = Quadratic {
+            target: vec![0.0; 3],
+            noise: 0.0,
+        };
+        let p = policy();
+        let mut q = p.clone();
+        q.mean = vec![0.4, -0.2, 0.1];
+        let truth = task.true_gradient(&q.mean, &q.std());
+        let mut errs = Vec::new();
+        for reuse in [0, 100] {
+            let mut c = TrainConfig::defaults("pendulum", Method::Bpg).unwrap();
+            c.reuse = reuse;
+            let mut e: Box<dyn Estimator> = if reuse == 0 {
+                estimator::build(&c).unwrap()
+            } else {
+                Box::new(super::super::reuse::ReuseBpg::new(
+                    super::super::bq::BqModel::One,
+                    c.bq_noise,
+                    None,
+                    reuse,
+                ))
+            };
+            for it in 0..5 {
+                batch(e.as_mut(), &p, &task, it, 20);
+            }
+            let (g, rets) = batch(e.as_mut(), &q, &task, 5, 20);
+            let _ = rets;
+            // compare directions (the scale depends on the standardisation of each design)
+            let n = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let nt = truth.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let cos: f64 = g.iter().zip(&truth).map(|(a, b)| a * b).sum::<f64>() / (n * nt);
+            errs.push(cos);
+        }
+        assert!(
+            errs[1] > errs[0],
+            "cosine to the truth: no reuse {}, reuse {}",
+            errs[0],
+            errs[1]
+        );
+        assert!(errs[1] > 0.9, "cosine with reuse {}", errs[1]);
+    }
+
+    fn config(method: Method, reuse: usize, threads: usize) -> TrainConfig {
+        let mut c = TrainConfig::defaults("pendulum", method).unwrap();
+        c.exploration = Exploration::Parameter;
+        c.threads = threads;
+        c.seed = 7;
+        c.budget = 60;
+        c.samples = 6;
+        c.eval_episodes = 3;
+        c.stop_at_threshold = false;
+        c.sampler_starts = 3;
+        c.sampler_steps = 20;
+        c.kl = 0.1;
+        c.reuse = reuse;
+        c
+    }
+
+    fn fingerprint(s: &TrainState) -> Vec<u64> {
+        s.policy
+            .mean
+            .iter()
+            .chain(&s.policy.log_std)
+            .copied()
+            .chain(
+                s.curve
+                    .iter()
+                    .flat_map(|p| [p.eval_return, p.bq_variance.unwrap_or(-1.0)]),
+            )
+            .map(f64::to_bits)
+            .chain([s.rollouts as u64, s.env_steps, s.iteration as u64])
+            .collect()
+    }
+
+    fn run_full(c: TrainConfig, task: &dyn Task) -> TrainState {
+        let mut t = Trainer::new(c, task).unwrap();
+        assert_eq!(
+            t.run(&mut NoObserver, &AtomicBool::new(false)).unwrap(),
+            RunEnd::Finished
+        );
+        t.state().clone()
+    }
+
+    /// Raises the stop flag once `after` episodes have started (a Ctrl-C inside a batch).
+    struct StopAfter<'a> {
+        inner: PointMass,
+        started: AtomicUsize,
+        after: usize,
+        flag: &'a AtomicBool,
+    }
+
+    impl Task for StopAfter<'_> {
+        fn name(&self) -> &str {
+            self.inner.name()
+        }
+        fn action_dim(&self) -> usize {
+            self.inner.action_dim()
+        }
+        fn feature_dim(&self) -> usize {
+            self.inner.feature_dim()
+        }
+        fn horizon(&self) -> usize {
+            self.inner.horizon()
+        }
+        fn dt(&self) -> f64 {
+            self.inner.dt()
+        }
+        fn bias_feature(&self) -> Option<usize> {
+            self.inner.bias_feature()
+        }
+        fn run(&self, spec: &EpisodeSpec) -> Result<Episode, TrainError> {
+            if self.started.fetch_add(1, Ordering::SeqCst) + 1 >= self.after {
+                self.flag.store(true, Ordering::SeqCst);
+            }
+            self.inner.run(spec)
+        }
+    }
+
+    #[test]
+    fn reuse_runs_are_thread_independent_and_resume_bit_identically() {
+        let task = PointMass::default();
+        let cases = [
+            (Method::OffBpgSe, 20),
+            (Method::OffBpgSe, 0),
+            (Method::OffBpg, 12),
+            (Method::Bpg, 12),
+        ];
+        for (m, reuse) in cases {
+            let full = run_full(config(m, reuse, 2), &task);
+            let one = run_full(config(m, reuse, 1), &task);
+            assert_eq!(
+                fingerprint(&full),
+                fingerprint(&one),
+                "{m} reuse {reuse}: threads"
+            );
+            assert_eq!(full.rollouts, 60);
+            let first = full.curve.first().unwrap().eval_return;
+            let best = full
+                .curve
+                .iter()
+                .map(|p| p.eval_return)
+                .fold(f64::MIN, f64::max);
+            assert!(best > first, "{m} reuse {reuse}: {first} -> best {best}");
+            if reuse > 0 {
+                // the reuse actually changed the run
+                let plain = run_full(config(m, 0, 2), &task);
+                if m != Method::OffBpgSe {
+                    assert_ne!(
+                        fingerprint(&plain),
+                        fingerprint(&full),
+                        "{m}: reuse had no effect"
+                    );
+                }
+                let window = full
+                    .estimator
+                    .get("entries")
+                    .or_else(|| full.estimator.get("memory").and_then(|v| v.get("entries")));
+                let kept = window.and_then(|v| v.as_array()).map_or(0, Vec::len);
+                assert_eq!(
+                    kept,
+                    super::super::reuse::pool_capacity(reuse).min(60),
+                    "{m}"
+                );
+            }
+            // episodes 1-3 evaluate, 4-9 are batch 1, 10-12 evaluate, 13-18 batch 2: stop in it
+            let flag = AtomicBool::new(false);
+            let stopper = StopAfter {
+                inner: PointMass::default(),
+                started: AtomicUsize::new(0),
+                after: 16,
+                flag: &flag,
+            };
+            let ckpt_json = {
+                let mut t = Trainer::new(config(m, reuse, 1), &stopper).unwrap();
+                assert_eq!(t.run(&mut NoObserver, &flag).unwrap(), RunEnd::Interrupted);
+                serde_json::to_string(&t.checkpoint()).unwrap()
+            };
+            let ckpt: Checkpoint = serde_json::from_str(&ckpt_json).unwrap();
+            assert_eq!(
+                ckpt.state.pending.len(),
+                4,
+                "{m}: the stop should land in batch 2"
+            );
+            let mut t = Trainer::from_checkpoint(ckpt, &task, 2).unwrap();
+            assert_eq!(
+                t.run(&mut NoObserver, &AtomicBool::new(false)).unwrap(),
+                RunEnd::Finished
+            );
+            assert_eq!(
+                fingerprint(t.state()),
+                fingerprint(&full),
+                "{m} reuse {reuse}: resume"
+            );
+        }
+    }
+
+    #[test]
+    fn off_bpg_se_and_reuse_are_refused_where_they_do_not_apply() {
+        let mut c = TrainConfig::defaults("reacher", Method::OffBpgSe).unwrap();
+        c.validate().unwrap();
+        c.exploration = Exploration::Action;
+        assert!(c.validate().is_err());
+        let mut c = TrainConfig::defaults("reacher", Method::Mc).unwrap();
+        c.reuse = 5;
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains("--reuse"), "{err}");
+        let mut c = TrainConfig::defaults("reacher", Method::Bpg).unwrap();
+        c.reuse = 5;
+        c.validate().unwrap();
+        c.exploration = Exploration::Action;
+        assert!(c.validate().is_err());
+        // serde default: an old config.json without `reuse` still loads
+        let mut v =
+            serde_json::to_value(TrainConfig::defaults("reacher", Method::Bpg).unwrap()).unwrap();
+        v.as_object_mut().unwrap().remove("reuse");
+        let back: TrainConfig = serde_json::from_value(v).unwrap();
+        assert_eq!(back.reuse, 0);
+    }
+}

@@ -65,6 +65,10 @@ pub struct CompareArgs {
     /// Active sampler trust region (standard deviations per coordinate).
     #[arg(long)]
     pub trust_region: Option<f64>,
+    /// Past rollouts kept in the BQ design by off-bpg, bpg and off-bpg-se (parameter
+    /// exploration) [default: off-bpg-se 100, others 0]; the other methods ignore it.
+    #[arg(long, value_name = "N")]
+    pub reuse: Option<usize>,
     /// Output folder [default: logs/compare-<env>/].
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -134,6 +138,11 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
             c.shared_starts = args.shared_starts;
             if let Some(v) = args.trust_region {
                 c.trust_region = v;
+            }
+            if let Some(v) = args.reuse {
+                if matches!(m, Method::OffBpg | Method::Bpg | Method::OffBpgSe) {
+                    c.reuse = v;
+                }
             }
             if matches!(m, Method::OffBpg | Method::Bpg) {
                 c.bq_model = args.bq_model;

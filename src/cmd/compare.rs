@@ -69,6 +69,18 @@ pub struct CompareArgs {
     /// exploration) [default: off-bpg-se 100, others 0]; the other methods ignore it.
     #[arg(long, value_name = "N")]
     pub reuse: Option<usize>,
+    /// ARS: directions per update [default: per task].
+    #[arg(long)]
+    pub ars_directions: Option<usize>,
+    /// ARS: best directions kept [default: per task].
+    #[arg(long)]
+    pub ars_top: Option<usize>,
+    /// ARS: step size [default: per task].
+    #[arg(long)]
+    pub ars_step: Option<f64>,
+    /// ARS: perturbation scale [default: per task].
+    #[arg(long)]
+    pub ars_noise: Option<f64>,
     /// Output folder [default: logs/compare-<env>/].
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -136,6 +148,18 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
                 c.adapt_std = false;
             }
             c.shared_starts = args.shared_starts;
+            if let Some(v) = args.ars_directions {
+                c.ars_directions = v;
+            }
+            if let Some(v) = args.ars_top {
+                c.ars_top = v;
+            }
+            if let Some(v) = args.ars_step {
+                c.ars_step = v;
+            }
+            if let Some(v) = args.ars_noise {
+                c.ars_noise = v;
+            }
             if let Some(v) = args.trust_region {
                 c.trust_region = v;
             }

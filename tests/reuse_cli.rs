@@ -1,0 +1,271 @@
+//! End-to-end tests of issue 5 on the built binary: `--reuse N`, `--method off-bpg-se` and
+//! `offbpg bench-pick`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_offbpg"))
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("offbpg-reuse-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn run(args: &[&str]) -> Output {
+    bin().args(args).output().expect("binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn train(out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "--quiet".to_string(),
+        "train".into(),
+        "--eval-episodes".into(),
+        "2".into(),
+        "--log-every".into(),
+        "1000".into(),
+        "--out".into(),
+        out.display().to_string(),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    bin().args(&args).output().unwrap()
+}
+
+#[test]
+fn reuse_keeps_a_bounded_window_in_the_checkpoint_and_does_not_depend_on_threads() {
+    let flags = [
+        "--env",
+        "pendulum",
+        "--method",
+        "off-bpg",
+        "--reuse",
+        "4",
+        "--budget",
+        "25",
+        "--samples",
+        "5",
+        "--sampler-starts",
+        "3",
+        "--keep-going",
+    ];
+    let mut curves = Vec::new();
+    for threads in ["1", "2"] {
+        let out = scratch(&format!("window-{threads}"));
+        let mut f = flags.to_vec();
+        f.extend(["--threads", threads]);
+        let o = train(&out, &f);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert_eq!(json(&out.join("config.json"))["reuse"], 4);
+        let ckpt = json(&out.join("checkpoint.json"));
+        // the window holds at most 4 × N = 16 past rollouts of the 25 run
+        let entries = ckpt["state"]["estimator"]["entries"].as_array().unwrap();
+        assert_eq!(entries.len(), 16);
+        assert_eq!(entries.last().unwrap()["episode"], 24);
+        assert_eq!(json(&out.join("summary.json"))["rollouts"], 25);
+        curves.push((
+            std::fs::read(out.join("curve.csv")).unwrap(),
+            ckpt["state"]["policy"].clone(),
+        ));
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+    assert_eq!(curves[0], curves[1], "results depend on --threads");
+}
+
+#[test]
+fn off_bpg_se_trains_with_its_defaults_and_resumes_after_sigint_bit_identically() {
+    let args = |out: &Path| -> Vec<String> {
+        [
+            "--quiet",
+            "train",
+            "--env",
+            "reacher",
+            "--method",
+            "off-bpg-se",
+            "--budget",
+            "300",
+            "--keep-going",
+            "--eval-episodes",
+            "2",
+            "--log-every",
+            "50",
+            "--threads",
+            "1",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([out.display().to_string()])
+        .collect()
+    };
+    let full = scratch("se-full");
+    let o = bin().args(args(&full)).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let config = json(&full.join("config.json"));
+    assert_eq!(config["method"], "off-bpg-se");
+    assert_eq!(config["reuse"], 100);
+    assert_eq!(config["samples"], 5);
+    let ckpt = json(&full.join("checkpoint.json"));
+    assert_eq!(
+        ckpt["state"]["estimator"]["lengthscales"]
+            .as_array()
+            .unwrap()
+            .len(),
+        10
+    );
+    assert_eq!(
+        ckpt["state"]["estimator"]["memory"]["entries"]
+            .as_array()
+            .unwrap()
+            .len(),
+        300
+    );
+    assert_eq!(ckpt["state"]["active_picks"], 300);
+
+    let cut = scratch("se-cut");
+    let mut child = bin()
+        .args(args(&cut))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let partial = cut.join("episodes.mcap.partial");
+    for _ in 0..400 {
+        if partial.exists() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let killed = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let status = child.wait().unwrap();
+    if status.code() == Some(130) {
+        let o = run(&[
+            "--quiet",
+            "train",
+            "--resume",
+            cut.to_str().unwrap(),
+            "--threads",
+            "2",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    } else {
+        // the run finished before the signal arrived: nothing to resume, still comparable
+        assert!(status.success(), "{status:?}");
+    }
+    let (a, b) = (
+        json(&full.join("checkpoint.json")),
+        json(&cut.join("checkpoint.json")),
+    );
+    assert_eq!(a["state"]["policy"], b["state"]["policy"]);
+    assert_eq!(a["state"]["curve"], b["state"]["curve"]);
+    assert_eq!(a["state"]["estimator"], b["state"]["estimator"]);
+    assert_eq!(
+        std::fs::read(full.join("curve.csv")).unwrap(),
+        std::fs::read(cut.join("curve.csv")).unwrap()
+    );
+    std::fs::remove_dir_all(&full).unwrap();
+    std::fs::remove_dir_all(&cut).unwrap();
+}
+
+#[test]
+fn reuse_and_off_bpg_se_are_refused_where_they_do_not_apply_and_write_nothing() {
+    let cases: [&[&str]; 3] = [
+        &["--env", "pendulum", "--method", "mc", "--reuse", "5"],
+        &[
+            "--env",
+            "pendulum",
+            "--method",
+            "bpg",
+            "--exploration",
+            "action",
+            "--reuse",
+            "5",
+        ],
+        &[
+            "--env",
+            "reacher",
+            "--method",
+            "off-bpg-se",
+            "--exploration",
+            "action",
+        ],
+    ];
+    for (k, c) in cases.iter().enumerate() {
+        let out = scratch(&format!("refused-{k}"));
+        let o = train(&out, c);
+        assert!(!o.status.success(), "{c:?} was accepted");
+        let err = stderr(&o);
+        assert!(
+            err.contains("--reuse") || err.contains("action"),
+            "{c:?}: {err}"
+        );
+        assert!(!out.exists(), "{c:?} created {}", out.display());
+    }
+    // --reuse cannot change a resumed run
+    let o = run(&["train", "--resume", "/nonexistent", "--reuse", "3"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--reuse"), "{}", stderr(&o));
+}
+
+#[test]
+fn bench_pick_reports_every_size_and_rejects_bad_flags() {
+    let o = run(&[
+        "--quiet",
+        "bench-pick",
+        "--sizes",
+        "5,20",
+        "--dim",
+        "3",
+        "--repeats",
+        "1",
+        "--episodes",
+        "2",
+        "--rounds",
+        "1",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["dim"], 3);
+    assert_eq!(
+        v["rollout_env_steps"], 1000,
+        "the reference pendulum rollout balances"
+    );
+    assert!(v["rollout_seconds"].as_f64().unwrap() > 0.0);
+    let picks = v["picks"].as_array().unwrap();
+    assert_eq!(picks.len(), 4);
+    for p in picks {
+        assert!(p["pick_seconds"].as_f64().unwrap() > 0.0);
+        assert!(p["evaluations"].as_f64().unwrap() >= 1.0);
+        assert!(p["ratio_to_rollout"].as_f64().unwrap() > 0.0);
+    }
+    let methods: Vec<&str> = picks
+        .iter()
+        .map(|p| p["method"].as_str().unwrap())
+        .collect();
+    assert_eq!(methods, ["off-bpg-se", "off-bpg", "off-bpg-se", "off-bpg"]);
+    for bad in [
+        &["bench-pick", "--sizes", "0"][..],
+        &["bench-pick", "--dim", "0"],
+        &["bench-pick", "--methods", "sgd"],
+        &["bench-pick", "--repeats", "0"],
+    ] {
+        let o = run(bad);
+        assert!(!o.status.success(), "{bad:?} was accepted");
+        assert!(stderr(&o).contains(bad[1]), "{bad:?}: {}", stderr(&o));
+    }
+}

@@ -62,7 +62,7 @@ pub struct CompareArgs {
     /// BPG model for off-bpg and bpg: 1 or 2.
     #[arg(long, default_value_t = 1)]
     pub bq_model: u8,
-    /// Active sampler trust region (standard deviations per coordinate).
+    /// Active sampler trust region, standard deviations per coordinate [default: pendulum 2, reacher 1].
     #[arg(long)]
     pub trust_region: Option<f64>,
     /// Past rollouts kept in the BQ design by off-bpg, bpg and off-bpg-se (parameter

@@ -58,7 +58,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Continue the interrupted run in DIR (its config.json and checkpoint.json); only
-    /// --threads may be given with it.
+    /// --threads may be given with it. The episode log continues, on the same clock, in
+    /// DIR/episodes-resume-<k>.mcap; curve, summary and checkpoint are rewritten.
     #[arg(long, value_name = "DIR", conflicts_with_all = [
         "env", "method", "exploration", "features", "samples", "budget", "seed", "out", "model", "force",
         "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "shared_starts", "eval_episodes",
@@ -112,7 +113,7 @@ pub struct TrainArgs {
     /// GP noise variance relative to the kernel's prior scale.
     #[arg(long)]
     pub bq_noise: Option<f64>,
-    /// Active sampler trust region: |ε_j| ≤ r standard deviations.
+    /// Active sampler trust region: |ε_j| ≤ r standard deviations [default: pendulum 2, reacher 1].
     #[arg(long)]
     pub trust_region: Option<f64>,
     /// Active sampler: random starts per pick.

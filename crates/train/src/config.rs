@@ -167,6 +167,8 @@ pub struct EnvDefaults {
     /// ARS directions per iteration and how many of the best are kept.
     pub ars_directions: usize,
     pub ars_top: usize,
+    /// Off-BPG's trust region (standard deviations per coordinate).
+    pub trust_region: f64,
 }
 
 impl EnvDefaults {
@@ -185,6 +187,7 @@ impl EnvDefaults {
                 ars_noise: 0.1,
                 ars_directions: 4,
                 ars_top: 4,
+                trust_region: 2.0,
             }),
             "reacher" => Ok(EnvDefaults {
                 samples: 10,
@@ -198,6 +201,7 @@ impl EnvDefaults {
                 ars_noise: 0.03,
                 ars_directions: 8,
                 ars_top: 4,
+                trust_region: 1.0,
             }),
             other => Err(TrainError::UnknownEnv {
                 name: other.to_string(),
@@ -305,7 +309,7 @@ impl TrainConfig {
             stop_at_threshold: true,
             bq_model: 1,
             bq_noise: 1e-2,
-            trust_region: 2.0,
+            trust_region: d.trust_region,
             sampler_starts: 8,
             sampler_steps: 50,
             ars_directions: d.ars_directions,

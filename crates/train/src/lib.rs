@@ -4,7 +4,8 @@
 //!   [`TrainConfig`] every run writes as `config.json`.
 //! - [`estimator`]: the gradient estimators behind one trait ([`estimator::Estimator`]):
 //!   `off-bpg` (seed Algorithm 2, every sample picked by gp-core's active sampler), `bpg`
-//!   (passive, Model 1 or 2), `mc` (PGPE / REINFORCE with a baseline), `ars` (ARS V2-t).
+//!   (passive, Model 1 or 2), `mc` (PGPE / REINFORCE with a baseline), `ars` (ARS V2-t), and
+//!   issue 5's `off-bpg-se` (SE kernel over controller weights) and rollout reuse (`--reuse`).
 //! - [`update`]: plain and natural (fixed-KL) steps; [`policy_state`]: θ and controllers.
 //! - [`trainer`]: the loop, deterministic for any thread count, interruptible at episode
 //!   boundaries and resumable bit-identically from its checkpoint.
@@ -12,7 +13,9 @@
 //!   MuJoCo tasks of `sim`, [`task::toy`] on closed-form tasks for tests.
 //! - [`run_dir`]: the files of a run (atomic writes, refusal to overwrite);
 //!   [`compare`]: many methods × seeds in one run, with its CSV, Markdown and SVG.
-//! - `mcap_log`: the Foxglove-ready MCAP episode log.
+//! - `mcap_log`: the Foxglove-ready MCAP episode log; [`episode_log`] is the training loop's
+//!   observer that feeds it (episode summaries, every K-th episode's steps, iterations, warnings).
+//! - `bandit`: the seed paper's 1-D bandit experiments (`offbpg bandit`).
 //!
 //! Randomness is always derived from the run seed ([`seeds`]).
 

@@ -19,6 +19,9 @@ fn config(method: Method, exploration: Exploration, threads: usize) -> TrainConf
     c.samples = 6;
     c.ars_directions = 3;
     c.ars_top = 2;
+    c.ars_step = 0.02;
+    c.ars_noise = 0.03;
+    c.trust_region = 2.0;
     c.eval_episodes = 3;
     c.stop_at_threshold = false;
     c.sampler_starts = 3;

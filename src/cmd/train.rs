@@ -39,7 +39,7 @@ pub struct TrainArgs {
     /// [default: reacher joint-servo, pendulum raw-bias].
     #[arg(long)]
     pub features: Option<String>,
-    /// Rollouts per policy update, M [default: per task, pendulum 5, reacher 10].
+    /// Rollouts per policy update, M [default: 5].
     #[arg(long)]
     pub samples: Option<usize>,
     /// Learning-rollout budget [default: per task, pendulum 200, reacher 2000].

@@ -190,11 +190,11 @@ impl EnvDefaults {
                 trust_region: 2.0,
             }),
             "reacher" => Ok(EnvDefaults {
-                samples: 10,
+                samples: 5,
                 budget: 2000,
                 threshold: -6.0,
                 init_std: 0.3,
-                kl: 0.05,
+                kl: 0.1,
                 step_size: 0.05,
                 eval_episodes: 10,
                 ars_step: 0.02,

@@ -45,6 +45,8 @@ use crate::stats::standardise;
 
 /// Initial length-scale (and centre of its prior) as a multiple of the initial exploration std.
 pub const LENGTHSCALE_FACTOR: f64 = 2.0;
+/// Default of [`SeSettings::track_std`].
+pub const TRACK_STD: bool = false;
 /// Initial noise-to-amplitude ratio σ_n²/a.
 pub const INITIAL_NOISE_RATIO: f64 = 0.1;
 /// Default `--reuse` of `off-bpg-se`.
@@ -85,8 +87,11 @@ pub struct SeSettings {
     pub sampler: SamplerSettings,
     /// Past rollouts kept in the design.
     pub reuse: usize,
-    /// ℓ0: start and prior centre of every length-scale.
+    /// ℓ0: start (and, unless `track_std`, prior centre) of every length-scale.
     pub lengthscale: f64,
+    /// Centre the length-scale prior at [`LENGTHSCALE_FACTOR`] · s_j of the current policy
+    /// instead of at ℓ0, so that the model stays local as the exploration shrinks.
+    pub track_std: bool,
     /// Follow the gradient in log s too (otherwise s stays fixed, as in GIBO).
     pub learn_std: bool,
 }
@@ -102,6 +107,7 @@ impl SeSettings {
             },
             reuse: c.reuse,
             lengthscale: LENGTHSCALE_FACTOR * c.init_std,
+            track_std: TRACK_STD,
             learn_std: true,
         }
     }
@@ -266,7 +272,11 @@ impl Estimator for OffBpgSe {
             rets.push(o.ret);
         }
         let y = DVector::from_vec(standardise(&rets));
-        let centre = DVector::from_element(n, self.settings.lengthscale);
+        let centre = if self.settings.track_std {
+            DVector::from_iterator(n, p.std().into_iter().map(|s| LENGTHSCALE_FACTOR * s))
+        } else {
+            DVector::from_element(n, self.settings.lengthscale)
+        };
         let fitted = match fit_se(
             &inputs,
             &y,

@@ -58,14 +58,17 @@ pub const DEFAULT_TRUST_REGION: f64 = 3.0;
 
 /// `off-bpg-se`'s defaults, applied by [`TrainConfig::defaults`] before flags override them
 /// (chosen by the measurements in docs/issue5.md): 5 rollouts per update, 100 reused, trust
-/// region 3; on the pendulum an initial exploration std of 1 (its balancing gains are of order
-/// 3, far from the initial m = 0).
+/// region 3; on the reacher a KL bound of 0.05 per update (0.1 reaches −6 about as fast on
+/// seeds 0–9 but is slower on seeds 10–19 and random-walks more on the plateau); on the pendulum
+/// an initial exploration std of 1 (its balancing gains are of order 3, far from m = 0).
 pub fn apply_defaults(c: &mut TrainConfig) {
     c.reuse = DEFAULT_REUSE;
     c.samples = DEFAULT_SAMPLES;
     c.trust_region = DEFAULT_TRUST_REGION;
-    if c.env == "pendulum" {
-        c.init_std = 1.0;
+    match c.env.as_str() {
+        "reacher" => c.kl = 0.05,
+        "pendulum" => c.init_std = 1.0,
+        _ => {}
     }
 }
 

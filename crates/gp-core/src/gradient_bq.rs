@@ -337,7 +337,10 @@ impl GradientBq {
         let kern = self.gp.kernel();
         let kx = DVector::from_iterator(
             self.len(),
-            self.gp.inputs().iter().map(|xi| kern.eval(xi.as_slice(), x)),
+            self.gp
+                .inputs()
+                .iter()
+                .map(|xi| kern.eval(xi.as_slice(), x)),
         );
         let mut a = kx.clone();
         forward_cols(self.gp.factor(), a.as_mut_slice());

@@ -23,7 +23,7 @@ pub struct CompareArgs {
     /// Task: reacher or pendulum.
     #[arg(long)]
     pub env: String,
-    /// Comma-separated methods (off-bpg, bpg, mc, ars).
+    /// Comma-separated methods (off-bpg, bpg, mc, ars, off-bpg-se).
     #[arg(long, default_value = "off-bpg,bpg,mc,ars", value_delimiter = ',')]
     pub methods: Vec<String>,
     /// Number of seeds per method (seeds first-seed .. first-seed + N − 1).

@@ -22,12 +22,13 @@ pub enum TrainError {
     #[error("method `{method}` does not support --exploration {exploration}")]
     Unsupported { method: String, exploration: String },
     /// A file could not be read or written.
-    #[error("{action} {path}: {source}")]
+    /// The OS error is part of the message (and not also a `source`), so `{:#}` chains print it
+    /// once; the other variants flatten their causes into text the same way.
+    #[error("{action} {path}: {err}")]
     Io {
         action: &'static str,
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        err: std::io::Error,
     },
     /// A JSON file (checkpoint, config) is malformed or does not match this run.
     #[error("{path} is not a valid {what}: {reason}")]
@@ -76,7 +77,7 @@ impl TrainError {
         TrainError::Io {
             action,
             path: path.into(),
-            source,
+            err: source,
         }
     }
 }

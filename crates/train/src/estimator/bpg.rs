@@ -27,8 +27,8 @@ use serde::{Deserialize, Serialize};
 use super::bq::{self, BqModel};
 use super::fisher::feature_gram;
 use super::{
-    batch_returns, combine, passive_plan, score_batch, Estimate, Estimator, Needs, Outcome,
-    PlanCtx, Planned,
+    active_parameter_plan, batch_returns, combine, load_json, passive_plan, save_json, score_batch,
+    Estimate, Estimator, Needs, Outcome, PlanCtx, Planned,
 };
 use crate::config::Exploration;
 use crate::error::TrainError;
@@ -149,25 +149,7 @@ impl Bpg {
         let score = ParameterSpaceScore::new(DVector::from_element(n, 1.0)).map_err(gp)?;
         let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
         let picks = self.pick_all(score, 2 * n, ctx.count, s, &mut rng)?;
-        let std = p.std();
-        Ok(picks
-            .into_iter()
-            .map(|eps| {
-                let weights = p
-                    .mean
-                    .iter()
-                    .zip(&eps)
-                    .zip(&std)
-                    .map(|((m, e), s)| m + s * e)
-                    .collect();
-                Planned {
-                    eps,
-                    weights,
-                    noise: None,
-                    active: true,
-                }
-            })
-            .collect())
+        Ok(active_parameter_plan(p, picks))
     }
 
     fn active_action_plan(
@@ -360,15 +342,11 @@ impl Estimator for Bpg {
     }
 
     fn save_state(&self) -> serde_json::Value {
-        serde_json::to_value(&self.last).unwrap_or(serde_json::Value::Null)
+        save_json(&self.last)
     }
 
     fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        if state.is_null() {
-            self.last = LastBatch::default();
-            return Ok(());
-        }
-        self.last = serde_json::from_value(state.clone()).map_err(|e| e.to_string())?;
+        self.last = load_json(state)?;
         Ok(())
     }
 }

@@ -20,6 +20,7 @@ pub mod reuse;
 pub mod se;
 
 use rand_distr::{Distribution, StandardNormal};
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Exploration, Method, TrainConfig};
@@ -198,13 +199,7 @@ pub(crate) fn passive_plan(ctx: &PlanCtx<'_>) -> Vec<Planned> {
                     let eps: Vec<f64> = (0..p.n_weights())
                         .map(|_| StandardNormal.sample(&mut rng))
                         .collect();
-                    let weights = p
-                        .mean
-                        .iter()
-                        .zip(&eps)
-                        .zip(p.std())
-                        .map(|((m, e), s)| m + s * e)
-                        .collect();
+                    let weights = parameter_weights(p, &eps, &p.std());
                     Planned {
                         eps,
                         weights,
@@ -225,6 +220,45 @@ pub(crate) fn passive_plan(ctx: &PlanCtx<'_>) -> Vec<Planned> {
             }
         })
         .collect()
+}
+
+/// Raw weights w = m + s ⊙ ε for the exploration coordinates ε (before any normaliser).
+fn parameter_weights(p: &PolicyState, eps: &[f64], std: &[f64]) -> Vec<f64> {
+    p.mean
+        .iter()
+        .zip(eps)
+        .zip(std)
+        .map(|((m, e), s)| m + s * e)
+        .collect()
+}
+
+/// The plan for actively picked ε vectors (parameter exploration): w = m + s ⊙ ε.
+pub(crate) fn active_parameter_plan(p: &PolicyState, picks: Vec<Vec<f64>>) -> Vec<Planned> {
+    let std = p.std();
+    picks
+        .into_iter()
+        .map(|eps| Planned {
+            weights: parameter_weights(p, &eps, &std),
+            eps,
+            noise: None,
+            active: true,
+        })
+        .collect()
+}
+
+/// `Estimator::save_state` for state kept as one serialisable value.
+pub(crate) fn save_json<T: Serialize>(state: &T) -> serde_json::Value {
+    serde_json::to_value(state).unwrap_or(serde_json::Value::Null)
+}
+
+/// `Estimator::load_state` for state kept as one serialisable value: null restores the default.
+pub(crate) fn load_json<T: DeserializeOwned + Default>(
+    state: &serde_json::Value,
+) -> Result<T, String> {
+    if state.is_null() {
+        return Ok(T::default());
+    }
+    serde_json::from_value(state.clone()).map_err(|e| e.to_string())
 }
 
 /// θ-space scores, whitened scores and the Fisher operator of a batch.

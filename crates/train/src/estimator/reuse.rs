@@ -30,7 +30,10 @@ use super::bpg::SamplerSettings;
 use super::bq::{self, BqModel};
 use super::fisher::{parameter_score, parameter_whitened, FisherOp};
 use super::ScoreBatch;
-use super::{combine, passive_plan, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
+use super::{
+    active_parameter_plan, combine, load_json, passive_plan, save_json, Estimate, Estimator, Needs,
+    Outcome, PlanCtx, Planned,
+};
 use crate::error::TrainError;
 use crate::policy_state::PolicyState;
 use crate::seeds::{stream, Purpose};
@@ -223,25 +226,7 @@ impl ReuseBpg {
                 run(&mut q, &reused, &sampler, &measure, ctx.count, &mut rng)?
             }
         };
-        let std = p.std();
-        Ok(picks
-            .into_iter()
-            .map(|eps| {
-                let weights = p
-                    .mean
-                    .iter()
-                    .zip(&eps)
-                    .zip(&std)
-                    .map(|((m, e), s)| m + s * e)
-                    .collect();
-                Planned {
-                    eps,
-                    weights,
-                    noise: None,
-                    active: true,
-                }
-            })
-            .collect())
+        Ok(active_parameter_plan(p, picks))
     }
 }
 
@@ -298,15 +283,11 @@ impl Estimator for ReuseBpg {
     }
 
     fn save_state(&self) -> serde_json::Value {
-        serde_json::to_value(&self.memory).unwrap_or(serde_json::Value::Null)
+        save_json(&self.memory)
     }
 
     fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        if state.is_null() {
-            self.memory = Memory::default();
-            return Ok(());
-        }
-        self.memory = serde_json::from_value(state.clone()).map_err(|e| e.to_string())?;
+        self.memory = load_json(state)?;
         Ok(())
     }
 }

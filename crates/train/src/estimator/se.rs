@@ -36,7 +36,7 @@ use serde::{Deserialize, Serialize};
 use super::bpg::SamplerSettings;
 use super::fisher::FisherOp;
 use super::reuse::{pool_capacity, Memory, Past};
-use super::{Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
+use super::{load_json, save_json, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
 use crate::config::TrainConfig;
 use crate::error::TrainError;
 use crate::policy_state::PolicyState;
@@ -326,15 +326,11 @@ impl Estimator for OffBpgSe {
     }
 
     fn save_state(&self) -> serde_json::Value {
-        serde_json::to_value(&self.state).unwrap_or(serde_json::Value::Null)
+        save_json(&self.state)
     }
 
     fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        if state.is_null() {
-            self.state = SeState::default();
-            return Ok(());
-        }
-        self.state = serde_json::from_value(state.clone()).map_err(|e| e.to_string())?;
+        self.state = load_json(state)?;
         Ok(())
     }
 }

@@ -1,11 +1,11 @@
 //! End-to-end tests of `offbpg bandit …`: the built binary on small inputs in temporary folders.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_offbpg"))
-}
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+use common::bin;
 
 /// A fresh, empty folder under the system temp dir (removed at the end of each test).
 struct TempDir(PathBuf);

@@ -1,29 +1,15 @@
 //! End-to-end tests of issue 5 on the built binary: `--reuse N`, `--method off-bpg-se` and
 //! `offbpg bench-pick`.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_offbpg"))
-}
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+use common::{bin, interrupt_after_start, json, run, stderr, with_out};
 
 fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("offbpg-reuse-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-fn run(args: &[&str]) -> Output {
-    bin().args(args).output().expect("binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+    common::scratch("offbpg-reuse", name)
 }
 
 fn train(out: &Path, extra: &[&str]) -> Output {
@@ -84,28 +70,27 @@ fn reuse_keeps_a_bounded_window_in_the_checkpoint_and_does_not_depend_on_threads
 #[test]
 fn off_bpg_se_trains_with_its_defaults_and_resumes_after_sigint_bit_identically() {
     let args = |out: &Path| -> Vec<String> {
-        [
-            "--quiet",
-            "train",
-            "--env",
-            "reacher",
-            "--method",
-            "off-bpg-se",
-            "--budget",
-            "300",
-            "--keep-going",
-            "--eval-episodes",
-            "2",
-            "--log-every",
-            "50",
-            "--threads",
-            "1",
-            "--out",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .chain([out.display().to_string()])
-        .collect()
+        with_out(
+            &[
+                "--quiet",
+                "train",
+                "--env",
+                "reacher",
+                "--method",
+                "off-bpg-se",
+                "--budget",
+                "300",
+                "--keep-going",
+                "--eval-episodes",
+                "2",
+                "--log-every",
+                "50",
+                "--threads",
+                "1",
+                "--out",
+            ],
+            out,
+        )
     };
     let full = scratch("se-full");
     let o = bin().args(args(&full)).output().unwrap();
@@ -132,26 +117,7 @@ fn off_bpg_se_trains_with_its_defaults_and_resumes_after_sigint_bit_identically(
     assert_eq!(ckpt["state"]["active_picks"], 300);
 
     let cut = scratch("se-cut");
-    let mut child = bin()
-        .args(args(&cut))
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let partial = cut.join("episodes.mcap.partial");
-    for _ in 0..400 {
-        if partial.exists() {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(10));
-    }
-    std::thread::sleep(std::time::Duration::from_millis(300));
-    let killed = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(killed.success());
-    let status = child.wait().unwrap();
+    let status = interrupt_after_start(&args(&cut), &cut);
     if status.code() == Some(130) {
         let o = run(&[
             "--quiet",

@@ -1,14 +1,10 @@
 //! End-to-end checks of `offbpg bench` and of how the binary reports bad MJCF models.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+mod common;
 
-fn offbpg(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_offbpg"))
-        .args(args)
-        .output()
-        .expect("run offbpg")
-}
+use std::path::PathBuf;
+
+use common::run;
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("offbpg-sim-cli-{}-{name}", std::process::id()));
@@ -25,7 +21,7 @@ fn malformed_mjcf_via_model_is_a_clear_error_with_nonzero_exit() {
         "<mujoco model=\"x\"><worldbody><body name=\"a\"></worldbody></mujoco>",
     )
     .unwrap();
-    let out = offbpg(&[
+    let out = run(&[
         "bench",
         "--env",
         "reacher",
@@ -55,7 +51,7 @@ fn malformed_mjcf_via_model_is_a_clear_error_with_nonzero_exit() {
     // A valid MJCF that is not a reacher is refused with the missing name.
     let other = dir.join("not_a_reacher.xml");
     std::fs::write(&other, "<mujoco><worldbody><body><joint name=\"j\"/><geom size=\"0.1\"/></body></worldbody></mujoco>").unwrap();
-    let out = offbpg(&[
+    let out = run(&[
         "bench",
         "--env",
         "reacher",
@@ -70,7 +66,7 @@ fn malformed_mjcf_via_model_is_a_clear_error_with_nonzero_exit() {
     );
 
     let missing = dir.join("missing.xml");
-    let out = offbpg(&[
+    let out = run(&[
         "bench",
         "--env",
         "pendulum",
@@ -94,7 +90,7 @@ fn bad_flags_are_refused_before_any_work() {
         (vec!["bench", "--rounds", "0"], "--rounds"),
         (vec!["bench", "--env", "walker"], "walker"),
     ] {
-        let out = offbpg(&args);
+        let out = run(&args);
         assert!(!out.status.success(), "{args:?}");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(needle), "{args:?}: {err}");
@@ -103,7 +99,7 @@ fn bad_flags_are_refused_before_any_work() {
 
 #[test]
 fn bench_json_has_exactly_the_documented_keys() {
-    let out = offbpg(&[
+    let out = run(&[
         "bench",
         "--env",
         "pendulum",
@@ -156,7 +152,7 @@ fn bench_accepts_a_valid_user_variant() {
     let variant = dir.join("heavy_pole.xml");
     let xml = include_str!("../models/pendulum.xml").replace("size=\"0.049\"", "size=\"0.06\"");
     std::fs::write(&variant, xml).unwrap();
-    let out = offbpg(&[
+    let out = run(&[
         "bench",
         "--env",
         "pendulum",
@@ -189,7 +185,7 @@ fn train_refuses_a_malformed_model_too_and_writes_nothing() {
     let bad = dir.join("broken.xml");
     std::fs::write(&bad, "<mujoco><worldbody><body></worldbody></mujoco>").unwrap();
     let out_dir = dir.join("run");
-    let out = offbpg(&[
+    let out = run(&[
         "train",
         "--env",
         "reacher",

@@ -1,46 +1,34 @@
 //! End-to-end tests of `offbpg train` and `offbpg compare` on the built binary.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_offbpg"))
-}
+use std::path::{Path, PathBuf};
+
+use common::{bin, interrupt_after_start, json, run, stderr, with_out};
 
 fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("offbpg-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-fn run(args: &[&str]) -> Output {
-    bin().args(args).output().expect("binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
+    common::scratch("offbpg-cli", name)
 }
 
 fn tiny(out: &Path) -> Vec<String> {
-    [
-        "--quiet",
-        "train",
-        "--env",
-        "pendulum",
-        "--budget",
-        "10",
-        "--samples",
-        "5",
-        "--eval-episodes",
-        "2",
-        "--log-every",
-        "3",
-        "--out",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .chain([out.display().to_string()])
-    .collect()
+    with_out(
+        &[
+            "--quiet",
+            "train",
+            "--env",
+            "pendulum",
+            "--budget",
+            "10",
+            "--samples",
+            "5",
+            "--eval-episodes",
+            "2",
+            "--log-every",
+            "3",
+            "--out",
+        ],
+        out,
+    )
 }
 
 #[test]
@@ -90,8 +78,7 @@ fn tiny_run_writes_five_files_and_a_readable_mcap_then_refuses_to_overwrite() {
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary = json(&out.join("summary.json"));
     for k in [
         "env",
         "method",
@@ -173,56 +160,33 @@ fn tiny_run_writes_five_files_and_a_readable_mcap_then_refuses_to_overwrite() {
 #[test]
 fn sigint_then_resume_matches_an_uninterrupted_run() {
     let args = |out: &Path| -> Vec<String> {
-        [
-            "--quiet",
-            "train",
-            "--env",
-            "reacher",
-            "--budget",
-            "1500",
-            "--keep-going",
-            "--eval-episodes",
-            "2",
-            "--log-every",
-            "50",
-            "--threads",
-            "1",
-            "--out",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .chain([out.display().to_string()])
-        .collect()
+        with_out(
+            &[
+                "--quiet",
+                "train",
+                "--env",
+                "reacher",
+                "--budget",
+                "1500",
+                "--keep-going",
+                "--eval-episodes",
+                "2",
+                "--log-every",
+                "50",
+                "--threads",
+                "1",
+                "--out",
+            ],
+            out,
+        )
     };
     let full = scratch("full");
     let o = bin().args(args(&full)).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
 
     let cut = scratch("cut");
-    let mut child = bin()
-        .args(args(&cut))
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    // wait until training has started (the log exists), then interrupt
-    let partial = cut.join("episodes.mcap.partial");
-    for _ in 0..400 {
-        if partial.exists() {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(10));
-    }
-    std::thread::sleep(std::time::Duration::from_millis(300));
-    let killed = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(killed.success());
-    let status = child.wait().unwrap();
-    let ckpt: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(cut.join("checkpoint.json")).unwrap())
-            .unwrap();
+    let status = interrupt_after_start(&args(&cut), &cut);
+    let ckpt = json(&cut.join("checkpoint.json"));
     if status.code() == Some(130) {
         assert!(
             cut.join("episodes.mcap").is_file(),
@@ -243,9 +207,7 @@ fn sigint_then_resume_matches_an_uninterrupted_run() {
         // the run finished before the signal arrived: nothing to resume, still comparable
         assert!(status.success(), "{status:?}");
     }
-    let read = |d: &Path, f: &str| -> serde_json::Value {
-        serde_json::from_str(&std::fs::read_to_string(d.join(f)).unwrap()).unwrap()
-    };
+    let read = |d: &Path, f: &str| json(&d.join(f));
     let (a, b) = (
         read(&full, "checkpoint.json"),
         read(&cut, "checkpoint.json"),

@@ -18,8 +18,8 @@
 //! has no states to predict from and is drawn passively.
 
 use gp_core::{
-    GaussianMeasure, LinearFisher, ParameterSpaceScore, QuadraticFisher, Quadrature, SamplerConfig,
-    ScoreMap, VarianceObjective,
+    ActiveSampler, GaussianMeasure, LinearFisher, ParameterSpaceScore, QuadraticFisher, Quadrature,
+    SamplerConfig, ScoreMap, VarianceObjective,
 };
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -27,8 +27,8 @@ use serde::{Deserialize, Serialize};
 use super::bq::{self, BqModel};
 use super::fisher::feature_gram;
 use super::{
-    active_parameter_plan, batch_returns, combine, load_json, passive_plan, save_json, score_batch,
-    Estimate, Estimator, Needs, Outcome, PlanCtx, Planned,
+    active_parameter_plan, batch_returns, combine, gp, load_json, passive_plan, save_json,
+    score_batch, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned,
 };
 use crate::config::Exploration;
 use crate::error::TrainError;
@@ -86,17 +86,6 @@ impl Bpg {
         }
     }
 
-    fn sampler(&self, s: SamplerSettings) -> Result<gp_core::ActiveSampler, TrainError> {
-        SamplerConfig {
-            starts: s.starts,
-            max_iterations: s.steps,
-            trust_radius: s.trust_region,
-            ..SamplerConfig::default()
-        }
-        .build()
-        .map_err(gp)
-    }
-
     /// Pick `count` points one after another on a growing design.
     fn pick_all<S: ScoreMap + Clone>(
         &self,
@@ -106,36 +95,8 @@ impl Bpg {
         settings: SamplerSettings,
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> Result<Vec<Vec<f64>>, TrainError> {
-        let sampler = self.sampler(settings)?;
-        let measure = GaussianMeasure::standard(score.input_dim()).map_err(gp)?;
         let noise = self.model.noise(self.noise_rel, dim_u);
-        fn run<Q: VarianceObjective>(
-            q: &mut Q,
-            sampler: &gp_core::ActiveSampler,
-            measure: &GaussianMeasure,
-            count: usize,
-            rng: &mut rand_chacha::ChaCha8Rng,
-        ) -> Result<Vec<Vec<f64>>, TrainError> {
-            let mut out = Vec::with_capacity(count);
-            for _ in 0..count {
-                let pick = sampler.pick(q, measure, rng).map_err(gp)?;
-                q.add_point(pick.x.as_slice()).map_err(gp)?;
-                out.push(pick.x.iter().copied().collect());
-            }
-            Ok(out)
-        }
-        match self.model {
-            BqModel::One => {
-                let mut q = Quadrature::new(QuadraticFisher::new(score, 1.0).map_err(gp)?, noise)
-                    .map_err(gp)?;
-                run(&mut q, &sampler, &measure, count, rng)
-            }
-            BqModel::Two => {
-                let mut q = Quadrature::new(LinearFisher::new(score, 1.0, 1.0).map_err(gp)?, noise)
-                    .map_err(gp)?;
-                run(&mut q, &sampler, &measure, count, rng)
-            }
-        }
+        pick_sequence(self.model, noise, score, &[], count, settings, rng)
     }
 
     fn active_parameter_plan(
@@ -296,8 +257,62 @@ impl ScoreMap for PredictedActionScore {
     }
 }
 
-fn gp(e: gp_core::GpError) -> TrainError {
-    TrainError::Gp(e.to_string())
+/// The active sampler for the settings.
+pub(super) fn build_sampler(s: SamplerSettings) -> Result<ActiveSampler, TrainError> {
+    SamplerConfig {
+        starts: s.starts,
+        max_iterations: s.steps,
+        trust_radius: s.trust_region,
+        ..SamplerConfig::default()
+    }
+    .build()
+    .map_err(gp)
+}
+
+/// Pick `count` points one after another with the BQ `model` (GP noise variance `noise`) on
+/// a design that starts with the points `design` and grows with each pick; inputs x ~ N(0, I).
+pub(super) fn pick_sequence<S: ScoreMap + Clone>(
+    model: BqModel,
+    noise: f64,
+    score: S,
+    design: &[Vec<f64>],
+    count: usize,
+    settings: SamplerSettings,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Result<Vec<Vec<f64>>, TrainError> {
+    let sampler = build_sampler(settings)?;
+    let measure = GaussianMeasure::standard(score.input_dim()).map_err(gp)?;
+    fn run<Q: VarianceObjective>(
+        q: &mut Q,
+        design: &[Vec<f64>],
+        sampler: &ActiveSampler,
+        measure: &GaussianMeasure,
+        count: usize,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<Vec<Vec<f64>>, TrainError> {
+        for x in design {
+            q.add_point(x).map_err(gp)?;
+        }
+        let mut out = Vec::with_capacity(count);
+        for _ in 0..count {
+            let pick = sampler.pick(q, measure, rng).map_err(gp)?;
+            q.add_point(pick.x.as_slice()).map_err(gp)?;
+            out.push(pick.x.iter().copied().collect());
+        }
+        Ok(out)
+    }
+    match model {
+        BqModel::One => {
+            let mut q = Quadrature::new(QuadraticFisher::new(score, 1.0).map_err(gp)?, noise)
+                .map_err(gp)?;
+            run(&mut q, design, &sampler, &measure, count, rng)
+        }
+        BqModel::Two => {
+            let mut q = Quadrature::new(LinearFisher::new(score, 1.0, 1.0).map_err(gp)?, noise)
+                .map_err(gp)?;
+            run(&mut q, design, &sampler, &measure, count, rng)
+        }
+    }
 }
 
 impl Estimator for Bpg {

@@ -246,6 +246,11 @@ pub(crate) fn active_parameter_plan(p: &PolicyState, picks: Vec<Vec<f64>>) -> Ve
         .collect()
 }
 
+/// A gp-core error as the crate's error.
+pub(crate) fn gp(e: gp_core::GpError) -> TrainError {
+    TrainError::Gp(e.to_string())
+}
+
 /// `Estimator::save_state` for state kept as one serialisable value.
 pub(crate) fn save_json<T: Serialize>(state: &T) -> serde_json::Value {
     serde_json::to_value(state).unwrap_or(serde_json::Value::Null)

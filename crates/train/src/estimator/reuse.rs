@@ -19,20 +19,17 @@
 //!
 //! The memory is the estimator's checkpointed state: a resumed run selects the same points.
 
-use gp_core::{
-    GaussianMeasure, LinearFisher, ParameterSpaceScore, QuadraticFisher, Quadrature, SamplerConfig,
-    VarianceObjective,
-};
+use gp_core::ParameterSpaceScore;
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
-use super::bpg::SamplerSettings;
+use super::bpg::{pick_sequence, SamplerSettings};
 use super::bq::{self, BqModel};
 use super::fisher::{parameter_score, parameter_whitened, FisherOp};
 use super::ScoreBatch;
 use super::{
-    active_parameter_plan, combine, load_json, passive_plan, save_json, Estimate, Estimator, Needs,
-    Outcome, PlanCtx, Planned,
+    active_parameter_plan, combine, gp, load_json, passive_plan, save_json, Estimate, Estimator,
+    Needs, Outcome, PlanCtx, Planned,
 };
 use crate::error::TrainError;
 use crate::policy_state::PolicyState;
@@ -136,10 +133,6 @@ pub struct ReuseBpg {
     memory: Memory,
 }
 
-fn gp(e: gp_core::GpError) -> TrainError {
-    TrainError::Gp(e.to_string())
-}
-
 impl ReuseBpg {
     /// Passive (`active = None`) or active BPG keeping `reuse` past rollouts.
     pub fn new(
@@ -181,51 +174,12 @@ impl ReuseBpg {
     ) -> Result<Vec<Planned>, TrainError> {
         let p = ctx.policy;
         let n = p.n_weights();
-        let sampler = SamplerConfig {
-            starts: s.starts,
-            max_iterations: s.steps,
-            trust_radius: s.trust_region,
-            ..SamplerConfig::default()
-        }
-        .build()
-        .map_err(gp)?;
-        let measure = GaussianMeasure::standard(n).map_err(gp)?;
         // In ε coordinates the kernel does not depend on s: s = 1.
         let score = ParameterSpaceScore::new(DVector::from_element(n, 1.0)).map_err(gp)?;
         let noise = self.model.noise(self.noise_rel, 2 * n);
-        let reused = self.reused(p);
+        let design: Vec<Vec<f64>> = self.reused(p).into_iter().map(|(e, _)| e).collect();
         let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
-        fn run<Q: VarianceObjective>(
-            q: &mut Q,
-            reused: &[(Vec<f64>, f64)],
-            sampler: &gp_core::ActiveSampler,
-            measure: &GaussianMeasure,
-            count: usize,
-            rng: &mut rand_chacha::ChaCha8Rng,
-        ) -> Result<Vec<Vec<f64>>, TrainError> {
-            for (e, _) in reused {
-                q.add_point(e).map_err(gp)?;
-            }
-            let mut out = Vec::with_capacity(count);
-            for _ in 0..count {
-                let pick = sampler.pick(q, measure, rng).map_err(gp)?;
-                q.add_point(pick.x.as_slice()).map_err(gp)?;
-                out.push(pick.x.iter().copied().collect());
-            }
-            Ok(out)
-        }
-        let picks = match self.model {
-            BqModel::One => {
-                let mut q = Quadrature::new(QuadraticFisher::new(score, 1.0).map_err(gp)?, noise)
-                    .map_err(gp)?;
-                run(&mut q, &reused, &sampler, &measure, ctx.count, &mut rng)?
-            }
-            BqModel::Two => {
-                let mut q = Quadrature::new(LinearFisher::new(score, 1.0, 1.0).map_err(gp)?, noise)
-                    .map_err(gp)?;
-                run(&mut q, &reused, &sampler, &measure, ctx.count, &mut rng)?
-            }
-        };
+        let picks = pick_sequence(self.model, noise, score, &design, ctx.count, s, &mut rng)?;
         Ok(active_parameter_plan(p, picks))
     }
 }

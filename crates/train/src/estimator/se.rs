@@ -27,16 +27,14 @@
 //!
 //! State carried between updates (checkpointed): the reuse window and the last hyperparameters.
 
-use gp_core::{
-    fit_se, GaussianMeasure, GpError, GradientBq, SamplerConfig, SeHyperSpec, SquaredExponential,
-};
+use gp_core::{fit_se, GaussianMeasure, GpError, GradientBq, SeHyperSpec, SquaredExponential};
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
-use super::bpg::SamplerSettings;
+use super::bpg::{build_sampler, SamplerSettings};
 use super::fisher::FisherOp;
 use super::reuse::{pool_capacity, Memory, Past};
-use super::{load_json, save_json, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
+use super::{gp, load_json, save_json, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
 use crate::config::TrainConfig;
 use crate::error::TrainError;
 use crate::policy_state::PolicyState;
@@ -133,10 +131,6 @@ pub struct OffBpgSe {
     state: SeState,
 }
 
-fn gp(e: GpError) -> TrainError {
-    TrainError::Gp(e.to_string())
-}
-
 /// N(m, diag s²) of a parameter-exploration policy.
 pub fn policy_measure(p: &PolicyState) -> Result<GaussianMeasure, TrainError> {
     GaussianMeasure::new(
@@ -223,14 +217,7 @@ impl Estimator for OffBpgSe {
     fn plan(&mut self, ctx: &PlanCtx<'_>) -> Result<Vec<Planned>, TrainError> {
         let p = ctx.policy;
         let s = self.settings.sampler;
-        let sampler = SamplerConfig {
-            starts: s.starts,
-            max_iterations: s.steps,
-            trust_radius: s.trust_region,
-            ..SamplerConfig::default()
-        }
-        .build()
-        .map_err(gp)?;
+        let sampler = build_sampler(s)?;
         let mut bq = self.design(p)?;
         let measure = policy_measure(p)?;
         let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);

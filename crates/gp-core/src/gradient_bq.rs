@@ -601,27 +601,9 @@ fn golden_max(
             best_v = v;
         }
     }
-    let (mut a, mut b) = ((best_x - h).max(lo), (best_x + h).min(hi));
-    let g = 0.5 * (5f64.sqrt() - 1.0);
-    let mut c = b - g * (b - a);
-    let mut d = a + g * (b - a);
-    let (mut fc, mut fd) = (f(c), f(d));
-    for _ in 0..steps {
-        if fc > fd {
-            b = d;
-            d = c;
-            fd = fc;
-            c = b - g * (b - a);
-            fc = f(c);
-        } else {
-            a = c;
-            c = d;
-            fc = fd;
-            d = a + g * (b - a);
-            fd = f(d);
-        }
-    }
-    for (x, v) in [(c, fc), (d, fd)] {
+    let ends =
+        crate::hyper::golden_section((best_x - h).max(lo), (best_x + h).min(hi), steps, &mut f);
+    for (x, v) in ends {
         if v > best_v {
             best_x = x;
             best_v = v;

@@ -122,25 +122,20 @@ pub fn log_marginal_likelihood(
     }
 }
 
-/// Maximise a 1-D function on [lo, hi]: 25-point grid, then golden-section around the best.
-fn maximise_1d(lo: f64, hi: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
-    let n = 25;
-    let h = (hi - lo) / (n - 1) as f64;
-    let (mut best_t, mut best_v) = (lo, f64::NEG_INFINITY);
-    for i in 0..n {
-        let t = lo + h * i as f64;
-        let v = f(t);
-        if v > best_v {
-            best_t = t;
-            best_v = v;
-        }
-    }
-    let (mut a, mut b) = ((best_t - h).max(lo), (best_t + h).min(hi));
+/// Golden-section search for a maximum of `f` on the bracket [a, b] over `steps` shrinking
+/// steps; returns the two final interior points with their values, `(c, f(c))` then `(d, f(d))`,
+/// so that each caller keeps its own rule for choosing between them and its earlier best.
+pub(crate) fn golden_section(
+    mut a: f64,
+    mut b: f64,
+    steps: usize,
+    mut f: impl FnMut(f64) -> f64,
+) -> [(f64, f64); 2] {
     let g = 0.5 * (5f64.sqrt() - 1.0);
     let mut c = b - g * (b - a);
     let mut d = a + g * (b - a);
     let (mut fc, mut fd) = (f(c), f(d));
-    for _ in 0..40 {
+    for _ in 0..steps {
         if fc > fd {
             b = d;
             d = c;
@@ -155,6 +150,23 @@ fn maximise_1d(lo: f64, hi: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
             fd = f(d);
         }
     }
+    [(c, fc), (d, fd)]
+}
+
+/// Maximise a 1-D function on [lo, hi]: 25-point grid, then golden-section around the best.
+fn maximise_1d(lo: f64, hi: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
+    let n = 25;
+    let h = (hi - lo) / (n - 1) as f64;
+    let (mut best_t, mut best_v) = (lo, f64::NEG_INFINITY);
+    for i in 0..n {
+        let t = lo + h * i as f64;
+        let v = f(t);
+        if v > best_v {
+            best_t = t;
+            best_v = v;
+        }
+    }
+    let [(c, fc), (d, fd)] = golden_section((best_t - h).max(lo), (best_t + h).min(hi), 40, &f);
     let (t, v) = if fc > fd { (c, fc) } else { (d, fd) };
     if v > best_v {
         (t, v)

@@ -18,13 +18,14 @@
 use std::time::Instant;
 
 use gp_core::{
-    ActiveSampler, GaussianMeasure, GpError, GradientBq, ParameterSpaceScore, QuadraticFisher,
-    Quadrature, SamplerConfig, SquaredExponential, VarianceObjective,
+    ActiveSampler, GaussianMeasure, GradientBq, ParameterSpaceScore, QuadraticFisher, Quadrature,
+    SamplerConfig, SquaredExponential, VarianceObjective,
 };
 use nalgebra::DVector;
 use serde::Serialize;
 
 use crate::error::TrainError;
+use crate::estimator::gp;
 use crate::seeds::{stream, Purpose};
 
 /// Whose pick is timed.
@@ -91,10 +92,6 @@ pub struct PickReport {
     /// Its length in environment steps.
     pub rollout_env_steps: usize,
     pub picks: Vec<PickRow>,
-}
-
-fn gp(e: GpError) -> TrainError {
-    TrainError::Gp(e.to_string())
 }
 
 fn sim_err(e: sim::SimError) -> TrainError {

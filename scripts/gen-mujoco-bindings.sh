@@ -7,9 +7,9 @@
 #   scripts/gen-mujoco-bindings.sh [INCLUDE_DIR]
 #
 # Only the engine (mj_*, mju_*) is bound: no rendering (mjr_*), visualisation (mjv_*) or UI.
-# Every function is declared "C-unwind": MuJoCo calls mju_error, whose handler (installed by the
-# sim crate) unwinds instead of returning, exactly as MuJoCo's own compiler longjmps out of the
-# engine. The two handler globals are written by hand in lib.rs with a C-unwind pointer type.
+# Functions use the plain "C" ABI: nothing ever unwinds through MuJoCo, because engine errors are
+# caught by the C guard in crates/mujoco-sys/csrc/guard.c with setjmp/longjmp. The handler and
+# allocator globals are owned by that guard and are therefore not bound.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 inc="${1:-${MUJOCO_INCLUDE_DIR:-/usr/include}}"
@@ -32,7 +32,6 @@ trap 'rm -f "$tmp"' EXIT
     --allowlist-type 'mjModel|mjData|mjtNum|mjVFS|mjt.*' \
     --allowlist-var 'mjVERSION_HEADER|mjNWARNING|mjMAXVFS|mjMAXVFSNAME|mjMINVAL|mjPI' \
     --blocklist-item 'mju_user_error|mju_user_warning|mju_user_malloc|mju_user_free' \
-    --override-abi '.*=C-unwind' \
     --no-doc-comments \
     --no-prepend-enum-name \
     -- -I"$inc" -I"$inc/mujoco"

@@ -6,13 +6,26 @@
 //! 3. otherwise the linker's default search path.
 //!
 //! `MUJOCO_STATIC=1` is not supported: Debian ships only the shared library.
+//!
+//! It also compiles the error guard `csrc/guard.c` against the MuJoCo headers (found in
+//! `MUJOCO_INCLUDE_DIR` if set, else the compiler's default path, e.g. `/usr/include`).
 
 use std::env;
 use std::path::{Path, PathBuf};
 
 fn main() {
     println!("cargo:rerun-if-env-changed=MUJOCO_LIB_DIR");
+    println!("cargo:rerun-if-env-changed=MUJOCO_INCLUDE_DIR");
     println!("cargo:rerun-if-changed=build.rs");
+    println!("cargo:rerun-if-changed=csrc/guard.c");
+
+    let mut guard = cc::Build::new();
+    guard.file("csrc/guard.c").std("c11").warnings(true);
+    if let Some(inc) = env::var_os("MUJOCO_INCLUDE_DIR") {
+        guard.include(inc);
+    }
+    // Linked before libmujoco, whose symbols it uses.
+    guard.compile("offbpg_mjguard");
 
     let dir = match env::var_os("MUJOCO_LIB_DIR") {
         Some(dir) => {

@@ -2199,39 +2199,39 @@ pub const mjSTEREO_QUADBUFFERED: mjtStereo_ = 1;
 pub const mjSTEREO_SIDEBYSIDE: mjtStereo_ = 2;
 pub type mjtStereo_ = ::std::os::raw::c_uint;
 pub use self::mjtStereo_ as mjtStereo;
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_defaultVFS(vfs: *mut mjVFS);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_addFileVFS(
         vfs: *mut mjVFS,
         directory: *const ::std::os::raw::c_char,
         filename: *const ::std::os::raw::c_char,
     ) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_makeEmptyFileVFS(
         vfs: *mut mjVFS,
         filename: *const ::std::os::raw::c_char,
         filesize: ::std::os::raw::c_int,
     ) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_findFileVFS(
         vfs: *const mjVFS,
         filename: *const ::std::os::raw::c_char,
     ) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_deleteFileVFS(
         vfs: *mut mjVFS,
         filename: *const ::std::os::raw::c_char,
     ) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_deleteVFS(vfs: *mut mjVFS);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_loadXML(
         filename: *const ::std::os::raw::c_char,
         vfs: *const mjVFS,
@@ -2239,7 +2239,7 @@ unsafe extern "C-unwind" {
         error_sz: ::std::os::raw::c_int,
     ) -> *mut mjModel;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_saveLastXML(
         filename: *const ::std::os::raw::c_char,
         m: *const mjModel,
@@ -2247,10 +2247,10 @@ unsafe extern "C-unwind" {
         error_sz: ::std::os::raw::c_int,
     ) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_freeLastXML();
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_printSchema(
         filename: *const ::std::os::raw::c_char,
         buffer: *mut ::std::os::raw::c_char,
@@ -2259,22 +2259,22 @@ unsafe extern "C-unwind" {
         flg_pad: ::std::os::raw::c_int,
     ) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_step(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_step1(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_step2(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_forward(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_inverse(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_forwardSkip(
         m: *const mjModel,
         d: *mut mjData,
@@ -2282,7 +2282,7 @@ unsafe extern "C-unwind" {
         skipsensor: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_inverseSkip(
         m: *const mjModel,
         d: *mut mjData,
@@ -2290,22 +2290,22 @@ unsafe extern "C-unwind" {
         skipsensor: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_defaultLROpt(opt: *mut mjLROpt);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_defaultSolRefImp(solref: *mut mjtNum, solimp: *mut mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_defaultOption(opt: *mut mjOption);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_defaultVisual(vis: *mut mjVisual);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_copyModel(dest: *mut mjModel, src: *const mjModel) -> *mut mjModel;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_saveModel(
         m: *const mjModel,
         filename: *const ::std::os::raw::c_char,
@@ -2313,48 +2313,48 @@ unsafe extern "C-unwind" {
         buffer_sz: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_loadModel(filename: *const ::std::os::raw::c_char, vfs: *const mjVFS)
         -> *mut mjModel;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_deleteModel(m: *mut mjModel);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_sizeModel(m: *const mjModel) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_makeData(m: *const mjModel) -> *mut mjData;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_copyData(dest: *mut mjData, m: *const mjModel, src: *const mjData) -> *mut mjData;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_resetData(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_resetDataDebug(
         m: *const mjModel,
         d: *mut mjData,
         debug_value: ::std::os::raw::c_uchar,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_resetDataKeyframe(m: *const mjModel, d: *mut mjData, key: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_stackAlloc(d: *mut mjData, size: ::std::os::raw::c_int) -> *mut mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_deleteData(d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_resetCallbacks();
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_setConst(m: *mut mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_setLengthRange(
         m: *mut mjModel,
         d: *mut mjData,
@@ -2364,17 +2364,17 @@ unsafe extern "C-unwind" {
         error_sz: ::std::os::raw::c_int,
     ) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_printFormattedModel(
         m: *const mjModel,
         filename: *const ::std::os::raw::c_char,
         float_format: *const ::std::os::raw::c_char,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_printModel(m: *const mjModel, filename: *const ::std::os::raw::c_char);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_printFormattedData(
         m: *const mjModel,
         d: *mut mjData,
@@ -2382,13 +2382,13 @@ unsafe extern "C-unwind" {
         float_format: *const ::std::os::raw::c_char,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_printData(m: *const mjModel, d: *mut mjData, filename: *const ::std::os::raw::c_char);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_printMat(mat: *const mjtNum, nr: ::std::os::raw::c_int, nc: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_printMatSparse(
         mat: *const mjtNum,
         nr: ::std::os::raw::c_int,
@@ -2397,85 +2397,85 @@ unsafe extern "C-unwind" {
         colind: *const ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_fwdPosition(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_fwdVelocity(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_fwdActuation(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_fwdAcceleration(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_fwdConstraint(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_Euler(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_RungeKutta(m: *const mjModel, d: *mut mjData, N: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_invPosition(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_invVelocity(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_invConstraint(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_compareFwdInv(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_sensorPos(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_sensorVel(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_sensorAcc(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_energyPos(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_energyVel(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_checkPos(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_checkVel(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_checkAcc(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_kinematics(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_comPos(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_camlight(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_tendon(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_transmission(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_crb(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_factorM(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_solveM(
         m: *const mjModel,
         d: *mut mjData,
@@ -2484,7 +2484,7 @@ unsafe extern "C-unwind" {
         n: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_solveM2(
         m: *const mjModel,
         d: *mut mjData,
@@ -2493,16 +2493,16 @@ unsafe extern "C-unwind" {
         n: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_comVel(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_passive(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_subtreeVel(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_rne(
         m: *const mjModel,
         d: *mut mjData,
@@ -2510,22 +2510,22 @@ unsafe extern "C-unwind" {
         result: *mut mjtNum,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_rnePostConstraint(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_collision(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_makeConstraint(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_projectConstraint(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_referenceConstraint(m: *const mjModel, d: *mut mjData);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_constraintUpdate(
         m: *const mjModel,
         d: *mut mjData,
@@ -2534,29 +2534,29 @@ unsafe extern "C-unwind" {
         flg_coneHessian: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_addContact(
         m: *const mjModel,
         d: *mut mjData,
         con: *const mjContact,
     ) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_isPyramidal(m: *const mjModel) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_isSparse(m: *const mjModel) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_isDual(m: *const mjModel) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_mulJacVec(m: *const mjModel, d: *mut mjData, res: *mut mjtNum, vec: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_mulJacTVec(m: *const mjModel, d: *mut mjData, res: *mut mjtNum, vec: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_jac(
         m: *const mjModel,
         d: *const mjData,
@@ -2566,7 +2566,7 @@ unsafe extern "C-unwind" {
         body: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_jacBody(
         m: *const mjModel,
         d: *const mjData,
@@ -2575,7 +2575,7 @@ unsafe extern "C-unwind" {
         body: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_jacBodyCom(
         m: *const mjModel,
         d: *const mjData,
@@ -2584,7 +2584,7 @@ unsafe extern "C-unwind" {
         body: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_jacSubtreeCom(
         m: *const mjModel,
         d: *mut mjData,
@@ -2592,7 +2592,7 @@ unsafe extern "C-unwind" {
         body: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_jacGeom(
         m: *const mjModel,
         d: *const mjData,
@@ -2601,7 +2601,7 @@ unsafe extern "C-unwind" {
         geom: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_jacSite(
         m: *const mjModel,
         d: *const mjData,
@@ -2610,7 +2610,7 @@ unsafe extern "C-unwind" {
         site: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_jacPointAxis(
         m: *const mjModel,
         d: *mut mjData,
@@ -2621,30 +2621,30 @@ unsafe extern "C-unwind" {
         body: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_name2id(
         m: *const mjModel,
         type_: ::std::os::raw::c_int,
         name: *const ::std::os::raw::c_char,
     ) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_id2name(
         m: *const mjModel,
         type_: ::std::os::raw::c_int,
         id: ::std::os::raw::c_int,
     ) -> *const ::std::os::raw::c_char;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_fullM(m: *const mjModel, dst: *mut mjtNum, M: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_mulM(m: *const mjModel, d: *const mjData, res: *mut mjtNum, vec: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_mulM2(m: *const mjModel, d: *const mjData, res: *mut mjtNum, vec: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_addM(
         m: *const mjModel,
         d: *mut mjData,
@@ -2654,7 +2654,7 @@ unsafe extern "C-unwind" {
         colind: *mut ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_applyFT(
         m: *const mjModel,
         d: *mut mjData,
@@ -2665,7 +2665,7 @@ unsafe extern "C-unwind" {
         qfrc_target: *mut mjtNum,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_objectVelocity(
         m: *const mjModel,
         d: *const mjData,
@@ -2675,7 +2675,7 @@ unsafe extern "C-unwind" {
         flg_local: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_objectAcceleration(
         m: *const mjModel,
         d: *const mjData,
@@ -2685,7 +2685,7 @@ unsafe extern "C-unwind" {
         flg_local: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_contactForce(
         m: *const mjModel,
         d: *const mjData,
@@ -2693,7 +2693,7 @@ unsafe extern "C-unwind" {
         result: *mut mjtNum,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_differentiatePos(
         m: *const mjModel,
         qvel: *mut mjtNum,
@@ -2702,13 +2702,13 @@ unsafe extern "C-unwind" {
         qpos2: *const mjtNum,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_integratePos(m: *const mjModel, qpos: *mut mjtNum, qvel: *const mjtNum, dt: mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_normalizeQuat(m: *const mjModel, qpos: *mut mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_local2Global(
         d: *mut mjData,
         xpos: *mut mjtNum,
@@ -2719,19 +2719,19 @@ unsafe extern "C-unwind" {
         sameframe: mjtByte,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_getTotalmass(m: *const mjModel) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_setTotalmass(m: *mut mjModel, newmass: mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_version() -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_versionString() -> *const ::std::os::raw::c_char;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_ray(
         m: *const mjModel,
         d: *const mjData,
@@ -2743,7 +2743,7 @@ unsafe extern "C-unwind" {
         geomid: *mut ::std::os::raw::c_int,
     ) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_rayHfield(
         m: *const mjModel,
         d: *const mjData,
@@ -2752,7 +2752,7 @@ unsafe extern "C-unwind" {
         vec: *const mjtNum,
     ) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_rayMesh(
         m: *const mjModel,
         d: *const mjData,
@@ -2761,7 +2761,7 @@ unsafe extern "C-unwind" {
         vec: *const mjtNum,
     ) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_rayGeom(
         pos: *const mjtNum,
         mat: *const mjtNum,
@@ -2771,7 +2771,7 @@ unsafe extern "C-unwind" {
         geomtype: ::std::os::raw::c_int,
     ) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_raySkin(
         nface: ::std::os::raw::c_int,
         nvert: ::std::os::raw::c_int,
@@ -2782,121 +2782,121 @@ unsafe extern "C-unwind" {
         vertid: *mut ::std::os::raw::c_int,
     ) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_error(msg: *const ::std::os::raw::c_char);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_error_i(msg: *const ::std::os::raw::c_char, i: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_error_s(msg: *const ::std::os::raw::c_char, text: *const ::std::os::raw::c_char);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_warning(msg: *const ::std::os::raw::c_char);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_warning_i(msg: *const ::std::os::raw::c_char, i: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_warning_s(msg: *const ::std::os::raw::c_char, text: *const ::std::os::raw::c_char);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_clearHandlers();
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_malloc(size: usize) -> *mut ::std::os::raw::c_void;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_free(ptr: *mut ::std::os::raw::c_void);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_warning(d: *mut mjData, warning: ::std::os::raw::c_int, info: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_writeLog(type_: *const ::std::os::raw::c_char, msg: *const ::std::os::raw::c_char);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_activate(filename: *const ::std::os::raw::c_char) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mj_deactivate();
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_zero3(res: *mut mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_copy3(res: *mut mjtNum, data: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_scl3(res: *mut mjtNum, vec: *const mjtNum, scl: mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_add3(res: *mut mjtNum, vec1: *const mjtNum, vec2: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_sub3(res: *mut mjtNum, vec1: *const mjtNum, vec2: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_addTo3(res: *mut mjtNum, vec: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_subFrom3(res: *mut mjtNum, vec: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_addToScl3(res: *mut mjtNum, vec: *const mjtNum, scl: mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_addScl3(res: *mut mjtNum, vec1: *const mjtNum, vec2: *const mjtNum, scl: mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_normalize3(res: *mut mjtNum) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_norm3(vec: *const mjtNum) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_dot3(vec1: *const mjtNum, vec2: *const mjtNum) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_dist3(pos1: *const mjtNum, pos2: *const mjtNum) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_rotVecMat(res: *mut mjtNum, vec: *const mjtNum, mat: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_rotVecMatT(res: *mut mjtNum, vec: *const mjtNum, mat: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_cross(res: *mut mjtNum, a: *const mjtNum, b: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_zero4(res: *mut mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_unit4(res: *mut mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_copy4(res: *mut mjtNum, data: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_normalize4(res: *mut mjtNum) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_zero(res: *mut mjtNum, n: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_copy(res: *mut mjtNum, data: *const mjtNum, n: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_sum(vec: *const mjtNum, n: ::std::os::raw::c_int) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_L1(vec: *const mjtNum, n: ::std::os::raw::c_int) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_scl(res: *mut mjtNum, vec: *const mjtNum, scl: mjtNum, n: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_add(
         res: *mut mjtNum,
         vec1: *const mjtNum,
@@ -2904,7 +2904,7 @@ unsafe extern "C-unwind" {
         n: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_sub(
         res: *mut mjtNum,
         vec1: *const mjtNum,
@@ -2912,13 +2912,13 @@ unsafe extern "C-unwind" {
         n: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_addTo(res: *mut mjtNum, vec: *const mjtNum, n: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_subFrom(res: *mut mjtNum, vec: *const mjtNum, n: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_addToScl(
         res: *mut mjtNum,
         vec: *const mjtNum,
@@ -2926,7 +2926,7 @@ unsafe extern "C-unwind" {
         n: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_addScl(
         res: *mut mjtNum,
         vec1: *const mjtNum,
@@ -2935,16 +2935,16 @@ unsafe extern "C-unwind" {
         n: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_normalize(res: *mut mjtNum, n: ::std::os::raw::c_int) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_norm(res: *const mjtNum, n: ::std::os::raw::c_int) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_dot(vec1: *const mjtNum, vec2: *const mjtNum, n: ::std::os::raw::c_int) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_mulMatVec(
         res: *mut mjtNum,
         mat: *const mjtNum,
@@ -2953,7 +2953,7 @@ unsafe extern "C-unwind" {
         nc: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_mulMatTVec(
         res: *mut mjtNum,
         mat: *const mjtNum,
@@ -2962,7 +2962,7 @@ unsafe extern "C-unwind" {
         nc: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_transpose(
         res: *mut mjtNum,
         mat: *const mjtNum,
@@ -2970,7 +2970,7 @@ unsafe extern "C-unwind" {
         nc: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_mulMatMat(
         res: *mut mjtNum,
         mat1: *const mjtNum,
@@ -2980,7 +2980,7 @@ unsafe extern "C-unwind" {
         c2: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_mulMatMatT(
         res: *mut mjtNum,
         mat1: *const mjtNum,
@@ -2990,7 +2990,7 @@ unsafe extern "C-unwind" {
         r2: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_mulMatTMat(
         res: *mut mjtNum,
         mat1: *const mjtNum,
@@ -3000,7 +3000,7 @@ unsafe extern "C-unwind" {
         c2: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_sqrMatTD(
         res: *mut mjtNum,
         mat: *const mjtNum,
@@ -3009,7 +3009,7 @@ unsafe extern "C-unwind" {
         nc: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_transformSpatial(
         res: *mut mjtNum,
         vec: *const mjtNum,
@@ -3019,43 +3019,43 @@ unsafe extern "C-unwind" {
         rotnew2old: *const mjtNum,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_rotVecQuat(res: *mut mjtNum, vec: *const mjtNum, quat: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_negQuat(res: *mut mjtNum, quat: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_mulQuat(res: *mut mjtNum, quat1: *const mjtNum, quat2: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_mulQuatAxis(res: *mut mjtNum, quat: *const mjtNum, axis: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_axisAngle2Quat(res: *mut mjtNum, axis: *const mjtNum, angle: mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_quat2Vel(res: *mut mjtNum, quat: *const mjtNum, dt: mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_subQuat(res: *mut mjtNum, qa: *const mjtNum, qb: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_quat2Mat(res: *mut mjtNum, quat: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_mat2Quat(quat: *mut mjtNum, mat: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_derivQuat(res: *mut mjtNum, quat: *const mjtNum, vel: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_quatIntegrate(quat: *mut mjtNum, vel: *const mjtNum, scale: mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_quatZ2Vec(quat: *mut mjtNum, vec: *const mjtNum);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_mulPose(
         posres: *mut mjtNum,
         quatres: *mut mjtNum,
@@ -3065,7 +3065,7 @@ unsafe extern "C-unwind" {
         quat2: *const mjtNum,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_negPose(
         posres: *mut mjtNum,
         quatres: *mut mjtNum,
@@ -3073,7 +3073,7 @@ unsafe extern "C-unwind" {
         quat: *const mjtNum,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_trnVecPose(
         res: *mut mjtNum,
         pos: *const mjtNum,
@@ -3081,14 +3081,14 @@ unsafe extern "C-unwind" {
         vec: *const mjtNum,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_cholFactor(
         mat: *mut mjtNum,
         n: ::std::os::raw::c_int,
         mindiag: mjtNum,
     ) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_cholSolve(
         res: *mut mjtNum,
         mat: *const mjtNum,
@@ -3096,7 +3096,7 @@ unsafe extern "C-unwind" {
         n: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_cholUpdate(
         mat: *mut mjtNum,
         x: *mut mjtNum,
@@ -3104,7 +3104,7 @@ unsafe extern "C-unwind" {
         flg_plus: ::std::os::raw::c_int,
     ) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_eig3(
         eigval: *mut mjtNum,
         eigvec: *mut mjtNum,
@@ -3112,7 +3112,7 @@ unsafe extern "C-unwind" {
         mat: *const mjtNum,
     ) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_muscleGain(
         len: mjtNum,
         vel: mjtNum,
@@ -3121,7 +3121,7 @@ unsafe extern "C-unwind" {
         prm: *const mjtNum,
     ) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_muscleBias(
         len: mjtNum,
         lengthrange: *const mjtNum,
@@ -3129,10 +3129,10 @@ unsafe extern "C-unwind" {
         prm: *const mjtNum,
     ) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_muscleDynamics(ctrl: mjtNum, act: mjtNum, prm: *const mjtNum) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_encodePyramid(
         pyramid: *mut mjtNum,
         force: *const mjtNum,
@@ -3140,7 +3140,7 @@ unsafe extern "C-unwind" {
         dim: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_decodePyramid(
         force: *mut mjtNum,
         pyramid: *const mjtNum,
@@ -3148,7 +3148,7 @@ unsafe extern "C-unwind" {
         dim: ::std::os::raw::c_int,
     );
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_springDamper(
         pos0: mjtNum,
         vel0: mjtNum,
@@ -3157,70 +3157,70 @@ unsafe extern "C-unwind" {
         dt: mjtNum,
     ) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_min(a: mjtNum, b: mjtNum) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_max(a: mjtNum, b: mjtNum) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_clip(x: mjtNum, min: mjtNum, max: mjtNum) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_sign(x: mjtNum) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_round(x: mjtNum) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_type2Str(type_: ::std::os::raw::c_int) -> *const ::std::os::raw::c_char;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_str2Type(str_: *const ::std::os::raw::c_char) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_warningText(
         warning: ::std::os::raw::c_int,
         info: ::std::os::raw::c_int,
     ) -> *const ::std::os::raw::c_char;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_isBad(x: mjtNum) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_isZero(vec: *mut mjtNum, n: ::std::os::raw::c_int) -> ::std::os::raw::c_int;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_standardNormal(num2: *mut mjtNum) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_f2n(res: *mut mjtNum, vec: *const f32, n: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_n2f(res: *mut f32, vec: *const mjtNum, n: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_d2n(res: *mut mjtNum, vec: *const f64, n: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_n2d(res: *mut f64, vec: *const mjtNum, n: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_insertionSort(list: *mut mjtNum, n: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_insertionSortInt(list: *mut ::std::os::raw::c_int, n: ::std::os::raw::c_int);
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_Halton(index: ::std::os::raw::c_int, base: ::std::os::raw::c_int) -> mjtNum;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_strncpy(
         dst: *mut ::std::os::raw::c_char,
         src: *const ::std::os::raw::c_char,
         n: ::std::os::raw::c_int,
     ) -> *mut ::std::os::raw::c_char;
 }
-unsafe extern "C-unwind" {
+unsafe extern "C" {
     pub fn mju_sigmoid(x: mjtNum) -> mjtNum;
 }

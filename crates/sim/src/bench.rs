@@ -55,13 +55,16 @@ pub fn time_raw(task: &Task, actions: &[f64]) -> Result<Timing> {
     let (nu, horizon, skip) = (spec.act_dim, spec.horizon, spec.frame_skip);
     let mut data = Data::new(task.model())?;
     data.reset()?;
-    let (m, d) = data.raw_ptrs();
+    // SAFETY (raw_ptrs' contract): the pointers are used only inside the loop below, while
+    // `data` is not touched, and the model is only read. The engine calls are unguarded on
+    // purpose (this loop measures MuJoCo alone): on this model they cannot raise mju_error (the
+    // same calls run guarded in the environment), and if they did the process would abort
+    // rather than continue.
+    let (m, d) = unsafe { data.raw_ptrs() };
     let steps = actions.len() / nu;
     let start = Instant::now();
     // SAFETY: `m` and `d` are the live model and data owned by `task` and `data`, which outlive
-    // the loop; `d->ctrl` has `nu` entries. The engine calls here cannot raise mju_error on this
-    // model (the same calls run guarded in the environment); `data` is not touched otherwise
-    // while the raw pointers are in use.
+    // the loop; `d->ctrl` has `nu` entries.
     unsafe {
         for t in 0..steps {
             if t % horizon == 0 {

@@ -9,12 +9,16 @@
 //! to `MUJOCO_LOG.TXT`, waits for Enter and calls `exit(1)`. If `mju_user_error` *returns*,
 //! `mju_error` returns to its caller, which continues as if nothing happened: for instance
 //! `mj_stackAlloc` then hands out memory past the end of the stack ("the behaviour is
-//! undefined", says the API reference). So our handler never returns: it unwinds (a Rust panic
-//! payload raised with [`std::panic::resume_unwind`], which skips the panic hook and prints
-//! nothing) out of the engine, like the compiler's `longjmp`, and every engine call that can
-//! reach `mju_error` runs inside [`guarded`], which turns that payload into
-//! [`SimError::Engine`] carrying MuJoCo's message. The `mjData` involved is then marked for a
-//! reset. (With `panic = "abort"` the process would abort instead: do not build so.)
+//! undefined", says the API reference).
+//!
+//! So `mju_user_error` is owned by the C guard of `mujoco-sys` (`csrc/guard.c`), never by Rust.
+//! Every engine call that can reach `mju_error` goes through one of its `offbpg_guard_*`
+//! wrappers: the wrapper `sigsetjmp`s, pushes a guard on a per-thread stack and makes the call;
+//! the handler copies MuJoCo's message into that guard's buffer and `siglongjmp`s back to it,
+//! over C frames only, and the wrapper returns an error code. No Rust frame is ever unwound or
+//! jumped over. [`Data`] turns the code into [`SimError::Engine`] carrying MuJoCo's message and
+//! marks itself for a reset. An error raised outside any guard (only possible through the
+//! `unsafe` raw pointers) prints the message and aborts.
 //!
 //! `mju_warning` goes to `mju_user_warning`, which we replace with a handler that keeps the
 //! latest message per thread ([`take_last_warning`]) and writes no file. `mj_warning` prints only
@@ -23,7 +27,6 @@
 
 use std::cell::RefCell;
 use std::ffi::{c_char, CStr, CString};
-use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
 use std::path::Path;
 use std::ptr::NonNull;
 use std::sync::{Arc, OnceLock};
@@ -31,9 +34,6 @@ use std::sync::{Arc, OnceLock};
 use mujoco_sys as sys;
 
 use crate::error::{Result, SimError};
-
-/// The payload our `mju_user_error` unwinds with.
-struct MjFatal(String);
 
 thread_local! {
     static LAST_WARNING: RefCell<Option<String>> = const { RefCell::new(None) };
@@ -54,14 +54,7 @@ unsafe fn message(msg: *const c_char) -> String {
         .into_owned()
 }
 
-unsafe extern "C-unwind" fn on_mj_error(msg: *const c_char) {
-    // SAFETY: MuJoCo passes a NUL-terminated buffer.
-    let text = unsafe { message(msg) };
-    // Never return into MuJoCo (see the module docs): unwind to the nearest `guarded`.
-    resume_unwind(Box::new(MjFatal(text)));
-}
-
-unsafe extern "C-unwind" fn on_mj_warning(msg: *const c_char) {
+extern "C" fn on_mj_warning(msg: *const c_char) {
     // SAFETY: MuJoCo passes a NUL-terminated buffer.
     let text = unsafe { message(msg) };
     LAST_WARNING.with(|w| *w.borrow_mut() = Some(text));
@@ -72,18 +65,23 @@ pub fn take_last_warning() -> Option<String> {
     LAST_WARNING.with(|w| w.borrow_mut().take())
 }
 
-/// Runs an engine call, turning a MuJoCo fatal error raised inside it into
-/// [`SimError::Engine`]; any other panic keeps unwinding.
-pub(crate) fn guarded<R>(call: &'static str, f: impl FnOnce() -> R) -> Result<R> {
-    match catch_unwind(AssertUnwindSafe(f)) {
-        Ok(r) => Ok(r),
-        Err(payload) => match payload.downcast::<MjFatal>() {
-            Ok(fatal) => Err(SimError::Engine {
-                call,
-                message: fatal.0,
-            }),
-            Err(other) => resume_unwind(other),
-        },
+/// Size of the buffers that receive MuJoCo's error messages (its own are 1000 bytes).
+const MSG_LEN: usize = 1000;
+
+/// A buffer for the guard's message.
+fn msg_buf() -> Vec<u8> {
+    vec![0u8; MSG_LEN]
+}
+
+/// Turns a guard result code into `Ok` or [`SimError::Engine`] with the message.
+fn check_guard(call: &'static str, rc: i32, msg: &[u8]) -> Result<()> {
+    if rc == sys::GUARD_OK {
+        Ok(())
+    } else {
+        Err(SimError::Engine {
+            call,
+            message: err_text(msg),
+        })
     }
 }
 
@@ -106,9 +104,11 @@ pub fn init() -> Result<()> {
         check_version(found).map_err(|_| (found, found_string.clone()))?;
         // SAFETY: written once, before any model exists (every MuJoCo call in this crate goes
         // through a Model, whose constructor calls init first), so no engine code reads these
-        // globals concurrently. The handler signatures match MuJoCo's `void (*)(const char*)`.
+        // globals concurrently and nothing was allocated with another allocator. The warning
+        // handler matches MuJoCo's `void (*)(const char*)` and never unwinds (a panic in an
+        // `extern "C"` fn aborts).
         unsafe {
-            *std::ptr::addr_of_mut!(sys::mju_user_error) = Some(on_mj_error);
+            sys::offbpg_guard_install();
             *std::ptr::addr_of_mut!(sys::mju_user_warning) = Some(on_mj_warning);
         }
         Ok(())
@@ -194,18 +194,21 @@ impl Model {
             message: "the path contains a NUL byte".into(),
         })?;
         let mut err = vec![0u8; ERR_LEN];
-        let ptr = guarded("mj_loadXML", || {
-            // SAFETY: `cpath` is NUL-terminated, `err` is writable for ERR_LEN bytes, and a
-            // NULL VFS means "read from the file system".
-            unsafe {
-                sys::mj_loadXML(
-                    cpath.as_ptr(),
-                    std::ptr::null(),
-                    err.as_mut_ptr().cast(),
-                    ERR_LEN as i32,
-                )
-            }
-        })?;
+        let mut msg = msg_buf();
+        let mut ptr = std::ptr::null_mut();
+        // SAFETY: `cpath` is NUL-terminated, `err` and `msg` are writable for the lengths
+        // passed, and `ptr` is a valid out-pointer.
+        let rc = unsafe {
+            sys::offbpg_guard_load_xml(
+                cpath.as_ptr(),
+                &mut ptr,
+                err.as_mut_ptr().cast(),
+                ERR_LEN as i32,
+                msg.as_mut_ptr().cast(),
+                MSG_LEN as i32,
+            )
+        };
+        check_guard("mj_loadXML", rc, &msg)?;
         Self::wrap(ptr, origin, &err)
     }
 
@@ -225,36 +228,32 @@ impl Model {
             origin: origin.clone(),
             message: format!("the document is too large ({} bytes)", bytes.len()),
         })?;
-        // mjVFS is ~2 MB (2000 fixed-size names): keep it on the heap.
-        let mut vfs: Box<std::mem::MaybeUninit<sys::mjVFS>> = Box::new_uninit();
         let name = c"offbpg_model.xml";
         let mut err = vec![0u8; ERR_LEN];
-        let ptr = guarded("mj_loadXML", || {
-            // SAFETY: mj_defaultVFS initialises every field we later read (nfile = 0 and the
-            // name table). mj_makeEmptyFileVFS allocates `size` bytes for the file, which we fill
-            // with exactly `size` bytes; mj_loadXML then reads it through the VFS. Finally
-            // mj_deleteFileVFS frees that buffer. The VFS box outlives all these calls.
-            unsafe {
-                let v = vfs.as_mut_ptr();
-                sys::mj_defaultVFS(v);
-                if sys::mj_makeEmptyFileVFS(v, name.as_ptr(), size) != 0 {
-                    return Err("could not create an in-memory file");
-                }
-                let idx = sys::mj_findFileVFS(v, name.as_ptr());
-                if idx < 0 {
-                    return Err("in-memory file vanished");
-                }
-                let data = (*v).filedata[idx as usize].cast::<u8>();
-                std::ptr::copy_nonoverlapping(bytes.as_ptr(), data, bytes.len());
-                let m = sys::mj_loadXML(name.as_ptr(), v, err.as_mut_ptr().cast(), ERR_LEN as i32);
-                sys::mj_deleteFileVFS(v, name.as_ptr());
-                Ok(m)
-            }
-        })?
-        .map_err(|m| SimError::Xml {
-            origin: origin.clone(),
-            message: m.to_string(),
-        })?;
+        let mut msg = msg_buf();
+        let mut ptr = std::ptr::null_mut();
+        // SAFETY: `name` is NUL-terminated, `bytes` is readable for `size` bytes, `err` and
+        // `msg` are writable for the lengths passed and `ptr` is a valid out-pointer. The guard
+        // copies the document into a VFS of its own and frees it on every path.
+        let rc = unsafe {
+            sys::offbpg_guard_load_xml_buffer(
+                name.as_ptr(),
+                bytes.as_ptr().cast(),
+                size,
+                &mut ptr,
+                err.as_mut_ptr().cast(),
+                ERR_LEN as i32,
+                msg.as_mut_ptr().cast(),
+                MSG_LEN as i32,
+            )
+        };
+        if rc == sys::GUARD_VFS_ERROR {
+            return Err(SimError::Xml {
+                origin,
+                message: err_text(&msg),
+            });
+        }
+        check_guard("mj_loadXML", rc, &msg)?;
         Self::wrap(ptr, origin, &err)
     }
 
@@ -279,7 +278,14 @@ impl Model {
         unsafe { self.ptr.as_ref() }
     }
 
-    pub(crate) fn as_ptr(&self) -> *const sys::mjModel {
+    /// The raw model pointer.
+    ///
+    /// # Safety
+    /// The pointer is valid while `self` lives. The caller must not write through it (the model
+    /// is shared read-only between threads) and must make every engine call that can raise
+    /// `mju_error` through a `mujoco_sys::offbpg_guard_*` wrapper: outside a guard an engine
+    /// error aborts the process.
+    pub(crate) unsafe fn as_ptr(&self) -> *const sys::mjModel {
         self.ptr.as_ptr()
     }
 
@@ -315,7 +321,8 @@ impl Model {
     /// Id of a named object of type `obj` (`mjOBJ_BODY`, `mjOBJ_JOINT`...), if present.
     pub fn name2id(&self, obj: ObjType, name: &str) -> Option<usize> {
         let c = CString::new(name).ok()?;
-        // SAFETY: model pointer valid; `c` NUL-terminated. mj_name2id only reads.
+        // SAFETY: model pointer valid; `c` NUL-terminated. mj_name2id only reads and raises
+        // no error.
         let id = unsafe { sys::mj_name2id(self.as_ptr(), obj as i32, c.as_ptr()) };
         usize::try_from(id).ok()
     }
@@ -325,7 +332,7 @@ impl Model {
         let Ok(id) = i32::try_from(id) else {
             return String::new();
         };
-        // SAFETY: model pointer valid; mj_id2name returns NULL for a bad id or a pointer into
+        // SAFETY: model pointer valid; mj_id2name raises no error and returns NULL for a bad id or a pointer into
         // the model's name buffer, NUL-terminated and alive as long as the model.
         unsafe {
             let p = sys::mj_id2name(self.as_ptr(), obj as i32, id);
@@ -527,10 +534,20 @@ impl Drop for Data {
 impl Data {
     /// Allocates data for `model` (at its reference configuration qpos0).
     pub fn new(model: &Arc<Model>) -> Result<Data> {
-        // SAFETY: the model pointer is valid; mj_makeData only reads it.
-        let ptr = guarded("mj_makeData", || unsafe {
-            sys::mj_makeData(model.as_ptr())
-        })?;
+        let mut msg = msg_buf();
+        let mut ptr = std::ptr::null_mut();
+        // SAFETY: the model pointer is valid (mj_makeData only reads it), `msg` is writable for
+        // MSG_LEN bytes and `ptr` is a valid out-pointer. On an engine error the guard frees
+        // whatever mj_makeData had allocated.
+        let rc = unsafe {
+            sys::offbpg_guard_make_data(
+                model.as_ptr(),
+                &mut ptr,
+                msg.as_mut_ptr().cast(),
+                MSG_LEN as i32,
+            )
+        };
+        check_guard("mj_makeData", rc, &msg)?;
         let ptr = NonNull::new(ptr).ok_or_else(|| SimError::DataAlloc {
             origin: model.origin().to_string(),
         })?;
@@ -553,8 +570,17 @@ impl Data {
     }
 
     /// Raw pointers for the engine (used by the benchmark's raw loop).
-    pub fn raw_ptrs(&mut self) -> (*const sys::mjModel, *mut sys::mjData) {
-        (self.model.as_ptr(), self.ptr.as_ptr())
+    ///
+    /// # Safety
+    /// Both pointers are valid while `self` lives and belong together. The caller must not
+    /// write through the model pointer, must not keep using the data pointer once `self` is
+    /// borrowed again (the `&mut` borrow ends at the return, the exclusivity must not), and must
+    /// make every engine call that can raise `mju_error` through a `mujoco_sys::offbpg_guard_*`
+    /// wrapper, or accept that an engine error aborts the process. The caller also takes over
+    /// [`Data::is_poisoned`]: this wrapper does not see errors it did not guard.
+    pub unsafe fn raw_ptrs(&mut self) -> (*const sys::mjModel, *mut sys::mjData) {
+        // SAFETY: forwarded contract.
+        (unsafe { self.model.as_ptr() }, self.ptr.as_ptr())
     }
 
     /// Whether an engine error left this data mid-computation (cleared by [`Data::reset`]).
@@ -562,16 +588,22 @@ impl Data {
         self.poisoned
     }
 
-    fn call(
-        &mut self,
-        call: &'static str,
-        f: unsafe extern "C-unwind" fn(*const sys::mjModel, *mut sys::mjData),
-    ) -> Result<()> {
-        let (m, d) = (self.model.as_ptr(), self.ptr.as_ptr());
+    fn call(&mut self, call: &'static str, f: sys::mjModelDataFn) -> Result<()> {
+        let mut msg = msg_buf();
         // SAFETY: both pointers are valid and match (the data was made for this model); `&mut
-        // self` gives exclusive access to the data. If MuJoCo raises an error the handler
-        // unwinds out of `f`; the data is then marked poisoned until reset.
-        let r = guarded(call, || unsafe { f(m, d) });
+        // self` gives exclusive access to the data and `msg` is writable for MSG_LEN bytes. If
+        // MuJoCo raises an error, the guard jumps back into itself and returns the code; the
+        // data is then marked poisoned until reset.
+        let rc = unsafe {
+            sys::offbpg_guard_md(
+                f,
+                self.model.as_ptr(),
+                self.ptr.as_ptr(),
+                msg.as_mut_ptr().cast(),
+                MSG_LEN as i32,
+            )
+        };
+        let r = check_guard(call, rc, &msg);
         if r.is_err() {
             self.poisoned = true;
         }
@@ -719,25 +751,123 @@ mod tests {
         assert!(check_version(222).is_ok());
     }
 
-    #[test]
-    fn mju_error_unwinds_into_an_error_value_instead_of_exiting() {
+    /// `mju_error(text)` under the C guard, on this thread: (code, message).
+    fn raise(text: &str) -> (i32, String) {
         init().unwrap();
-        let r = guarded("mju_error", || {
-            // SAFETY: a NUL-terminated literal; our installed handler unwinds out of mju_error.
-            unsafe { sys::mju_error(c"deliberate test error".as_ptr()) };
-            7
-        });
-        match r {
-            Err(SimError::Engine { call, message }) => {
-                assert_eq!(call, "mju_error");
-                assert_eq!(message, "deliberate test error");
-            }
-            other => panic!("expected an engine error, got {other:?}"),
-        }
+        let text = CString::new(text).unwrap();
+        let mut msg = msg_buf();
+        // SAFETY: NUL-terminated text, message buffer writable for MSG_LEN bytes.
+        let rc = unsafe {
+            sys::offbpg_guard_raise(text.as_ptr(), msg.as_mut_ptr().cast(), MSG_LEN as i32)
+        };
+        (rc, err_text(&msg))
+    }
+
+    #[test]
+    fn mju_error_returns_through_the_c_guard_and_the_process_survives() {
+        let (rc, msg) = raise("deliberate test error");
+        assert_eq!(rc, sys::GUARD_ENGINE_ERROR);
+        assert_eq!(msg, "deliberate test error");
+        // Again: the guard stack was popped, the handler still jumps to the new guard.
+        assert_eq!(raise("second"), (sys::GUARD_ENGINE_ERROR, "second".into()));
+        // A long message is truncated to the buffer, still NUL-terminated.
+        let (_, long) = raise(&"x".repeat(3 * MSG_LEN));
+        assert_eq!(long.len(), MSG_LEN - 1);
         // The engine still works afterwards.
         let m = Model::from_xml_str(TINY, "tiny").unwrap();
         let mut d = Data::new(&m).unwrap();
         d.step().unwrap();
+    }
+
+    #[test]
+    fn nested_guards_each_catch_their_own_error() {
+        init().unwrap();
+        let text = c"inner failure";
+        let (mut inner, mut outer) = (msg_buf(), msg_buf());
+        let mut inner_rc = -1;
+        // SAFETY: NUL-terminated text, buffers writable for the lengths passed.
+        let rc = unsafe {
+            sys::offbpg_guard_raise_nested(
+                text.as_ptr(),
+                inner.as_mut_ptr().cast(),
+                MSG_LEN as i32,
+                &mut inner_rc,
+                outer.as_mut_ptr().cast(),
+                MSG_LEN as i32,
+            )
+        };
+        assert_eq!(inner_rc, sys::GUARD_ENGINE_ERROR);
+        assert_eq!(err_text(&inner), "inner failure");
+        assert_eq!(rc, sys::GUARD_ENGINE_ERROR);
+        assert_eq!(err_text(&outer), "outer guard still active");
+    }
+
+    #[test]
+    fn concurrent_errors_return_to_their_own_threads_guard() {
+        let handles: Vec<_> = (0..4)
+            .map(|t| {
+                std::thread::spawn(move || {
+                    for i in 0..500 {
+                        let want = format!("thread {t} error {i}");
+                        assert_eq!(raise(&want), (sys::GUARD_ENGINE_ERROR, want));
+                    }
+                })
+            })
+            .collect();
+        for h in handles {
+            h.join().unwrap();
+        }
+    }
+
+    #[test]
+    fn the_error_path_frees_what_mujoco_allocated_inside_the_guard() {
+        init().unwrap();
+        // SAFETY: reads a thread-local counter.
+        let before = unsafe { sys::offbpg_guard_released_count() };
+        let mut msg = msg_buf();
+        // SAFETY: message buffer writable for MSG_LEN bytes.
+        let rc = unsafe {
+            sys::offbpg_guard_raise_after_alloc(5, msg.as_mut_ptr().cast(), MSG_LEN as i32)
+        };
+        assert_eq!(rc, sys::GUARD_ENGINE_ERROR);
+        assert_eq!(err_text(&msg), "error after allocating");
+        // SAFETY: as above.
+        let after = unsafe { sys::offbpg_guard_released_count() };
+        // Five blocks allocated, one freed by MuJoCo itself: four left for the guard to free.
+        assert_eq!(after - before, 4);
+        // A successful tracked call frees nothing: mj_makeData's blocks belong to the data.
+        let m = Model::from_xml_str(TINY, "tiny").unwrap();
+        let mut d = Data::new(&m).unwrap();
+        d.step().unwrap();
+        // SAFETY: as above.
+        assert_eq!(unsafe { sys::offbpg_guard_released_count() }, after);
+    }
+
+    #[test]
+    fn an_error_outside_any_guard_aborts_with_the_message() {
+        const CHILD: &str = "SIM_MJ_TEST_RAISE_UNGUARDED";
+        if std::env::var_os(CHILD).is_some() {
+            init().unwrap();
+            // SAFETY: a NUL-terminated literal. With no guard on this thread the handler prints
+            // and aborts: this child process is meant to die here.
+            unsafe { sys::mju_error(c"unguarded failure".as_ptr()) };
+            return;
+        }
+        let out = std::process::Command::new(std::env::current_exe().unwrap())
+            .args([
+                "--exact",
+                "mj::tests::an_error_outside_any_guard_aborts_with_the_message",
+                "--test-threads=1",
+            ])
+            .env(CHILD, "1")
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "the child survived: {stderr}");
+        assert!(
+            stderr.contains("MuJoCo error outside a guarded engine call: unguarded failure"),
+            "{stderr}"
+        );
     }
 
     #[test]
@@ -746,8 +876,10 @@ mod tests {
         let mut d = Data::new(&m).unwrap();
         // Pretend the whole MuJoCo stack is in use, so mj_step's first mj_stackAlloc overflows
         // (MuJoCo 2.2.2 calls mju_error("Stack overflow") there).
-        // SAFETY: writes one int field of our exclusively owned mjData.
-        unsafe { (*d.raw_ptrs().1).pstack = d.raw().nstack };
+        let nstack = d.raw().nstack;
+        // SAFETY: writes one int field of our exclusively owned mjData; no engine call is made
+        // through the raw pointer.
+        unsafe { (*d.raw_ptrs().1).pstack = nstack };
         let e = d.step().unwrap_err().to_string();
         assert!(e.contains("mj_step") && e.contains("Stack overflow"), "{e}");
         assert!(d.is_poisoned());

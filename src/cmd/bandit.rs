@@ -8,15 +8,17 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use gp_core::SamplerConfig;
-use serde::Serialize;
-use train::bandit::experiments::{evaluate_csv, evaluate_panels, improve_csv, improve_panels};
-use train::bandit::figures::{
+use experiments::bandit::experiments::{
+    evaluate_csv, evaluate_panels, improve_csv, improve_panels,
+};
+use experiments::bandit::figures::{
     figure1, figure1_csv, figure1_panels, figure2, figure2_candidates, figure2_csv, figure2_panels,
 };
-use train::bandit::output::{prepare_dir, render_svg, to_json, write_atomic};
-use train::bandit::problem::{parse_hyper, Baseline, FisherSource, Method, ModelSettings};
-use train::bandit::{Diagnostics, EvaluateConfig, FiguresConfig, ImproveConfig};
+use experiments::bandit::output::{prepare_dir, render_svg, to_json, write_atomic};
+use experiments::bandit::problem::{parse_hyper, Baseline, FisherSource, Method, ModelSettings};
+use experiments::bandit::{Diagnostics, EvaluateConfig, FiguresConfig, ImproveConfig};
+use gp_core::SamplerConfig;
+use serde::Serialize;
 
 use crate::ui::Ui;
 
@@ -204,7 +206,11 @@ fn with_out<T>(out: &OutDir, f: impl FnOnce() -> anyhow::Result<T>) -> anyhow::R
     r
 }
 
-fn svg(out: &OutDir, name: &str, panels: &[train::bandit::output::Panel]) -> anyhow::Result<()> {
+fn svg(
+    out: &OutDir,
+    name: &str,
+    panels: &[experiments::bandit::output::Panel],
+) -> anyhow::Result<()> {
     let text = render_svg(panels, &out.path.join(name))?;
     out.write(name, text.as_bytes())
 }
@@ -229,7 +235,7 @@ fn run_figures(a: FiguresArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     let out = OutDir::prepare(&a.common.out, &FILES, a.common.force)?;
     let bar = ui.bar(cfg.work(), "figures");
     let (f1, rows, cand) = with_out(&out, || {
-        let mut rng = train::bandit::experiments::run_rng(cfg.seed, 0, 99);
+        let mut rng = experiments::bandit::experiments::run_rng(cfg.seed, 0, 99);
         let f1 = figure1(&cfg, &mut rng)?;
         bar.inc(1);
         let rows = figure2(&cfg, &|| bar.inc(1))?;
@@ -308,7 +314,9 @@ fn run_evaluate(a: EvaluateArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     ];
     let out = OutDir::prepare(&a.common.out, &FILES, a.common.force)?;
     let bar = ui.bar(cfg.work(), "evaluate");
-    let (rows, diag) = with_out(&out, || Ok(train::bandit::evaluate(&cfg, &|| bar.inc(1))?))?;
+    let (rows, diag) = with_out(&out, || {
+        Ok(experiments::bandit::evaluate(&cfg, &|| bar.inc(1))?)
+    })?;
     bar.finish_and_clear();
     out.write(
         "bandit_evaluate.csv",
@@ -381,7 +389,9 @@ fn run_improve(a: ImproveArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     ];
     let out = OutDir::prepare(&a.common.out, &FILES, a.common.force)?;
     let bar = ui.bar(cfg.work(), "improve");
-    let (rows, diag) = with_out(&out, || Ok(train::bandit::improve(&cfg, &|| bar.inc(1))?))?;
+    let (rows, diag) = with_out(&out, || {
+        Ok(experiments::bandit::improve(&cfg, &|| bar.inc(1))?)
+    })?;
     bar.finish_and_clear();
     out.write("bandit_improve.csv", improve_csv(&rows).as_str().as_bytes())?;
     svg(&out, "bandit_improve.svg", &improve_panels(&rows, &cfg))?;

@@ -1,12 +1,12 @@
 //! `offbpg bench-pick`: the cost of one active pick as the design grows (M = 10 … 1000), beside
 //! the cost of one full pendulum rollout measured in the same process. The measurement itself is
-//! `train::estimator::pick_bench` (see its docs for the set-up); this file parses the flags and
+//! `experiments::pick_bench` (see its docs for the set-up); this file parses the flags and
 //! prints a table or JSON. Nothing is written to disk.
 
 use std::process::ExitCode;
 
 use anyhow::bail;
-use train::estimator::pick_bench::{PickBench, PickMethod};
+use experiments::pick_bench::{PickBench, PickMethod};
 
 use crate::ui::Ui;
 

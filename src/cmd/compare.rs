@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-use train::compare::{self, RunResult};
+use experiments::compare::{self, RunResult};
 use train::run_dir;
 use train::sim_task::SimTask;
 use train::{Method, TrainConfig};

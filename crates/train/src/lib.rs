@@ -11,16 +11,15 @@
 //!   boundaries and resumable bit-identically from its checkpoint.
 //! - [`task`]: what the loop needs from an environment; [`sim_task`] implements it on the
 //!   MuJoCo tasks of `sim`, [`task::toy`] on closed-form tasks for tests.
-//! - [`run_dir`]: the files of a run (atomic writes, refusal to overwrite);
-//!   [`compare`]: many methods × seeds in one run, with its CSV, Markdown and SVG.
+//! - [`run_dir`]: the files of a run (atomic writes, refusal to overwrite).
 //! - `mcap_log`: the Foxglove-ready MCAP episode log; [`episode_log`] is the training loop's
 //!   observer that feeds it (episode summaries, every K-th episode's steps, iterations, warnings).
-//! - `bandit`: the seed paper's 1-D bandit experiments (`offbpg bandit`).
+//!
+//! The experiments built on this loop (bandit reproduction, `compare`, the pick benchmark) live
+//! in the `experiments` crate.
 //!
 //! Randomness is always derived from the run seed ([`seeds`]).
 
-pub mod bandit;
-pub mod compare;
 pub mod config;
 pub mod episode_log;
 pub mod error;

@@ -15,7 +15,6 @@ pub mod bpg;
 pub mod bq;
 pub mod fisher;
 pub mod mc;
-pub mod pick_bench;
 pub mod reuse;
 pub mod se;
 

@@ -13,7 +13,7 @@ use super::output::{fmt_opt, Csv, Legend, Panel, Series};
 use super::problem::{
     estimate_sequence, true_gradient, Method, ModelSettings, ValidModel, THETA_0, THETA_OPT,
 };
-use crate::TrainError;
+use crate::ExperimentError;
 
 /// Numerical events of a whole experiment, reported beside the results.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
@@ -70,16 +70,20 @@ fn median(v: &mut [f64]) -> f64 {
     }
 }
 
-fn check_runs(runs: usize) -> Result<(), TrainError> {
+fn check_runs(runs: usize) -> Result<(), ExperimentError> {
     if runs == 0 {
-        return Err(TrainError::invalid("--runs", runs, "need at least one run"));
+        return Err(ExperimentError::invalid(
+            "--runs",
+            runs,
+            "need at least one run",
+        ));
     }
     Ok(())
 }
 
-fn check_methods(methods: &[Method]) -> Result<(), TrainError> {
+fn check_methods(methods: &[Method]) -> Result<(), ExperimentError> {
     if methods.is_empty() {
-        return Err(TrainError::invalid(
+        return Err(ExperimentError::invalid(
             "--methods",
             "",
             "need at least one method",
@@ -120,9 +124,9 @@ impl Default for EvaluateConfig {
 
 impl EvaluateConfig {
     /// Check every value once.
-    pub fn validate(&self) -> Result<ValidModel, TrainError> {
+    pub fn validate(&self) -> Result<ValidModel, ExperimentError> {
         if self.max_samples == 0 {
-            return Err(TrainError::invalid(
+            return Err(ExperimentError::invalid(
                 "--max-samples",
                 self.max_samples,
                 "need at least one sample",
@@ -131,7 +135,7 @@ impl EvaluateConfig {
         check_runs(self.runs)?;
         check_methods(&self.methods)?;
         GaussianBandit::new(self.theta[0], self.theta[1])
-            .map_err(|e| TrainError::invalid("theta", format!("{:?}", self.theta), e))?;
+            .map_err(|e| ExperimentError::invalid("theta", format!("{:?}", self.theta), e))?;
         self.model.validate()
     }
 
@@ -172,17 +176,17 @@ pub const EVALUATE_HEADER: [&str; 6] = [
 pub fn evaluate(
     cfg: &EvaluateConfig,
     progress: &(dyn Fn() + Sync),
-) -> Result<(Vec<EvaluateRow>, Diagnostics), TrainError> {
+) -> Result<(Vec<EvaluateRow>, Diagnostics), ExperimentError> {
     let model = cfg.validate()?;
     let policy = GaussianBandit::new(cfg.theta[0], cfg.theta[1])
-        .map_err(|e| TrainError::invalid("theta", "", e))?;
+        .map_err(|e| ExperimentError::invalid("theta", "", e))?;
     let truth = true_gradient(cfg.theta[0], cfg.theta[1]);
     let jobs: Vec<(Method, usize)> = cfg
         .methods
         .iter()
         .flat_map(|&m| (0..cfg.runs).map(move |r| (m, r)))
         .collect();
-    type RunResult = Result<Vec<(f64, Option<f64>, f64)>, TrainError>;
+    type RunResult = Result<Vec<(f64, Option<f64>, f64)>, ExperimentError>;
     let results: Vec<RunResult> = jobs
         .par_iter()
         .map(|&(method, run)| {
@@ -338,23 +342,23 @@ impl Default for ImproveConfig {
 
 impl ImproveConfig {
     /// Check every value once.
-    pub fn validate(&self) -> Result<ValidModel, TrainError> {
+    pub fn validate(&self) -> Result<ValidModel, ExperimentError> {
         if self.samples.is_empty() {
-            return Err(TrainError::invalid(
+            return Err(ExperimentError::invalid(
                 "--samples",
                 "",
                 "need at least one sample size",
             ));
         }
         if let Some(&m) = self.samples.iter().find(|&&m| m == 0) {
-            return Err(TrainError::invalid(
+            return Err(ExperimentError::invalid(
                 "--samples",
                 m,
                 "each sample size must be >= 1",
             ));
         }
         if self.iterations == 0 {
-            return Err(TrainError::invalid(
+            return Err(ExperimentError::invalid(
                 "--iterations",
                 self.iterations,
                 "need at least one iteration",
@@ -363,14 +367,14 @@ impl ImproveConfig {
         check_runs(self.runs)?;
         check_methods(&self.methods)?;
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return Err(TrainError::invalid(
+            return Err(ExperimentError::invalid(
                 "--learning-rate",
                 self.learning_rate,
                 "must be finite and > 0",
             ));
         }
         if !(self.divergence_factor.is_finite() && self.divergence_factor > 1.0) {
-            return Err(TrainError::invalid(
+            return Err(ExperimentError::invalid(
                 "divergence_factor",
                 self.divergence_factor,
                 "must be > 1",
@@ -415,6 +419,20 @@ pub const IMPROVE_HEADER: [&str; 7] = [
     "diverged_runs",
 ];
 
+/// A GP failure that the numbers at this θ caused (a factorisation that failed even with
+/// jitter, non-finite values): the run counts as diverged. Anything else (a dimension
+/// mismatch, an invalid parameter) is a programming error and stops the experiment.
+fn numerical_failure(e: &gp_core::GpError) -> bool {
+    use gp_core::GpError as G;
+    matches!(
+        e,
+        G::NotPositiveDefinite { .. }
+            | G::FisherNotPositiveDefinite { .. }
+            | G::NonFinite { .. }
+            | G::DegenerateTargets { .. }
+    )
+}
+
 /// Per-iteration (distance, σ, diverged) of one run.
 fn improve_run(
     method: Method,
@@ -422,10 +440,10 @@ fn improve_run(
     cfg: &ImproveConfig,
     model: &ValidModel,
     run: usize,
-) -> Result<ImproveRun, TrainError> {
+) -> Result<ImproveRun, ExperimentError> {
     let mut rng = run_rng(cfg.seed, run, 2 + m as u64 * 16);
     let mut policy = GaussianBandit::new(THETA_0[0], THETA_0[1])
-        .map_err(|e| TrainError::invalid("theta", "", e))?;
+        .map_err(|e| ExperimentError::invalid("theta", "", e))?;
     let dist = |p: &GaussianBandit| {
         ((p.mu() - THETA_OPT[0]).powi(2) + (p.sigma() - THETA_OPT[1]).powi(2)).sqrt()
     };
@@ -444,7 +462,7 @@ fn improve_run(
                 }),
                 // A model that cannot be factorised at this θ stops the run: it counts as
                 // diverged and is reported in the diagnostics.
-                Err(TrainError::Gp(_)) => {
+                Err(ExperimentError::Gp(e)) if numerical_failure(&e) => {
                     failed = true;
                     None
                 }
@@ -488,7 +506,7 @@ struct ImproveRun {
 pub fn improve(
     cfg: &ImproveConfig,
     progress: &(dyn Fn() + Sync),
-) -> Result<(Vec<ImproveRow>, Diagnostics), TrainError> {
+) -> Result<(Vec<ImproveRow>, Diagnostics), ExperimentError> {
     let model = cfg.validate()?;
     let jobs: Vec<(Method, usize, usize)> = cfg
         .methods
@@ -499,7 +517,7 @@ pub fn improve(
                 .flat_map(move |&m| (0..cfg.runs).map(move |r| (me, m, r)))
         })
         .collect();
-    type RunResult = Result<ImproveRun, TrainError>;
+    type RunResult = Result<ImproveRun, ExperimentError>;
     let results: Vec<RunResult> = jobs
         .par_iter()
         .map(|&(method, m, run)| {

@@ -6,13 +6,13 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 
-use crate::TrainError;
+use crate::ExperimentError;
 
 /// Make sure `dir` exists (creating it) and is writable, and that none of `files` exists unless
 /// `force`. Called before any computation.
-pub fn prepare_dir(dir: &Path, files: &[&str], force: bool) -> Result<(), TrainError> {
+pub fn prepare_dir(dir: &Path, files: &[&str], force: bool) -> Result<(), ExperimentError> {
     if dir.exists() && !dir.is_dir() {
-        return Err(TrainError::invalid(
+        return Err(ExperimentError::invalid(
             "--out",
             dir.display(),
             "exists and is not a folder",
@@ -22,7 +22,7 @@ pub fn prepare_dir(dir: &Path, files: &[&str], force: bool) -> Result<(), TrainE
         for f in files {
             let p = dir.join(f);
             if p.exists() {
-                return Err(TrainError::invalid(
+                return Err(ExperimentError::invalid(
                     "--out",
                     dir.display(),
                     format!("{} already exists (pass --force to overwrite)", p.display()),
@@ -31,22 +31,22 @@ pub fn prepare_dir(dir: &Path, files: &[&str], force: bool) -> Result<(), TrainE
         }
     }
     std::fs::create_dir_all(dir)
-        .map_err(|e| TrainError::io("--out: cannot create output folder", dir, e))?;
+        .map_err(|e| ExperimentError::io("--out: cannot create output folder", dir, e))?;
     let probe = dir.join(format!(".offbpg-write-test-{}", std::process::id()));
     std::fs::write(&probe, b"")
-        .map_err(|e| TrainError::io("--out: cannot write into output folder", dir, e))?;
+        .map_err(|e| ExperimentError::io("--out: cannot write into output folder", dir, e))?;
     let _ = std::fs::remove_file(&probe);
     Ok(())
 }
 
 /// Write `contents` to `dir/name` atomically (temporary file + rename).
-pub fn write_atomic(dir: &Path, name: &str, contents: &[u8]) -> Result<PathBuf, TrainError> {
+pub fn write_atomic(dir: &Path, name: &str, contents: &[u8]) -> Result<PathBuf, ExperimentError> {
     let path = dir.join(name);
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    std::fs::write(&tmp, contents).map_err(|e| TrainError::io("cannot write", &tmp, e))?;
+    std::fs::write(&tmp, contents).map_err(|e| ExperimentError::io("cannot write", &tmp, e))?;
     std::fs::rename(&tmp, &path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
-        TrainError::io("cannot rename into", &path, e)
+        ExperimentError::io("cannot rename into", &path, e)
     })?;
     Ok(path)
 }
@@ -173,15 +173,15 @@ const COLORS: [RGBColor; 6] = [
     RGBColor(100, 100, 100),
 ];
 
-fn plot_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
-    TrainError::Plot {
+fn plot_err(path: &Path, e: impl std::fmt::Display) -> ExperimentError {
+    ExperimentError::Plot {
         path: path.to_path_buf(),
         reason: e.to_string(),
     }
 }
 
 /// Render panels side by side into an SVG string.
-pub fn render_svg(panels: &[Panel], path_for_errors: &Path) -> Result<String, TrainError> {
+pub fn render_svg(panels: &[Panel], path_for_errors: &Path) -> Result<String, ExperimentError> {
     let mut svg = String::new();
     {
         let w = 520 * panels.len() as u32;
@@ -297,6 +297,6 @@ where
 }
 
 /// The pretty-printed JSON of `value`.
-pub fn to_json<T: serde::Serialize>(value: &T) -> Result<String, TrainError> {
-    serde_json::to_string_pretty(value).map_err(|e| TrainError::invalid("config", "", e))
+pub fn to_json<T: serde::Serialize>(value: &T) -> Result<String, ExperimentError> {
+    serde_json::to_string_pretty(value).map_err(|e| ExperimentError::invalid("config", "", e))
 }

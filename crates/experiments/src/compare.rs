@@ -11,11 +11,12 @@ use std::sync::atomic::AtomicBool;
 use plotters::prelude::*;
 use rayon::prelude::*;
 
-use crate::config::{Method, TrainConfig};
-use crate::error::TrainError;
-use crate::stats::{median, quantile};
-use crate::task::Task;
-use crate::trainer::{CurvePoint, NoObserver, RunEnd, Summary, Trainer};
+use train::stats::{median, quantile};
+use train::{Method, TrainConfig};
+
+use crate::error::ExperimentError;
+use train::task::Task;
+use train::trainer::{CurvePoint, NoObserver, RunEnd, Summary, Trainer};
 
 /// One finished run.
 #[derive(Debug, Clone, PartialEq)]
@@ -44,12 +45,12 @@ pub fn run_all(
     threads: usize,
     done: &(dyn Fn(&RunResult) + Sync),
     stop: &AtomicBool,
-) -> Result<Vec<RunResult>, TrainError> {
+) -> Result<Vec<RunResult>, ExperimentError> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
-        .map_err(|e| TrainError::invalid("--threads", threads, e))?;
-    let out: Vec<Result<RunResult, TrainError>> = pool.install(|| {
+        .map_err(|e| ExperimentError::invalid("--threads", threads, e))?;
+    let out: Vec<Result<RunResult, ExperimentError>> = pool.install(|| {
         configs
             .par_iter()
             .map(|c| {
@@ -252,8 +253,8 @@ pub fn curves_svg(
     path: &Path,
     title: &str,
     threshold: f64,
-) -> Result<(), TrainError> {
-    let plot_err = |e: &dyn std::fmt::Display| TrainError::Plot {
+) -> Result<(), ExperimentError> {
+    let plot_err = |e: &dyn std::fmt::Display| ExperimentError::Plot {
         path: path.to_path_buf(),
         reason: e.to_string(),
     };
@@ -328,13 +329,13 @@ pub fn curves_svg(
             .map_err(|e| plot_err(&e))?;
         root.present().map_err(|e| plot_err(&e))?;
     }
-    crate::run_dir::write_atomic(path, svg.as_bytes())
+    Ok(train::run_dir::write_atomic(path, svg.as_bytes())?)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Exploration;
+    use train::Exploration;
 
     fn result(method: Method, seed: u64, rtt: Option<usize>, budget: usize) -> RunResult {
         RunResult {

@@ -10,7 +10,7 @@ use policy::GaussianBandit;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::TrainError;
+use crate::ExperimentError;
 
 /// The optimum θ_opt = (3, 0) (σ → 0 at a = 3).
 pub const THETA_OPT: [f64; 2] = [3.0, 0.0];
@@ -55,23 +55,23 @@ impl Method {
     }
 
     /// Parse a CLI name.
-    pub fn parse(s: &str) -> Result<Self, TrainError> {
+    pub fn parse(s: &str) -> Result<Self, ExperimentError> {
         Self::ALL
             .into_iter()
             .find(|m| m.name() == s)
-            .ok_or_else(|| TrainError::UnknownMethod {
+            .ok_or_else(|| ExperimentError::UnknownMethod {
                 name: s.to_string(),
                 known: Self::ALL.map(Method::name).join(", "),
             })
     }
 
     /// Parse a comma-separated list (no duplicates, at least one).
-    pub fn parse_list(s: &str) -> Result<Vec<Self>, TrainError> {
+    pub fn parse_list(s: &str) -> Result<Vec<Self>, ExperimentError> {
         let mut out = Vec::new();
         for part in s.split(',').map(str::trim) {
             let m = Self::parse(part)?;
             if out.contains(&m) {
-                return Err(TrainError::invalid(
+                return Err(ExperimentError::invalid(
                     "--methods",
                     s,
                     format!("`{part}` is listed twice"),
@@ -106,17 +106,21 @@ pub enum Baseline {
 }
 
 /// A hyperparameter as given on the command line: a number or `fit`.
-pub fn parse_hyper(flag: &'static str, s: &str, allow_zero: bool) -> Result<Hyper, TrainError> {
+pub fn parse_hyper(
+    flag: &'static str,
+    s: &str,
+    allow_zero: bool,
+) -> Result<Hyper, ExperimentError> {
     if s == "fit" {
         return Ok(Hyper::Fit);
     }
     let v: f64 = s
         .parse()
-        .map_err(|_| TrainError::invalid(flag, s, "expected a number or `fit`"))?;
+        .map_err(|_| ExperimentError::invalid(flag, s, "expected a number or `fit`"))?;
     let ok = v.is_finite() && (v > 0.0 || (allow_zero && v == 0.0));
     if !ok {
         let need = if allow_zero { ">= 0" } else { "> 0" };
-        return Err(TrainError::invalid(
+        return Err(ExperimentError::invalid(
             flag,
             s,
             format!("must be finite and {need}, or `fit`"),
@@ -158,18 +162,18 @@ impl Default for ModelSettings {
 
 impl ModelSettings {
     /// Validate once and keep the built sampler.
-    pub fn validate(&self) -> Result<ValidModel, TrainError> {
+    pub fn validate(&self) -> Result<ValidModel, ExperimentError> {
         let sampler = self
             .sampler
             .build()
-            .map_err(|e| TrainError::invalid("sampler", "", e))?;
+            .map_err(|e| ExperimentError::invalid("sampler", "", e))?;
         let spec = HyperSpec {
             amplitude: self.amplitude,
             noise_var: self.noise,
             ..HyperSpec::default()
         };
         spec.validate()
-            .map_err(|e| TrainError::invalid("--noise/--amplitude", "", e))?;
+            .map_err(|e| ExperimentError::invalid("--noise/--amplitude", "", e))?;
         Ok(ValidModel {
             settings: *self,
             sampler,
@@ -265,8 +269,8 @@ fn baseline_of(b: Baseline, rewards: &[f64]) -> f64 {
     }
 }
 
-fn gp_err(e: GpError) -> TrainError {
-    TrainError::Gp(e.to_string())
+fn gp_err(e: GpError) -> ExperimentError {
+    ExperimentError::Gp(e)
 }
 
 /// Estimates of ∇η at `policy` after each of M = 1..=n samples (one sequential design per call,
@@ -277,7 +281,7 @@ pub fn estimate_sequence<R: Rng + ?Sized>(
     n: usize,
     model: &ValidModel,
     rng: &mut R,
-) -> Result<Vec<Estimate>, TrainError> {
+) -> Result<Vec<Estimate>, ExperimentError> {
     let mut out = Vec::with_capacity(n);
     let mut actions: Vec<f64> = Vec::with_capacity(n);
     match method {
@@ -478,7 +482,7 @@ mod tests {
         );
         assert!(matches!(
             Method::parse_list("mc,nope"),
-            Err(TrainError::UnknownMethod { .. })
+            Err(ExperimentError::UnknownMethod { .. })
         ));
         assert!(Method::parse_list("mc,mc").is_err());
         assert!(parse_hyper("--noise", "-1", true).is_err());

@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use super::experiments::run_rng;
 use super::output::{Csv, Legend, Panel, Series};
-use crate::TrainError;
+use crate::ExperimentError;
 
 /// f(x) = x⁴ − x².
 pub fn seed_function(x: f64) -> f64 {
@@ -63,30 +63,30 @@ impl Default for FiguresConfig {
 
 impl FiguresConfig {
     /// Check every value once.
-    pub fn validate(&self) -> Result<(), TrainError> {
+    pub fn validate(&self) -> Result<(), ExperimentError> {
         if self.runs == 0 {
-            return Err(TrainError::invalid(
+            return Err(ExperimentError::invalid(
                 "--runs",
                 self.runs,
                 "need at least one run",
             ));
         }
         if self.max_samples == 0 {
-            return Err(TrainError::invalid(
+            return Err(ExperimentError::invalid(
                 "--max-samples",
                 self.max_samples,
                 "need at least one sample",
             ));
         }
         if self.initial_samples == 0 {
-            return Err(TrainError::invalid(
+            return Err(ExperimentError::invalid(
                 "initial_samples",
                 0,
                 "need at least one sample",
             ));
         }
         if !(self.lengthscale.is_finite() && self.lengthscale > 0.0) {
-            return Err(TrainError::invalid(
+            return Err(ExperimentError::invalid(
                 "lengthscale",
                 self.lengthscale,
                 "must be > 0",
@@ -101,8 +101,8 @@ impl FiguresConfig {
     }
 }
 
-fn gp_err(e: GpError) -> TrainError {
-    TrainError::Gp(e.to_string())
+fn gp_err(e: GpError) -> ExperimentError {
+    ExperimentError::Gp(e)
 }
 
 /// Noise variance relative to the kernel amplitude.
@@ -122,7 +122,7 @@ fn fitted_gp(
     ls: f64,
     xs: &[f64],
     ys: &[f64],
-) -> Result<GpPosterior<SquaredExponential>, TrainError> {
+) -> Result<GpPosterior<SquaredExponential>, ExperimentError> {
     let k = SquaredExponential::isotropic(1, 1.0, ls).map_err(gp_err)?;
     let pts: Vec<DVector<f64>> = xs.iter().map(|&x| DVector::from_element(1, x)).collect();
     let m = pts.len();
@@ -150,7 +150,10 @@ pub struct Figure1 {
 }
 
 /// Compute Fig. 1.
-pub fn figure1<R: Rng + ?Sized>(cfg: &FiguresConfig, rng: &mut R) -> Result<Figure1, TrainError> {
+pub fn figure1<R: Rng + ?Sized>(
+    cfg: &FiguresConfig,
+    rng: &mut R,
+) -> Result<Figure1, ExperimentError> {
     let ls = cfg.lengthscale;
     let initial: Vec<f64> = (0..cfg.initial_samples)
         .map(|_| {
@@ -226,7 +229,7 @@ fn bq_run<R: Rng + ?Sized>(
     cfg: &FiguresConfig,
     active: bool,
     rng: &mut R,
-) -> Result<Vec<(f64, f64)>, TrainError> {
+) -> Result<Vec<(f64, f64)>, ExperimentError> {
     let measure = GaussianMeasure::standard(1).map_err(gp_err)?;
     let k = SeUnderGaussian::new(
         SquaredExponential::isotropic(1, 1.0, cfg.lengthscale).map_err(gp_err)?,
@@ -255,12 +258,12 @@ fn bq_run<R: Rng + ?Sized>(
 pub fn figure2(
     cfg: &FiguresConfig,
     progress: &(dyn Fn() + Sync),
-) -> Result<Vec<Figure2Row>, TrainError> {
+) -> Result<Vec<Figure2Row>, ExperimentError> {
     let jobs: Vec<(bool, usize)> = [true, false]
         .iter()
         .flat_map(|&a| (0..cfg.runs).map(move |r| (a, r)))
         .collect();
-    let res: Vec<Result<Vec<(f64, f64)>, TrainError>> = jobs
+    let res: Vec<Result<Vec<(f64, f64)>, ExperimentError>> = jobs
         .par_iter()
         .map(|&(active, run)| {
             let mut rng = run_rng(cfg.seed, run, 100 + active as u64);
@@ -306,7 +309,7 @@ pub fn figure2(
 
 /// Fig. 2(a–c) of the seed: with two samples at −1 and 0.5, the BQ mean and variance that a third
 /// sample at x would give, for x on [−3, 3]. Rows (x, bq_mean_after, bq_variance_after).
-pub fn figure2_candidates(cfg: &FiguresConfig) -> Result<Vec<[f64; 3]>, TrainError> {
+pub fn figure2_candidates(cfg: &FiguresConfig) -> Result<Vec<[f64; 3]>, ExperimentError> {
     let measure = GaussianMeasure::standard(1).map_err(gp_err)?;
     let k = SeUnderGaussian::new(
         SquaredExponential::isotropic(1, 1.0, cfg.lengthscale).map_err(gp_err)?,

@@ -24,9 +24,14 @@ use gp_core::{
 use nalgebra::DVector;
 use serde::Serialize;
 
-use crate::error::TrainError;
-use crate::estimator::gp;
-use crate::seeds::{stream, Purpose};
+use train::estimator::{bq::BqModel, se::DEFAULT_TRUST_REGION};
+use train::seeds::{stream, Purpose};
+
+use crate::error::ExperimentError;
+
+fn gp(e: gp_core::GpError) -> ExperimentError {
+    ExperimentError::Gp(e)
+}
 
 /// Whose pick is timed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -94,8 +99,8 @@ pub struct PickReport {
     pub picks: Vec<PickRow>,
 }
 
-fn sim_err(e: sim::SimError) -> TrainError {
-    TrainError::Sim(e.to_string())
+fn sim_err(e: sim::SimError) -> ExperimentError {
+    ExperimentError::Sim(e)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -115,7 +120,7 @@ fn time_picks<T: VarianceObjective>(
     measure: &GaussianMeasure,
     repeats: usize,
     seed: u64,
-) -> Result<(f64, f64), TrainError> {
+) -> Result<(f64, f64), ExperimentError> {
     let mut times = Vec::with_capacity(repeats);
     let mut evals = 0usize;
     for r in 0..repeats {
@@ -129,7 +134,7 @@ fn time_picks<T: VarianceObjective>(
     Ok((median(times), evals as f64 / repeats as f64))
 }
 
-fn sampler(starts: usize, steps: usize, trust: f64) -> Result<ActiveSampler, TrainError> {
+fn sampler(starts: usize, steps: usize, trust: f64) -> Result<ActiveSampler, ExperimentError> {
     SamplerConfig {
         starts,
         max_iterations: steps,
@@ -141,7 +146,11 @@ fn sampler(starts: usize, steps: usize, trust: f64) -> Result<ActiveSampler, Tra
 }
 
 /// Seconds of one full pendulum rollout (best round) and its length.
-pub fn rollout_cost(episodes: usize, rounds: usize, seed: u64) -> Result<(f64, usize), TrainError> {
+pub fn rollout_cost(
+    episodes: usize,
+    rounds: usize,
+    seed: u64,
+) -> Result<(f64, usize), ExperimentError> {
     use sim::rollout::{row_major, Runner};
     sim::init().map_err(sim_err)?;
     let task = sim::Task::builtin(sim::TaskKind::Pendulum).map_err(sim_err)?;
@@ -168,8 +177,8 @@ pub fn rollout_cost(episodes: usize, rounds: usize, seed: u64) -> Result<(f64, u
 
 impl PickBench {
     /// Run the measurements; `progress` is called after each (method, M).
-    pub fn run(&self, progress: &mut dyn FnMut(&PickRow)) -> Result<PickReport, TrainError> {
-        let se_sampler = sampler(self.starts, self.steps, super::se::DEFAULT_TRUST_REGION)?;
+    pub fn run(&self, progress: &mut dyn FnMut(&PickRow)) -> Result<PickReport, ExperimentError> {
+        let se_sampler = sampler(self.starts, self.steps, DEFAULT_TRUST_REGION)?;
         let bpg_sampler = sampler(self.starts, self.steps, 2.0)?;
         let (rollout_seconds, rollout_env_steps) =
             rollout_cost(self.episodes, self.rounds, self.seed)?;
@@ -197,7 +206,7 @@ impl PickBench {
                     PickMethod::OffBpg => {
                         let score =
                             ParameterSpaceScore::new(DVector::from_element(d, 1.0)).map_err(gp)?;
-                        let noise = super::bq::BqModel::One.noise(1e-2, 2 * d);
+                        let noise = BqModel::One.noise(1e-2, 2 * d);
                         let mut q =
                             Quadrature::new(QuadraticFisher::new(score, 1.0).map_err(gp)?, noise)
                                 .map_err(gp)?;

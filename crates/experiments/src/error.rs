@@ -1,0 +1,63 @@
+//! The crate's one error type.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong while running an experiment or writing its results.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    /// A setting is out of range or inconsistent with another one.
+    #[error("invalid value for {flag}: {value} ({reason})")]
+    InvalidConfig {
+        flag: &'static str,
+        value: String,
+        reason: String,
+    },
+    /// The bandit method name is not one we know.
+    #[error("unknown method `{name}` (known: {known})")]
+    UnknownMethod { name: String, known: String },
+    /// A file or folder could not be read or written.
+    #[error("{action} {}", path.display())]
+    Io {
+        action: &'static str,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Plotting failed.
+    #[error("plot {}: {reason}", path.display())]
+    Plot { path: PathBuf, reason: String },
+    /// A training run failed.
+    #[error(transparent)]
+    Train(#[from] train::TrainError),
+    /// The Gaussian-process core failed.
+    #[error("Gaussian-process computation failed")]
+    Gp(#[from] gp_core::GpError),
+    /// The bandit policy rejected its parameters.
+    #[error("invalid policy")]
+    Policy(#[from] policy::PolicyError),
+    /// The simulator failed.
+    #[error("simulation failed")]
+    Sim(#[from] sim::SimError),
+}
+
+impl ExperimentError {
+    pub(crate) fn invalid(flag: &'static str, value: impl ToString, reason: impl ToString) -> Self {
+        ExperimentError::InvalidConfig {
+            flag,
+            value: value.to_string(),
+            reason: reason.to_string(),
+        }
+    }
+
+    pub(crate) fn io(
+        action: &'static str,
+        path: impl Into<PathBuf>,
+        source: std::io::Error,
+    ) -> Self {
+        ExperimentError::Io {
+            action,
+            path: path.into(),
+            source,
+        }
+    }
+}

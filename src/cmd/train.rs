@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use indicatif::ProgressBar;
-use train::episode_log::EpisodeLog;
+use train::log_observer::LogObserver;
 use train::run_dir::{self, CHECKPOINT, CONFIG, CURVE, EPISODES, SUMMARY};
 use train::sim_task::SimTask;
 use train::task::{Episode, Task};
@@ -223,7 +223,7 @@ pub fn default_threads() -> usize {
 /// Progress bar plus episode log.
 struct Progress<'a> {
     bar: ProgressBar,
-    log: &'a mut EpisodeLog,
+    log: &'a mut LogObserver,
 }
 
 impl Observer for Progress<'_> {
@@ -343,7 +343,7 @@ pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         }
     };
     let start_ns = trainer.state().log_clock_ns;
-    let mut log = EpisodeLog::create(&log_path, &config, task.scene(), task.dt(), start_ns)?;
+    let mut log = LogObserver::create(&log_path, &config, task.scene(), task.dt(), start_ns)?;
     let stop = stop_flag();
     let bar = ui.bar(config.budget as u64, "train");
     bar.set_position(trainer.state().rollouts as u64);

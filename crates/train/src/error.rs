@@ -53,8 +53,12 @@ pub enum TrainError {
         iteration: usize,
     },
     /// The episode logger failed.
-    #[error("episode log {path}: {reason}")]
-    Log { path: PathBuf, reason: String },
+    #[error("episode log {path}")]
+    Log {
+        path: PathBuf,
+        #[source]
+        source: episode_log::LogError,
+    },
     /// Plotting failed.
     #[error("plot {path}: {reason}")]
     Plot { path: PathBuf, reason: String },

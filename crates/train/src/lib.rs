@@ -13,8 +13,8 @@
 //!   MuJoCo tasks of `sim`, [`task::toy`] on closed-form tasks for tests.
 //! - [`run_dir`]: the files of a run (atomic writes, refusal to overwrite);
 //!   [`compare`]: many methods × seeds in one run, with its CSV, Markdown and SVG.
-//! - `mcap_log`: the Foxglove-ready MCAP episode log; [`episode_log`] is the training loop's
-//!   observer that feeds it (episode summaries, every K-th episode's steps, iterations, warnings).
+//! - [`log_observer`]: the training loop's observer that feeds the `episode_log` crate's MCAP
+//!   log (episode summaries, every K-th episode's steps, iterations, warnings).
 //! - `bandit`: the seed paper's 1-D bandit experiments (`offbpg bandit`).
 //!
 //! Randomness is always derived from the run seed ([`seeds`]).
@@ -22,9 +22,9 @@
 pub mod bandit;
 pub mod compare;
 pub mod config;
-pub mod episode_log;
 pub mod error;
 pub mod estimator;
+pub mod log_observer;
 pub mod policy_state;
 pub mod run_dir;
 pub mod seeds;
@@ -33,8 +33,6 @@ pub mod stats;
 pub mod task;
 pub mod trainer;
 pub mod update;
-
-pub mod mcap_log;
 
 pub use config::{Exploration, Method, TrainConfig, UpdateRule};
 pub use error::TrainError;

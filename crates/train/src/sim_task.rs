@@ -8,8 +8,8 @@ use std::sync::Mutex;
 use nalgebra::{DMatrix, DVector};
 
 use crate::error::TrainError;
-use crate::mcap_log::{Geom, GeomKind, Scene};
-use crate::task::{Episode, EpisodeSpec, NoiseStream, Pose, StepTrace, Task};
+use crate::task::{Episode, EpisodeSpec, NoiseStream, StepTrace, Task};
+use episode_log::Scene;
 
 /// A MuJoCo task with its feature map.
 pub struct SimTask {
@@ -57,25 +57,11 @@ impl SimTask {
         let geoms = model
             .geoms()
             .into_iter()
-            .filter_map(|g| {
-                let kind = match g.kind {
-                    sim::GeomKind::Plane => GeomKind::Plane,
-                    sim::GeomKind::Sphere => GeomKind::Sphere,
-                    sim::GeomKind::Capsule => GeomKind::Capsule,
-                    sim::GeomKind::Ellipsoid => GeomKind::Ellipsoid,
-                    sim::GeomKind::Cylinder => GeomKind::Cylinder,
-                    sim::GeomKind::Box => GeomKind::Box,
-                    _ => return None,
-                };
-                Some(Geom {
-                    name: g.name,
-                    body: g.body,
-                    kind,
-                    size: g.size,
-                    pos: g.pos,
-                    quat: g.quat,
-                    rgba: g.rgba.map(f64::from),
-                })
+            .filter(|g| {
+                !matches!(
+                    g.kind,
+                    sim::GeomKind::Hfield | sim::GeomKind::Mesh | sim::GeomKind::Other(_)
+                )
             })
             .collect();
         Scene { bodies, geoms }
@@ -106,13 +92,6 @@ fn row_major(m: &DMatrix<f64>) -> Vec<f64> {
         }
     }
     out
-}
-
-fn pose(p: &sim::BodyPose) -> Pose {
-    Pose {
-        pos: p.pos,
-        quat: p.quat,
-    }
 }
 
 impl Task for SimTask {
@@ -191,13 +170,13 @@ impl Task for SimTask {
                 rewards: rec.rewards.iter().copied().collect(),
                 reset_poses: poses
                     .and_then(|p| p.first())
-                    .map(|p| p.iter().map(pose).collect())
+                    .map(|p| p.to_vec())
                     .unwrap_or_default(),
                 poses: poses
                     .map(|p| {
                         p.iter()
                             .skip(1)
-                            .flat_map(|row| row.iter().map(pose))
+                            .flat_map(|row| row.iter().copied())
                             .collect()
                     })
                     .unwrap_or_default(),

@@ -40,12 +40,8 @@ pub struct EpisodeSpec {
     pub record: bool,
 }
 
-/// A body pose: position and quaternion (w, x, y, z, MuJoCo's order).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Pose {
-    pub pos: [f64; 3],
-    pub quat: [f64; 4],
-}
+/// A body pose: position and quaternion (w, x, y, z, MuJoCo's order); the simulator's type.
+pub use sim::BodyPose as Pose;
 
 /// Per-step trace of a recorded episode.
 #[derive(Debug, Clone, Default, PartialEq)]

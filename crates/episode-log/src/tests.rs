@@ -12,6 +12,11 @@ use serde_json::Value;
 use super::messages::rotate;
 use super::*;
 
+const IDENTITY: Pose = Pose {
+    pos: [0.0; 3],
+    quat: [1.0, 0.0, 0.0, 0.0],
+};
+
 /// A fresh, empty folder for one test.
 struct TempDir(PathBuf);
 
@@ -107,7 +112,7 @@ fn two_body_scene() -> Scene {
 fn poses(episode: u64, t: usize) -> Vec<Pose> {
     let a = 0.1 * t as f64 + episode as f64;
     vec![
-        Pose::IDENTITY,
+        IDENTITY,
         Pose {
             pos: [0.0, 0.0, 0.01],
             quat: quat_z(a),
@@ -568,7 +573,7 @@ fn scene_primitives_have_full_sizes_and_follow_their_bodies() {
     // Target sphere radius .009.
     let ts = target["spheres"].as_array().unwrap();
     assert!(close(&ts[0]["size"], [0.018; 3]));
-    assert_eq!(ts[0]["color"]["r"].as_f64(), Some(0.9));
+    assert_eq!(ts[0]["color"]["r"].as_f64(), Some(f64::from(0.9f32)));
 }
 
 #[test]
@@ -577,7 +582,7 @@ fn unwritable_path_is_an_error_and_leaves_nothing() {
     let path = dir.path().join("missing-folder").join("e.mcap");
     let err = McapLogger::create(&path, config(1)).expect_err("must fail");
     assert!(
-        matches!(&err, McapLogError::Io { action: "create", path: p, .. } if p.ends_with("e.mcap.partial")),
+        matches!(&err, LogError::Io { action: "create", path: p, .. } if p.ends_with("e.mcap.partial")),
         "{err}"
     );
     assert!(err.to_string().contains("missing-folder"));
@@ -588,14 +593,14 @@ fn unwritable_path_is_an_error_and_leaves_nothing() {
     let ok_path = dir.path().join("e.mcap");
     assert!(matches!(
         McapLogger::create(&ok_path, bad),
-        Err(McapLogError::InvalidConfig {
+        Err(LogError::InvalidConfig {
             field: "log_every",
             ..
         })
     ));
     assert!(matches!(
         McapLogger::create(&ok_path, McapLogConfig::new(0)),
-        Err(McapLogError::InvalidConfig {
+        Err(LogError::InvalidConfig {
             field: "step_dt_ns",
             ..
         })
@@ -620,7 +625,7 @@ fn failed_rename_and_drop_without_finish_leave_no_file() {
     assert!(
         matches!(
             err,
-            McapLogError::Io {
+            LogError::Io {
                 action: "rename onto",
                 ..
             }
@@ -653,11 +658,11 @@ fn misuse_is_reported_with_the_facts() {
     };
     assert!(matches!(
         log.step(&rec(0, &[])),
-        Err(McapLogError::NoOpenEpisode { call: "step" })
+        Err(LogError::NoOpenEpisode { call: "step" })
     ));
     assert!(matches!(
         log.begin_episode(0, &scene, Some(&p[..2])),
-        Err(McapLogError::PoseCount {
+        Err(LogError::PoseCount {
             expected: 3,
             got: 2,
             t: StepLabel::Reset,
@@ -675,38 +680,38 @@ fn misuse_is_reported_with_the_facts() {
     bad.bodies[2] = "arm".into();
     assert!(matches!(
         log.begin_episode(0, &bad, None),
-        Err(McapLogError::InvalidScene { .. })
+        Err(LogError::InvalidScene { .. })
     ));
     log.begin_episode(3, &scene, None).unwrap();
     assert!(matches!(
         log.begin_episode(4, &scene, None),
-        Err(McapLogError::EpisodeStillOpen {
+        Err(LogError::EpisodeStillOpen {
             open: 3,
             requested: 4
         })
     ));
     assert!(matches!(
         log.step(&rec(1, &[])),
-        Err(McapLogError::StepOrder {
+        Err(LogError::StepOrder {
             episode: 3,
             expected: 0,
             got: 1
         })
     ));
     assert!(matches!(
-        log.step(&rec(0, &[Pose::IDENTITY])),
-        Err(McapLogError::PoseCount {
+        log.step(&rec(0, &[IDENTITY])),
+        Err(LogError::PoseCount {
             t: StepLabel::Step(0),
             ..
         })
     ));
     assert!(matches!(
         log.end_episode(&summary(2, 1)),
-        Err(McapLogError::EpisodeMismatch { open: 3, got: 2 })
+        Err(LogError::EpisodeMismatch { open: 3, got: 2 })
     ));
     assert!(matches!(
         log.end_episode(&summary(3, 5)),
-        Err(McapLogError::LengthMismatch {
+        Err(LogError::LengthMismatch {
             episode: 3,
             length: 5,
             logged: 1
@@ -719,7 +724,7 @@ fn misuse_is_reported_with_the_facts() {
     assert_eq!(log.next_episode_ns(), 2 * GAP + 51 * DT);
     assert!(matches!(
         log.begin_episode(4, &scene, None),
-        Err(McapLogError::EpisodeOrder {
+        Err(LogError::EpisodeOrder {
             previous: 4,
             requested: 4
         })
@@ -841,7 +846,7 @@ fn write_reacher_like(path: &Path, log_every: u64, episodes: u64) -> McapLogStat
             let a2 = q[0] + q[1];
             let tip = [l1[0] + 0.11 * a2.cos(), l1[1] + 0.11 * a2.sin(), 0.01];
             let p = [
-                Pose::IDENTITY,
+                IDENTITY,
                 Pose {
                     pos: [0.0, 0.0, 0.01],
                     quat: quat_z(q[0]),
@@ -919,7 +924,7 @@ fn size_per_1000_episodes() {
 #[test]
 fn layout_refers_to_logged_topics_and_fields() {
     let layout: Value =
-        serde_json::from_str(include_str!("../../../../foxglove/layout.json")).unwrap();
+        serde_json::from_str(include_str!("../../../foxglove/layout.json")).unwrap();
     let panels = layout["configById"].as_object().unwrap();
     let three_d = panels
         .iter()

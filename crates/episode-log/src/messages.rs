@@ -1,9 +1,9 @@
-//! Serialisable message payloads (JSON field names as the schemas in [`super::schemas`]) and the
+//! Serialisable message payloads (JSON field names as the schemas in [`crate::schemas`]) and the
 //! conversions from MuJoCo conventions to Foxglove's.
 
 use serde::Serialize;
 
-use super::{Geom, GeomKind, Pose};
+use crate::scene::{Geom, GeomKind, Pose};
 
 /// Foxglove `time`: seconds and nanoseconds since the log's epoch (here: simulated time).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -101,13 +101,13 @@ pub(crate) struct Color {
     pub a: f64,
 }
 
-impl From<[f64; 4]> for Color {
-    fn from(c: [f64; 4]) -> Self {
+impl From<[f32; 4]> for Color {
+    fn from(c: [f32; 4]) -> Self {
         Self {
-            r: c[0],
-            g: c[1],
-            b: c[2],
-            a: c[3],
+            r: f64::from(c[0]),
+            g: f64::from(c[1]),
+            b: f64::from(c[2]),
+            a: f64::from(c[3]),
         }
     }
 }
@@ -227,7 +227,7 @@ impl<'a> SceneUpdate<'a> {
                 models: Vec::new(),
             })
             .collect();
-        for g in geoms {
+        for g in geoms.iter().filter(|g| drawable(g.kind)) {
             let e = &mut entities[g.body];
             if !g.name.is_empty() {
                 e.metadata.push(KeyValuePair {
@@ -242,6 +242,11 @@ impl<'a> SceneUpdate<'a> {
             entities,
         }
     }
+}
+
+/// Heightfields, meshes and unknown kinds are not drawn.
+pub(crate) fn drawable(kind: GeomKind) -> bool {
+    !matches!(kind, GeomKind::Hfield | GeomKind::Mesh | GeomKind::Other(_))
 }
 
 /// MuJoCo sizes are half-sizes and radii; Foxglove primitives take full sizes (diameters, edge
@@ -290,6 +295,7 @@ fn add_geom(e: &mut SceneEntity<'_>, g: &Geom, plane_extent: f64) {
                 });
             }
         }
+        GeomKind::Hfield | GeomKind::Mesh | GeomKind::Other(_) => {}
         GeomKind::Plane => {
             // size = (half-x, half-y, grid spacing); a zero half-size means infinite. Drawn as
             // a thin slab whose top face is the plane (z = 0 in the geom frame).

@@ -1,4 +1,4 @@
-//! The [`Observer`] that writes a run's episodes to MCAP through [`crate::mcap_log`]: every
+//! The [`Observer`] that writes a run's episodes to MCAP through the `episode_log` crate: every
 //! episode's summary, the steps and body poses of every K-th, every iteration, and warnings
 //! (diverged episodes) on `/log`. The resolved configuration is the `config` metadata record.
 
@@ -7,37 +7,31 @@ use std::path::Path;
 
 use crate::config::TrainConfig;
 use crate::error::TrainError;
-use crate::mcap_log::{
-    self, EpisodeSummary, IterationSummary, McapLogConfig, McapLogStats, McapLogger, Scene,
+use episode_log::{
+    EpisodeSummary, IterationSummary, LogError, McapLogConfig, McapLogStats, McapLogger, Scene,
     StepRecord,
 };
-use crate::task::{Episode, Pose};
+
+use crate::task::Episode;
 use crate::trainer::{EpisodeInfo, IterationReport, Observer};
 
 /// An MCAP episode log being written.
-pub struct EpisodeLog {
+pub struct LogObserver {
     logger: McapLogger,
     scene: Scene,
     path: std::path::PathBuf,
     bodies: usize,
 }
 
-fn log_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
+fn log_err(path: &Path, source: LogError) -> TrainError {
     TrainError::Log {
         path: path.to_path_buf(),
-        reason: e.to_string(),
+        source,
     }
 }
 
-fn to_log_pose(p: &Pose) -> mcap_log::Pose {
-    mcap_log::Pose {
-        pos: p.pos,
-        quat: p.quat,
-    }
-}
-
-impl EpisodeLog {
-    /// Create the log at `path` (written as `<path>.partial` until [`EpisodeLog::finish`]);
+impl LogObserver {
+    /// Create the log at `path` (written as `<path>.partial` until [`LogObserver::finish`]);
     /// `start_ns` continues the clock of a resumed run.
     pub fn create(
         path: &Path,
@@ -59,14 +53,20 @@ impl EpisodeLog {
                 meta.insert(k, s);
             }
         }
-        meta.insert(
-            "config_json".into(),
-            serde_json::to_string(config).map_err(|e| log_err(path, e))?,
-        );
+        let json = serde_json::to_string(config).map_err(|source| {
+            log_err(
+                path,
+                LogError::Json {
+                    topic: episode_log::CONFIG_METADATA,
+                    source,
+                },
+            )
+        })?;
+        meta.insert("config_json".into(), json);
         cfg.metadata = meta;
         let logger = McapLogger::create(path, cfg).map_err(|e| log_err(path, e))?;
         let bodies = scene.bodies.len();
-        Ok(EpisodeLog {
+        Ok(LogObserver {
             logger,
             scene,
             path: path.to_path_buf(),
@@ -86,7 +86,7 @@ impl EpisodeLog {
     }
 }
 
-impl Observer for EpisodeLog {
+impl Observer for LogObserver {
     fn episode(&mut self, info: &EpisodeInfo, ep: &Episode) -> Result<(), TrainError> {
         let path = self.path.clone();
         let trace = ep
@@ -98,29 +98,21 @@ impl Observer for EpisodeLog {
             .begin_episode(
                 info.episode,
                 &self.scene,
-                trace
-                    .map(|t| t.reset_poses.iter().map(to_log_pose).collect::<Vec<_>>())
-                    .as_deref(),
+                trace.map(|t| t.reset_poses.as_slice()),
             )
             .map_err(|e| log_err(&path, e))?;
         if logged {
             if let Some(t) = trace {
                 let a = t.actions.len() / ep.length.max(1);
-                let mut poses = Vec::with_capacity(self.bodies);
                 for s in 0..ep.length {
-                    poses.clear();
-                    poses.extend(
-                        t.poses[s * self.bodies..(s + 1) * self.bodies]
-                            .iter()
-                            .map(to_log_pose),
-                    );
+                    let poses = &t.poses[s * self.bodies..(s + 1) * self.bodies];
                     self.logger
                         .step(&StepRecord {
                             t: s,
                             observation: &t.observations[s * t.obs_dim..(s + 1) * t.obs_dim],
                             action: &t.actions[s * a..(s + 1) * a],
                             reward: t.rewards[s],
-                            poses: &poses,
+                            poses,
                         })
                         .map_err(|e| log_err(&path, e))?;
                 }

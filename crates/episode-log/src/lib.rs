@@ -1,0 +1,78 @@
+//! Episode logs in MCAP for Foxglove and Lichtblick.
+//!
+//! The trainer hands the simulator's own pose and geom types ([`Pose`] is `sim::BodyPose`,
+//! [`Geom`] is `sim::GeomInfo`) and the plain records below ([`Scene`], [`StepRecord`],
+//! [`EpisodeSummary`], [`IterationSummary`]) to one [`McapLogger`]:
+//!
+//! ```text
+//! create ─┬─ begin_episode(e, scene, reset poses) ── step(t = 0..n) ── end_episode(summary) ─┬─ finish
+//!         └─ log_iteration / log / write_metadata at any point ──────────────────────────────┘
+//! ```
+//!
+//! # Clock
+//! One clock, simulated time in u64 nanoseconds, for every `log_time`, `publish_time` and payload
+//! timestamp. Episodes are laid end to end: an episode starts at the clock's cursor (its reset
+//! state and its scene are stamped there), step `t` is stamped `start + (t + 1)·dt`, the episode
+//! summary `start + length·dt`, and the next episode starts `episode_gap_ns` later. Episodes whose
+//! steps are not logged (see `log_every`) still take their place on the clock, so the timeline
+//! reads the same whatever `log_every` is. Iteration summaries and log messages are stamped with
+//! the latest time written so far, so log times never decrease.
+//!
+//! # Channels
+//! | topic | schema (encoding `jsonschema`, messages `json`) | when |
+//! |---|---|---|
+//! | `/sim/transforms` | `foxglove.FrameTransforms` | reset and every step of a logged episode |
+//! | `/sim/scene` | `foxglove.SceneUpdate` | start of every logged episode |
+//! | `/rl/step` | `offbpg.Step` | every step of a logged episode |
+//! | `/rl/episode` | `offbpg.Episode` | end of every episode |
+//! | `/train/iteration` | `offbpg.Iteration` | every [`McapLogger::log_iteration`] |
+//! | `/log` | `foxglove.Log` | warnings (and anything passed to [`McapLogger::log`]) |
+//!
+//! The resolved configuration goes into an MCAP metadata record named `config`.
+//!
+//! # Files
+//! The log is written to `<path>.partial` in the same folder and renamed to `<path>` only when
+//! [`McapLogger::finish`] succeeded (summary, indexes and footer written, data flushed and synced).
+//! A logger dropped without `finish` (an error, a panic) removes its `.partial` file.
+
+//!
+//! # Modules
+//! - [`sink`]: the file's lifecycle (`.partial`, schemas and channels, finish and rename);
+//! - [`logger`]: the episode/clock protocol on top of it ([`McapLogger`]);
+//! - [`scene`]: the bodies and geoms drawn, and their validation;
+//! - `messages` and [`schemas`]: the payloads and their JSON schemas;
+//! - [`error`]: the crate's one error type, [`LogError`].
+
+pub mod error;
+pub mod logger;
+mod messages;
+pub mod scene;
+pub mod schemas;
+pub mod sink;
+#[cfg(test)]
+mod tests;
+
+pub use error::{LogError, StepLabel};
+pub use logger::{
+    EpisodeSummary, IterationSummary, LogLevel, McapLogConfig, McapLogStats, McapLogger, StepRecord,
+};
+pub use messages::foxglove_quat;
+pub use scene::{Geom, GeomKind, Pose, Scene};
+pub use sink::partial_path;
+
+/// Topic of the body poses.
+pub const TOPIC_TRANSFORMS: &str = "/sim/transforms";
+/// Topic of the geometry.
+pub const TOPIC_SCENE: &str = "/sim/scene";
+/// Topic of the per-step records.
+pub const TOPIC_STEP: &str = "/rl/step";
+/// Topic of the per-episode summaries.
+pub const TOPIC_EPISODE: &str = "/rl/episode";
+/// Topic of the per-iteration summaries.
+pub const TOPIC_ITERATION: &str = "/train/iteration";
+/// Topic of warnings.
+pub const TOPIC_LOG: &str = "/log";
+/// Name of the root frame every body transform hangs from.
+pub const ROOT_FRAME: &str = "world";
+/// Name of the metadata record holding the resolved configuration.
+pub const CONFIG_METADATA: &str = "config";

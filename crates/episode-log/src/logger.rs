@@ -1,0 +1,511 @@
+//! The episode/clock protocol: which messages an episode produces and when they are stamped
+//! (see the [crate docs](crate) for the clock), on top of a [`Sink`].
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use crate::error::{LogError, StepLabel};
+use crate::messages;
+use crate::scene::{finite, validate_scene, Pose, Scene};
+use crate::sink::{Sink, Topic};
+use crate::ROOT_FRAME;
+
+#[derive(Clone, Copy, Debug)]
+pub struct StepRecord<'a> {
+    /// Step index within the episode, 0-based.
+    pub t: usize,
+    /// The observation the action was chosen on.
+    pub observation: &'a [f64],
+    /// The action applied.
+    pub action: &'a [f64],
+    /// The reward received.
+    pub reward: f64,
+    /// World pose of every body of the episode's [`Scene`] after the step, in scene order.
+    pub poses: &'a [Pose],
+}
+
+/// Summary of one learning rollout (logged for every episode).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeSummary {
+    /// Global episode index (the one rollouts derive their randomness from).
+    pub episode: u64,
+    /// Training iteration the episode belongs to.
+    pub iteration: u64,
+    /// Undiscounted return.
+    pub ret: f64,
+    /// Steps taken.
+    pub length: usize,
+    /// Ended by the task's termination condition.
+    pub terminated: bool,
+    /// Ended by the horizon or by divergence.
+    pub truncated: bool,
+    /// The simulation went unstable.
+    pub diverged: bool,
+    /// Chosen by active sampling rather than drawn from the policy.
+    pub active_pick: bool,
+}
+
+/// Summary of one policy update.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IterationSummary {
+    /// Iteration index.
+    pub iteration: u64,
+    /// Learning rollouts used so far.
+    pub rollouts: u64,
+    /// Evaluation return of the mean policy, if evaluated at this iteration.
+    pub eval_return: Option<f64>,
+    /// Norm of the gradient estimate.
+    pub grad_norm: f64,
+    /// Bayesian-quadrature posterior variance, for the BQ methods.
+    pub bq_variance: Option<f64>,
+}
+
+/// Severity of a `/log` message (Foxglove's `LogLevel` values).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LogLevel {
+    /// 1
+    Debug = 1,
+    /// 2
+    Info = 2,
+    /// 3
+    Warning = 3,
+    /// 4
+    Error = 4,
+}
+
+/// Settings of a log, validated by [`McapLogger::create`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct McapLogConfig {
+    /// Simulated time per environment step (reacher: 2 × 0.01 s = 20 ms), > 0.
+    pub step_dt_ns: u64,
+    /// Log steps (transforms, `/rl/step`, scene) of episodes whose index is a multiple of this
+    /// (≥ 1); episode summaries are always logged.
+    pub log_every: u64,
+    /// Simulated time between one episode's last step and the next episode's reset.
+    pub episode_gap_ns: u64,
+    /// Clock value of the first episode's start (lets a resumed run continue the clock).
+    pub start_time_ns: u64,
+    /// Edge length used to draw infinite planes (metres, > 0).
+    pub plane_extent_m: f64,
+    /// Resolved configuration, written as the `config` metadata record.
+    pub metadata: BTreeMap<String, String>,
+    /// zstd chunk compression (on by default).
+    pub compress: bool,
+}
+
+impl McapLogConfig {
+    /// Defaults for a step of `step_dt_ns`: every episode logged, 200 ms between episodes,
+    /// clock starting at 0, 10 m planes, compressed, no metadata.
+    pub fn new(step_dt_ns: u64) -> Self {
+        Self {
+            step_dt_ns,
+            log_every: 1,
+            episode_gap_ns: 200_000_000,
+            start_time_ns: 0,
+            plane_extent_m: 10.0,
+            metadata: BTreeMap::new(),
+            compress: true,
+        }
+    }
+
+    /// Converts a step length in seconds to nanoseconds (rounded), for [`Self::new`].
+    pub fn dt_ns_from_secs(dt_s: f64) -> Result<u64, LogError> {
+        let ns = (dt_s * 1e9).round();
+        if !(ns >= 1.0 && ns < u64::MAX as f64) {
+            return Err(LogError::InvalidConfig {
+                field: "step_dt",
+                value: format!("{dt_s} s"),
+                reason: "must be a finite duration of at least 1 ns",
+            });
+        }
+        Ok(ns as u64)
+    }
+
+    fn validate(&self) -> Result<(), LogError> {
+        if self.step_dt_ns == 0 {
+            return Err(LogError::InvalidConfig {
+                field: "step_dt_ns",
+                value: "0".into(),
+                reason: "must be > 0",
+            });
+        }
+        if self.log_every == 0 {
+            return Err(LogError::InvalidConfig {
+                field: "log_every",
+                value: "0".into(),
+                reason: "must be >= 1",
+            });
+        }
+        if !(self.plane_extent_m.is_finite() && self.plane_extent_m > 0.0) {
+            return Err(LogError::InvalidConfig {
+                field: "plane_extent_m",
+                value: self.plane_extent_m.to_string(),
+                reason: "must be finite and > 0",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// What [`McapLogger::finish`] wrote.
+#[derive(Clone, Debug, PartialEq)]
+pub struct McapLogStats {
+    /// The final file.
+    pub path: PathBuf,
+    /// Its size.
+    pub bytes: u64,
+    /// Messages per topic.
+    pub messages: BTreeMap<String, u64>,
+    /// Episodes ended, and how many of them had their steps logged.
+    pub episodes: u64,
+    /// Episodes whose steps were logged.
+    pub episodes_with_steps: u64,
+    /// Log time of the first and last message (0, 0 if none).
+    pub time_range_ns: (u64, u64),
+}
+
+struct OpenEpisode {
+    episode: u64,
+    start_ns: u64,
+    logged: bool,
+    frames: Vec<String>,
+    steps: usize,
+    non_finite: usize,
+}
+
+/// Writes one MCAP episode log. See the [crate docs](crate).
+pub struct McapLogger {
+    sink: Sink,
+    cfg: McapLogConfig,
+    /// Start of the next episode.
+    cursor_ns: u64,
+    open: Option<OpenEpisode>,
+    last_episode: Option<u64>,
+    episodes: u64,
+    episodes_with_steps: u64,
+}
+
+impl McapLogger {
+    /// Creates `<path>.partial` (truncating a stale one), writes the header, schemas, channels
+    /// and the `config` metadata record. Nothing is created if the settings are invalid.
+    pub fn create(path: impl AsRef<Path>, cfg: McapLogConfig) -> Result<Self, LogError> {
+        cfg.validate()?;
+        let sink = Sink::create(
+            path.as_ref(),
+            cfg.compress,
+            &cfg.metadata,
+            cfg.start_time_ns,
+        )?;
+        Ok(Self {
+            sink,
+            cursor_ns: cfg.start_time_ns,
+            cfg,
+            open: None,
+            last_episode: None,
+            episodes: 0,
+            episodes_with_steps: 0,
+        })
+    }
+
+    /// The final path (written by [`Self::finish`]).
+    pub fn path(&self) -> &Path {
+        self.sink.path()
+    }
+
+    /// The file being written until [`Self::finish`].
+    pub fn partial_path(&self) -> &Path {
+        self.sink.partial_path()
+    }
+
+    /// The settings in force.
+    pub fn config(&self) -> &McapLogConfig {
+        &self.cfg
+    }
+
+    /// Whether the steps of `episode` are logged (`episode % log_every == 0`). The trainer may
+    /// skip converting the steps of other episodes: [`Self::step`] ignores them anyway.
+    pub fn logs_steps(&self, episode: u64) -> bool {
+        episode.is_multiple_of(self.cfg.log_every)
+    }
+
+    /// Latest time stamped so far (simulated ns).
+    pub fn now_ns(&self) -> u64 {
+        self.sink.last_ns()
+    }
+
+    /// Where the next episode will start (simulated ns): the last episode's end plus the gap.
+    /// A resumed run passes this as [`McapLogConfig::start_time_ns`] of its new log to continue
+    /// the timeline.
+    pub fn next_episode_ns(&self) -> u64 {
+        self.cursor_ns
+    }
+
+    /// Index of the open episode, if any.
+    pub fn open_episode(&self) -> Option<u64> {
+        self.open.as_ref().map(|o| o.episode)
+    }
+
+    /// Opens `episode` at the clock's cursor. For a logged episode, writes the scene and, if
+    /// given, the reset poses (one per body of `scene`). Returns whether its steps are logged.
+    pub fn begin_episode(
+        &mut self,
+        episode: u64,
+        scene: &Scene,
+        reset_poses: Option<&[Pose]>,
+    ) -> Result<bool, LogError> {
+        if let Some(o) = &self.open {
+            return Err(LogError::EpisodeStillOpen {
+                open: o.episode,
+                requested: episode,
+            });
+        }
+        if let Some(previous) = self.last_episode {
+            if episode <= previous {
+                return Err(LogError::EpisodeOrder {
+                    previous,
+                    requested: episode,
+                });
+            }
+        }
+        let logged = self.logs_steps(episode);
+        let start_ns = self.cursor_ns;
+        let frames = if logged {
+            validate_scene(episode, scene)?
+        } else {
+            Vec::new()
+        };
+        if let (true, Some(p)) = (logged, reset_poses) {
+            if p.len() != frames.len() {
+                return Err(LogError::PoseCount {
+                    episode,
+                    t: StepLabel::Reset,
+                    expected: frames.len(),
+                    got: p.len(),
+                });
+            }
+        }
+        let mut open = OpenEpisode {
+            episode,
+            start_ns,
+            logged,
+            frames,
+            steps: 0,
+            non_finite: 0,
+        };
+        if logged {
+            let msg = messages::SceneUpdate::new(
+                start_ns,
+                &open.frames,
+                &scene.geoms,
+                self.cfg.plane_extent_m,
+            );
+            self.sink.write_json(Topic::Scene, start_ns, &msg)?;
+            if let Some(poses) = reset_poses {
+                if poses.iter().all(|p| finite(&p.pos) && finite(&p.quat)) {
+                    let msg =
+                        messages::FrameTransforms::new(start_ns, ROOT_FRAME, &open.frames, poses);
+                    self.sink.write_json(Topic::Transforms, start_ns, &msg)?;
+                } else {
+                    open.non_finite += 1;
+                }
+            }
+        }
+        self.last_episode = Some(episode);
+        self.open = Some(open);
+        Ok(logged)
+    }
+
+    /// Logs step `record.t` of the open episode (transforms and `/rl/step`), or only counts it
+    /// if the episode's steps are not logged. Steps must come in order 0, 1, 2, ...
+    /// Non-finite numbers are written as JSON `null` (a step whose poses are not finite gets no
+    /// transform) and reported once per episode on `/log`.
+    pub fn step(&mut self, record: &StepRecord<'_>) -> Result<(), LogError> {
+        let dt = self.cfg.step_dt_ns;
+        let o = self
+            .open
+            .as_mut()
+            .ok_or(LogError::NoOpenEpisode { call: "step" })?;
+        if record.t != o.steps {
+            return Err(LogError::StepOrder {
+                episode: o.episode,
+                expected: o.steps,
+                got: record.t,
+            });
+        }
+        o.steps += 1;
+        if !o.logged {
+            return Ok(());
+        }
+        if record.poses.len() != o.frames.len() {
+            return Err(LogError::PoseCount {
+                episode: o.episode,
+                t: StepLabel::Step(record.t),
+                expected: o.frames.len(),
+                got: record.poses.len(),
+            });
+        }
+        let episode = o.episode;
+        let ns = (record.t as u64 + 1)
+            .checked_mul(dt)
+            .and_then(|d| d.checked_add(o.start_ns))
+            .ok_or(LogError::ClockOverflow { episode })?;
+        let poses_ok = record
+            .poses
+            .iter()
+            .all(|p| finite(&p.pos) && finite(&p.quat));
+        let values_ok =
+            finite(record.observation) && finite(record.action) && record.reward.is_finite();
+        if !(poses_ok && values_ok) {
+            o.non_finite += 1;
+        }
+        // Temporarily take the frames out to borrow them alongside `self`.
+        let frames = std::mem::take(&mut o.frames);
+        let result = (|| {
+            if poses_ok {
+                let msg = messages::FrameTransforms::new(ns, ROOT_FRAME, &frames, record.poses);
+                self.sink.write_json(Topic::Transforms, ns, &msg)?;
+            }
+            let msg = messages::Step {
+                episode,
+                t: record.t,
+                observation: record.observation,
+                action: record.action,
+                reward: record.reward,
+            };
+            self.sink.write_json(Topic::Step, ns, &msg)
+        })();
+        if let Some(o) = self.open.as_mut() {
+            o.frames = frames;
+        }
+        result
+    }
+
+    /// Closes the open episode with its summary, stamped at `start + length·dt`, and advances the
+    /// clock to the next episode's start. A logged episode must have received either all its
+    /// steps or none (a record without a trace): anything in between is an error.
+    pub fn end_episode(&mut self, summary: &EpisodeSummary) -> Result<(), LogError> {
+        let o = self.open.as_ref().ok_or(LogError::NoOpenEpisode {
+            call: "end_episode",
+        })?;
+        if summary.episode != o.episode {
+            return Err(LogError::EpisodeMismatch {
+                open: o.episode,
+                got: summary.episode,
+            });
+        }
+        if o.logged && o.steps > 0 && o.steps != summary.length {
+            return Err(LogError::LengthMismatch {
+                episode: o.episode,
+                length: summary.length,
+                logged: o.steps,
+            });
+        }
+        let episode = o.episode;
+        let overflow = LogError::ClockOverflow { episode };
+        let end_ns = (summary.length as u64)
+            .checked_mul(self.cfg.step_dt_ns)
+            .and_then(|d| d.checked_add(o.start_ns))
+            .ok_or(overflow)?;
+        let next = end_ns
+            .checked_add(self.cfg.episode_gap_ns)
+            .ok_or(LogError::ClockOverflow { episode })?;
+        let (logged, non_finite) = (o.logged, o.non_finite);
+        let msg = messages::Episode {
+            episode,
+            iteration: summary.iteration,
+            ret: summary.ret,
+            length: summary.length,
+            terminated: summary.terminated,
+            truncated: summary.truncated,
+            diverged: summary.diverged,
+            active_pick: summary.active_pick,
+        };
+        self.sink.write_json(Topic::Episode, end_ns, &msg)?;
+        if non_finite > 0 || !summary.ret.is_finite() {
+            let text = format!(
+                "episode {episode}: non-finite values in {non_finite} step(s){}; written as null, transforms skipped",
+                if summary.ret.is_finite() { "" } else { " and in the return" }
+            );
+            self.log(LogLevel::Warning, &text)?;
+        }
+        self.open = None;
+        self.cursor_ns = next;
+        self.episodes += 1;
+        self.episodes_with_steps += u64::from(logged);
+        Ok(())
+    }
+
+    /// Logs a policy update on `/train/iteration`, stamped with the latest time so far.
+    pub fn log_iteration(&mut self, it: &IterationSummary) -> Result<(), LogError> {
+        let msg = messages::Iteration {
+            iteration: it.iteration,
+            rollouts: it.rollouts,
+            eval_return: it.eval_return,
+            grad_norm: it.grad_norm,
+            bq_variance: it.bq_variance,
+        };
+        self.sink
+            .write_json(Topic::Iteration, self.sink.last_ns(), &msg)
+    }
+
+    /// Writes `message` on `/log` (name `offbpg`), stamped with the latest time so far.
+    pub fn log(&mut self, level: LogLevel, message: &str) -> Result<(), LogError> {
+        let ns = self.sink.last_ns();
+        let msg = messages::Log {
+            timestamp: messages::Time::from_ns(ns),
+            level: level as u8,
+            message,
+            name: "offbpg",
+            file: "",
+            line: 0,
+        };
+        self.sink.write_json(Topic::Log, ns, &msg)
+    }
+
+    /// Shorthand for [`Self::log`] at [`LogLevel::Warning`].
+    pub fn warn(&mut self, message: &str) -> Result<(), LogError> {
+        self.log(LogLevel::Warning, message)
+    }
+
+    /// Writes an extra MCAP metadata record (the `config` record is written by [`Self::create`]).
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        map: &BTreeMap<String, String>,
+    ) -> Result<(), LogError> {
+        self.sink.write_metadata(name, map)
+    }
+
+    /// Writes the summary section, indexes and footer, flushes and syncs the file and renames it
+    /// from `<path>.partial` to `<path>`. Call at an episode boundary; an episode still open is
+    /// left without its summary and reported on `/log`. On error the partial file is removed.
+    pub fn finish(mut self) -> Result<McapLogStats, LogError> {
+        if let Some(o) = self.open.take() {
+            let text = format!(
+                "episode {} was not ended: the log stops after its step {}",
+                o.episode, o.steps
+            );
+            self.log(LogLevel::Warning, &text)?;
+        }
+        let path = self.sink.path().to_path_buf();
+        let s = self.sink.finish()?;
+        Ok(McapLogStats {
+            path,
+            bytes: s.bytes,
+            messages: s.messages,
+            episodes: self.episodes,
+            episodes_with_steps: self.episodes_with_steps,
+            time_range_ns: s.time_range_ns,
+        })
+    }
+}
+
+impl std::fmt::Debug for McapLogger {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("McapLogger")
+            .field("path", &self.sink.path())
+            .field("open_episode", &self.open_episode())
+            .field("now_ns", &self.sink.last_ns())
+            .finish_non_exhaustive()
+    }
+}

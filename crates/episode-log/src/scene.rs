@@ -1,0 +1,82 @@
+//! What is drawn: the bodies (frames) of a model and the geoms attached to them.
+//!
+//! Poses and geoms are the simulator's own types, so there is one definition of each.
+
+use crate::error::LogError;
+
+/// A body's pose in the world frame, MuJoCo conventions (`xpos`, `xquat` as (w, x, y, z)).
+pub use sim::BodyPose as Pose;
+/// One MuJoCo geom, in MuJoCo's conventions (sizes are half-sizes and radii).
+pub use sim::GeomInfo as Geom;
+/// Geometry kinds, as MuJoCo's `mjtGeom`. Heightfields, meshes and unknown kinds are not drawn.
+pub use sim::GeomKind;
+
+/// What a model looks like: its bodies (frames) and the geoms attached to them.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct Scene {
+    /// Body names in MuJoCo order; index 0 is normally `world`. A body named `world` is the
+    /// root frame and gets no transform; an empty name is logged as `body<i>`.
+    pub bodies: Vec<String>,
+    /// Geoms to draw.
+    pub geoms: Vec<Geom>,
+}
+
+pub(crate) fn frame_name(i: usize, name: &str) -> String {
+    if name.is_empty() {
+        format!("body{i}")
+    } else {
+        name.to_string()
+    }
+}
+
+pub(crate) fn finite(xs: &[f64]) -> bool {
+    xs.iter().all(|x| x.is_finite())
+}
+
+pub(crate) fn validate_scene(episode: u64, scene: &Scene) -> Result<Vec<String>, LogError> {
+    let bad = |reason: String| LogError::InvalidScene { episode, reason };
+    let frames: Vec<String> = scene
+        .bodies
+        .iter()
+        .enumerate()
+        .map(|(i, n)| frame_name(i, n))
+        .collect();
+    let mut seen = std::collections::BTreeSet::new();
+    for f in &frames {
+        if !seen.insert(f.as_str()) {
+            return Err(bad(format!("body name {f:?} appears twice")));
+        }
+    }
+    for (i, g) in scene.geoms.iter().enumerate() {
+        let label = if g.name.is_empty() {
+            format!("geom {i}")
+        } else {
+            format!("geom {i} ({:?})", g.name)
+        };
+        if g.body >= frames.len() {
+            return Err(bad(format!(
+                "{label} is attached to body {} but the scene has {} bodies",
+                g.body,
+                frames.len()
+            )));
+        }
+        if !finite(&g.size) || g.size.iter().any(|&s| s < 0.0) {
+            return Err(bad(format!(
+                "{label} has size {:?}; sizes must be finite and >= 0",
+                g.size
+            )));
+        }
+        if !finite(&g.pos) || !finite(&g.quat) || !g.rgba.iter().all(|c| c.is_finite()) {
+            return Err(bad(format!("{label} has a non-finite pos, quat or rgba")));
+        }
+        let n2: f64 = g.quat.iter().map(|q| q * q).sum();
+        if (n2 - 1.0).abs() > 1e-6 {
+            return Err(bad(format!(
+                "{label} has quaternion {:?} (w,x,y,z) of norm {}; expected a unit quaternion",
+                g.quat,
+                n2.sqrt()
+            )));
+        }
+    }
+    Ok(frames)
+}

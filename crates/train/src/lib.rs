@@ -12,8 +12,8 @@
 //! - [`task`]: what the loop needs from an environment; [`sim_task`] implements it on the
 //!   MuJoCo tasks of `sim`, [`task::toy`] on closed-form tasks for tests.
 //! - [`run_dir`]: the files of a run (atomic writes, refusal to overwrite).
-//! - `mcap_log`: the Foxglove-ready MCAP episode log; [`episode_log`] is the training loop's
-//!   observer that feeds it (episode summaries, every K-th episode's steps, iterations, warnings).
+//! - [`log_observer`]: the training loop's observer that feeds the `episode_log` crate's MCAP
+//!   log (episode summaries, every K-th episode's steps, iterations, warnings).
 //!
 //! The experiments built on this loop (bandit reproduction, `compare`, the pick benchmark) live
 //! in the `experiments` crate.
@@ -21,9 +21,9 @@
 //! Randomness is always derived from the run seed ([`seeds`]).
 
 pub mod config;
-pub mod episode_log;
 pub mod error;
 pub mod estimator;
+pub mod log_observer;
 pub mod policy_state;
 pub mod run_dir;
 pub mod seeds;
@@ -32,8 +32,6 @@ pub mod stats;
 pub mod task;
 pub mod trainer;
 pub mod update;
-
-pub mod mcap_log;
 
 pub use config::{Exploration, Method, TrainConfig, UpdateRule};
 pub use error::TrainError;

@@ -60,22 +60,13 @@ fn main() -> ExitCode {
     }
 }
 
-/// The error and its causes on one line, like anyhow's `{:#}`, but without repeating a cause
-/// whose text an outer message already quotes (many library errors name their OS error in
-/// their own message *and* expose it as `source()`).
+/// The error and its causes on one line, outermost first, like anyhow's `{:#}`. Every library
+/// error reports its cause through `source()` only, so each cause is printed exactly once.
 fn error_chain(err: &anyhow::Error) -> String {
-    let mut line = String::new();
-    for cause in err.chain() {
-        let text = cause.to_string();
-        if line.contains(&text) {
-            continue;
-        }
-        if !line.is_empty() {
-            line.push_str(": ");
-        }
-        line.push_str(&text);
-    }
-    line
+    err.chain()
+        .map(|cause| cause.to_string())
+        .collect::<Vec<_>>()
+        .join(": ")
 }
 
 #[cfg(test)]
@@ -83,12 +74,14 @@ mod tests {
     use super::error_chain;
 
     #[test]
-    fn chain_prints_each_cause_once() {
-        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
-        let err = anyhow::Error::new(io).context("cannot read x.xml: no such file");
-        assert_eq!(error_chain(&err), "cannot read x.xml: no such file");
+    fn chain_prints_every_cause_in_order() {
         let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
         let err = anyhow::Error::new(io).context("cannot read x.xml");
         assert_eq!(error_chain(&err), "cannot read x.xml: no such file");
+        let err = err.context("loading the task");
+        assert_eq!(
+            error_chain(&err),
+            "loading the task: cannot read x.xml: no such file"
+        );
     }
 }

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+use anyhow::Context;
 use experiments::compare::{self, RunResult};
 use train::run_dir;
 use train::sim_task::SimTask;
@@ -118,7 +119,10 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
             methods.push(m);
         }
     }
-    let exploration = args.exploration.parse()?;
+    let exploration = args
+        .exploration
+        .parse()
+        .context("invalid value for --exploration")?;
     let mut configs = Vec::new();
     for &m in &methods {
         for k in 0..args.seeds {

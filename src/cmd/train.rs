@@ -149,7 +149,10 @@ impl TrainArgs {
         if let Some(f) = &self.features {
             c.features = f.clone();
         }
-        c.exploration = self.exploration.parse()?;
+        c.exploration = self
+            .exploration
+            .parse()
+            .context("invalid value for --exploration")?;
         c.seed = self.seed;
         c.update = self.update.parse()?;
         if let Some(v) = self.samples {

@@ -63,6 +63,26 @@ pub enum PolicyError {
         /// The rejected floor.
         value: f64,
     },
+    /// The estimated Fisher information could not be factorised, even with damping.
+    #[error(
+        "the {what} Fisher information ({dim}x{dim}) is not positive definite even with damping"
+    )]
+    FisherNotPositiveDefinite {
+        /// Which Fisher.
+        what: &'static str,
+        /// Its size.
+        dim: usize,
+    },
+    /// A name (exploration mode, ...) is not one this crate knows.
+    #[error("unknown {what} `{name}` (known: {known})")]
+    UnknownName {
+        /// What kind of name.
+        what: &'static str,
+        /// The name given.
+        name: String,
+        /// The names that exist.
+        known: &'static str,
+    },
 }
 
 /// Shorthand for results of this crate.

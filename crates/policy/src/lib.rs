@@ -42,6 +42,13 @@
 //! the active sampler and the cheap diagonal natural gradient
 //! [`ParameterGaussian::natural_gradient`] G⁻¹ g = (s² ⊙ g_m, g_log s / 2).
 //!
+//! ## The learner's policy
+//! [`PolicyState`] is what the training loop updates: θ for parameter or action exploration
+//! (and ARS's feature normaliser), the controller of an episode, and, through [`FisherOp`], the
+//! scores, whitened scores and Fisher solves the estimators need. It implements the [`Policy`]
+//! trait, behind which other controller classes plug in; its score formulas are the ones of
+//! [`ParameterGaussian`] and [`LinearGaussian`] (one implementation each).
+//!
 //! ## Floors and validation
 //! Constructors and `set_params` check lengths and finiteness once; hot-path methods on slices
 //! then only `assert!` lengths (a mismatch is a programming error; see each `# Panics`).
@@ -80,6 +87,8 @@
 
 mod bandit;
 mod error;
+pub mod fisher_op;
+mod learner;
 mod linear;
 mod parameter;
 #[cfg(test)]
@@ -87,6 +96,8 @@ mod testutil;
 
 pub use bandit::GaussianBandit;
 pub use error::{PolicyError, Result};
+pub use fisher_op::{action_score, feature_gram, parameter_score, parameter_whitened, FisherOp};
+pub use learner::{Exploration, Normaliser, Policy, PolicyState};
 pub use linear::{linear_act, LinearGaussian};
 pub use parameter::ParameterGaussian;
 

@@ -308,11 +308,7 @@ impl ParameterGaussian {
             self.n_params(),
             "score_of_eps: out has wrong length"
         );
-        let d = self.dim();
-        for i in 0..d {
-            out[i] = eps[i] / self.std[i];
-            out[d + i] = eps[i] * eps[i] - 1.0;
-        }
+        score_of_eps_std(eps, &self.std, out);
     }
 
     /// Score as a function of ε (w = m + s ⊙ ε): (ε/s, ε² − 1).
@@ -733,5 +729,16 @@ mod tests {
                 prop_assert!((second - g[i]).abs() <= tol, "E[u_{}^2] = {} vs {} tol {}", i, second, g[i], tol);
             }
         }
+    }
+}
+
+/// The parameter-space score at ε for stds s, (ε/s, ε² − 1), written into `out` (length 2·dim).
+/// The one implementation of this formula: [`ParameterGaussian::score_of_eps_into`] and the
+/// learner's [`crate::PolicyState::parameter_score`] both call it.
+pub(crate) fn score_of_eps_std(eps: &[f64], std: &[f64], out: &mut [f64]) {
+    let d = eps.len();
+    for i in 0..d {
+        out[i] = eps[i] / std[i];
+        out[d + i] = eps[i] * eps[i] - 1.0;
     }
 }

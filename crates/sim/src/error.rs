@@ -16,7 +16,7 @@ pub enum SimError {
         found_string: String,
     },
     /// The MJCF file could not be opened.
-    #[error("cannot read MJCF file {}: {source}", path.display())]
+    #[error("cannot read MJCF file {}", path.display())]
     ModelFile {
         path: PathBuf,
         #[source]

@@ -4,9 +4,9 @@
 //!
 //! `cargo run --release -p train --example gradient_quality -- pendulum 5`
 
+use policy::PolicyState;
 use rayon::prelude::*;
 use train::estimator::{self, Outcome, PlanCtx};
-use train::policy_state::PolicyState;
 use train::seeds::{stream_seed, Purpose};
 use train::sim_task::SimTask;
 use train::task::{EpisodeSpec, Task};

@@ -22,10 +22,10 @@ pub struct EpisodeLog {
     bodies: usize,
 }
 
-fn log_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
+fn log_err(path: &Path, source: mcap_log::McapLogError) -> TrainError {
     TrainError::Log {
         path: path.to_path_buf(),
-        reason: e.to_string(),
+        source,
     }
 }
 
@@ -61,7 +61,11 @@ impl EpisodeLog {
         }
         meta.insert(
             "config_json".into(),
-            serde_json::to_string(config).map_err(|e| log_err(path, e))?,
+            serde_json::to_string(config).map_err(|source| TrainError::Json {
+                path: path.to_path_buf(),
+                what: "configuration",
+                source,
+            })?,
         );
         cfg.metadata = meta;
         let logger = McapLogger::create(path, cfg).map_err(|e| log_err(path, e))?;

@@ -1,8 +1,11 @@
 //! The crate's one error type: every variant carries the facts a user needs (flag, value, file).
+//!
+//! Errors of the other crates are wrapped, never flattened into text: their message is reached
+//! through [`std::error::Error::source`], and no variant repeats its cause in its own message.
 
 use std::path::PathBuf;
 
-/// Everything that can go wrong while configuring, training, checkpointing or comparing.
+/// Everything that can go wrong while configuring, training or checkpointing.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
     /// A configuration value is out of range or inconsistent with another one.
@@ -22,42 +25,79 @@ pub enum TrainError {
     #[error("method `{method}` does not support --exploration {exploration}")]
     Unsupported { method: String, exploration: String },
     /// A file could not be read or written.
-    /// The OS error is part of the message (and not also a `source`), so `{:#}` chains print it
-    /// once; the other variants flatten their causes into text the same way.
-    #[error("{action} {path}: {err}")]
+    #[error("{action} {}", path.display())]
     Io {
         action: &'static str,
         path: PathBuf,
-        err: std::io::Error,
+        #[source]
+        source: std::io::Error,
     },
-    /// A JSON file (checkpoint, config) is malformed or does not match this run.
-    #[error("{path} is not a valid {what}: {reason}")]
+    /// A JSON file (checkpoint, config) could not be parsed or written.
+    #[error("{} is not a valid {what}", path.display())]
+    Json {
+        path: PathBuf,
+        what: &'static str,
+        #[source]
+        source: serde_json::Error,
+    },
+    /// A JSON file parsed but does not fit this run (wrong format, wrong policy shape).
+    #[error("{} is not a valid {what}: {reason}", path.display())]
     Corrupt {
         path: PathBuf,
         what: &'static str,
         reason: String,
     },
+    /// The saved state of an estimator does not fit it.
+    #[error("the saved state of estimator `{method}` does not fit it")]
+    EstimatorState {
+        method: &'static str,
+        #[source]
+        source: serde_json::Error,
+    },
     /// The output folder already holds results.
-    #[error("output folder {path} already exists (pass --force to overwrite it, or --resume to continue it)")]
+    #[error("output folder {} already exists (pass --force to overwrite it, or --resume to continue it)", path.display())]
     OutputExists { path: PathBuf },
     /// The simulator failed (model loading, a NaN action, ...).
-    #[error("simulation failed: {0}")]
-    Sim(String),
+    #[error("simulation failed")]
+    Sim(#[from] sim::SimError),
     /// The Gaussian-process core failed (a Cholesky factor that could not be repaired, ...).
-    #[error("Gaussian-process computation failed: {0}")]
-    Gp(String),
+    #[error("Gaussian-process computation failed")]
+    Gp(#[from] gp_core::GpError),
+    /// The policy maths failed (an indefinite estimated Fisher, a bad parameter, ...).
+    #[error("policy computation failed")]
+    Policy(#[from] policy::PolicyError),
     /// The numbers of an iteration are not finite (a diverged estimate); carries where.
     #[error("non-finite {what} at iteration {iteration}")]
     NonFinite {
         what: &'static str,
         iteration: usize,
     },
+    /// An estimator's own Gram matrix stayed indefinite even with jitter.
+    #[error("Gram matrix of {points} samples is not positive definite")]
+    NotPositiveDefinite { points: usize },
+    /// An estimator was asked for something its inputs cannot give.
+    #[error("estimator `{method}`: {reason}")]
+    Estimator {
+        method: &'static str,
+        reason: &'static str,
+    },
+    /// A closed-form test task produced a non-finite action.
+    #[error("non-finite action {value}")]
+    NonFiniteAction { value: f64 },
+    /// Vectors that must agree in size do not (a programming error, never a divergence).
+    #[error("{what} has length {got}, expected {expected}")]
+    Dimension {
+        what: &'static str,
+        expected: usize,
+        got: usize,
+    },
     /// The episode logger failed.
-    #[error("episode log {path}: {reason}")]
-    Log { path: PathBuf, reason: String },
-    /// Plotting failed.
-    #[error("plot {path}: {reason}")]
-    Plot { path: PathBuf, reason: String },
+    #[error("episode log {}", path.display())]
+    Log {
+        path: PathBuf,
+        #[source]
+        source: crate::mcap_log::McapLogError,
+    },
 }
 
 impl TrainError {
@@ -77,7 +117,7 @@ impl TrainError {
         TrainError::Io {
             action,
             path: path.into(),
-            err: source,
+            source,
         }
     }
 }

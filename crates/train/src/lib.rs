@@ -24,7 +24,6 @@ pub mod config;
 pub mod episode_log;
 pub mod error;
 pub mod estimator;
-pub mod policy_state;
 pub mod run_dir;
 pub mod seeds;
 pub mod sim_task;
@@ -32,11 +31,13 @@ pub mod stats;
 pub mod task;
 pub mod trainer;
 pub mod update;
+pub mod vocab;
 
 pub mod mcap_log;
 
-pub use config::{Exploration, Method, TrainConfig, UpdateRule};
+pub use config::TrainConfig;
 pub use error::TrainError;
 pub use trainer::{
     Checkpoint, CurvePoint, IterationReport, Observer, RunEnd, Summary, TrainState, Trainer,
 };
+pub use vocab::{Exploration, Method, UpdateRule};

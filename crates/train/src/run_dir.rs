@@ -66,10 +66,10 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
 
 /// Pretty JSON, written atomically.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), TrainError> {
-    let mut s = serde_json::to_string_pretty(value).map_err(|e| TrainError::Corrupt {
+    let mut s = serde_json::to_string_pretty(value).map_err(|source| TrainError::Json {
         path: path.to_path_buf(),
         what: "JSON value",
-        reason: e.to_string(),
+        source,
     })?;
     s.push('\n');
     write_atomic(path, s.as_bytes())
@@ -78,10 +78,10 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), TrainError
 /// Read a JSON file; a missing, unreadable or malformed file is an error naming it.
 pub fn read_json<T: DeserializeOwned>(path: &Path, what: &'static str) -> Result<T, TrainError> {
     let text = fs::read_to_string(path).map_err(|e| TrainError::io("read", path, e))?;
-    serde_json::from_str(&text).map_err(|e| TrainError::Corrupt {
+    serde_json::from_str(&text).map_err(|source| TrainError::Json {
         path: path.to_path_buf(),
         what,
-        reason: e.to_string(),
+        source,
     })
 }
 

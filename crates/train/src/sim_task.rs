@@ -20,7 +20,7 @@ pub struct SimTask {
 }
 
 fn sim_err(e: sim::SimError) -> TrainError {
-    TrainError::Sim(e.to_string())
+    TrainError::Sim(e)
 }
 
 impl SimTask {

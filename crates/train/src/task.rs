@@ -291,7 +291,7 @@ pub mod toy {
                     a += n.std[0] * e;
                 }
                 if !a.is_finite() {
-                    return Err(TrainError::Sim(format!("non-finite action {a}")));
+                    return Err(TrainError::NonFiniteAction { value: a });
                 }
                 let a = a.clamp(-5.0, 5.0);
                 let r = -(x * x + 0.1 * a * a);

@@ -17,11 +17,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Exploration, Method, TrainConfig};
 use crate::error::TrainError;
-use crate::estimator::{self, fisher, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
-use crate::policy_state::PolicyState;
+use crate::estimator::{self, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
 use crate::seeds::{stream_seed, Purpose};
 use crate::task::{ActionNoise, Episode, EpisodeSpec, Task};
 use crate::update;
+use policy::PolicyState;
 
 /// One point of the learning curve.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -421,8 +421,8 @@ impl<'t> Trainer<'t> {
             ..Outcome::default()
         };
         if needs.score || p.exploration == Exploration::Action {
-            o.score = fisher::action_score(&ep.features, &ep.noise, f, &p.std());
-            o.fisher = fisher::feature_gram(&ep.features, f);
+            o.score = p.path_score(&ep.features, &ep.noise);
+            o.fisher = policy::feature_gram(&ep.features, f);
         }
         if needs.feature_stats {
             let mut sum = vec![0.0; f];

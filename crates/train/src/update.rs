@@ -9,7 +9,7 @@
 
 use crate::config::UpdateRule;
 use crate::estimator::Estimate;
-use crate::policy_state::PolicyState;
+use policy::PolicyState;
 
 /// The step Δθ of an estimate (zeros for a zero or non-finite gradient).
 pub fn step(rule: UpdateRule, est: &Estimate, step_size: f64, kl: f64) -> Vec<f64> {
@@ -64,12 +64,12 @@ pub fn apply(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimator::fisher::FisherOp;
+    use policy::FisherOp;
 
     #[test]
     fn natural_step_has_the_requested_kl() {
         let p = PolicyState::parameter(1, 3, 0.4);
-        let op = FisherOp::parameter(&p);
+        let op = FisherOp::parameter(&p.std());
         let g = vec![1.0, -2.0, 0.5, 0.3, 0.1, -0.2];
         let est = Estimate {
             natural: Some(op.solve(&g)),

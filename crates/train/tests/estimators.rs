@@ -3,8 +3,8 @@
 
 use gp_core::{ParameterSpaceScore, QuadraticFisher, Quadrature};
 use nalgebra::DVector;
+use policy::PolicyState;
 use train::estimator::{self, bq, Outcome, PlanCtx};
-use train::policy_state::PolicyState;
 use train::task::toy::Quadratic;
 use train::task::{EpisodeSpec, Task};
 use train::{Method, TrainConfig};
@@ -130,15 +130,12 @@ fn model_one_matches_gp_core() {
         })
         .collect();
     let returns: Vec<f64> = (0..7).map(|i| (i as f64 * 0.9).cos() - 0.3).collect();
-    let uw: Vec<Vec<f64>> = eps
-        .iter()
-        .map(|e| estimator::fisher::parameter_whitened(e))
-        .collect();
+    let uw: Vec<Vec<f64>> = eps.iter().map(|e| policy::parameter_whitened(e)).collect();
     let noise_rel = 1e-2;
     let (c, var) = bq::weights(bq::BqModel::One, &uw, &returns, noise_rel).unwrap();
     let mut g = [0.0; 6];
     for (ci, e) in c.iter().zip(&eps) {
-        for (gk, uk) in g.iter_mut().zip(estimator::fisher::parameter_score(e, &s)) {
+        for (gk, uk) in g.iter_mut().zip(policy::parameter_score(e, &s)) {
             *gk += ci * uk;
         }
     }

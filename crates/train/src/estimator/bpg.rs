@@ -25,7 +25,6 @@ use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use super::bq::{self, BqModel};
-use super::fisher::feature_gram;
 use super::{
     active_parameter_plan, batch_returns, combine, gp, load_json, passive_plan, save_json,
     score_batch, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned,
@@ -34,6 +33,7 @@ use crate::config::Exploration;
 use crate::error::TrainError;
 use crate::seeds::{stream, stream_seed, Purpose};
 use crate::task::NoiseSeq;
+use policy::feature_gram;
 
 /// Active-sampler settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -174,9 +174,10 @@ impl PredictedActionScore {
             .unwrap_or(0)
             .min(horizon);
         if steps == 0 || f == 0 {
-            return Err(TrainError::Gp(
-                "no states to predict the action-space score from".into(),
-            ));
+            return Err(TrainError::Estimator {
+                method: "bpg",
+                reason: "no states to predict the action-space score from",
+            });
         }
         let mut phi = vec![0.0; steps * f];
         for t in 0..steps {

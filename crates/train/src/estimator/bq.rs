@@ -71,9 +71,7 @@ pub fn factor(mut k: DMatrix<f64>, noise: f64) -> Result<Cholesky<f64, Dyn>, Tra
             jitter * 100.0
         };
     }
-    Err(TrainError::Gp(format!(
-        "Gram matrix of {n} samples is not positive definite"
-    )))
+    Err(TrainError::NotPositiveDefinite { points: n })
 }
 
 /// Gram matrix of whitened scores.
@@ -135,7 +133,7 @@ mod tests {
         let pts: Vec<Vec<f64>> = (0..6)
             .map(|i| {
                 let e = [0.3 * i as f64 - 0.8, 1.0 - 0.4 * i as f64];
-                crate::estimator::fisher::parameter_whitened(&e)
+                policy::parameter_whitened(&e)
             })
             .collect();
         for model in [BqModel::One, BqModel::Two] {

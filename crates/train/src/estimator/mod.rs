@@ -13,7 +13,6 @@
 pub mod ars;
 pub mod bpg;
 pub mod bq;
-pub mod fisher;
 pub mod mc;
 pub mod reuse;
 pub mod se;
@@ -24,11 +23,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Exploration, Method, TrainConfig};
 use crate::error::TrainError;
-use crate::policy_state::PolicyState;
 use crate::seeds::{stream, stream_seed, Purpose};
 use crate::stats::standardise;
 use crate::task::NoiseSeq;
-use fisher::FisherOp;
+use policy::FisherOp;
+use policy::PolicyState;
 
 /// One planned episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -247,7 +246,7 @@ pub(crate) fn active_parameter_plan(p: &PolicyState, picks: Vec<Vec<f64>>) -> Ve
 
 /// A gp-core error as the crate's error.
 pub(crate) fn gp(e: gp_core::GpError) -> TrainError {
-    TrainError::Gp(e.to_string())
+    TrainError::Gp(e)
 }
 
 /// `Estimator::save_state` for state kept as one serialisable value.
@@ -283,20 +282,24 @@ pub(crate) fn score_batch(
             let s = policy.std();
             let u = plan
                 .iter()
-                .map(|p| fisher::parameter_score(&p.eps, &s))
+                .map(|p| policy::parameter_score(&p.eps, &s))
                 .collect();
             let uw = plan
                 .iter()
-                .map(|p| fisher::parameter_whitened(&p.eps))
+                .map(|p| policy::parameter_whitened(&p.eps))
                 .collect();
             Ok(ScoreBatch {
                 u,
                 uw,
-                op: FisherOp::parameter(policy),
+                op: FisherOp::parameter(&s),
             })
         }
         Exploration::Action => {
-            let op = FisherOp::action(policy, outcomes, damping)?;
+            let op = FisherOp::action(
+                policy,
+                outcomes.iter().map(|o| (o.fisher.as_slice(), o.length)),
+                damping,
+            )?;
             let u: Vec<Vec<f64>> = outcomes.iter().map(|o| o.score.clone()).collect();
             let uw = u.iter().map(|x| op.whiten(x)).collect();
             Ok(ScoreBatch { u, uw, op })

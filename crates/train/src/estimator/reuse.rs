@@ -25,16 +25,16 @@ use serde::{Deserialize, Serialize};
 
 use super::bpg::{pick_sequence, SamplerSettings};
 use super::bq::{self, BqModel};
-use super::fisher::{parameter_score, parameter_whitened, FisherOp};
 use super::ScoreBatch;
 use super::{
     active_parameter_plan, combine, gp, load_json, passive_plan, save_json, Estimate, Estimator,
     Needs, Outcome, PlanCtx, Planned,
 };
 use crate::error::TrainError;
-use crate::policy_state::PolicyState;
 use crate::seeds::{stream, Purpose};
 use crate::stats::standardise;
+use policy::PolicyState;
+use policy::{parameter_score, parameter_whitened, FisherOp};
 
 /// One past rollout.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -225,7 +225,7 @@ impl Estimator for ReuseBpg {
         let batch = ScoreBatch {
             u: eps.iter().map(|e| parameter_score(e, &s)).collect(),
             uw: eps.iter().map(|e| parameter_whitened(e)).collect(),
-            op: FisherOp::parameter(p),
+            op: FisherOp::parameter(&s),
         };
         let r = standardise(&rets);
         let (c, var) = bq::weights(self.model, &batch.uw, &r, self.noise_rel)?;

@@ -32,14 +32,14 @@ use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
 use super::bpg::{build_sampler, SamplerSettings};
-use super::fisher::FisherOp;
 use super::reuse::{pool_capacity, Memory, Past};
 use super::{gp, load_json, save_json, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
 use crate::config::TrainConfig;
 use crate::error::TrainError;
-use crate::policy_state::PolicyState;
 use crate::seeds::{stream, Purpose};
 use crate::stats::standardise;
+use policy::FisherOp;
+use policy::PolicyState;
 
 /// Initial length-scale (and centre of its prior) as a multiple of the initial exploration std.
 pub const LENGTHSCALE_FACTOR: f64 = 2.0;
@@ -303,7 +303,7 @@ impl Estimator for OffBpgSe {
             Memory::batch(ctx, plan, outcomes),
             pool_capacity(self.settings.reuse),
         );
-        let natural = FisherOp::parameter(p).solve(&gradient);
+        let natural = FisherOp::parameter(&p.std()).solve(&gradient);
         Ok(Estimate {
             gradient,
             natural: Some(natural),

@@ -89,7 +89,7 @@ pub enum McapLogError {
         path: PathBuf,
     },
     /// A file could not be created, written, synced, renamed or removed.
-    #[error("cannot {action} {path}: {source}")]
+    #[error("cannot {action} {path}")]
     Io {
         /// What was attempted (`"create"`, `"flush"`, `"rename onto"`, ...).
         action: &'static str,
@@ -99,7 +99,7 @@ pub enum McapLogError {
         source: std::io::Error,
     },
     /// The MCAP writer failed.
-    #[error("MCAP writer failed on {path}: {source}")]
+    #[error("MCAP writer failed on {path}")]
     Mcap {
         /// The `.partial` file being written.
         path: PathBuf,
@@ -107,7 +107,7 @@ pub enum McapLogError {
         source: mcap::McapError,
     },
     /// A payload could not be encoded as JSON.
-    #[error("cannot encode a {topic} message as JSON: {source}")]
+    #[error("cannot encode a {topic} message as JSON")]
     Json {
         /// The topic.
         topic: &'static str,

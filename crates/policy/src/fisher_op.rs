@@ -4,9 +4,8 @@
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
-use crate::error::TrainError;
-use crate::estimator::Outcome;
-use crate::policy_state::PolicyState;
+use crate::error::PolicyError;
+use crate::learner::PolicyState;
 
 /// The Fisher information G of the current policy, factorised.
 #[derive(Debug, Clone)]
@@ -24,34 +23,37 @@ pub enum FisherOp {
 }
 
 impl FisherOp {
-    /// The analytic Fisher of parameter exploration.
-    pub fn parameter(policy: &PolicyState) -> Self {
-        FisherOp::Parameter { s: policy.std() }
+    /// The analytic Fisher of parameter exploration with stds `s`.
+    pub fn parameter(s: &[f64]) -> Self {
+        FisherOp::Parameter { s: s.to_vec() }
     }
 
-    /// The estimated Fisher of action exploration from a batch's path statistics.
-    pub fn action(
+    /// The estimated Fisher of action exploration from a batch's paths, each given as its
+    /// Σ_t φ_t φ_tᵀ (row-major) and its length.
+    pub fn action<'a>(
         policy: &PolicyState,
-        outcomes: &[Outcome],
+        paths: impl IntoIterator<Item = (&'a [f64], usize)>,
         damping: f64,
-    ) -> Result<Self, TrainError> {
+    ) -> Result<Self, PolicyError> {
         let f = policy.feature_dim;
         let mut s = DMatrix::<f64>::zeros(f, f);
         let mut tbar = 0.0;
-        for o in outcomes {
-            if o.fisher.len() != f * f {
-                return Err(TrainError::Gp(format!(
-                    "episode Fisher has {} entries, expected {}",
-                    o.fisher.len(),
-                    f * f
-                )));
+        let mut n = 0usize;
+        for (gram, length) in paths {
+            if gram.len() != f * f {
+                return Err(PolicyError::LengthMismatch {
+                    name: "episode Fisher",
+                    expected: f * f,
+                    got: gram.len(),
+                });
             }
-            for (i, v) in o.fisher.iter().enumerate() {
+            for (i, v) in gram.iter().enumerate() {
                 s[(i / f, i % f)] += v;
             }
-            tbar += o.length as f64;
+            tbar += length as f64;
+            n += 1;
         }
-        let count = outcomes.len().max(1) as f64;
+        let count = n.max(1) as f64;
         s /= count;
         tbar = (tbar / count).max(1.0);
         let scale = (s.trace() / f as f64).max(1e-12);
@@ -71,9 +73,10 @@ impl FisherOp {
             }
             jitter *= 10.0;
         }
-        Err(TrainError::Gp(
-            "action-space Fisher is not positive definite even with damping".into(),
-        ))
+        Err(PolicyError::FisherNotPositiveDefinite {
+            what: "action-space",
+            dim: f,
+        })
     }
 
     /// ũ = L⁻¹ u.
@@ -143,8 +146,8 @@ impl FisherOp {
 
 /// θ-space score of parameter exploration at ε: u = (ε/s, ε² − 1).
 pub fn parameter_score(eps: &[f64], s: &[f64]) -> Vec<f64> {
-    let mut u: Vec<f64> = eps.iter().zip(s).map(|(e, s)| e / s).collect();
-    u.extend(eps.iter().map(|e| e * e - 1.0));
+    let mut u = vec![0.0; 2 * eps.len()];
+    crate::parameter::score_of_eps_std(eps, s, &mut u);
     u
 }
 
@@ -162,15 +165,12 @@ pub fn action_score(features: &[f64], noise: &[f64], f: usize, sigma: &[f64]) ->
     let steps = noise.len() / a.max(1);
     let mut u = vec![0.0; a * f + a];
     for t in 0..steps {
-        let phi = &features[t * f..(t + 1) * f];
-        for j in 0..a {
-            let e = noise[t * a + j];
-            let c = e / sigma[j];
-            for k in 0..f {
-                u[j * f + k] += c * phi[k];
-            }
-            u[a * f + j] += e * e - 1.0;
-        }
+        crate::linear::add_step_score(
+            &features[t * f..(t + 1) * f],
+            &noise[t * a..(t + 1) * a],
+            sigma,
+            &mut u,
+        );
     }
     u
 }
@@ -193,7 +193,7 @@ pub fn feature_gram(features: &[f64], f: usize) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Exploration;
+    use crate::learner::Exploration;
 
     #[test]
     fn whitening_and_solve_agree_with_the_fisher_metric() {
@@ -206,7 +206,7 @@ mod tests {
             log_std: vec![0.3f64.ln(), 2.0f64.ln()],
             normaliser: None,
         };
-        let op = FisherOp::parameter(&p);
+        let op = FisherOp::parameter(&p.std());
         let u = parameter_score(&[0.5, -1.5], &p.std());
         let v = parameter_score(&[1.2, 0.1], &p.std());
         let dot: f64 = op
@@ -230,12 +230,8 @@ mod tests {
         let feats = [1.0, 0.5, 1.0, -0.3, 2.0, 1.0, 0.8, -1.0, 1.0];
         let noise = [0.3, -1.0, 1.2, 0.4, -0.7, 0.9];
         let u = action_score(&feats, &noise, 3, &p.std());
-        let o = Outcome {
-            length: 3,
-            fisher: feature_gram(&feats, 3),
-            ..Outcome::default()
-        };
-        let op = FisherOp::action(&p, &[o], 1e-3).unwrap();
+        let gram = feature_gram(&feats, 3);
+        let op = FisherOp::action(&p, [(gram.as_slice(), 3)], 1e-3).unwrap();
         let wu = op.whiten(&u);
         let direct: f64 = u.iter().zip(op.solve(&u)).map(|(a, b)| a * b).sum();
         let dot: f64 = wu.iter().map(|a| a * a).sum();

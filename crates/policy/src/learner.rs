@@ -1,14 +1,92 @@
-//! The learner's policy parameters θ and how they become a controller for one episode.
+//! The learner's policy: θ, how it becomes a controller for one episode, and its scores.
 //!
-//! - Parameter exploration: θ = (m, log s), w = m + s ⊙ ε per episode, ε ~ N(0, I).
-//! - Action exploration: θ = (W, log σ), a = W φ(s) + σ ⊙ ε every step.
+//! - Parameter exploration: θ = (m, log s), w = m + s ⊙ ε per episode, ε ~ N(0, I)
+//!   (the [`crate::ParameterGaussian`] of this crate, whose score formula it shares).
+//! - Action exploration: θ = (W, log σ), a = W φ(s) + σ ⊙ ε every step
+//!   (the [`crate::LinearGaussian`], whose per-step score it shares).
 //! - ARS: W plus a running normaliser of the features, folded into the weights it sends.
 //!
 //! W is stored action × feature, row-major.
+//!
+//! The training loop sees a policy through the [`Policy`] trait; [`PolicyState`] (a linear
+//! controller) is its implementation today, and other controller classes plug in beside it.
+
+use std::fmt;
+use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::Exploration;
+use crate::error::PolicyError;
+use crate::fisher_op::{action_score, parameter_score, FisherOp};
+
+/// Where the exploration noise enters (`--exploration`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Exploration {
+    /// Perturb the controller weights once per episode, w = m + s ⊙ ε.
+    Parameter,
+    /// Gaussian noise on every action, a = W φ(s) + σ ⊙ ε.
+    Action,
+}
+
+impl Exploration {
+    /// Every mode.
+    pub const ALL: [Exploration; 2] = [Exploration::Parameter, Exploration::Action];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Exploration::Parameter => "parameter",
+            Exploration::Action => "action",
+        }
+    }
+}
+
+impl fmt::Display for Exploration {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Exploration {
+    type Err = PolicyError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Exploration::ALL
+            .into_iter()
+            .find(|e| e.name() == s)
+            .ok_or_else(|| PolicyError::UnknownName {
+                what: "exploration",
+                name: s.to_string(),
+                known: "parameter, action",
+            })
+    }
+}
+
+/// What the training loop needs from a policy class: θ and its update, the controller an
+/// episode runs, and the scores and Fisher information of the episodes it explored.
+pub trait Policy: Clone + fmt::Debug + Send + Sync {
+    /// Where this policy explores.
+    fn exploration(&self) -> Exploration;
+    /// Number of controller weights.
+    fn n_weights(&self) -> usize;
+    /// θ as one vector.
+    fn theta(&self) -> Vec<f64>;
+    /// The exploration stds.
+    fn std(&self) -> Vec<f64>;
+    /// Add a step to θ, keeping every std at or above `min_std`.
+    fn step(&mut self, delta: &[f64], min_std: f64);
+    /// The controller weights sent to the environment for raw weights `w`.
+    fn controller(&self, w: &[f64]) -> Vec<f64>;
+    /// The evaluation controller (no exploration).
+    fn eval_controller(&self) -> Vec<f64>;
+    /// θ-space score of a parameter-space episode explored with ε.
+    fn parameter_score(&self, eps: &[f64]) -> Vec<f64>;
+    /// θ-space path score of an action-space episode from its features (steps × features,
+    /// row-major) and sampled noise (steps × actions).
+    fn path_score(&self, features: &[f64], noise: &[f64]) -> Vec<f64>;
+    /// The analytic Fisher of parameter exploration, factorised.
+    fn parameter_fisher(&self) -> FisherOp;
+}
 
 /// Running mean and variance of the features visited by learning episodes (ARS V2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -88,7 +166,7 @@ impl Normaliser {
     }
 }
 
-/// θ and the policy's shape.
+/// θ and the shape of a linear controller (the learner's policy).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PolicyState {
     pub exploration: Exploration,
@@ -198,6 +276,50 @@ impl PolicyState {
     /// The evaluation controller: the mean, no exploration.
     pub fn eval_controller(&self) -> Vec<f64> {
         self.controller(&self.mean)
+    }
+
+    /// θ-space score of parameter exploration at ε: u = (ε/s, ε² − 1).
+    pub fn parameter_score(&self, eps: &[f64]) -> Vec<f64> {
+        parameter_score(eps, &self.std())
+    }
+
+    /// Path score of action exploration from one episode's features and sampled noise:
+    /// ∂/∂W_jk = Σ_t ε_tj φ_tk / σ_j, ∂/∂log σ_j = Σ_t (ε_tj² − 1).
+    pub fn path_score(&self, features: &[f64], noise: &[f64]) -> Vec<f64> {
+        action_score(features, noise, self.feature_dim, &self.std())
+    }
+}
+
+impl Policy for PolicyState {
+    fn exploration(&self) -> Exploration {
+        self.exploration
+    }
+    fn n_weights(&self) -> usize {
+        PolicyState::n_weights(self)
+    }
+    fn theta(&self) -> Vec<f64> {
+        PolicyState::theta(self)
+    }
+    fn std(&self) -> Vec<f64> {
+        PolicyState::std(self)
+    }
+    fn step(&mut self, delta: &[f64], min_std: f64) {
+        PolicyState::step(self, delta, min_std)
+    }
+    fn controller(&self, w: &[f64]) -> Vec<f64> {
+        PolicyState::controller(self, w)
+    }
+    fn eval_controller(&self) -> Vec<f64> {
+        PolicyState::eval_controller(self)
+    }
+    fn parameter_score(&self, eps: &[f64]) -> Vec<f64> {
+        PolicyState::parameter_score(self, eps)
+    }
+    fn path_score(&self, features: &[f64], noise: &[f64]) -> Vec<f64> {
+        PolicyState::path_score(self, features, noise)
+    }
+    fn parameter_fisher(&self) -> FisherOp {
+        FisherOp::parameter(&PolicyState::std(self))
     }
 }
 

@@ -8,6 +8,7 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use experiments::compare::{self, RunResult};
+use train::estimator::registry;
 use train::run_dir;
 use train::sim_task::SimTask;
 use train::{Method, TrainConfig};
@@ -167,12 +168,13 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
             if let Some(v) = args.trust_region {
                 c.trust_region = v;
             }
+            let spec = registry::spec(m);
             if let Some(v) = args.reuse {
-                if matches!(m, Method::OffBpg | Method::Bpg | Method::OffBpgSe) {
+                if spec.reuse {
                     c.reuse = v;
                 }
             }
-            if matches!(m, Method::OffBpg | Method::Bpg) {
+            if spec.bq_models {
                 c.bq_model = args.bq_model;
             }
             c.validate()?;

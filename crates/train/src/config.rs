@@ -1,82 +1,14 @@
-//! Training configuration: names of methods and modes, per-environment defaults, and the
-//! validated, fully resolved [`TrainConfig`] that every run writes as `config.json`.
+//! The validated, fully resolved [`TrainConfig`] that every run writes as `config.json`, built
+//! from the task's defaults ([`crate::tasks`]) and the estimator's ([`crate::estimator::registry`]).
 
 use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::TrainError;
+use crate::estimator::registry;
+use crate::tasks;
 pub use crate::vocab::{Exploration, Method, UpdateRule};
-
-/// Environments known to the command line.
-pub const KNOWN_ENVS: [&str; 2] = ["reacher", "pendulum"];
-
-/// Defaults that depend on the task; chosen by measurement (see docs/results.md).
-#[derive(Debug, Clone, PartialEq)]
-pub struct EnvDefaults {
-    /// Rollouts per policy update (M).
-    pub samples: usize,
-    /// Rollout budget of one run.
-    pub budget: usize,
-    /// Task threshold on the evaluation return.
-    pub threshold: f64,
-    /// Initial exploration std (parameter space: s; action space: σ).
-    pub init_std: f64,
-    /// KL bound of the natural step.
-    pub kl: f64,
-    /// Step size of the plain step.
-    pub step_size: f64,
-    /// Held-out evaluation episodes per evaluation.
-    pub eval_episodes: usize,
-    /// ARS step size and perturbation scale.
-    pub ars_step: f64,
-    pub ars_noise: f64,
-    /// ARS directions per iteration and how many of the best are kept.
-    pub ars_directions: usize,
-    pub ars_top: usize,
-    /// Off-BPG's trust region (standard deviations per coordinate).
-    pub trust_region: f64,
-}
-
-impl EnvDefaults {
-    /// Defaults for a known environment.
-    pub fn for_env(env: &str) -> Result<EnvDefaults, TrainError> {
-        match env {
-            "pendulum" => Ok(EnvDefaults {
-                samples: 5,
-                budget: 200,
-                threshold: 950.0,
-                init_std: 0.5,
-                kl: 1.0,
-                step_size: 0.05,
-                eval_episodes: 5,
-                ars_step: 0.1,
-                ars_noise: 0.1,
-                ars_directions: 4,
-                ars_top: 4,
-                trust_region: 2.0,
-            }),
-            "reacher" => Ok(EnvDefaults {
-                samples: 5,
-                budget: 2000,
-                threshold: -6.0,
-                init_std: 0.3,
-                kl: 0.1,
-                step_size: 0.05,
-                eval_episodes: 10,
-                ars_step: 0.02,
-                ars_noise: 0.03,
-                ars_directions: 8,
-                ars_top: 4,
-                trust_region: 1.0,
-            }),
-            other => Err(TrainError::UnknownEnv {
-                name: other.to_string(),
-                known: KNOWN_ENVS.join(", "),
-            }),
-        }
-    }
-}
 
 /// A fully resolved, validated training configuration (written as `config.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -147,16 +79,12 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// The default configuration for `env` with `method`, before flags override it.
     pub fn defaults(env: &str, method: Method) -> Result<TrainConfig, TrainError> {
-        let d = EnvDefaults::for_env(env)?;
-        Ok(TrainConfig {
+        let task = tasks::task(env)?;
+        let d = &task.defaults;
+        let mut c = TrainConfig {
             env: env.to_string(),
             model: None,
-            features: if env == "reacher" {
-                "joint-servo"
-            } else {
-                "raw-bias"
-            }
-            .to_string(),
+            features: task.features.to_string(),
             method,
             exploration: Exploration::Parameter,
             seed: 0,
@@ -186,31 +114,20 @@ impl TrainConfig {
             fisher_damping: 1e-3,
             log_every: 10,
             reuse: 0,
-        })
-        .map(|mut c| {
-            if method == Method::OffBpgSe {
-                crate::estimator::se::apply_defaults(&mut c);
-            }
-            c
-        })
+        };
+        (registry::spec(method).defaults)(&mut c);
+        (task.tune)(method, &mut c);
+        Ok(c)
     }
 
     /// Rollouts one update uses.
     pub fn batch(&self) -> usize {
-        match self.method {
-            Method::Ars => 2 * self.ars_directions,
-            _ => self.samples,
-        }
+        (registry::spec(self.method).batch)(self)
     }
 
     /// Check every value, the environment name included; the error names the flag and the value.
     pub fn validate(&self) -> Result<(), TrainError> {
-        if !KNOWN_ENVS.contains(&self.env.as_str()) {
-            return Err(TrainError::UnknownEnv {
-                name: self.env.clone(),
-                known: KNOWN_ENVS.join(", "),
-            });
-        }
+        tasks::task(&self.env)?;
         self.validate_numbers()
     }
 
@@ -234,12 +151,9 @@ impl TrainConfig {
                 Err(TrainError::invalid(flag, v, "must be at least 1"))
             }
         };
+        let spec = registry::spec(self.method);
         pos_u("--samples", self.samples)?;
-        if matches!(
-            self.method,
-            Method::OffBpg | Method::Bpg | Method::Mc | Method::OffBpgSe
-        ) && self.samples < 2
-        {
+        if self.samples < spec.min_samples {
             return Err(TrainError::invalid(
                 "--samples",
                 self.samples,
@@ -291,29 +205,15 @@ impl TrainConfig {
                 "expected 1 or 2",
             ));
         }
-        if self.bq_model == 2 && !matches!(self.method, Method::Bpg | Method::OffBpg) {
+        if self.bq_model == 2 && !spec.bq_models {
             return Err(TrainError::invalid(
                 "--bq-model",
                 self.bq_model,
                 "only the BQ methods (off-bpg, bpg) have a model",
             ));
         }
-        if self.method == Method::Ars && self.exploration == Exploration::Action {
-            return Err(TrainError::Unsupported {
-                method: self.method.name().into(),
-                exploration: self.exploration.name().into(),
-            });
-        }
-        if self.method == Method::OffBpgSe && self.exploration == Exploration::Action {
-            return Err(TrainError::Unsupported {
-                method: self.method.name().into(),
-                exploration: self.exploration.name().into(),
-            });
-        }
-        if self.reuse > 0
-            && !(matches!(self.method, Method::OffBpg | Method::Bpg | Method::OffBpgSe)
-                && self.exploration == Exploration::Parameter)
-        {
+        spec.check_exploration(self.exploration)?;
+        if self.reuse > 0 && !(spec.reuse && self.exploration == Exploration::Parameter) {
             return Err(TrainError::invalid(
                 "--reuse",
                 self.reuse,
@@ -346,7 +246,7 @@ mod tests {
 
     #[test]
     fn defaults_validate_and_bad_values_name_their_flag() {
-        for env in KNOWN_ENVS {
+        for env in tasks::TASKS.iter().map(|t| t.name) {
             for m in Method::ALL {
                 TrainConfig::defaults(env, m).unwrap().validate().unwrap();
             }

@@ -29,6 +29,7 @@ pub mod seeds;
 pub mod sim_task;
 pub mod stats;
 pub mod task;
+pub mod tasks;
 pub mod trainer;
 pub mod update;
 pub mod vocab;

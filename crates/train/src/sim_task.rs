@@ -32,7 +32,7 @@ impl SimTask {
             .find(|k| k.name() == env)
             .ok_or_else(|| TrainError::UnknownEnv {
                 name: env.to_string(),
-                known: crate::config::KNOWN_ENVS.join(", "),
+                known: crate::tasks::known(),
             })?;
         sim::init().map_err(sim_err)?;
         let task = sim::Task::new(kind, model).map_err(sim_err)?;

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Exploration, Method, TrainConfig};
 use crate::error::TrainError;
-use crate::estimator::{self, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
+use crate::estimator::{self, registry, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
 use crate::seeds::{stream_seed, Purpose};
 use crate::task::{ActionNoise, Episode, EpisodeSpec, Task};
 use crate::update;
@@ -179,11 +179,8 @@ impl<'t> Trainer<'t> {
     pub fn new(config: TrainConfig, task: &'t dyn Task) -> Result<Self, TrainError> {
         config.validate_numbers()?;
         let (a, f) = (task.action_dim(), task.feature_dim());
-        let policy = match (config.method, config.exploration) {
-            (Method::Ars, _) => PolicyState::ars(a, f, task.bias_feature()),
-            (_, Exploration::Parameter) => PolicyState::parameter(a, f, config.init_std),
-            (_, Exploration::Action) => PolicyState::action(a, f, config.init_std),
-        };
+        let policy =
+            registry::spec(config.method).initial_policy(&config, a, f, task.bias_feature());
         let estimator = estimator::build(&config)?;
         let pool = build_pool(config.threads)?;
         Ok(Trainer {
@@ -328,11 +325,7 @@ impl<'t> Trainer<'t> {
         while !self.state.finished {
             let remaining = self.config.budget.saturating_sub(self.state.rollouts);
             let count = self.config.batch().min(remaining);
-            let min_batch = if self.config.method == Method::Ars {
-                2
-            } else {
-                1
-            };
+            let min_batch = registry::spec(self.config.method).min_batch;
             if count < min_batch {
                 self.state.finished = true;
                 break;

@@ -14,6 +14,7 @@ pub mod ars;
 pub mod bpg;
 pub mod bq;
 pub mod mc;
+pub mod registry;
 pub mod reuse;
 pub mod se;
 
@@ -21,11 +22,12 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Exploration, Method, TrainConfig};
+use crate::config::TrainConfig;
 use crate::error::TrainError;
 use crate::seeds::{stream, stream_seed, Purpose};
 use crate::stats::standardise;
 use crate::task::NoiseSeq;
+use crate::vocab::Exploration;
 use policy::FisherOp;
 use policy::PolicyState;
 
@@ -122,66 +124,12 @@ pub trait Estimator: Send {
     }
 }
 
-/// The estimator for a configuration.
+/// The estimator for a configuration (the registry's constructor, after the registry's check
+/// of the exploration mode).
 pub fn build(config: &TrainConfig) -> Result<Box<dyn Estimator>, TrainError> {
-    let model = bq::BqModel::from_number(config.bq_model);
-    let sampler = bpg::SamplerSettings {
-        trust_region: config.trust_region,
-        starts: config.sampler_starts,
-        steps: config.sampler_steps,
-    };
-    Ok(match config.method {
-        Method::Bpg | Method::OffBpg
-            if config.reuse > 0 && config.exploration == Exploration::Parameter =>
-        {
-            let active = (config.method == Method::OffBpg).then_some(sampler);
-            Box::new(reuse::ReuseBpg::new(
-                model,
-                config.bq_noise,
-                active,
-                config.reuse,
-            ))
-        }
-        Method::OffBpgSe => {
-            if config.exploration == Exploration::Action {
-                return Err(TrainError::Unsupported {
-                    method: "off-bpg-se".into(),
-                    exploration: "action".into(),
-                });
-            }
-            Box::new(se::OffBpgSe::new(se::SeSettings::from_config(config)))
-        }
-        Method::Mc => Box::new(mc::MonteCarlo::new(config.exploration)),
-        Method::Bpg => Box::new(bpg::Bpg::passive(
-            config.exploration,
-            model,
-            config.bq_noise,
-        )),
-        Method::OffBpg => Box::new(bpg::Bpg::active(
-            config.exploration,
-            model,
-            config.bq_noise,
-            bpg::SamplerSettings {
-                trust_region: config.trust_region,
-                starts: config.sampler_starts,
-                steps: config.sampler_steps,
-            },
-        )),
-        Method::Ars => {
-            if config.exploration == Exploration::Action {
-                return Err(TrainError::Unsupported {
-                    method: "ars".into(),
-                    exploration: "action".into(),
-                });
-            }
-            Box::new(ars::Ars::new(
-                config.ars_directions,
-                config.ars_top,
-                config.ars_step,
-                config.ars_noise,
-            ))
-        }
-    })
+    let spec = registry::spec(config.method);
+    spec.check_exploration(config.exploration)?;
+    Ok((spec.build)(config))
 }
 
 /// Passive exploration drawn from the policy: ε ~ N(0, I) per episode (parameter space) or a

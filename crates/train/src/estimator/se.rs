@@ -55,19 +55,12 @@ pub const DEFAULT_SAMPLES: usize = 5;
 pub const DEFAULT_TRUST_REGION: f64 = 3.0;
 
 /// `off-bpg-se`'s defaults, applied by [`TrainConfig::defaults`] before flags override them
-/// (chosen by the measurements in docs/issue5.md): 5 rollouts per update, 100 reused, trust
-/// region 3; on the reacher a KL bound of 0.05 per update (0.1 reaches −6 about as fast on
-/// seeds 0–9 but is slower on seeds 10–19 and random-walks more on the plateau); on the pendulum
-/// an initial exploration std of 1 (its balancing gains are of order 3, far from m = 0).
+/// (chosen by the measurements in docs/se-kernel.md): 5 rollouts per update, 100 reused, trust
+/// region 3. Its per-task adjustments live with the tasks ([`crate::tasks::TASKS`]).
 pub fn apply_defaults(c: &mut TrainConfig) {
     c.reuse = DEFAULT_REUSE;
     c.samples = DEFAULT_SAMPLES;
     c.trust_region = DEFAULT_TRUST_REGION;
-    match c.env.as_str() {
-        "reacher" => c.kl = 0.05,
-        "pendulum" => c.init_std = 1.0,
-        _ => {}
-    }
 }
 
 /// The length-scale search of `off-bpg-se`.

@@ -1,0 +1,136 @@
+//! The tasks known to the command line, each with the defaults that depend on it. Adding a task
+//! is one file in `sim` (its environment), one MJCF model and one entry in [`TASKS`].
+
+use crate::config::TrainConfig;
+use crate::error::TrainError;
+use crate::vocab::Method;
+
+/// Defaults that depend on the task; chosen by measurement (see docs/results.md).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvDefaults {
+    /// Rollouts per policy update (M).
+    pub samples: usize,
+    /// Rollout budget of one run.
+    pub budget: usize,
+    /// Task threshold on the evaluation return.
+    pub threshold: f64,
+    /// Initial exploration std (parameter space: s; action space: σ).
+    pub init_std: f64,
+    /// KL bound of the natural step.
+    pub kl: f64,
+    /// Step size of the plain step.
+    pub step_size: f64,
+    /// Held-out evaluation episodes per evaluation.
+    pub eval_episodes: usize,
+    /// ARS step size and perturbation scale.
+    pub ars_step: f64,
+    pub ars_noise: f64,
+    /// ARS directions per iteration and how many of the best are kept.
+    pub ars_directions: usize,
+    pub ars_top: usize,
+    /// Off-BPG's trust region (standard deviations per coordinate).
+    pub trust_region: f64,
+}
+
+/// One task: its name, its controller features and its defaults.
+pub struct TaskSpec {
+    /// The `--env` name (also sim's task name).
+    pub name: &'static str,
+    /// Default feature map of its linear controller.
+    pub features: &'static str,
+    pub defaults: EnvDefaults,
+    /// Method-specific adjustments on this task, applied after the estimator's own defaults.
+    pub tune: fn(Method, &mut TrainConfig),
+}
+
+/// The tasks, in the order they are listed.
+pub static TASKS: [TaskSpec; 2] = [
+    TaskSpec {
+        name: "reacher",
+        features: "joint-servo",
+        defaults: EnvDefaults {
+            samples: 5,
+            budget: 2000,
+            threshold: -6.0,
+            init_std: 0.3,
+            kl: 0.1,
+            step_size: 0.05,
+            eval_episodes: 10,
+            ars_step: 0.02,
+            ars_noise: 0.03,
+            ars_directions: 8,
+            ars_top: 4,
+            trust_region: 1.0,
+        },
+        // off-bpg-se: a KL bound of 0.05 per update (0.1 reaches -6 about as fast on seeds
+        // 0-9 but is slower on seeds 10-19 and random-walks more on the plateau).
+        tune: |m, c| {
+            if m == Method::OffBpgSe {
+                c.kl = 0.05;
+            }
+        },
+    },
+    TaskSpec {
+        name: "pendulum",
+        features: "raw-bias",
+        defaults: EnvDefaults {
+            samples: 5,
+            budget: 200,
+            threshold: 950.0,
+            init_std: 0.5,
+            kl: 1.0,
+            step_size: 0.05,
+            eval_episodes: 5,
+            ars_step: 0.1,
+            ars_noise: 0.1,
+            ars_directions: 4,
+            ars_top: 4,
+            trust_region: 2.0,
+        },
+        // off-bpg-se: an initial exploration std of 1 (the balancing gains are of order 3,
+        // far from m = 0).
+        tune: |m, c| {
+            if m == Method::OffBpgSe {
+                c.init_std = 1.0;
+            }
+        },
+    },
+];
+
+/// The names of every task, comma-separated (for error messages).
+pub fn known() -> String {
+    TASKS.iter().map(|t| t.name).collect::<Vec<_>>().join(", ")
+}
+
+/// The task called `name`.
+pub fn task(name: &str) -> Result<&'static TaskSpec, TrainError> {
+    TASKS
+        .iter()
+        .find(|t| t.name == name)
+        .ok_or_else(|| TrainError::UnknownEnv {
+            name: name.to_string(),
+            known: known(),
+        })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_task_is_a_sim_task_and_unknown_names_list_the_known_ones() {
+        for t in &TASKS {
+            assert!(
+                sim::TaskKind::ALL.iter().any(|k| k.name() == t.name),
+                "{}",
+                t.name
+            );
+            assert_eq!(task(t.name).unwrap().name, t.name);
+        }
+        let err = task("cartpole").err().unwrap().to_string();
+        assert!(
+            err.contains("cartpole") && err.contains("reacher, pendulum"),
+            "{err}"
+        );
+    }
+}

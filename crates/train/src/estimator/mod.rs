@@ -13,8 +13,8 @@
 pub mod ars;
 pub mod bpg;
 pub mod bq;
-pub mod fisher;
 pub mod mc;
+pub mod registry;
 pub mod reuse;
 pub mod se;
 
@@ -22,13 +22,14 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Exploration, Method, TrainConfig};
+use crate::config::TrainConfig;
 use crate::error::TrainError;
-use crate::policy_state::PolicyState;
 use crate::seeds::{stream, stream_seed, Purpose};
 use crate::stats::standardise;
 use crate::task::NoiseSeq;
-use fisher::FisherOp;
+use crate::vocab::Exploration;
+use policy::FisherOp;
+use policy::PolicyState;
 
 /// One planned episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -123,66 +124,12 @@ pub trait Estimator: Send {
     }
 }
 
-/// The estimator for a configuration.
+/// The estimator for a configuration (the registry's constructor, after the registry's check
+/// of the exploration mode).
 pub fn build(config: &TrainConfig) -> Result<Box<dyn Estimator>, TrainError> {
-    let model = bq::BqModel::from_number(config.bq_model);
-    let sampler = bpg::SamplerSettings {
-        trust_region: config.trust_region,
-        starts: config.sampler_starts,
-        steps: config.sampler_steps,
-    };
-    Ok(match config.method {
-        Method::Bpg | Method::OffBpg
-            if config.reuse > 0 && config.exploration == Exploration::Parameter =>
-        {
-            let active = (config.method == Method::OffBpg).then_some(sampler);
-            Box::new(reuse::ReuseBpg::new(
-                model,
-                config.bq_noise,
-                active,
-                config.reuse,
-            ))
-        }
-        Method::OffBpgSe => {
-            if config.exploration == Exploration::Action {
-                return Err(TrainError::Unsupported {
-                    method: "off-bpg-se".into(),
-                    exploration: "action".into(),
-                });
-            }
-            Box::new(se::OffBpgSe::new(se::SeSettings::from_config(config)))
-        }
-        Method::Mc => Box::new(mc::MonteCarlo::new(config.exploration)),
-        Method::Bpg => Box::new(bpg::Bpg::passive(
-            config.exploration,
-            model,
-            config.bq_noise,
-        )),
-        Method::OffBpg => Box::new(bpg::Bpg::active(
-            config.exploration,
-            model,
-            config.bq_noise,
-            bpg::SamplerSettings {
-                trust_region: config.trust_region,
-                starts: config.sampler_starts,
-                steps: config.sampler_steps,
-            },
-        )),
-        Method::Ars => {
-            if config.exploration == Exploration::Action {
-                return Err(TrainError::Unsupported {
-                    method: "ars".into(),
-                    exploration: "action".into(),
-                });
-            }
-            Box::new(ars::Ars::new(
-                config.ars_directions,
-                config.ars_top,
-                config.ars_step,
-                config.ars_noise,
-            ))
-        }
-    })
+    let spec = registry::spec(config.method);
+    spec.check_exploration(config.exploration)?;
+    Ok((spec.build)(config))
 }
 
 /// Passive exploration drawn from the policy: ε ~ N(0, I) per episode (parameter space) or a
@@ -247,7 +194,7 @@ pub(crate) fn active_parameter_plan(p: &PolicyState, picks: Vec<Vec<f64>>) -> Ve
 
 /// A gp-core error as the crate's error.
 pub(crate) fn gp(e: gp_core::GpError) -> TrainError {
-    TrainError::Gp(e.to_string())
+    TrainError::Gp(e)
 }
 
 /// `Estimator::save_state` for state kept as one serialisable value.
@@ -283,20 +230,24 @@ pub(crate) fn score_batch(
             let s = policy.std();
             let u = plan
                 .iter()
-                .map(|p| fisher::parameter_score(&p.eps, &s))
+                .map(|p| policy::parameter_score(&p.eps, &s))
                 .collect();
             let uw = plan
                 .iter()
-                .map(|p| fisher::parameter_whitened(&p.eps))
+                .map(|p| policy::parameter_whitened(&p.eps))
                 .collect();
             Ok(ScoreBatch {
                 u,
                 uw,
-                op: FisherOp::parameter(policy),
+                op: FisherOp::parameter(&s),
             })
         }
         Exploration::Action => {
-            let op = FisherOp::action(policy, outcomes, damping)?;
+            let op = FisherOp::action(
+                policy,
+                outcomes.iter().map(|o| (o.fisher.as_slice(), o.length)),
+                damping,
+            )?;
             let u: Vec<Vec<f64>> = outcomes.iter().map(|o| o.score.clone()).collect();
             let uw = u.iter().map(|x| op.whiten(x)).collect();
             Ok(ScoreBatch { u, uw, op })

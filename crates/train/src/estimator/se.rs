@@ -32,14 +32,14 @@ use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
 use super::bpg::{build_sampler, SamplerSettings};
-use super::fisher::FisherOp;
 use super::reuse::{pool_capacity, Memory, Past};
 use super::{gp, load_json, save_json, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
 use crate::config::TrainConfig;
 use crate::error::TrainError;
-use crate::policy_state::PolicyState;
 use crate::seeds::{stream, Purpose};
 use crate::stats::standardise;
+use policy::FisherOp;
+use policy::PolicyState;
 
 /// Initial length-scale (and centre of its prior) as a multiple of the initial exploration std.
 pub const LENGTHSCALE_FACTOR: f64 = 2.0;
@@ -55,19 +55,12 @@ pub const DEFAULT_SAMPLES: usize = 5;
 pub const DEFAULT_TRUST_REGION: f64 = 3.0;
 
 /// `off-bpg-se`'s defaults, applied by [`TrainConfig::defaults`] before flags override them
-/// (chosen by the measurements in docs/issue5.md): 5 rollouts per update, 100 reused, trust
-/// region 3; on the reacher a KL bound of 0.05 per update (0.1 reaches −6 about as fast on
-/// seeds 0–9 but is slower on seeds 10–19 and random-walks more on the plateau); on the pendulum
-/// an initial exploration std of 1 (its balancing gains are of order 3, far from m = 0).
+/// (chosen by the measurements in docs/se-kernel.md): 5 rollouts per update, 100 reused, trust
+/// region 3. Its per-task adjustments live with the tasks ([`crate::tasks::TASKS`]).
 pub fn apply_defaults(c: &mut TrainConfig) {
     c.reuse = DEFAULT_REUSE;
     c.samples = DEFAULT_SAMPLES;
     c.trust_region = DEFAULT_TRUST_REGION;
-    match c.env.as_str() {
-        "reacher" => c.kl = 0.05,
-        "pendulum" => c.init_std = 1.0,
-        _ => {}
-    }
 }
 
 /// The length-scale search of `off-bpg-se`.
@@ -303,7 +296,7 @@ impl Estimator for OffBpgSe {
             Memory::batch(ctx, plan, outcomes),
             pool_capacity(self.settings.reuse),
         );
-        let natural = FisherOp::parameter(p).solve(&gradient);
+        let natural = FisherOp::parameter(&p.std()).solve(&gradient);
         Ok(Estimate {
             gradient,
             natural: Some(natural),

@@ -205,6 +205,7 @@ mod tests {
             mean: vec![0.0; 2],
             log_std: vec![0.3f64.ln(), 2.0f64.ln()],
             normaliser: None,
+            class: Default::default(),
         };
         let op = FisherOp::parameter(&p.std());
         let u = parameter_score(&[0.5, -1.5], &p.std());

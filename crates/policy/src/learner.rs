@@ -16,6 +16,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
+use crate::controller::ControllerClass;
 use crate::error::PolicyError;
 use crate::fisher_op::{action_score, parameter_score, FisherOp};
 
@@ -178,6 +179,9 @@ pub struct PolicyState {
     pub log_std: Vec<f64>,
     /// ARS's feature normaliser.
     pub normaliser: Option<Normaliser>,
+    /// The controller class the weights are for (parameter exploration; linear otherwise).
+    #[serde(default)]
+    pub class: ControllerClass,
 }
 
 impl PolicyState {
@@ -191,6 +195,28 @@ impl PolicyState {
             mean: vec![0.0; n],
             log_std: vec![init_std.ln(); n],
             normaliser: None,
+            class: ControllerClass::Linear,
+        }
+    }
+
+    /// Parameter exploration of the controller class `class` from its initial mean
+    /// ([`ControllerClass::initial_mean`]), s = `init_std` on every weight.
+    pub fn parameter_class(
+        class: ControllerClass,
+        action_dim: usize,
+        feature_dim: usize,
+        init_std: f64,
+    ) -> Self {
+        let mean = class.initial_mean(action_dim, feature_dim);
+        let n = mean.len();
+        PolicyState {
+            exploration: Exploration::Parameter,
+            action_dim,
+            feature_dim,
+            mean,
+            log_std: vec![init_std.ln(); n],
+            normaliser: None,
+            class,
         }
     }
 
@@ -203,6 +229,7 @@ impl PolicyState {
             mean: vec![0.0; action_dim * feature_dim],
             log_std: vec![init_std.ln(); action_dim],
             normaliser: None,
+            class: ControllerClass::Linear,
         }
     }
 
@@ -215,6 +242,7 @@ impl PolicyState {
             mean: vec![0.0; action_dim * feature_dim],
             log_std: Vec::new(),
             normaliser: Some(Normaliser::new(feature_dim, bias)),
+            class: ControllerClass::Linear,
         }
     }
 

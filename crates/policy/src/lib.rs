@@ -49,6 +49,12 @@
 //! trait, behind which other controller classes plug in; its score formulas are the ones of
 //! [`ParameterGaussian`] and [`LinearGaussian`] (one implementation each).
 //!
+//! ## Controller classes
+//! Parameter exploration learns any deterministic controller a = f(w, φ(s_t), t): the score and
+//! Fisher are those of the search distribution over w. [`ControllerClass`] names the classes
+//! (`linear`, `tanh-servo`, `gain-schedule:K`, `mlp:H`) and [`ControlLaw`] binds one to a task's
+//! shape (see the [`controller`] module).
+//!
 //! ## Floors and validation
 //! Constructors and `set_params` check lengths and finiteness once; hot-path methods on slices
 //! then only `assert!` lengths (a mismatch is a programming error; see each `# Panics`).
@@ -86,6 +92,7 @@
 //! ```
 
 mod bandit;
+pub mod controller;
 mod error;
 pub mod fisher_op;
 mod learner;
@@ -95,6 +102,7 @@ mod parameter;
 mod testutil;
 
 pub use bandit::GaussianBandit;
+pub use controller::{ControlLaw, ControllerClass};
 pub use error::{PolicyError, Result};
 pub use fisher_op::{action_score, feature_gram, parameter_score, parameter_whitened, FisherOp};
 pub use learner::{Exploration, Normaliser, Policy, PolicyState};

@@ -46,6 +46,14 @@ pub struct CompareArgs {
     /// Controller features: raw-bias, jacobian-transpose or joint-servo (reacher only).
     #[arg(long)]
     pub features: Option<String>,
+    /// Controller class of every method but ars (which stays linear): linear, tanh-servo,
+    /// gain-schedule:K or mlp:H [default: per task].
+    #[arg(long, value_name = "CLASS")]
+    pub policy: Option<String>,
+    /// Policy update: natural (fixed KL), plain, or natural-bq (KL sized by the BQ
+    /// posterior's signal-to-noise ratio).
+    #[arg(long)]
+    pub update: Option<String>,
     /// Rollouts per update for the gradient methods [default: per task].
     #[arg(long)]
     pub samples: Option<usize>,
@@ -133,6 +141,12 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
             c.threads = 1;
             if let Some(f) = &args.features {
                 c.features = f.clone();
+            }
+            if let (Some(p), false) = (&args.policy, m == Method::Ars) {
+                c.policy = p.parse().context("invalid value for --policy")?;
+            }
+            if let Some(u) = &args.update {
+                c.update = u.parse()?;
             }
             if let Some(v) = args.budget {
                 c.budget = v;

@@ -39,6 +39,11 @@ pub struct TrainArgs {
     /// [default: reacher joint-servo, pendulum raw-bias].
     #[arg(long)]
     pub features: Option<String>,
+    /// Controller class on the features: linear (a = W φ), tanh-servo (b·tanh(W φ / b)),
+    /// gain-schedule:K (servo gains scheduled by K RBFs in time, ProMP-style), mlp:H (servo plus
+    /// a tanh layer of H units); all but linear need parameter exploration [default: per task].
+    #[arg(long, value_name = "CLASS")]
+    pub policy: Option<String>,
     /// Rollouts per policy update, M [default: 5].
     #[arg(long)]
     pub samples: Option<usize>,
@@ -61,7 +66,7 @@ pub struct TrainArgs {
     /// --threads may be given with it. The episode log continues, on the same clock, in
     /// DIR/episodes-resume-<k>.mcap; curve, summary and checkpoint are rewritten.
     #[arg(long, value_name = "DIR", conflicts_with_all = [
-        "env", "method", "exploration", "features", "samples", "budget", "seed", "out", "model", "force",
+        "env", "method", "exploration", "features", "policy", "samples", "budget", "seed", "out", "model", "force",
         "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "shared_starts", "eval_episodes",
         "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
         "sampler_starts", "sampler_steps", "ars_directions", "ars_top", "ars_step", "ars_noise",
@@ -74,7 +79,8 @@ pub struct TrainArgs {
     /// Log the steps and body poses of every K-th episode (summaries of all episodes).
     #[arg(long, default_value_t = 10, value_name = "K")]
     pub log_every: usize,
-    /// Policy update: natural (fixed-KL natural-gradient step) or plain (θ += α g, the paper's).
+    /// Policy update: natural (fixed-KL natural-gradient step), natural-bq (KL sized by the
+    /// BQ posterior: δ q/(q + e), e the expected squared error of g) or plain (θ += α g).
     #[arg(long, default_value = "natural")]
     pub update: String,
     /// KL bound δ of the natural step [default: per task].
@@ -148,6 +154,9 @@ impl TrainArgs {
         c.model = self.model.clone();
         if let Some(f) = &self.features {
             c.features = f.clone();
+        }
+        if let Some(p) = &self.policy {
+            c.policy = p.parse().context("invalid value for --policy")?;
         }
         c.exploration = self
             .exploration

@@ -240,7 +240,11 @@ impl ControlLaw {
     /// the same task).
     pub fn act(&self, w: &[f64], phi: &[f64], t: usize, out: &mut [f64]) {
         let (a, f) = (self.act_dim, self.feat_dim);
-        assert_eq!(w.len(), self.n_weights(), "ControlLaw::act: w has wrong length");
+        assert_eq!(
+            w.len(),
+            self.n_weights(),
+            "ControlLaw::act: w has wrong length"
+        );
         assert_eq!(phi.len(), f, "ControlLaw::act: phi has wrong length");
         assert_eq!(out.len(), a, "ControlLaw::act: out has wrong length");
         let af = a * f;
@@ -327,7 +331,10 @@ mod tests {
             let e = bad.parse::<ControllerClass>().unwrap_err().to_string();
             assert!(!e.is_empty(), "{bad}");
         }
-        let e = "quadratic".parse::<ControllerClass>().unwrap_err().to_string();
+        let e = "quadratic"
+            .parse::<ControllerClass>()
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("quadratic") && e.contains("tanh-servo"), "{e}");
         assert!(serde_json::from_str::<ControllerClass>("\"mlp:0\"").is_err());
     }
@@ -401,13 +408,19 @@ mod tests {
         w[0] = 40.0;
         w[F] = -40.0;
         l.act(&w, &phi, 0, &mut out);
-        assert!((out[0] - 1.0).abs() < 1e-12 && (out[1] + 0.5).abs() < 1e-12, "{out:?}");
+        assert!(
+            (out[0] - 1.0).abs() < 1e-12 && (out[1] + 0.5).abs() < 1e-12,
+            "{out:?}"
+        );
         w[0] = 0.7;
         w[F] = 0.3;
         l.act(&w, &phi, 0, &mut out);
         assert!((out[0] - 0.7f64.tanh()).abs() < 1e-15);
         assert!((out[1] - 0.5 * (0.3f64 / 0.5).tanh()).abs() < 1e-15);
-        assert!(out[0] < 0.7 && out[1] < 0.3, "tanh shrinks towards the bound");
+        assert!(
+            out[0] < 0.7 && out[1] < 0.3,
+            "tanh shrinks towards the bound"
+        );
     }
 
     #[test]
@@ -489,7 +502,9 @@ mod tests {
         assert_eq!(out, [0.0; A]);
         let rows: Vec<&[f64]> = (0..h).map(|u| &m[af + u * F..af + (u + 1) * F]).collect();
         assert!(rows[0] != rows[1] && rows[1] != rows[2]);
-        assert!(m[af..af + h * F].iter().all(|v| v.abs() <= (3.0 / F as f64).sqrt()));
+        assert!(m[af..af + h * F]
+            .iter()
+            .all(|v| v.abs() <= (3.0 / F as f64).sqrt()));
     }
 
     /// Exploring any class's weights in parameter space keeps the search distribution's score

@@ -77,6 +77,13 @@ pub fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
 pub enum Controller {
     /// a = clip(W φ(s)); `w` row-major `act_dim × feat_dim`.
     Linear { w: DVector<f64> },
+    /// a = clip(f_w(φ(s_t), t)) for a controller class of the `policy` crate; `w` has the
+    /// class's layout and length ([`policy::ControllerClass::n_weights`]). The class's action
+    /// bound is max(|low|, |high|) of each actuator.
+    Class {
+        class: policy::ControllerClass,
+        w: DVector<f64>,
+    },
     /// a = W φ(s) + σ ⊙ ε (then clipped by the environment).
     Gaussian {
         w: DVector<f64>,
@@ -183,10 +190,35 @@ pub fn run_episode(
         });
     }
     let (w, std, noise) = match &job.controller {
-        Controller::Linear { w } => (w, None, None),
+        Controller::Linear { w } | Controller::Class { w, .. } => (w, None, None),
         Controller::Gaussian { w, std, noise } => (w, Some(std), Some(noise)),
     };
-    if w.len() != n_w {
+    let law = match &job.controller {
+        Controller::Class { class, .. } if !class.is_linear() => {
+            let bound: Vec<f64> = spec
+                .action_low
+                .iter()
+                .zip(&spec.action_high)
+                .map(|(lo, hi)| lo.abs().max(hi.abs()))
+                .collect();
+            let law = policy::ControlLaw::new(*class, act_dim, feat_dim, horizon, &bound).map_err(
+                |e| SimError::Config {
+                    what: "controller class",
+                    reason: e.to_string(),
+                },
+            )?;
+            if w.len() != law.n_weights() {
+                return Err(SimError::Dimension {
+                    what: "controller parameters (the class's layout)",
+                    expected: law.n_weights(),
+                    found: w.len(),
+                });
+            }
+            Some(law)
+        }
+        _ => None,
+    };
+    if law.is_none() && w.len() != n_w {
         return Err(SimError::Dimension {
             what: "controller parameters (act_dim x feat_dim, row-major)",
             expected: n_w,
@@ -242,7 +274,10 @@ pub fn run_episode(
     let (mut terminated, mut truncated, mut diverged) = (false, false, None);
     for t in 0..horizon {
         features.compute(env.observation(), &mut phi);
-        policy::linear_act(w.as_slice(), &phi, &mut a);
+        match &law {
+            Some(law) => law.act(w.as_slice(), &phi, t, &mut a),
+            None => policy::linear_act(w.as_slice(), &phi, &mut a),
+        }
         if let (Some(std), Some(noise)) = (std, noise) {
             for j in 0..act_dim {
                 let e = match noise {
@@ -286,7 +321,7 @@ pub fn run_episode(
         applied_actions: rows(applied_buf, act_dim),
         noise: std.map(|_| rows(eps_buf, act_dim)),
         params: match &job.controller {
-            Controller::Linear { w } => Some(w.clone()),
+            Controller::Linear { w } | Controller::Class { w, .. } => Some(w.clone()),
             Controller::Gaussian { .. } => None,
         },
         episode_return: rewards.sum(),

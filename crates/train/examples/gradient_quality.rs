@@ -53,6 +53,7 @@ fn estimate(task: &SimTask, c: &TrainConfig, p: &PolicyState, seed: u64, m: usiz
                 .run(&EpisodeSpec {
                     start_seed: stream_seed(seed, Purpose::Start, i as u64),
                     weights: q.weights.clone(),
+                    class: Default::default(),
                     noise: None,
                     record: false,
                 })

@@ -18,8 +18,12 @@ pub struct TrainConfig {
     pub env: String,
     /// A user's MJCF variant of the environment, if any.
     pub model: Option<PathBuf>,
-    /// Feature map of the linear controller (`raw-bias`, `jacobian-transpose`, `joint-servo`).
+    /// Feature map of the controller (`raw-bias`, `jacobian-transpose`, `joint-servo`).
     pub features: String,
+    /// Controller class on those features (`--policy`: linear, tanh-servo, gain-schedule:K,
+    /// mlp:H); classes other than linear need parameter exploration.
+    #[serde(default)]
+    pub policy: policy::ControllerClass,
     pub method: Method,
     pub exploration: Exploration,
     pub seed: u64,
@@ -85,6 +89,7 @@ impl TrainConfig {
             env: env.to_string(),
             model: None,
             features: task.features.to_string(),
+            policy: task.policy,
             method,
             exploration: Exploration::Parameter,
             seed: 0,
@@ -115,6 +120,10 @@ impl TrainConfig {
             log_every: 10,
             reuse: 0,
         };
+        if registry::spec(method).normalises_features {
+            // ARS folds its normaliser into linear weights.
+            c.policy = policy::ControllerClass::Linear;
+        }
         (registry::spec(method).defaults)(&mut c);
         (task.tune)(method, &mut c);
         Ok(c)
@@ -213,6 +222,16 @@ impl TrainConfig {
             ));
         }
         spec.check_exploration(self.exploration)?;
+        if !self.policy.is_linear()
+            && (self.exploration != Exploration::Parameter || spec.normalises_features)
+        {
+            return Err(TrainError::invalid(
+                "--policy",
+                self.policy,
+                "controller classes other than linear need parameter exploration and a method \
+                 that does not fold a feature normaliser into linear weights (not ars)",
+            ));
+        }
         if self.reuse > 0 && !(spec.reuse && self.exploration == Exploration::Parameter) {
             return Err(TrainError::invalid(
                 "--reuse",

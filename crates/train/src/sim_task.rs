@@ -129,7 +129,11 @@ impl Task for SimTask {
         let horizon = self.horizon();
         let w = DVector::from_column_slice(&spec.weights);
         let controller = match &spec.noise {
-            None => sim::Controller::Linear { w },
+            None if spec.class.is_linear() => sim::Controller::Linear { w },
+            None => sim::Controller::Class {
+                class: spec.class,
+                w,
+            },
             Some(n) => {
                 let mut stream = NoiseStream::new(&n.eps);
                 let eps = DMatrix::from_fn(horizon, a, |_, _| 0.0);

@@ -32,8 +32,11 @@ pub struct ActionNoise {
 pub struct EpisodeSpec {
     /// Seed of the start state.
     pub start_seed: u64,
-    /// Controller W (action × feature, row-major): a = W φ(s).
+    /// Controller weights: W (action × feature, row-major, a = W φ(s)) for the linear class,
+    /// else the layout of `class`.
     pub weights: Vec<f64>,
+    /// The controller class the weights are for.
+    pub class: policy::ControllerClass,
     /// Action noise, if exploring in action space.
     pub noise: Option<ActionNoise>,
     /// Keep the per-step trace (for the episode log).
@@ -277,10 +280,25 @@ pub mod toy {
                 ..StepTrace::default()
             });
             let mut stream = spec.noise.as_ref().map(|n| NoiseStream::new(&n.eps));
-            for _ in 0..self.horizon {
+            let law = policy::ControlLaw::new(spec.class, 1, 3, self.horizon, &[5.0])
+                .map_err(|e| TrainError::invalid("--policy", spec.class, e))?;
+            if spec.weights.len() != law.n_weights() {
+                return Err(TrainError::invalid(
+                    "--policy",
+                    spec.class,
+                    format!(
+                        "{} weights given, the class has {}",
+                        spec.weights.len(),
+                        law.n_weights()
+                    ),
+                ));
+            }
+            for t in 0..self.horizon {
                 let phi = [x, v, 1.0];
                 features.extend_from_slice(&phi);
-                let mut a: f64 = spec.weights.iter().zip(&phi).map(|(w, f)| w * f).sum();
+                let mut a = [0.0];
+                law.act(&spec.weights, &phi, t, &mut a);
+                let mut a = a[0];
                 if let (Some(n), Some(s)) = (spec.noise.as_ref(), stream.as_mut()) {
                     let e = s.next_normal();
                     noise_used.push(e);

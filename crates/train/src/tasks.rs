@@ -36,8 +36,10 @@ pub struct EnvDefaults {
 pub struct TaskSpec {
     /// The `--env` name (also sim's task name).
     pub name: &'static str,
-    /// Default feature map of its linear controller.
+    /// Default feature map of its controller.
     pub features: &'static str,
+    /// Default controller class on those features.
+    pub policy: policy::ControllerClass,
     pub defaults: EnvDefaults,
     /// Method-specific adjustments on this task, applied after the estimator's own defaults.
     pub tune: fn(Method, &mut TrainConfig),
@@ -48,6 +50,7 @@ pub static TASKS: [TaskSpec; 2] = [
     TaskSpec {
         name: "reacher",
         features: "joint-servo",
+        policy: policy::ControllerClass::Linear,
         defaults: EnvDefaults {
             samples: 5,
             budget: 2000,
@@ -73,6 +76,7 @@ pub static TASKS: [TaskSpec; 2] = [
     TaskSpec {
         name: "pendulum",
         features: "raw-bias",
+        policy: policy::ControllerClass::Linear,
         defaults: EnvDefaults {
             samples: 5,
             budget: 200,

@@ -365,6 +365,7 @@ impl<'t> Trainer<'t> {
             .map(|i| EpisodeSpec {
                 start_seed: stream_seed(0, Purpose::Eval, i as u64),
                 weights: weights.clone(),
+                class: self.state.policy.class,
                 noise: None,
                 record: false,
             })
@@ -394,6 +395,7 @@ impl<'t> Trainer<'t> {
         EpisodeSpec {
             start_seed: stream_seed(self.config.seed, Purpose::Start, start),
             weights: p.controller(&plan.weights),
+            class: p.class,
             noise: plan
                 .noise
                 .clone()

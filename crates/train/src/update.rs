@@ -5,6 +5,10 @@
 //!   ½ Δθᵀ G Δθ equals δ. It does not depend on the scale of g, which makes it the default with
 //!   standardised returns (design.md §3).
 //!
+//! - Natural-BQ: the natural step with KL δ q/(q + e), q = gᵀG⁻¹g and e the posterior's
+//!   expected squared error of g in the same metric ([`Estimate::error_sq`]): a trust region
+//!   sized by the Bayesian-quadrature uncertainty, which the fixed-KL step ignores.
+//!
 //! Every std is kept at or above its floor after the step.
 
 use crate::config::UpdateRule;
@@ -18,11 +22,17 @@ pub fn step(rule: UpdateRule, est: &Estimate, step_size: f64, kl: f64) -> Vec<f6
     }
     let g = &est.gradient;
     match (rule, &est.natural) {
-        (UpdateRule::Natural, Some(nat)) => {
+        (UpdateRule::Natural | UpdateRule::NaturalBq, Some(nat)) => {
             let quad: f64 = g.iter().zip(nat).map(|(a, b)| a * b).sum();
             if !(quad.is_finite() && quad > 1e-300) {
                 return vec![0.0; g.len()];
             }
+            let kl = match (rule, est.error_sq) {
+                (UpdateRule::NaturalBq, Some(e)) if e.is_finite() && e >= 0.0 => {
+                    kl * quad / (quad + e)
+                }
+                _ => kl,
+            };
             let scale = (2.0 * kl).sqrt() / quad.sqrt();
             nat.iter().map(|v| scale * v).collect()
         }
@@ -75,6 +85,7 @@ mod tests {
             natural: Some(op.solve(&g)),
             gradient: g.clone(),
             bq_variance: None,
+            error_sq: None,
             direct: false,
         };
         for kl in [0.01, 0.2] {
@@ -105,5 +116,43 @@ mod tests {
         }
         let plain = step(UpdateRule::Plain, &est, 0.5, 0.1);
         assert_eq!(plain, g.iter().map(|v| 0.5 * v).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn natural_bq_step_shrinks_the_kl_by_the_signal_fraction() {
+        let p = PolicyState::parameter(1, 2, 0.5);
+        let op = FisherOp::parameter(&p.std());
+        let g = vec![0.4, -1.0, 0.2, 0.1];
+        let nat = op.solve(&g);
+        let q: f64 = g.iter().zip(&nat).map(|(a, b)| a * b).sum();
+        let kl_of = |d: &[f64]| {
+            let s = p.std();
+            0.5 * (0..2)
+                .map(|j| d[j] * d[j] / (s[j] * s[j]) + 2.0 * d[2 + j] * d[2 + j])
+                .sum::<f64>()
+        };
+        let mut est = Estimate {
+            natural: Some(nat),
+            gradient: g,
+            bq_variance: Some(0.5),
+            error_sq: Some(0.0),
+            direct: false,
+        };
+        let fixed = step(UpdateRule::Natural, &est, 1.0, 0.1);
+        assert_eq!(step(UpdateRule::NaturalBq, &est, 1.0, 0.1), fixed);
+        for e in [0.5 * q, 3.0 * q] {
+            est.error_sq = Some(e);
+            let d = step(UpdateRule::NaturalBq, &est, 1.0, 0.1);
+            let want = 0.1 * q / (q + e);
+            assert!((kl_of(&d) - want).abs() < 1e-12, "{} vs {want}", kl_of(&d));
+            // same direction as the fixed-KL step
+            let ratio = d[0] / fixed[0];
+            for (a, b) in d.iter().zip(&fixed) {
+                assert!((a - ratio * b).abs() < 1e-12);
+            }
+        }
+        // no posterior (mc): the fixed-KL step
+        est.error_sq = None;
+        assert_eq!(step(UpdateRule::NaturalBq, &est, 1.0, 0.1), fixed);
     }
 }

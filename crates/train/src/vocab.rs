@@ -80,6 +80,11 @@ pub enum UpdateRule {
     Plain,
     /// Natural-gradient step of fixed KL: θ ← θ + √(2δ) G⁻¹g / √(gᵀG⁻¹g).
     Natural,
+    /// Natural step whose KL is sized by the gradient's posterior: δ' = δ q/(q + e), with
+    /// q = gᵀG⁻¹g and e = E[|∇η − g|²_{G⁻¹} | D] the posterior's expected squared error (the
+    /// fraction of the estimate's Fisher norm that is signal). Without a posterior (mc, ars)
+    /// it is the fixed-KL step.
+    NaturalBq,
 }
 
 impl UpdateRule {
@@ -87,6 +92,7 @@ impl UpdateRule {
         match self {
             UpdateRule::Plain => "plain",
             UpdateRule::Natural => "natural",
+            UpdateRule::NaturalBq => "natural-bq",
         }
     }
 }
@@ -97,10 +103,11 @@ impl FromStr for UpdateRule {
         match s {
             "plain" => Ok(UpdateRule::Plain),
             "natural" => Ok(UpdateRule::Natural),
+            "natural-bq" => Ok(UpdateRule::NaturalBq),
             _ => Err(TrainError::invalid(
                 "--update",
                 s,
-                "expected plain or natural",
+                "expected plain, natural or natural-bq",
             )),
         }
     }

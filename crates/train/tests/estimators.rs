@@ -45,6 +45,7 @@ fn batch_estimate(method: Method, m: usize, seed: u64, noise_rel: f64) -> Vec<f6
                 .run(&EpisodeSpec {
                     start_seed: i as u64,
                     weights: q.weights.clone(),
+                    class: Default::default(),
                     noise: None,
                     record: false,
                 })

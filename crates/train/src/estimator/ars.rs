@@ -102,6 +102,7 @@ impl Estimator for Ars {
             gradient: step,
             natural: None,
             bq_variance: None,
+            error_sq: None,
             direct: true,
         })
     }

@@ -350,11 +350,11 @@ impl Estimator for Bpg {
     ) -> Result<Estimate, TrainError> {
         let batch = score_batch(ctx.policy, plan, outcomes, super::ACTION_DAMPING)?;
         let r = batch_returns(outcomes);
-        let (c, var) = bq::weights(self.model, &batch.uw, &r, self.noise_rel)?;
+        let (c, var, err) = bq::weights_with_error(self.model, &batch.uw, &r, self.noise_rel)?;
         if self.needs().features {
             self.last.features = outcomes.iter().map(|o| o.features.clone()).collect();
         }
-        Ok(combine(&batch, &c, Some(var)))
+        Ok(combine(&batch, &c, Some(var), Some(err)))
     }
 
     fn save_state(&self) -> serde_json::Value {

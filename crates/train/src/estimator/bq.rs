@@ -87,9 +87,27 @@ pub fn weights(
     returns: &[f64],
     noise_rel: f64,
 ) -> Result<(Vec<f64>, f64), TrainError> {
+    let (c, var, _) = weights_with_error(model, uw, returns, noise_rel)?;
+    Ok((c, var))
+}
+
+/// [`weights`], plus the posterior's expected squared error of the gradient in the Fisher
+/// metric, E[|∇η − g|²_{G⁻¹} | D] = tr of the whitened posterior covariance, with the kernel's
+/// amplitude A fitted by maximum likelihood (the kernels carry none):
+/// - Model 1: each whitened component ỹ_k = (R̃_i ũ_ik)_i has prior A k, so
+///   Â = Σ_k ỹ_kᵀ (K + σ²I)⁻¹ ỹ_k / (M d) and the error is Â d (z0 − zᵀ C z);
+/// - Model 2: R̃ has prior A k, Â = R̃ᵀ (K + σ²I)⁻¹ R̃ / M, and the error is Â tr(I − Z̃ C Z̃ᵀ).
+///
+/// (The noise scales with the amplitude, so the posterior mean and c do not depend on Â.)
+pub fn weights_with_error(
+    model: BqModel,
+    uw: &[Vec<f64>],
+    returns: &[f64],
+    noise_rel: f64,
+) -> Result<(Vec<f64>, f64, f64), TrainError> {
     let m = uw.len();
     if m == 0 {
-        return Ok((Vec::new(), f64::NAN));
+        return Ok((Vec::new(), f64::NAN, f64::NAN));
     }
     let d = uw[0].len();
     let k = gram(model, uw);
@@ -104,7 +122,14 @@ pub fn weights(
             let cz = chol.solve(&z);
             let var = (1.0 + d as f64) - z.dot(&cz);
             let c = (0..m).map(|i| cz[i] * returns[i]).collect();
-            Ok((c, var))
+            // Σ_k ỹ_kᵀ C ỹ_k = Σ_ij C_ij R̃_i R̃_j ũ_iᵀũ_j.
+            let mut quad = 0.0;
+            for k in 0..d {
+                let yk = DVector::from_fn(m, |i, _| returns[i] * uw[i][k]);
+                quad += yk.dot(&chol.solve(&yk));
+            }
+            let amplitude = quad / (m * d.max(1)) as f64;
+            Ok((c, var, amplitude * d as f64 * var.max(0.0)))
         }
         BqModel::Two => {
             let y = DVector::from_column_slice(returns);
@@ -113,7 +138,12 @@ pub fn weights(
             let ones = DMatrix::from_element(m, m, 1.0);
             let c_full = chol.solve(&(k - ones));
             let var = 1.0 - c_full.trace() / d as f64;
-            Ok((cy.iter().copied().collect(), var))
+            let amplitude = y.dot(&cy) / m as f64;
+            Ok((
+                cy.iter().copied().collect(),
+                var,
+                amplitude * d as f64 * var.max(0.0),
+            ))
         }
     }
 }
@@ -149,6 +179,38 @@ mod tests {
                 );
                 last = v;
             }
+        }
+    }
+
+    #[test]
+    fn error_scales_with_the_returns_squared_and_shrinks_with_more_samples() {
+        let pts: Vec<Vec<f64>> = (0..8)
+            .map(|i| {
+                let e = [
+                    0.37 * i as f64 - 1.2,
+                    0.9 - 0.31 * i as f64,
+                    (i as f64).sin(),
+                ];
+                policy::parameter_whitened(&e)
+            })
+            .collect();
+        let r: Vec<f64> = (0..8).map(|i| (1.3 * i as f64).cos()).collect();
+        for model in [BqModel::One, BqModel::Two] {
+            let (c, var, e) = weights_with_error(model, &pts, &r, 1e-2).unwrap();
+            let (c0, var0) = weights(model, &pts, &r, 1e-2).unwrap();
+            assert_eq!((c.clone(), var), (c0, var0));
+            assert!(e > 0.0 && e.is_finite(), "{model:?}: {e}");
+            // c is linear in R̃ and the amplitude quadratic: e/|g|² does not depend on units.
+            let r3: Vec<f64> = r.iter().map(|v| 3.0 * v).collect();
+            let (_, _, e3) = weights_with_error(model, &pts, &r3, 1e-2).unwrap();
+            assert!(
+                (e3 - 9.0 * e).abs() < 1e-9 * e3,
+                "{model:?}: {e3} vs {}",
+                9.0 * e
+            );
+            // fewer samples, same returns: a larger posterior variance factor
+            let (_, var_few, _) = weights_with_error(model, &pts[..4], &r[..4], 1e-2).unwrap();
+            assert!(var_few > var, "{model:?}");
         }
     }
 }

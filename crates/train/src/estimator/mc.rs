@@ -46,6 +46,6 @@ impl Estimator for MonteCarlo {
         let r = batch_returns(outcomes);
         let m = r.len().max(1) as f64;
         let c: Vec<f64> = r.iter().map(|v| v / m).collect();
-        Ok(combine(&batch, &c, None))
+        Ok(combine(&batch, &c, None, None))
     }
 }

@@ -81,6 +81,9 @@ pub struct Estimate {
     pub natural: Option<Vec<f64>>,
     /// The BQ variance of the gradient (Bayesian estimators).
     pub bq_variance: Option<f64>,
+    /// The posterior's expected squared error of the gradient in the Fisher metric,
+    /// E[|∇η − g|²_{G⁻¹} | D], in the units of g (Bayesian estimators; used by `natural-bq`).
+    pub error_sq: Option<f64>,
     /// `gradient` is already the update (ARS).
     pub direct: bool,
 }
@@ -256,7 +259,12 @@ pub(crate) fn score_batch(
 }
 
 /// g = Σ c_i u_i, with G⁻¹ g.
-pub(crate) fn combine(batch: &ScoreBatch, c: &[f64], bq_variance: Option<f64>) -> Estimate {
+pub(crate) fn combine(
+    batch: &ScoreBatch,
+    c: &[f64],
+    bq_variance: Option<f64>,
+    error_sq: Option<f64>,
+) -> Estimate {
     let dim = batch.u.first().map_or(0, Vec::len);
     let mut g = vec![0.0; dim];
     for (ci, ui) in c.iter().zip(&batch.u) {
@@ -269,6 +277,7 @@ pub(crate) fn combine(batch: &ScoreBatch, c: &[f64], bq_variance: Option<f64>) -
         gradient: g,
         natural: Some(natural),
         bq_variance,
+        error_sq,
         direct: false,
     }
 }

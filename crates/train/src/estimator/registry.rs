@@ -177,9 +177,12 @@ impl EstimatorSpec {
             return PolicyState::ars(action_dim, feature_dim, bias);
         }
         match config.exploration {
-            Exploration::Parameter => {
-                PolicyState::parameter(action_dim, feature_dim, config.init_std)
-            }
+            Exploration::Parameter => PolicyState::parameter_class(
+                config.policy,
+                action_dim,
+                feature_dim,
+                config.init_std,
+            ),
             Exploration::Action => PolicyState::action(action_dim, feature_dim, config.init_std),
         }
     }

@@ -228,12 +228,12 @@ impl Estimator for ReuseBpg {
             op: FisherOp::parameter(&s),
         };
         let r = standardise(&rets);
-        let (c, var) = bq::weights(self.model, &batch.uw, &r, self.noise_rel)?;
+        let (c, var, err) = bq::weights_with_error(self.model, &batch.uw, &r, self.noise_rel)?;
         self.memory.extend(
             Memory::batch(ctx, plan, outcomes),
             pool_capacity(self.reuse),
         );
-        Ok(combine(&batch, &c, Some(var)))
+        Ok(combine(&batch, &c, Some(var), Some(err)))
     }
 
     fn save_state(&self) -> serde_json::Value {

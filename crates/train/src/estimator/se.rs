@@ -275,6 +275,7 @@ impl Estimator for OffBpgSe {
         };
         let mut gradient = vec![0.0; 2 * n];
         let mut bq_variance = None;
+        let mut error_sq = None;
         if let Some(f) = &fitted {
             let kernel =
                 SquaredExponential::new(f.amplitude, f.lengthscales.clone()).map_err(gp)?;
@@ -289,6 +290,9 @@ impl Estimator for OffBpgSe {
                 gradient[n..].copy_from_slice(gs.as_slice());
             }
             bq_variance = Some(bq.weighted_trace());
+            // tr(Ω Σ) with Ω = diag(s²) = G⁻¹ on the means: the expected squared Fisher-norm
+            // error of the mean gradient (the fitted amplitude makes it calibrated).
+            error_sq = bq_variance;
             self.state.lengthscales = f.lengthscales.iter().copied().collect();
             self.state.noise_ratio = f.noise_var / f.amplitude;
         }
@@ -301,6 +305,7 @@ impl Estimator for OffBpgSe {
             gradient,
             natural: Some(natural),
             bq_variance,
+            error_sq,
             direct: false,
         })
     }
@@ -359,6 +364,7 @@ mod tests {
                     .run(&EpisodeSpec {
                         start_seed: (iteration * count + i) as u64,
                         weights: q.weights.clone(),
+                        class: Default::default(),
                         noise: None,
                         record: false,
                     })

@@ -35,7 +35,7 @@ fn cosine(a: &[f64], b: &[f64]) -> f64 {
 
 /// One batch's gradient estimate (on standardised returns).
 fn estimate(task: &SimTask, c: &TrainConfig, p: &PolicyState, seed: u64, m: usize) -> Vec<f64> {
-    let mut e = estimator::build(c).expect("valid config");
+    let mut e = estimator::registry::build(c).expect("valid config");
     let ctx = PlanCtx {
         policy: p,
         iteration: 0,

@@ -24,6 +24,7 @@ pub mod config;
 pub mod episode_log;
 pub mod error;
 pub mod estimator;
+pub mod resolve;
 pub mod run_dir;
 pub mod seeds;
 pub mod sim_task;

@@ -181,7 +181,7 @@ impl<'t> Trainer<'t> {
         let (a, f) = (task.action_dim(), task.feature_dim());
         let policy =
             registry::spec(config.method).initial_policy(&config, a, f, task.bias_feature());
-        let estimator = estimator::build(&config)?;
+        let estimator = estimator::registry::build(&config)?;
         let pool = build_pool(config.threads)?;
         Ok(Trainer {
             state: TrainState {

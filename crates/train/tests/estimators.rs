@@ -27,7 +27,7 @@ fn batch_estimate(method: Method, m: usize, seed: u64, noise_rel: f64) -> Vec<f6
     let mut c = TrainConfig::defaults("pendulum", method).unwrap();
     c.bq_noise = noise_rel;
     c.sampler_starts = 4;
-    let mut e = estimator::build(&c).unwrap();
+    let mut e = estimator::registry::build(&c).unwrap();
     let ctx = PlanCtx {
         policy: &p,
         iteration: 0,

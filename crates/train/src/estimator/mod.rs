@@ -22,7 +22,6 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::config::TrainConfig;
 use crate::error::TrainError;
 use crate::seeds::{stream, stream_seed, Purpose};
 use crate::stats::standardise;
@@ -122,14 +121,6 @@ pub trait Estimator: Send {
     fn load_state(&mut self, _state: &serde_json::Value) -> Result<(), String> {
         Ok(())
     }
-}
-
-/// The estimator for a configuration (the registry's constructor, after the registry's check
-/// of the exploration mode).
-pub fn build(config: &TrainConfig) -> Result<Box<dyn Estimator>, TrainError> {
-    let spec = registry::spec(config.method);
-    spec.check_exploration(config.exploration)?;
-    Ok((spec.build)(config))
 }
 
 /// Passive exploration drawn from the policy: ε ~ N(0, I) per episode (parameter space) or a

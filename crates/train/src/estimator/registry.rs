@@ -144,6 +144,14 @@ pub static REGISTRY: [EstimatorSpec; 5] = [
     },
 ];
 
+/// The estimator for a configuration: the registry's check of the exploration mode, then its
+/// constructor.
+pub fn build(config: &TrainConfig) -> Result<Box<dyn Estimator>, TrainError> {
+    let spec = spec(config.method);
+    spec.check_exploration(config.exploration)?;
+    Ok((spec.build)(config))
+}
+
 /// The entry of `method`.
 pub fn spec(method: Method) -> &'static EstimatorSpec {
     REGISTRY

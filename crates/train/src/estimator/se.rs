@@ -430,7 +430,7 @@ mod tests {
             let mut c = TrainConfig::defaults("pendulum", Method::Bpg).unwrap();
             c.reuse = reuse;
             let mut e: Box<dyn Estimator> = if reuse == 0 {
-                estimator::build(&c).unwrap()
+                estimator::registry::build(&c).unwrap()
             } else {
                 Box::new(super::super::reuse::ReuseBpg::new(
                     super::super::bq::BqModel::One,

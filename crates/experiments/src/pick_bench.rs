@@ -1,5 +1,5 @@
 //! The cost of one active pick as the design grows, beside the cost of one full pendulum rollout
-//! measured in the same process (issue 5: a pick at M = 100 must cost less than the rollout it
+//! measured in the same process (a pick at M = 100 must cost less than the rollout it
 //! chooses). Used by `offbpg bench-pick`; measurements only, nothing here is asserted on in tests.
 //!
 //! For each design size M, M points are drawn from the policy's measure N(0, diag s²) (d weights,

@@ -1,5 +1,5 @@
 //! Bayesian quadrature of the policy *gradient* with a smooth kernel over controller parameters
-//! (design.md §5), and the acquisition that minimises the trace of the gradient's posterior
+//!, and the acquisition that minimises the trace of the gradient's posterior
 //! covariance (GIBO, Müller et al. 2021) inside a trust region.
 //!
 //! The expected return of parameter-space exploration is η(m) = ∫ f(w) N(w; m, S) dw with
@@ -7,7 +7,7 @@
 //! (Λ = diag ℓ²), and returns observed at w_1..w_M with noise σ_n², C = (K + σ_n² I)⁻¹:
 //!
 //! - kernel mean z(x) = a Π_j √(ℓ_j²/B_j) exp(−½ Σ_j (x_j − m_j)²/B_j), B = ℓ² + s²;
-//! - E[∇_m η | D] = Σ_i ∇_m z_i (C y)_i with ∇_m z_i = (w_i − m)/B · z_i (design.md §5);
+//! - E[∇_m η | D] = Σ_i ∇_m z_i (C y)_i with ∇_m z_i = (w_i − m)/B · z_i;
 //! - E[∂η/∂log s_j | D] = Σ_i ∂z_i/∂log s_j (C y)_i, ∂z/∂log s_j = z s_j² ((x_j − m_j)²/B_j² − 1/B_j);
 //! - Cov[∇_m η | D] = z0 diag(1/B2) − J C Jᵀ, J = [∇_m z_1 … ∇_m z_M], B2 = ℓ² + 2s²,
 //!   z0 = a Π_j √(ℓ_j²/B2_j): the prior is ∂²/∂m∂m' of ∫∫ k N(m) N(m') at m = m'.

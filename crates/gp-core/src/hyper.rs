@@ -7,7 +7,7 @@
 //! When both are fitted, write σ_n² = λ a: the optimal a for fixed λ is Σ_j y_jᵀ(K̃+λI)⁻¹y_j/(pM)
 //! in closed form, so only the ratio λ is searched (log grid, then golden section). Fitting both
 //! makes the posterior mean exactly linear in y (so equivariant to the units of y) and the
-//! variances scale with y² — the property design.md §3 "Scale" asks for.
+//! variances scale with y² — the property a scale-free model asks for.
 //!
 //! Defaults ([`HyperSpec::default`]): amplitude fitted, noise fitted with the ratio λ = σ_n²/a
 //! searched in [1e-8, 1e2].

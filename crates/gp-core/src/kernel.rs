@@ -181,7 +181,7 @@ impl SquaredExponential {
     }
 
     /// ∇_μ z(x) = z(x) (x − μ)/(ℓ² + σ²): the derivative with respect to the measure's mean, which
-    /// gives the posterior mean of ∇_μ ∫ f dN(μ, σ²) (GIBO-style gradients, design.md §5).
+    /// gives the posterior mean of ∇_μ ∫ f dN(μ, σ²) (GIBO-style gradients).
     pub fn kernel_mean_grad_mean(
         &self,
         m: &GaussianMeasure,

@@ -1,6 +1,6 @@
 //! # gp-core: Gaussian processes, Bayesian quadrature and active sampling
 //!
-//! The numerical core of Off-BPG (seed paper §3–4, design.md §1–3).
+//! The numerical core of Off-BPG (seed paper §3–4).
 //!
 //! - A GP prior f ~ GP(0, k) observed at X with noise σ_n² has posterior mean k_X(x)ᵀ C y and
 //!   covariance k(x,x') − k_X(x)ᵀ C k_X(x'), C = (K + σ_n² I)⁻¹ (seed eqs. 1–2).

@@ -3,8 +3,8 @@
 //! For a kernel with kernel means z(x) ∈ R^q (see [`KernelMean`]) and a design X with noise σ_n²:
 //! mean Z C y, covariance z0 − Z C Zᵀ (Z = [z(x_1) … z(x_M)], q×M). The covariance does not
 //! depend on y, so designs are chosen before any reward is seen. [`Quadrature`] caches L⁻¹Zᵀ and
-//! C Zᵀ and updates them in O(M² q) per added point, which makes V(x) (variance after adding x,
-//! design.md §2) and its gradient O(M² + M q) per evaluation.
+//! C Zᵀ and updates them in O(M² q) per added point, which makes V(x) (variance after adding x)
+//! and its gradient O(M² + M q) per evaluation.
 //!
 //! - [`SeQuadrature`]: SE kernel under N(μ, diag σ²), scalar integrand: zᵀ C y, z0 − zᵀ C z.
 //! - [`BpgModel1`]: quadratic Fisher kernel, vector integrand y_i = R_i u_i: mean Y C z,
@@ -255,7 +255,7 @@ impl<K: KernelMean> Quadrature<K> {
         self.variance() - c2 / v
     }
 
-    /// V(x) and its gradient ∇V written into `grad` (design.md §2):
+    /// V(x) and its gradient ∇V written into `grad`:
     /// ∇(|c|²/v) = 2 Σ_j c_j ∇c_j / v − |c|² ∇v / v², ∇c_j = ∇z_j − Σ_i (CZᵀ)_ij ∇k(x, x_i),
     /// ∇v = ∇k(x,x) − 2 Σ_i (C k)_i ∇k(x, x_i).
     fn variance_after_grad_unchecked(&self, x: &[f64], grad: &mut [f64]) -> f64 {

@@ -475,6 +475,21 @@ impl LinearGaussian {
     }
 }
 
+/// Adds one step's score of a = Wφ + σ ⊙ ε to `grad_out` (θ = (W row-major, log σ)):
+/// ∂/∂W_jk += ε_j φ_k / σ_j, ∂/∂log σ_j += ε_j² − 1. The one implementation of this formula:
+/// [`LinearGaussian::add_score`] and the learner's [`crate::PolicyState::path_score`] call it.
+pub(crate) fn add_step_score(phi: &[f64], eps: &[f64], std: &[f64], grad_out: &mut [f64]) {
+    let f = phi.len();
+    let nw = std.len() * f;
+    for j in 0..std.len() {
+        let c = eps[j] / std[j];
+        for (g, p) in grad_out[j * f..(j + 1) * f].iter_mut().zip(phi) {
+            *g += c * p;
+        }
+        grad_out[nw + j] += eps[j] * eps[j] - 1.0;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -774,20 +789,5 @@ mod tests {
                 prop_assert!((second - fd[i]).abs() <= tol, "E[u_{}^2] = {} vs {} tol {}", i, second, fd[i], tol);
             }
         }
-    }
-}
-
-/// Adds one step's score of a = Wφ + σ ⊙ ε to `grad_out` (θ = (W row-major, log σ)):
-/// ∂/∂W_jk += ε_j φ_k / σ_j, ∂/∂log σ_j += ε_j² − 1. The one implementation of this formula:
-/// [`LinearGaussian::add_score`] and the learner's [`crate::PolicyState::path_score`] call it.
-pub(crate) fn add_step_score(phi: &[f64], eps: &[f64], std: &[f64], grad_out: &mut [f64]) {
-    let f = phi.len();
-    let nw = std.len() * f;
-    for j in 0..std.len() {
-        let c = eps[j] / std[j];
-        for (g, p) in grad_out[j * f..(j + 1) * f].iter_mut().zip(phi) {
-            *g += c * p;
-        }
-        grad_out[nw + j] += eps[j] * eps[j] - 1.0;
     }
 }

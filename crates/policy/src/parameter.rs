@@ -447,6 +447,17 @@ impl ParameterGaussian {
     }
 }
 
+/// The parameter-space score at ε for stds s, (ε/s, ε² − 1), written into `out` (length 2·dim).
+/// The one implementation of this formula: [`ParameterGaussian::score_of_eps_into`] and the
+/// learner's [`crate::PolicyState::parameter_score`] both call it.
+pub(crate) fn score_of_eps_std(eps: &[f64], std: &[f64], out: &mut [f64]) {
+    let d = eps.len();
+    for i in 0..d {
+        out[i] = eps[i] / std[i];
+        out[d + i] = eps[i] * eps[i] - 1.0;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -729,16 +740,5 @@ mod tests {
                 prop_assert!((second - g[i]).abs() <= tol, "E[u_{}^2] = {} vs {} tol {}", i, second, g[i], tol);
             }
         }
-    }
-}
-
-/// The parameter-space score at ε for stds s, (ε/s, ε² − 1), written into `out` (length 2·dim).
-/// The one implementation of this formula: [`ParameterGaussian::score_of_eps_into`] and the
-/// learner's [`crate::PolicyState::parameter_score`] both call it.
-pub(crate) fn score_of_eps_std(eps: &[f64], std: &[f64], out: &mut [f64]) {
-    let d = eps.len();
-    for i in 0..d {
-        out[i] = eps[i] / std[i];
-        out[d + i] = eps[i] * eps[i] - 1.0;
     }
 }

@@ -5,7 +5,7 @@
 //! - [`estimator`]: the gradient estimators behind one trait ([`estimator::Estimator`]):
 //!   `off-bpg` (seed Algorithm 2, every sample picked by gp-core's active sampler), `bpg`
 //!   (passive, Model 1 or 2), `mc` (PGPE / REINFORCE with a baseline), `ars` (ARS V2-t), and
-//!   issue 5's `off-bpg-se` (SE kernel over controller weights) and rollout reuse (`--reuse`).
+//!   `off-bpg-se` (SE kernel over controller weights) and rollout reuse (`--reuse`).
 //! - [`update`]: plain and natural (fixed-KL) steps; [`policy_state`]: θ and controllers.
 //! - [`trainer`]: the loop, deterministic for any thread count, interruptible at episode
 //!   boundaries and resumable bit-identically from its checkpoint.

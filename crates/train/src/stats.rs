@@ -19,7 +19,7 @@ pub fn std_dev(x: &[f64]) -> f64 {
 }
 
 /// Standardised returns of a batch, `(r - mean) / std`: a baseline and a scale in one
-/// (design.md §3). A batch whose returns are all equal (or of one episode) carries no
+///. A batch whose returns are all equal (or of one episode) carries no
 /// direction and maps to zeros.
 pub fn standardise(returns: &[f64]) -> Vec<f64> {
     let m = mean(returns);

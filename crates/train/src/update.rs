@@ -3,7 +3,7 @@
 //! - Plain: θ ← θ + α g.
 //! - Natural: θ ← θ + √(2δ) G⁻¹g / √(gᵀ G⁻¹ g), so that the quadratic KL estimate
 //!   ½ Δθᵀ G Δθ equals δ. It does not depend on the scale of g, which makes it the default with
-//!   standardised returns (design.md §3).
+//!   standardised returns.
 //!
 //! Every std is kept at or above its floor after the step.
 

@@ -95,7 +95,7 @@ pub enum FisherSource {
 }
 
 /// What is subtracted from the rewards before estimating (∫ b u p = 0, so any constant leaves
-/// the true gradient unchanged; design.md §3).
+/// the true gradient unchanged).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Baseline {

@@ -9,7 +9,7 @@
 //! design (gp-core's sampler: multi-start projected steepest descent inside |ε_j| ≤ r) before any
 //! rollout, and the M rollouts then run in parallel.
 //!
-//! Action exploration (an experiment, design.md §5): the path score u(x) is only known after the
+//! Action exploration (an experiment): the path score u(x) is only known after the
 //! rollout. Off-BPG chooses the injected standard-normal noise ε_{1:T} of each episode against
 //! the score *predicted* along the states of the previous batch's episode in the same slot,
 //! û(ε) = Σ_t (ε_t ⊗ φ̂_t / σ, ε_t² − 1), with the Fisher estimated from that batch. The

@@ -1,4 +1,4 @@
-//! BPG's two Bayesian-quadrature models on whitened scores (design.md §3). Both return the
+//! BPG's two Bayesian-quadrature models on whitened scores. Both return the
 //! gradient as weights c on the θ-space scores, E[∇η | D] = Σ_i c_i u_i, plus the BQ variance.
 //!
 //! - Model 1: k(x, x') = (1 + ũᵀũ')², integrand y_i = R̃_i u_i, z_i = 1 + |ũ_i|², z0 = 1 + d:

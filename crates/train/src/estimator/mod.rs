@@ -1,4 +1,4 @@
-//! Policy-gradient estimators behind one trait, so that new ones (issue 5's `off-bpg-se`,
+//! Policy-gradient estimators behind one trait, so that new ones (`off-bpg-se`,
 //! rollout reuse) plug in as new files.
 //!
 //! An iteration is: [`Estimator::plan`] names the episodes of the batch (their exploration
@@ -7,7 +7,7 @@
 //! returns of its own batch: Bayesian-quadrature variance does not depend on returns, so
 //! Off-BPG picks all M samples of an iteration before any is run.
 //!
-//! Every estimator works on the batch's standardised returns (baseline and scale, design.md §3)
+//! Every estimator works on the batch's standardised returns (baseline and scale)
 //! and returns the gradient as Σ c_i u_i in θ coordinates together with G⁻¹ g.
 
 pub mod ars;

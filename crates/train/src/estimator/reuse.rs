@@ -1,4 +1,4 @@
-//! Rollout reuse in parameter-space exploration (issue 5, design.md §5 "Off-policy reuse").
+//! Rollout reuse in parameter-space exploration.
 //!
 //! With parameter exploration an episode is the pair (w_i, R_i): the controller weights it ran
 //! and its return. The path score u(w; θ) = ((w − m)/s², (w − m)²/s² − 1) depends on θ only

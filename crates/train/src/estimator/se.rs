@@ -1,5 +1,5 @@
-//! `off-bpg-se`: Off-BPG with a smooth kernel over the controller parameters (issue 5,
-//! design.md §5), in parameter-space exploration.
+//! `off-bpg-se`: Off-BPG with a smooth kernel over the controller parameters, in
+//! parameter-space exploration.
 //!
 //! The Fisher kernels of BPG see a rollout only through its score, a quadratic in ε = (w − m)/s,
 //! and so share no information between nearby controllers beyond that quadratic. Here the return
@@ -11,7 +11,7 @@
 //! - E[∇_m η | D] = Σ_i ∇_m z_i (C y)_i, ∇_m z_i = (w_i − m)/(ℓ² + s²) z_i, and the same for
 //!   ∂/∂log s; the update is the natural (fixed-KL) or plain step on θ = (m, log s) like every
 //!   other estimator (G = diag(1/s², 2) is analytic).
-//! - Targets y are the returns standardised over the design (a baseline and a scale, design.md §3);
+//! - Targets y are the returns standardised over the design (a baseline and a scale);
 //!   the posterior mean is linear in y, so the direction does not depend on the return units.
 //! - a, ℓ and σ_n² maximise the marginal likelihood (amplitude profiled, ℓ and σ_n²/a by cyclic
 //!   bounded golden-section search in log space, warm-started from the last update, with a

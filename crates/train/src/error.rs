@@ -92,11 +92,11 @@ pub enum TrainError {
         got: usize,
     },
     /// The episode logger failed.
-    #[error("episode log {}", path.display())]
+    #[error("episode log {path}")]
     Log {
         path: PathBuf,
         #[source]
-        source: crate::mcap_log::McapLogError,
+        source: episode_log::LogError,
     },
 }
 

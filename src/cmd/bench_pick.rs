@@ -1,5 +1,5 @@
 //! `offbpg bench-pick`: the cost of one active pick as the design grows (M = 10 … 1000), beside
-//! the cost of one full pendulum rollout measured in the same process. The measurement itself is
+//! the cost of one full rollout (reacher by default) measured in the same process. The measurement itself is
 //! `experiments::pick_bench` (see its docs for the set-up); this file parses the flags and
 //! prints a table or JSON. Nothing is written to disk.
 
@@ -11,7 +11,7 @@ use experiments::pick_bench::{PickBench, PickMethod};
 use crate::ui::Ui;
 
 /// Measure the cost of one active pick (off-bpg-se and off-bpg) for growing designs against
-/// one full pendulum rollout.
+/// one full rollout of a task (reacher by default).
 #[derive(Debug, clap::Args)]
 pub struct BenchPickArgs {
     /// Design sizes M (comma-separated).
@@ -26,7 +26,10 @@ pub struct BenchPickArgs {
     /// Timed picks per (method, M); the median is reported.
     #[arg(long, default_value_t = 5, value_name = "N")]
     repeats: usize,
-    /// Pendulum rollouts per timing round.
+    /// Task of the reference rollout: reacher or pendulum.
+    #[arg(long, default_value = "reacher")]
+    rollout_env: String,
+    /// Rollouts per timing round.
     #[arg(long, default_value_t = 20, value_name = "N")]
     episodes: usize,
     /// Timing rounds of the rollout; the best round is used.
@@ -79,7 +82,17 @@ pub fn run(args: BenchPickArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     if methods.is_empty() {
         bail!("--methods is empty");
     }
+    let Some(rollout_env) = sim::TaskKind::ALL
+        .into_iter()
+        .find(|k| k.name() == args.rollout_env)
+    else {
+        bail!(
+            "--rollout-env: unknown task '{}' (expected reacher or pendulum)",
+            args.rollout_env
+        );
+    };
     let bench = PickBench {
+        rollout_env,
         sizes: args.sizes.clone(),
         dim: args.dim,
         methods,
@@ -104,7 +117,8 @@ pub fn run(args: BenchPickArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         ui.result(&serde_json::to_string_pretty(&report)?);
     } else {
         ui.result(&format!(
-            "one pendulum rollout ({} steps): {:.3} ms; picks in d = {} ({} starts, ≤ {} steps, median of {})",
+            "one {} rollout ({} steps): {:.3} ms; picks in d = {} ({} starts, ≤ {} steps, median of {})",
+            report.rollout_env,
             report.rollout_env_steps,
             report.rollout_seconds * 1e3,
             d,

@@ -1,4 +1,4 @@
-//! The cost of one active pick as the design grows, beside the cost of one full pendulum rollout
+//! The cost of one active pick as the design grows, beside the cost of one full rollout
 //! measured in the same process (a pick at M = 100 must cost less than the rollout it
 //! chooses). Used by `offbpg bench-pick`; measurements only, nothing here is asserted on in tests.
 //!
@@ -11,8 +11,9 @@
 //!   with trust region 3 (its default).
 //! - `off-bpg`: BPG Model 1 (quadratic Fisher kernel on ε = (w − m)/s) with trust region 2.
 //!
-//! The rollout is the pendulum under sim's hand-tuned balancing controller (full 1000 steps,
-//! 2000 physics steps), single-threaded through sim's [`sim::rollout::Runner`]; the best of
+//! The rollout is one full episode of `rollout_env` under sim's hand-tuned reference controller
+//! (reacher: 50 steps, 100 physics steps; pendulum: 1000 steps, 2000 physics steps),
+//! single-threaded through sim's [`sim::rollout::Runner`]; the best of
 //! several rounds is used.
 
 use std::time::Instant;
@@ -70,6 +71,8 @@ pub struct PickBench {
     pub starts: usize,
     pub steps: usize,
     pub seed: u64,
+    /// The task whose rollout the picks are compared with.
+    pub rollout_env: sim::TaskKind,
 }
 
 /// One (method, M) measurement.
@@ -92,7 +95,9 @@ pub struct PickReport {
     pub starts: usize,
     pub steps: usize,
     pub repeats: usize,
-    /// Seconds of one full pendulum rollout (best round, one thread).
+    /// The task of the reference rollout.
+    pub rollout_env: &'static str,
+    /// Seconds of one full rollout of it (best round, one thread).
     pub rollout_seconds: f64,
     /// Its length in environment steps.
     pub rollout_env_steps: usize,
@@ -145,17 +150,18 @@ fn sampler(starts: usize, steps: usize, trust: f64) -> Result<ActiveSampler, Exp
     .map_err(gp)
 }
 
-/// Seconds of one full pendulum rollout (best round) and its length.
+/// Seconds of one full rollout of `kind` (best round) and its length.
 pub fn rollout_cost(
+    kind: sim::TaskKind,
     episodes: usize,
     rounds: usize,
     seed: u64,
 ) -> Result<(f64, usize), ExperimentError> {
     use sim::rollout::{row_major, Runner};
     sim::init().map_err(sim_err)?;
-    let task = sim::Task::builtin(sim::TaskKind::Pendulum).map_err(sim_err)?;
+    let task = sim::Task::builtin(kind).map_err(sim_err)?;
     let runner = Runner::new(&task, task.default_feature_map());
-    let w = row_major(&sim::bench::reference_controller(sim::TaskKind::Pendulum));
+    let w = row_major(&sim::bench::reference_controller(kind));
     let params = vec![w; episodes.max(1)];
     // Warm-up (first environment allocation).
     runner
@@ -181,7 +187,7 @@ impl PickBench {
         let se_sampler = sampler(self.starts, self.steps, DEFAULT_TRUST_REGION)?;
         let bpg_sampler = sampler(self.starts, self.steps, 2.0)?;
         let (rollout_seconds, rollout_env_steps) =
-            rollout_cost(self.episodes, self.rounds, self.seed)?;
+            rollout_cost(self.rollout_env, self.episodes, self.rounds, self.seed)?;
         let d = self.dim;
         let s = 0.5;
         let measure =
@@ -233,6 +239,7 @@ impl PickBench {
             starts: self.starts,
             steps: self.steps,
             repeats: self.repeats,
+            rollout_env: self.rollout_env.name(),
             rollout_seconds,
             rollout_env_steps,
             picks: rows,

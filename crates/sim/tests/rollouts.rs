@@ -218,3 +218,63 @@ fn wrong_parameter_lengths_and_zero_threads_are_refused() {
         w
     );
 }
+
+/// A controller class runs its own law: the linear class (and a gain schedule whose time blocks
+/// are zero) reproduce the linear controller bit for bit, a tanh servo stays inside the bound,
+/// and a wrong weight count is an error naming it.
+#[test]
+fn controller_classes_run_their_law() {
+    use policy::ControllerClass;
+    use sim::{Controller, EpisodeJob, Start};
+    let task = Task::builtin(TaskKind::Reacher).unwrap();
+    let runner = Runner::new(&task, task.default_feature_map());
+    let w = DVector::from_vec(
+        row_major(&reference_controller(TaskKind::Reacher))
+            .as_slice()
+            .to_vec(),
+    );
+    let job = |controller| EpisodeJob {
+        start: Start::Fixed {
+            reset_seed: 3,
+            episode: 0,
+        },
+        controller,
+    };
+    let linear = runner
+        .run(&[job(Controller::Linear { w: w.clone() })])
+        .unwrap();
+    let class = runner
+        .run(&[job(Controller::Class {
+            class: ControllerClass::Linear,
+            w: w.clone(),
+        })])
+        .unwrap();
+    assert_identical(&linear, &class);
+    let sched = ControllerClass::GainSchedule { basis: 2 };
+    let mut ws = vec![0.0; sched.n_weights(2, w.len() / 2)];
+    ws[..w.len()].copy_from_slice(w.as_slice());
+    let scheduled = runner
+        .run(&[job(Controller::Class {
+            class: sched,
+            w: DVector::from_vec(ws),
+        })])
+        .unwrap();
+    assert_eq!(bits(&scheduled[0].features), bits(&linear[0].features));
+    assert_eq!(scheduled[0].episode_return, linear[0].episode_return);
+    let big = DVector::from_fn(w.len(), |i, _| 50.0 * w[i]);
+    let tanh = runner
+        .run(&[job(Controller::Class {
+            class: ControllerClass::TanhServo,
+            w: big,
+        })])
+        .unwrap();
+    assert!(tanh[0].actions.iter().all(|a| a.abs() <= 1.0));
+    let err = runner
+        .run(&[job(Controller::Class {
+            class: ControllerClass::Mlp { hidden: 4 },
+            w: w.clone(),
+        })])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("class"), "{err}");
+}

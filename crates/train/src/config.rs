@@ -120,4 +120,28 @@ mod tests {
         assert_eq!(back.kl.to_bits(), c.kl.to_bits());
         assert_eq!(back, c);
     }
+
+    #[test]
+    fn policy_class_is_recorded_and_needs_parameter_exploration() {
+        let mut c = TrainConfig::defaults("reacher", Method::OffBpg).unwrap();
+        c.policy = policy::ControllerClass::GainSchedule { basis: 3 };
+        c.validate().unwrap();
+        let s = serde_json::to_string(&c).unwrap();
+        assert!(s.contains("\"policy\":\"gain-schedule:3\""), "{s}");
+        assert_eq!(serde_json::from_str::<TrainConfig>(&s).unwrap(), c);
+        c.exploration = Exploration::Action;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("--policy") && e.contains("gain-schedule:3"),
+            "{e}"
+        );
+        let mut a = TrainConfig::defaults("reacher", Method::Ars).unwrap();
+        assert!(a.policy.is_linear());
+        a.policy = policy::ControllerClass::TanhServo;
+        assert!(a.validate().unwrap_err().to_string().contains("--policy"));
+        // A config.json written before the field existed reads as the linear class.
+        let old = s.replace(",\"policy\":\"gain-schedule:3\"", "");
+        let back: TrainConfig = serde_json::from_str(&old).unwrap();
+        assert!(back.policy.is_linear());
+    }
 }

@@ -46,6 +46,10 @@ pub struct CompareArgs {
     /// Controller features: raw-bias, jacobian-transpose or joint-servo (reacher only).
     #[arg(long)]
     pub features: Option<String>,
+    /// Reacher reward: distance after the physics step (post, Gymnasium Reacher-v5) or before
+    /// it (pre, the v2/v4 convention of published SAC/TD3 curves).
+    #[arg(long, default_value = "post", value_name = "pre|post")]
+    pub reward_timing: String,
     /// Rollouts per update for the gradient methods [default: per task].
     #[arg(long)]
     pub samples: Option<usize>,
@@ -124,11 +128,16 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         .exploration
         .parse()
         .context("invalid value for --exploration")?;
+    let reward_timing: sim::RewardTiming = args
+        .reward_timing
+        .parse()
+        .context("invalid value for --reward-timing")?;
     let mut configs = Vec::new();
     for &m in &methods {
         for k in 0..args.seeds {
             let mut c = TrainConfig::defaults(&args.env, m)?;
             c.exploration = exploration;
+            c.reward_timing = reward_timing;
             c.seed = args.first_seed + k as u64;
             c.threads = 1;
             if let Some(f) = &args.features {
@@ -187,7 +196,12 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("logs/compare-{}", args.env)));
-    let task = SimTask::load(&args.env, None, &configs[0].features)?;
+    let task = SimTask::load(
+        &args.env,
+        None,
+        &configs[0].features,
+        configs[0].reward_timing,
+    )?;
     run_dir::prepare(&dir, args.force, &FILES)?;
     run_dir::write_json(&dir.join("config.json"), &configs)?;
 

@@ -204,3 +204,76 @@ fn train_refuses_a_malformed_model_too_and_writes_nothing() {
     assert!(!out_dir.exists(), "no output folder for a failed load");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn arm7_and_reach_train_from_the_command_line_and_bad_arms_are_named() {
+    let dir = scratch("reach");
+    let arm7 = concat!(env!("CARGO_MANIFEST_DIR"), "/models/arm7.xml");
+    // arm7 on its built-in model: a short run writes its config with the reach settings.
+    let out = dir.join("arm7");
+    let o = run(&[
+        "train",
+        "--env",
+        "arm7",
+        "--budget",
+        "10",
+        "--reward-timing",
+        "pre",
+        "-q",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    let c = common::json(&out.join("config.json"));
+    assert_eq!(c["env"], "arm7");
+    assert_eq!(c["reward_timing"], "pre");
+    assert_eq!(c["tip_site"], "fingertip");
+    assert_eq!(c["features"], "joint-servo");
+    assert_eq!(c["threshold"], -33.5);
+    // reach on a user's arm (here arm7's file) with the tip site named.
+    let out = dir.join("reach");
+    let o = run(&[
+        "train",
+        "--env",
+        "reach",
+        "--model",
+        arm7,
+        "--tip-site",
+        "fingertip",
+        "--budget",
+        "10",
+        "-q",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    // reach without a model, and with a tip site the model lacks: named errors, nothing written.
+    for (args, want) in [
+        (vec!["train", "--env", "reach"], "--model"),
+        (
+            vec![
+                "train",
+                "--env",
+                "reach",
+                "--model",
+                arm7,
+                "--tip-site",
+                "gripper",
+            ],
+            "no site named 'gripper'",
+        ),
+        (
+            vec!["train", "--reward-timing", "during"],
+            "--reward-timing",
+        ),
+    ] {
+        let out = dir.join("bad");
+        let mut a = args.clone();
+        a.extend(["--out", out.to_str().unwrap()]);
+        let o = run(&a);
+        let e = common::stderr(&o);
+        assert!(!o.status.success() && e.contains(want), "{args:?}: {e}");
+        assert!(!out.exists(), "{args:?} wrote {}", out.display());
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -22,7 +22,7 @@ use crate::ui::Ui;
 /// compare.csv, compare.md, learning_curves.svg, curves.csv and config.json into --out.
 #[derive(Debug, clap::Args)]
 pub struct CompareArgs {
-    /// Task: reacher or pendulum.
+    /// Task: reacher, pendulum or arm7 (7-DoF arm in 3-D).
     #[arg(long)]
     pub env: String,
     /// Comma-separated methods (off-bpg, bpg, mc, ars, off-bpg-se).
@@ -201,6 +201,7 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         None,
         &configs[0].features,
         configs[0].reward_timing,
+        &configs[0].tip_site,
     )?;
     run_dir::prepare(&dir, args.force, &FILES)?;
     run_dir::write_json(&dir.join("config.json"), &configs)?;

@@ -25,7 +25,7 @@ use crate::ui::Ui;
 /// checkpoint and exits with 130; `--resume DIR` continues it bit-identically.
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
-    /// Task: reacher or pendulum.
+    /// Task: reacher, pendulum, arm7 (7-DoF arm in 3-D) or reach (your arm MJCF, with --model).
     #[arg(long, default_value = "reacher")]
     pub env: String,
     /// Gradient estimator: off-bpg (active BQ), bpg (passive BQ), mc (PGPE/REINFORCE), ars,
@@ -43,6 +43,9 @@ pub struct TrainArgs {
     /// it (pre, the v2/v4 convention of published SAC/TD3 curves).
     #[arg(long, default_value = "post", value_name = "pre|post")]
     pub reward_timing: String,
+    /// Reach tasks (arm7, reach): the MJCF site at the tool tip.
+    #[arg(long, default_value = sim::tasks::DEFAULT_TIP_SITE, value_name = "NAME")]
+    pub tip_site: String,
     /// Rollouts per policy update, M [default: 5].
     #[arg(long)]
     pub samples: Option<usize>,
@@ -69,7 +72,7 @@ pub struct TrainArgs {
         "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "shared_starts", "eval_episodes",
         "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
         "sampler_starts", "sampler_steps", "ars_directions", "ars_top", "ars_step", "ars_noise",
-        "reuse", "reward_timing",
+        "reuse", "reward_timing", "tip_site",
     ])]
     pub resume: Option<PathBuf>,
     /// Overwrite the results in an existing output folder.
@@ -157,6 +160,7 @@ impl TrainArgs {
             .reward_timing
             .parse()
             .context("invalid value for --reward-timing")?;
+        c.tip_site = self.tip_site.clone();
         c.exploration = self
             .exploration
             .parse()
@@ -344,6 +348,7 @@ pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         config.model.as_deref(),
         &config.features,
         config.reward_timing,
+        &config.tip_site,
     )?;
     let mut trainer = match ckpt {
         Some(c) => Trainer::from_checkpoint(c, &task, threads)?,

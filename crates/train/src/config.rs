@@ -10,6 +10,10 @@ use crate::estimator::registry;
 use crate::tasks;
 pub use crate::vocab::{Exploration, Method, UpdateRule};
 
+fn default_tip_site() -> String {
+    sim::tasks::DEFAULT_TIP_SITE.to_string()
+}
+
 /// A fully resolved, validated training configuration (written as `config.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -24,6 +28,9 @@ pub struct TrainConfig {
     /// before it (`pre`, v2/v4). Absent in older configs: `post`.
     #[serde(default)]
     pub reward_timing: sim::RewardTiming,
+    /// Reach tasks: the site of the tool tip (absent in older configs: `fingertip`).
+    #[serde(default = "default_tip_site")]
+    pub tip_site: String,
     pub method: Method,
     pub exploration: Exploration,
     pub seed: u64,
@@ -90,6 +97,7 @@ impl TrainConfig {
             model: None,
             features: task.features.to_string(),
             reward_timing: sim::RewardTiming::default(),
+            tip_site: default_tip_site(),
             method,
             exploration: Exploration::Parameter,
             seed: 0,

@@ -26,12 +26,14 @@ fn sim_err(e: sim::SimError) -> TrainError {
 impl SimTask {
     /// Load `env` (`reacher` or `pendulum`), on its built-in model or on `model` (a user's MJCF),
     /// with the feature map named `features` (`raw-bias`, `jacobian-transpose`, `joint-servo`)
-    /// and the reacher's reward measured at `reward_timing`.
+    /// the reward's distance measured at `reward_timing` and, for the reach tasks, the tool tip
+    /// at site `tip_site`.
     pub fn load(
         env: &str,
         model: Option<&Path>,
         features: &str,
         reward_timing: sim::RewardTiming,
+        tip_site: &str,
     ) -> Result<SimTask, TrainError> {
         let kind = sim::TaskKind::ALL
             .into_iter()
@@ -41,7 +43,7 @@ impl SimTask {
                 known: crate::tasks::known(),
             })?;
         sim::init().map_err(sim_err)?;
-        let task = sim::Task::new(kind, model)
+        let task = sim::Task::with_tip_site(kind, model, tip_site)
             .map_err(sim_err)?
             .with_reward_timing(reward_timing);
         let kind: sim::FeatureKind = features

@@ -43,8 +43,32 @@ pub struct TaskSpec {
     pub tune: fn(Method, &mut TrainConfig),
 }
 
+/// arm7's threshold: it closes the same fraction of the gap between doing nothing and the
+/// hand-tuned reference controller as the reacher's −6.0 does on the reacher it was set on
+/// (zero −11.875, reference −4.204, over start seeds 0..1000, pre-step reward): 0.766. On arm7
+/// (zero −89.216, reference −16.469 over seeds 0..1000) that is −33.5.
+pub const ARM7_THRESHOLD: f64 = -33.5;
+
+/// The defaults of the reach tasks (untuned: the reacher's rates) with `threshold`.
+const fn reach_defaults(threshold: f64) -> EnvDefaults {
+    EnvDefaults {
+        samples: 5,
+        budget: 2000,
+        threshold,
+        init_std: 0.3,
+        kl: 0.1,
+        step_size: 0.05,
+        eval_episodes: 10,
+        ars_step: 0.02,
+        ars_noise: 0.03,
+        ars_directions: 8,
+        ars_top: 4,
+        trust_region: 1.0,
+    }
+}
+
 /// The tasks, in the order they are listed.
-pub static TASKS: [TaskSpec; 2] = [
+pub static TASKS: [TaskSpec; 4] = [
     TaskSpec {
         name: "reacher",
         features: "joint-servo",
@@ -95,6 +119,20 @@ pub static TASKS: [TaskSpec; 2] = [
             }
         },
     },
+    TaskSpec {
+        name: "arm7",
+        features: "joint-servo",
+        defaults: reach_defaults(ARM7_THRESHOLD),
+        tune: |_, _| {},
+    },
+    // A user's arm (`--model`, `--tip-site`) has no derived threshold: 0 is never reached
+    // (every reward is negative), so a run uses its whole budget unless --threshold is given.
+    TaskSpec {
+        name: "reach",
+        features: "joint-servo",
+        defaults: reach_defaults(0.0),
+        tune: |_, _| {},
+    },
 ];
 
 /// The names of every task, comma-separated (for error messages).
@@ -129,7 +167,7 @@ mod tests {
         }
         let err = task("cartpole").err().unwrap().to_string();
         assert!(
-            err.contains("cartpole") && err.contains("reacher, pendulum"),
+            err.contains("cartpole") && err.contains("reacher, pendulum, arm7, reach"),
             "{err}"
         );
     }

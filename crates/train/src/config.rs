@@ -8,6 +8,10 @@ use serde::{Deserialize, Serialize};
 
 pub use crate::vocab::{Exploration, Method, UpdateRule};
 
+fn default_tip_site() -> String {
+    sim::tasks::DEFAULT_TIP_SITE.to_string()
+}
+
 /// A fully resolved, validated training configuration (written as `config.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -18,6 +22,13 @@ pub struct TrainConfig {
     pub model: Option<PathBuf>,
     /// Feature map of the linear controller (`raw-bias`, `jacobian-transpose`, `joint-servo`).
     pub features: String,
+    /// Reacher: distance term on the state after the step (`post`, Gymnasium Reacher-v5) or
+    /// before it (`pre`, v2/v4). Absent in older configs: `post`.
+    #[serde(default)]
+    pub reward_timing: sim::RewardTiming,
+    /// Reach tasks: the site of the tool tip (absent in older configs: `fingertip`).
+    #[serde(default = "default_tip_site")]
+    pub tip_site: String,
     pub method: Method,
     pub exploration: Exploration,
     pub seed: u64,

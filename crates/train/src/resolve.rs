@@ -18,6 +18,8 @@ impl TrainConfig {
             env: env.to_string(),
             model: None,
             features: task.features.to_string(),
+            reward_timing: sim::RewardTiming::default(),
+            tip_site: sim::tasks::DEFAULT_TIP_SITE.to_string(),
             method,
             exploration: Exploration::Parameter,
             seed: 0,

@@ -9,6 +9,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod cmd;
+mod signals;
 mod ui;
 
 /// Off-policy Bayesian policy gradient on simulated arms.

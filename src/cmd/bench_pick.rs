@@ -14,10 +14,10 @@ use crate::ui::Ui;
 /// one full pendulum rollout.
 #[derive(Debug, clap::Args)]
 pub struct BenchPickArgs {
-    /// Design sizes M (comma-separated).
+    /// Design sizes M (comma-separated, each at most 5000).
     #[arg(long, default_value = "10,30,100,300,1000", value_delimiter = ',')]
     sizes: Vec<usize>,
-    /// Controller weights d (reacher's policy has 10, the pendulum's 5).
+    /// Controller weights d (reacher's policy has 10, the pendulum's 5; at most 1000).
     #[arg(long, default_value_t = 10, value_name = "D")]
     dim: usize,
     /// Methods to measure (off-bpg-se, off-bpg).
@@ -54,8 +54,9 @@ pub fn run(args: BenchPickArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
             args.sizes
         );
     }
-    if args.dim == 0 {
-        bail!("--dim must be at least 1, got 0");
+    train::bounds::check_dim(args.dim)?;
+    if let Some(m) = args.sizes.iter().find(|&&m| m > 5000) {
+        bail!("invalid value for --sizes: {m} (must be at most 5000: the design is O(M²) memory)");
     }
     for (flag, v) in [
         ("--repeats", args.repeats),

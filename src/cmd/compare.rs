@@ -3,8 +3,7 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 
 use anyhow::Context;
 use experiments::compare::{self, RunResult};
@@ -103,16 +102,12 @@ const FILES: [&str; 5] = [
 ];
 
 pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
-    if args.seeds == 0 {
-        anyhow::bail!("invalid value for --seeds: 0 (must be at least 1)");
-    }
+    train::bounds::check_seeds(args.seeds, args.first_seed)?;
     if args.methods.is_empty() {
         anyhow::bail!("--methods is empty");
     }
     let threads = args.threads.unwrap_or_else(super::train::default_threads);
-    if threads == 0 {
-        anyhow::bail!("invalid value for --threads: 0 (must be at least 1)");
-    }
+    train::bounds::check_threads(threads)?;
     let mut methods: Vec<Method> = Vec::new();
     for m in &args.methods {
         let m: Method = m.trim().parse()?;
@@ -188,14 +183,11 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("logs/compare-{}", args.env)));
     let task = SimTask::load(&args.env, None, &configs[0].features)?;
+    let _lock = train::run_lock::RunLock::acquire(&dir)?;
     run_dir::prepare(&dir, args.force, &FILES)?;
     run_dir::write_json(&dir.join("config.json"), &configs)?;
 
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let s = stop.clone();
-        let _ = ctrlc::set_handler(move || s.store(true, Ordering::SeqCst));
-    }
+    let stop = crate::signals::install();
     let bar = ui.bar(configs.len() as u64, "compare");
     let done = |r: &RunResult| {
         bar.inc(1);
@@ -205,7 +197,7 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     bar.finish_and_clear();
     if stop.load(Ordering::SeqCst) || results.iter().any(|r| r.interrupted) {
         ui.result("interrupted: no comparison written (only config.json)");
-        return Ok(ExitCode::from(130));
+        return Ok(ExitCode::from(crate::signals::exit_status()));
     }
     let rows = compare::aggregate(&results);
     let command = std::env::args()

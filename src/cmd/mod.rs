@@ -5,3 +5,4 @@ pub mod bench;
 pub mod bench_pick;
 pub mod compare;
 pub mod train;
+pub mod train_run;

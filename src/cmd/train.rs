@@ -3,17 +3,9 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 
 use anyhow::Context;
-use indicatif::ProgressBar;
-use train::log_observer::LogObserver;
-use train::run_dir::{self, CHECKPOINT, CONFIG, CURVE, EPISODES, SUMMARY};
-use train::sim_task::SimTask;
-use train::task::{Episode, Task};
-use train::trainer::{EpisodeInfo, IterationReport, Observer};
-use train::{Checkpoint, Method, RunEnd, TrainConfig, Trainer};
+use train::{Method, TrainConfig};
 
 use crate::ui::Ui;
 
@@ -145,7 +137,7 @@ impl TrainArgs {
     pub fn config(&self) -> anyhow::Result<TrainConfig> {
         let method: Method = self.method.parse()?;
         let mut c = TrainConfig::defaults(&self.env, method)?;
-        c.model = self.model.clone();
+        c.model = self.model.as_deref().map(absolute_model).transpose()?;
         if let Some(f) = &self.features {
             c.features = f.clone();
         }
@@ -223,177 +215,13 @@ pub fn default_threads() -> usize {
         .unwrap_or(1)
 }
 
-/// Progress bar plus episode log.
-struct Progress<'a> {
-    bar: ProgressBar,
-    log: &'a mut LogObserver,
-}
-
-impl Observer for Progress<'_> {
-    fn episode(&mut self, info: &EpisodeInfo, ep: &Episode) -> Result<(), train::TrainError> {
-        self.log.episode(info, ep)
-    }
-
-    fn iteration(&mut self, r: &IterationReport) -> Result<(), train::TrainError> {
-        self.bar.set_position(r.rollouts as u64);
-        let mut msg = String::new();
-        if let Some(e) = r.eval_return {
-            msg.push_str(&format!("eval {e:.2}"));
-        }
-        if let Some(v) = r.bq_variance {
-            msg.push_str(&format!("  BQ var {v:.3e}"));
-        }
-        self.bar.set_message(msg);
-        self.log.iteration(r)
-    }
-
-    fn warning(&mut self, t: u64, message: &str) {
-        self.bar.println(format!("warning: {message}"));
-        self.log.warning(t, message);
-    }
-}
-
-fn stop_flag() -> Arc<AtomicBool> {
-    let flag = Arc::new(AtomicBool::new(false));
-    let f = flag.clone();
-    // A second handler cannot be installed in one process (tests run the binary instead).
-    let _ = ctrlc::set_handler(move || {
-        if f.swap(true, Ordering::SeqCst) {
-            eprintln!("second Ctrl-C: exiting without saving");
-            std::process::exit(130);
-        }
-        eprintln!("Ctrl-C: stopping at the next episode boundary (press again to abort)");
-    });
-    flag
-}
-
-/// The next free name for a resumed segment of the episode log.
-fn segment_path(dir: &Path) -> PathBuf {
-    for k in 1.. {
-        let p = dir.join(format!("episodes-resume-{k}.mcap"));
-        if !p.exists() {
-            return p;
-        }
-    }
-    unreachable!("some segment name is free")
-}
-
 pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
-    let (config, ckpt, dir, log_path) = match &args.resume {
-        Some(dir) => {
-            if let Some(t) = args.threads {
-                if t == 0 {
-                    anyhow::bail!("invalid value for --threads: 0 (must be at least 1)");
-                }
-            }
-            let config: TrainConfig = run_dir::read_json(&dir.join(CONFIG), "training config")?;
-            config.validate().with_context(|| {
-                format!(
-                    "{} holds an invalid configuration",
-                    dir.join(CONFIG).display()
-                )
-            })?;
-            let ckpt: Checkpoint = run_dir::read_json(&dir.join(CHECKPOINT), "checkpoint")?;
-            let mut a = ckpt.config.clone();
-            let mut b = config.clone();
-            a.threads = 0;
-            b.threads = 0;
-            if a != b {
-                anyhow::bail!(
-                    "{} does not belong to the run configured in {}",
-                    dir.join(CHECKPOINT).display(),
-                    dir.join(CONFIG).display()
-                );
-            }
-            if ckpt.state.finished {
-                ui.result(&format!(
-                    "{} has already finished; nothing to resume",
-                    dir.display()
-                ));
-                return Ok(ExitCode::SUCCESS);
-            }
-            (config, Some(ckpt), dir.clone(), segment_path(dir))
-        }
-        None => {
-            let config = args.config()?;
-            let dir = args.out.clone().unwrap_or_else(|| {
-                PathBuf::from(format!(
-                    "logs/{}-{}-{}",
-                    config.env, config.method, config.seed
-                ))
-            });
-            (config, None, dir.clone(), dir.join(EPISODES))
-        }
-    };
-    let threads = args.threads.unwrap_or(if ckpt.is_some() {
-        default_threads()
-    } else {
-        config.threads
-    });
-    // Load the model before creating anything: a bad --model must leave no output behind.
-    let task = SimTask::load(&config.env, config.model.as_deref(), &config.features)?;
-    let mut trainer = match ckpt {
-        Some(c) => Trainer::from_checkpoint(c, &task, threads)?,
-        None => {
-            run_dir::prepare(
-                &dir,
-                args.force,
-                &[EPISODES, SUMMARY, CURVE, CONFIG, CHECKPOINT],
-            )?;
-            let t = Trainer::new(config.clone(), &task)?;
-            run_dir::write_json(&dir.join(CONFIG), &config)?;
-            t
-        }
-    };
-    let start_ns = trainer.state().log_clock_ns;
-    let mut log = LogObserver::create(&log_path, &config, task.scene(), task.dt(), start_ns)?;
-    let stop = stop_flag();
-    let bar = ui.bar(config.budget as u64, "train");
-    bar.set_position(trainer.state().rollouts as u64);
-    let result = {
-        let mut obs = Progress {
-            bar: bar.clone(),
-            log: &mut log,
-        };
-        trainer.run(&mut obs, &stop)
-    };
-    bar.finish_and_clear();
-    trainer.set_log_clock(log.now_ns());
-    let stats = log.finish();
-    // Whatever happened, save what can continue the run.
-    run_dir::write_json(&dir.join(CHECKPOINT), &trainer.checkpoint())?;
-    run_dir::write_atomic(
-        &dir.join(CURVE),
-        run_dir::curve_csv(&trainer.state().curve).as_bytes(),
-    )?;
-    run_dir::write_json(&dir.join(SUMMARY), &trainer.summary())?;
-    let end = result?;
-    let stats = stats?;
-    let s = trainer.summary();
-    let reached = match s.rollouts_to_threshold {
-        Some(r) => format!("threshold {} reached after {r} rollouts", s.threshold),
-        None => format!("threshold {} not reached", s.threshold),
-    };
-    ui.result(&format!(
-        "{} {} seed {}: {} rollouts, {} env steps, final eval return {:.3}; {reached}; {:.1} s; log {} ({} bytes)",
-        s.env,
-        s.method,
-        s.seed,
-        s.rollouts,
-        s.env_steps,
-        s.final_eval_return.unwrap_or(f64::NAN),
-        s.wall_seconds,
-        stats.path.display(),
-        stats.bytes,
-    ));
-    match end {
-        RunEnd::Finished => Ok(ExitCode::SUCCESS),
-        RunEnd::Interrupted => {
-            ui.result(&format!(
-                "interrupted: continue with `offbpg train --resume {}`",
-                dir.display()
-            ));
-            Ok(ExitCode::from(130))
-        }
-    }
+    super::train_run::run(args, ui)
+}
+
+/// `--model` as an absolute path, resolved now: a resumed run, started from any folder, must
+/// load the same file.
+fn absolute_model(p: &Path) -> anyhow::Result<PathBuf> {
+    std::fs::canonicalize(p)
+        .with_context(|| format!("invalid value for --model: cannot open {}", p.display()))
 }

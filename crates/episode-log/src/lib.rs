@@ -33,7 +33,8 @@
 //! # Files
 //! The log is written to `<path>.partial` in the same folder and renamed to `<path>` only when
 //! [`McapLogger::finish`] succeeded (summary, indexes and footer written, data flushed and synced).
-//! A logger dropped without `finish` (an error, a panic) removes its `.partial` file.
+//! A logger dropped without `finish` (an error, a panic) removes its `.partial` file, unless a
+//! [`McapLogger::sync_point`] was taken: then [`recover::close_prefix`] closes it at that point.
 
 //!
 //! # Modules
@@ -46,6 +47,7 @@
 pub mod error;
 pub mod logger;
 mod messages;
+pub mod recover;
 pub mod scene;
 pub mod schemas;
 pub mod sink;

@@ -217,6 +217,22 @@ impl McapLogger {
         self.sink.partial_path()
     }
 
+    /// Ends the current chunk (see [`Sink::end_chunk`]).
+    pub fn end_chunk(&mut self) -> Result<(), LogError> {
+        self.sink.end_chunk()
+    }
+
+    /// Ends the current chunk and syncs the file; returns the length of its valid prefix (see
+    /// [`Sink::sync_point`]).
+    pub fn sync_point(&mut self) -> Result<u64, LogError> {
+        self.sink.sync_point()
+    }
+
+    /// The log's folder was renamed to `dir` (see [`Sink::relocate`]).
+    pub fn relocate(&mut self, dir: &Path) {
+        self.sink.relocate(dir)
+    }
+
     /// The settings in force.
     pub fn config(&self) -> &McapLogConfig {
         &self.cfg

@@ -2,7 +2,10 @@
 //! messages stamped and counted per channel, and the final rename.
 //!
 //! The sink knows nothing about episodes: [`crate::McapLogger`] decides what is written when.
-//! A sink dropped without [`Sink::finish`] (an error, a panic) removes its `.partial` file.
+//! A sink dropped without [`Sink::finish`] (an error, a panic) removes its `.partial` file,
+//! unless [`Sink::sync_point`] was called: from then on the `.partial` file is kept, because
+//! its first `sync_point` bytes are a valid MCAP prefix that [`crate::recover::close_prefix`]
+//! turns into a readable log (a crash-safe run records that length in its checkpoint).
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -100,6 +103,10 @@ pub struct SinkStats {
 /// One MCAP file being written.
 pub struct Sink {
     writer: Option<Writer<BufWriter<File>>>,
+    /// A second handle on the `.partial` file, to sync it and read its length.
+    sync_file: File,
+    /// A sync point was taken: keep the `.partial` file whatever happens.
+    keep_partial: bool,
     partial: PathBuf,
     path: PathBuf,
     ch: Channels,
@@ -127,6 +134,17 @@ impl Sink {
             path: partial.clone(),
             source,
         })?;
+        let sync_file = match file.try_clone() {
+            Ok(f) => f,
+            Err(source) => {
+                let _ = std::fs::remove_file(&partial);
+                return Err(LogError::Io {
+                    action: "open",
+                    path: partial,
+                    source,
+                });
+            }
+        };
         let opts = WriteOptions::new()
             .compression(compress.then_some(mcap::Compression::Zstd))
             // Single-threaded compression: the trainer owns the cores, and the bytes are then
@@ -180,6 +198,8 @@ impl Sink {
         };
         Ok(Self {
             writer: Some(writer),
+            sync_file,
+            keep_partial: false,
             partial,
             path,
             ch,
@@ -197,6 +217,47 @@ impl Sink {
     /// The file being written until [`Self::finish`].
     pub fn partial_path(&self) -> &Path {
         &self.partial
+    }
+
+    /// Ends the current chunk and hands everything written so far to the OS (without
+    /// syncing). Ending chunks at fixed points keeps the bytes independent of when
+    /// [`Self::sync_point`] is called.
+    pub fn end_chunk(&mut self) -> Result<(), LogError> {
+        let w = self
+            .writer
+            .as_mut()
+            .expect("writer present until finish or drop");
+        w.flush().map_err(|source| LogError::Mcap {
+            path: self.partial.clone(),
+            source,
+        })
+    }
+
+    /// Ends the current chunk and syncs the `.partial` file to disk. Returns its length: its
+    /// first that many bytes are whole records (header, schemas, channels, metadata, chunks
+    /// with their indexes) that [`crate::recover::close_prefix`] closes into a valid MCAP after
+    /// a crash. From now on the `.partial` file is kept even if the sink is dropped unfinished.
+    pub fn sync_point(&mut self) -> Result<u64, LogError> {
+        self.end_chunk()?;
+        let io = |action, source| LogError::Io {
+            action,
+            path: self.partial.clone(),
+            source,
+        };
+        self.sync_file.sync_data().map_err(|e| io("sync", e))?;
+        let len = self.sync_file.metadata().map_err(|e| io("stat", e))?.len();
+        self.keep_partial = true;
+        Ok(len)
+    }
+
+    /// The files now live in folder `dir` (the folder they were in was renamed): the final
+    /// rename, and any removal, use the new paths.
+    pub fn relocate(&mut self, dir: &Path) {
+        for p in [&mut self.path, &mut self.partial] {
+            if let Some(name) = p.file_name() {
+                *p = dir.join(name);
+            }
+        }
     }
 
     /// Latest time stamped so far (simulated ns).
@@ -294,7 +355,9 @@ impl Sink {
         let bytes = match result {
             Ok(b) => b,
             Err(e) => {
-                let _ = std::fs::remove_file(&partial);
+                if !self.keep_partial {
+                    let _ = std::fs::remove_file(&partial);
+                }
                 return Err(e);
             }
         };
@@ -320,7 +383,9 @@ impl Drop for Sink {
             let mut inner = w.into_inner();
             let _ = inner.flush();
             drop(inner);
-            let _ = std::fs::remove_file(&self.partial);
+            if !self.keep_partial {
+                let _ = std::fs::remove_file(&self.partial);
+            }
         }
     }
 }

@@ -57,6 +57,9 @@ pub enum TrainError {
     /// The output folder already holds results.
     #[error("output folder {} already exists (pass --force to overwrite it, or --resume to continue it)", path.display())]
     OutputExists { path: PathBuf },
+    /// Another process holds the run folder's lock.
+    #[error("run folder {path} is in use by another offbpg process{}; wait for it to finish or stop it", pid.map(|p| format!(" (PID {p})")).unwrap_or_default())]
+    Locked { path: PathBuf, pid: Option<u32> },
     /// The simulator failed (model loading, a NaN action, ...).
     #[error("simulation failed")]
     Sim(#[from] sim::SimError),

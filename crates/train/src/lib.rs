@@ -22,12 +22,16 @@
 //!
 //! Randomness is always derived from the run seed ([`seeds`]).
 
+pub mod bounds;
+pub mod checkpoint_check;
 pub mod config;
+pub mod durable;
 pub mod error;
 pub mod estimator;
 pub mod log_observer;
 pub mod resolve;
 pub mod run_dir;
+pub mod run_lock;
 pub mod seeds;
 pub mod sim_task;
 pub mod stats;

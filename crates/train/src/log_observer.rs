@@ -77,6 +77,32 @@ impl LogObserver {
         self.logger.next_episode_ns()
     }
 
+    /// End the current MCAP chunk (done after every update, so that chunking is deterministic).
+    pub fn end_chunk(&mut self) -> Result<(), TrainError> {
+        let path = self.path.clone();
+        self.logger.end_chunk().map_err(|e| log_err(&path, e))
+    }
+
+    /// End the current chunk and sync the file; returns the length of its valid prefix (see
+    /// [`McapLogger::sync_point`]).
+    pub fn sync_point(&mut self) -> Result<u64, TrainError> {
+        let path = self.path.clone();
+        self.logger.sync_point().map_err(|e| log_err(&path, e))
+    }
+
+    /// The `.partial` file being written.
+    pub fn partial_path(&self) -> &Path {
+        self.logger.partial_path()
+    }
+
+    /// The log's folder was renamed to `dir`.
+    pub fn relocate(&mut self, dir: &Path) {
+        self.logger.relocate(dir);
+        if let Some(name) = self.path.file_name() {
+            self.path = dir.join(name);
+        }
+    }
+
     /// Write summary, indexes and footer and move the file into place.
     pub fn finish(self) -> Result<McapLogStats, TrainError> {
         let path = self.path.clone();

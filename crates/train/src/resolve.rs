@@ -66,6 +66,7 @@ impl TrainConfig {
 
     /// Check every value except the environment name (library tasks may have other names).
     pub fn validate_numbers(&self) -> Result<(), TrainError> {
+        crate::bounds::check_config(self)?;
         let pos_f = |flag: &'static str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())

@@ -3,6 +3,7 @@
 //! file.
 
 use std::fs;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::de::DeserializeOwned;
@@ -57,11 +58,25 @@ pub fn temp_path(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.part"))
 }
 
-/// Write `bytes` to `path` via a temporary file in the same folder and a rename.
+/// Write `bytes` to `path` durably: a temporary file in the same folder, synced, renamed over
+/// `path`, and the folder synced. A crash leaves the old file or the new one, never a mix; on
+/// failure (a full disk, ...) the temporary file is removed and the old file is untouched.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
     let tmp = temp_path(path);
-    fs::write(&tmp, bytes).map_err(|e| TrainError::io("write", &tmp, e))?;
-    fs::rename(&tmp, path).map_err(|e| TrainError::io("rename into", path, e))
+    let written = (|| {
+        let mut f = fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()
+    })();
+    if let Err(e) = written {
+        let _ = fs::remove_file(&tmp);
+        return Err(TrainError::io("write", &tmp, e));
+    }
+    if let Err(e) = fs::rename(&tmp, path) {
+        let _ = fs::remove_file(&tmp);
+        return Err(TrainError::io("rename into", path, e));
+    }
+    crate::durable::sync_parent(path)
 }
 
 /// Pretty JSON, written atomically.

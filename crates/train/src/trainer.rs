@@ -105,6 +105,11 @@ pub trait Observer {
     }
     /// Something the user should know (a diverged episode, ...), at log time `time_ns`.
     fn warning(&mut self, _time_ns: u64, _message: &str) {}
+    /// An update finished and the run goes on: a point where the run may be checkpointed
+    /// (`make` builds the checkpoint of the current state).
+    fn checkpoint(&mut self, _make: &dyn Fn() -> Checkpoint) -> Result<(), TrainError> {
+        Ok(())
+    }
 }
 
 /// An observer that ignores everything.
@@ -128,6 +133,12 @@ pub struct Checkpoint {
     pub version: u32,
     pub config: TrainConfig,
     pub state: TrainState,
+    /// Where the episode log stood when this checkpoint was written (set by the caller).
+    #[serde(default)]
+    pub log: Option<crate::durable::LogMark>,
+    /// The model the run trains on (set by the caller).
+    #[serde(default)]
+    pub model: Option<crate::checkpoint_check::ModelStamp>,
 }
 
 /// Name and version written into every checkpoint.
@@ -220,12 +231,7 @@ impl<'t> Trainer<'t> {
             what: "checkpoint",
             reason,
         };
-        if ckpt.format != CHECKPOINT_FORMAT || ckpt.version != CHECKPOINT_VERSION {
-            return Err(corrupt(format!(
-                "format {} v{} is not {CHECKPOINT_FORMAT} v{CHECKPOINT_VERSION}",
-                ckpt.format, ckpt.version
-            )));
-        }
+        crate::checkpoint_check::validate(&ckpt, task).map_err(corrupt)?;
         let mut config = ckpt.config;
         config.threads = threads;
         let mut t = Trainer::new(config, task)?;
@@ -272,6 +278,8 @@ impl<'t> Trainer<'t> {
             version: CHECKPOINT_VERSION,
             config: self.config.clone(),
             state: self.state.clone(),
+            log: None,
+            model: None,
         }
     }
 
@@ -336,6 +344,9 @@ impl<'t> Trainer<'t> {
             match self.iterate(count, obs, stop)? {
                 RunEnd::Interrupted => return Ok(RunEnd::Interrupted),
                 RunEnd::Finished => {}
+            }
+            if !self.state.finished {
+                obs.checkpoint(&|| self.checkpoint())?;
             }
         }
         Ok(RunEnd::Finished)

@@ -1,0 +1,172 @@
+//! Closing the log of a run that died: keep the prefix recorded at its last sync point and end
+//! it as a valid MCAP file.
+//!
+//! [`McapLogger::sync_point`](super::McapLogger::sync_point) returns a length at which the file
+//! holds whole records only (header, schemas, channels, metadata, chunks with their message
+//! indexes). [`close_prefix`] cuts the file there, appends a `DataEnd` record and a `Footer`
+//! without a summary section, and moves it to its final name. Readers then scan the file from
+//! the start (it has no index), which every MCAP reader supports; nothing needs more disk space
+//! than the cut frees, so this works on a full disk too.
+
+use std::fs::{self, OpenOptions};
+use std::io::{Read, Seek, SeekFrom, Write};
+use std::path::Path;
+
+use crate::error::LogError;
+
+const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+const OP_FOOTER: u8 = 0x02;
+const OP_DATA_END: u8 = 0x0F;
+
+fn io<'a>(
+    action: &'static str,
+    path: &'a Path,
+) -> impl FnOnce(std::io::Error) -> LogError + 'a {
+    move |source| LogError::Io {
+        action,
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn invalid(path: &Path, reason: String) -> LogError {
+    LogError::Io {
+        action: "recover",
+        path: path.to_path_buf(),
+        source: std::io::Error::new(std::io::ErrorKind::InvalidData, reason),
+    }
+}
+
+/// Check that the first `len` bytes of `file` are the MCAP magic followed by whole records.
+fn check_prefix(file: &mut fs::File, path: &Path, len: u64) -> Result<(), LogError> {
+    let size = file.metadata().map_err(io("stat", path))?.len();
+    if size < len {
+        return Err(invalid(
+            path,
+            format!("the file has {size} bytes, fewer than the {len} its checkpoint recorded"),
+        ));
+    }
+    let mut magic = [0u8; 8];
+    file.seek(SeekFrom::Start(0)).map_err(io("seek", path))?;
+    file.read_exact(&mut magic).map_err(io("read", path))?;
+    if &magic != MAGIC {
+        return Err(invalid(
+            path,
+            "it does not start with the MCAP magic".into(),
+        ));
+    }
+    let mut pos = 8u64;
+    let mut head = [0u8; 9];
+    while pos < len {
+        file.seek(SeekFrom::Start(pos)).map_err(io("seek", path))?;
+        file.read_exact(&mut head).map_err(io("read", path))?;
+        let body = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+        pos = pos
+            .checked_add(9)
+            .and_then(|p| p.checked_add(body))
+            .ok_or_else(|| invalid(path, format!("record at {pos} has length {body}")))?;
+    }
+    if pos != len {
+        return Err(invalid(
+            path,
+            format!("byte {len} is not a record boundary (the record there ends at {pos})"),
+        ));
+    }
+    Ok(())
+}
+
+/// Cut `src` to its first `len` bytes (a sync point), end it as a valid MCAP without a summary
+/// section, sync it, and rename it to `dest` (which may be `src` itself). Returns the new size.
+pub fn close_prefix(src: &Path, len: u64, dest: &Path) -> Result<u64, LogError> {
+    let mut file = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(src)
+        .map_err(io("open", src))?;
+    check_prefix(&mut file, src, len)?;
+    file.set_len(len).map_err(io("truncate", src))?;
+    file.seek(SeekFrom::Start(len)).map_err(io("seek", src))?;
+    let mut tail = Vec::with_capacity(9 + 4 + 9 + 20 + 8);
+    tail.push(OP_DATA_END);
+    tail.extend_from_slice(&4u64.to_le_bytes());
+    tail.extend_from_slice(&0u32.to_le_bytes()); // data section CRC: not computed
+    tail.push(OP_FOOTER);
+    tail.extend_from_slice(&20u64.to_le_bytes());
+    tail.extend_from_slice(&0u64.to_le_bytes()); // no summary section
+    tail.extend_from_slice(&0u64.to_le_bytes()); // no summary offsets
+    tail.extend_from_slice(&0u32.to_le_bytes()); // summary CRC: not computed
+    tail.extend_from_slice(MAGIC);
+    file.write_all(&tail).map_err(io("write", src))?;
+    file.sync_all().map_err(io("sync", src))?;
+    drop(file);
+    if src != dest {
+        fs::rename(src, dest).map_err(io("rename onto", dest))?;
+    }
+    Ok(len + tail.len() as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{EpisodeSummary, McapLogConfig, McapLogger, Scene, TOPIC_EPISODE};
+
+    fn episode(logger: &mut McapLogger, e: u64) {
+        logger.begin_episode(e, &Scene::default(), None).unwrap();
+        logger
+            .end_episode(&EpisodeSummary {
+                episode: e,
+                iteration: 0,
+                ret: e as f64,
+                length: 3,
+                terminated: false,
+                truncated: true,
+                diverged: false,
+                active_pick: false,
+            })
+            .unwrap();
+    }
+
+    fn episodes(bytes: &[u8]) -> Vec<u64> {
+        mcap::MessageStream::new(bytes)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .filter(|m| m.channel.topic == TOPIC_EPISODE)
+            .map(|m| {
+                let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+                v["episode"].as_u64().unwrap()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_dropped_log_closes_at_its_last_sync_point() {
+        let dir = std::env::temp_dir().join(format!("offbpg-recover-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("episodes.mcap");
+        let mut cfg = McapLogConfig::new(20_000_000);
+        cfg.log_every = 1000;
+        let mut logger = McapLogger::create(&path, cfg).unwrap();
+        for e in 0..3 {
+            episode(&mut logger, e);
+        }
+        let len = logger.sync_point().unwrap();
+        for e in 3..6 {
+            episode(&mut logger, e);
+        }
+        let partial = logger.partial_path().to_path_buf();
+        drop(logger); // a crash: no summary, no footer
+        assert!(
+            partial.exists(),
+            "the partial file is kept after a sync point"
+        );
+        // a length that is not a record boundary is refused, and nothing is changed
+        assert!(close_prefix(&partial, len - 1, &path).is_err());
+        assert!(!path.exists());
+        close_prefix(&partial, len, &path).unwrap();
+        assert!(!partial.exists());
+        let bytes = fs::read(&path).unwrap();
+        assert_eq!(episodes(&bytes), vec![0, 1, 2]);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+}

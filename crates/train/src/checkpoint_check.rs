@@ -1,0 +1,434 @@
+//! The checkpoint as a validated document: before a run continues from `checkpoint.json`, every
+//! vector length, index and counter is checked against the task and the configuration, so that
+//! no content of the file can make the run panic, allocate without bound, or continue silently
+//! from a state that no run could have reached.
+//!
+//! A checkpoint also carries a [`ModelStamp`] of the user's MJCF (`--model`): its absolute path
+//! and a hash of its bytes. Resuming on a model that changed since is refused. (Files pulled in
+//! by `<include>` are not hashed.)
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Exploration, Method, TrainConfig};
+use crate::durable::is_segment_name;
+use crate::estimator::Outcome;
+use crate::policy_state::PolicyState;
+use crate::task::Task;
+use crate::trainer::{Checkpoint, CHECKPOINT_FORMAT, CHECKPOINT_VERSION};
+
+/// Largest counter a checkpoint may hold (exact in a JSON double, far from any overflow).
+pub const MAX_COUNT: u64 = 1 << 53;
+
+/// The model a run trains on.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelStamp {
+    /// Absolute path of the MJCF file.
+    pub path: PathBuf,
+    /// FNV-1a 64-bit hash of its bytes, as 16 hex digits.
+    pub fnv1a64: String,
+}
+
+/// FNV-1a, 64 bit: a stable hash (the same on every platform and Rust version) for noticing
+/// that a file changed. Not a cryptographic hash.
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+impl ModelStamp {
+    /// Stamp the file at `path` (which should be absolute).
+    pub fn of_file(path: &Path) -> std::io::Result<ModelStamp> {
+        let bytes = std::fs::read(path)?;
+        Ok(ModelStamp {
+            path: path.to_path_buf(),
+            fnv1a64: format!("{:016x}", fnv1a64(&bytes)),
+        })
+    }
+}
+
+/// Check that the model of `config` is the one the checkpoint was written on.
+pub fn check_model(ckpt: &Checkpoint, config: &TrainConfig) -> Result<(), String> {
+    let Some(model) = &config.model else {
+        return match &ckpt.model {
+            None => Ok(()),
+            Some(m) => Err(format!(
+                "it was written on the model {} but the configuration has the built-in model",
+                m.path.display()
+            )),
+        };
+    };
+    let stamp = ckpt.model.as_ref().ok_or_else(|| {
+        format!(
+            "it records no hash of the model {}, so the model cannot be checked",
+            model.display()
+        )
+    })?;
+    if &stamp.path != model {
+        return Err(format!(
+            "it was written on the model {} but the configuration names {}",
+            stamp.path.display(),
+            model.display()
+        ));
+    }
+    let now = ModelStamp::of_file(model)
+        .map_err(|e| format!("cannot read the model {}: {e}", model.display()))?;
+    if now.fnv1a64 != stamp.fnv1a64 {
+        return Err(format!(
+            "the model {} changed since the run started (hash {} then, {} now); start a new run on it",
+            model.display(),
+            stamp.fnv1a64,
+            now.fnv1a64
+        ));
+    }
+    Ok(())
+}
+
+fn len_is(what: &str, v: &[f64], want: usize) -> Result<(), String> {
+    if v.len() != want {
+        return Err(format!("{what} has {} entries, expected {want}", v.len()));
+    }
+    finite(what, v)
+}
+
+fn finite(what: &str, v: &[f64]) -> Result<(), String> {
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(format!("{what}[{i}] is not finite"));
+    }
+    Ok(())
+}
+
+fn count(what: &str, v: u64) -> Result<(), String> {
+    if v > MAX_COUNT {
+        return Err(format!("{what} = {v} is out of range (at most 2^53)"));
+    }
+    Ok(())
+}
+
+/// The policy a fresh run of `config` on `task` starts from (its shape is what a checkpoint's
+/// policy must have).
+fn expected_policy(config: &TrainConfig, task: &dyn Task) -> PolicyState {
+    let (a, f) = (task.action_dim(), task.feature_dim());
+    match (config.method, config.exploration) {
+        (Method::Ars, _) => PolicyState::ars(a, f, task.bias_feature()),
+        (_, Exploration::Parameter) => PolicyState::parameter(a, f, config.init_std),
+        (_, Exploration::Action) => PolicyState::action(a, f, config.init_std),
+    }
+}
+
+fn check_policy(p: &PolicyState, config: &TrainConfig, task: &dyn Task) -> Result<(), String> {
+    let e = expected_policy(config, task);
+    if p.exploration != e.exploration
+        || p.action_dim != e.action_dim
+        || p.feature_dim != e.feature_dim
+    {
+        return Err(format!(
+            "policy shape {}x{} ({} exploration) does not fit the task's {}x{} ({} exploration)",
+            p.action_dim, p.feature_dim, p.exploration, e.action_dim, e.feature_dim, e.exploration
+        ));
+    }
+    len_is("policy.mean", &p.mean, e.mean.len())?;
+    len_is("policy.log_std", &p.log_std, e.log_std.len())?;
+    match (&p.normaliser, &e.normaliser) {
+        (None, None) => {}
+        (Some(n), Some(want)) => {
+            len_is("policy.normaliser.sum", &n.sum, want.sum.len())?;
+            len_is("policy.normaliser.sum_sq", &n.sum_sq, want.sum_sq.len())?;
+            if !(n.count.is_finite() && n.count >= 0.0) {
+                return Err(format!(
+                    "policy.normaliser.count {} is not a count",
+                    n.count
+                ));
+            }
+            if n.bias != want.bias {
+                return Err(format!(
+                    "policy.normaliser.bias is {:?}, the task's constant feature is {:?}",
+                    n.bias, want.bias
+                ));
+            }
+        }
+        (Some(_), None) => {
+            return Err(format!(
+                "policy has a feature normaliser, which only ars uses (method {})",
+                config.method
+            ))
+        }
+        (None, Some(_)) => return Err("policy has no feature normaliser, which ars needs".into()),
+    }
+    Ok(())
+}
+
+fn check_outcome(
+    i: usize,
+    o: &Outcome,
+    config: &TrainConfig,
+    task: &dyn Task,
+) -> Result<(), String> {
+    let (a, f, h) = (task.action_dim(), task.feature_dim(), task.horizon());
+    let what = |field: &str| format!("pending outcome {i}: {field}");
+    if o.length > h {
+        return Err(format!(
+            "{} {} exceeds the horizon {h}",
+            what("length"),
+            o.length
+        ));
+    }
+    if !o.ret.is_finite() {
+        return Err(format!("{} is not finite", what("return")));
+    }
+    let optional = |field: &str, v: &[f64], want: usize| {
+        if v.is_empty() {
+            Ok(())
+        } else {
+            len_is(&what(field), v, want)
+        }
+    };
+    // Only action exploration keeps path scores and feature Gram matrices.
+    let (score_len, fisher_len) = match config.exploration {
+        Exploration::Action => (a * f + a, f * f),
+        Exploration::Parameter => (0, 0),
+    };
+    optional("score", &o.score, score_len)?;
+    optional("fisher", &o.fisher, fisher_len)?;
+    optional("feat_sum", &o.feat_sum, f)?;
+    optional("feat_sq", &o.feat_sq, f)?;
+    if o.features.len() > h * f || o.features.len() % f.max(1) != 0 {
+        return Err(format!(
+            "{} has {} entries, not a whole number of steps of {f} features within the horizon",
+            what("features"),
+            o.features.len()
+        ));
+    }
+    finite(&what("features"), &o.features)?;
+    // What the estimators index without checking: the score and feature sums they need.
+    if config.exploration == Exploration::Action && (o.score.is_empty() || o.fisher.is_empty()) {
+        return Err(format!("{} and fisher are missing", what("score")));
+    }
+    if config.method == Method::Ars && (o.feat_sum.is_empty() || o.feat_sq.is_empty()) {
+        return Err(format!("{} and feat_sq are missing", what("feat_sum")));
+    }
+    Ok(())
+}
+
+fn array<'a>(v: &'a serde_json::Value, key: &str) -> Result<&'a [serde_json::Value], String> {
+    match v.get(key) {
+        Some(serde_json::Value::Array(a)) => Ok(a),
+        _ => Err(format!("estimator state has no array `{key}`")),
+    }
+}
+
+fn f64_vec(v: &serde_json::Value, what: &str) -> Result<Vec<f64>, String> {
+    serde_json::from_value::<Vec<f64>>(v.clone()).map_err(|e| format!("{what}: {e}"))
+}
+
+fn check_memory(
+    mem: &serde_json::Value,
+    n_weights: usize,
+    config: &TrainConfig,
+) -> Result<(), String> {
+    let entries = array(mem, "entries")?;
+    let cap = crate::estimator::reuse::pool_capacity(config.reuse);
+    if entries.len() > cap {
+        return Err(format!(
+            "the reuse memory holds {} rollouts, more than its capacity {cap}",
+            entries.len()
+        ));
+    }
+    for (i, e) in entries.iter().enumerate() {
+        let w = e
+            .get("weights")
+            .ok_or_else(|| format!("reuse entry {i} has no weights"))?;
+        len_is(
+            &format!("reuse entry {i} weights"),
+            &f64_vec(w, "weights")?,
+            n_weights,
+        )?;
+    }
+    Ok(())
+}
+
+/// Lengths of the estimator state saved by the method of `config`.
+fn check_estimator(
+    state: &serde_json::Value,
+    config: &TrainConfig,
+    task: &dyn Task,
+) -> Result<(), String> {
+    let n = task.action_dim() * task.feature_dim();
+    if state.is_null() {
+        return Ok(()); // the state before the first update
+    }
+    let reuse = config.reuse > 0 && config.exploration == Exploration::Parameter;
+    match config.method {
+        Method::Mc | Method::Ars => Err(format!(
+            "method {} keeps no estimator state, but the checkpoint has one",
+            config.method
+        )),
+        Method::OffBpgSe => {
+            check_memory(
+                state
+                    .get("memory")
+                    .ok_or("estimator state has no `memory`")?,
+                n,
+                config,
+            )?;
+            let l = f64_vec(
+                state
+                    .get("lengthscales")
+                    .ok_or("estimator state has no `lengthscales`")?,
+                "lengthscales",
+            )?;
+            if !l.is_empty() {
+                len_is("estimator lengthscales", &l, n)?;
+                if l.iter().any(|&x| x <= 0.0) {
+                    return Err("estimator lengthscales must be positive".into());
+                }
+            }
+            Ok(())
+        }
+        Method::Bpg | Method::OffBpg if reuse => check_memory(state, n, config),
+        Method::Bpg | Method::OffBpg => {
+            let f = task.feature_dim();
+            for (i, ep) in array(state, "features")?.iter().enumerate() {
+                let v = f64_vec(ep, "features")?;
+                if v.len() % f.max(1) != 0 || v.len() > task.horizon() * f {
+                    return Err(format!(
+                        "estimator features of episode {i} have {} entries, not whole steps of {f} features",
+                        v.len()
+                    ));
+                }
+                finite("estimator features", &v)?;
+            }
+            Ok(())
+        }
+    }
+}
+
+/// Check a checkpoint against the run it claims to continue: its format, the policy's shape,
+/// the pending outcomes, the estimator state and every counter and invariant. The error says
+/// what is wrong; the caller names the file.
+pub fn validate(ckpt: &Checkpoint, task: &dyn Task) -> Result<(), String> {
+    if ckpt.format != CHECKPOINT_FORMAT || ckpt.version != CHECKPOINT_VERSION {
+        return Err(format!(
+            "format {} v{} is not {CHECKPOINT_FORMAT} v{CHECKPOINT_VERSION}",
+            ckpt.format, ckpt.version
+        ));
+    }
+    // --threads is the resuming process's choice, not the checkpoint's.
+    let mut config = ckpt.config.clone();
+    config.threads = 1;
+    let c = &config;
+    let s = &ckpt.state;
+    c.validate_numbers()
+        .map_err(|e| format!("its configuration: {e}"))?;
+    check_policy(&s.policy, c, task)?;
+    for (what, v) in [
+        ("iteration", s.iteration as u64),
+        ("rollouts", s.rollouts as u64),
+        ("env_steps", s.env_steps),
+        ("eval_episodes", s.eval_episodes as u64),
+        ("eval_env_steps", s.eval_env_steps),
+        ("clock_ns", s.clock_ns),
+        ("log_clock_ns", s.log_clock_ns),
+        ("diverged_episodes", s.diverged_episodes as u64),
+        ("active_picks", s.active_picks as u64),
+    ] {
+        count(what, v)?;
+    }
+    if s.rollouts > c.budget {
+        return Err(format!(
+            "rollouts {} exceed the budget {}",
+            s.rollouts, c.budget
+        ));
+    }
+    if s.iteration > s.rollouts {
+        return Err(format!(
+            "iteration {} exceeds rollouts {} (every update uses at least one rollout)",
+            s.iteration, s.rollouts
+        ));
+    }
+    let h = task.horizon() as u64;
+    if s.env_steps > s.rollouts as u64 * h {
+        return Err(format!(
+            "env_steps {} exceed rollouts {} × horizon {h}",
+            s.env_steps, s.rollouts
+        ));
+    }
+    if s.eval_env_steps > s.eval_episodes as u64 * h {
+        return Err(format!(
+            "eval_env_steps {} exceed eval_episodes {} × horizon {h}",
+            s.eval_env_steps, s.eval_episodes
+        ));
+    }
+    if s.active_picks > s.rollouts || s.diverged_episodes > s.rollouts + s.pending.len() {
+        return Err("active_picks or diverged_episodes exceed the rollouts".into());
+    }
+    if let Some(r) = s.rollouts_to_threshold {
+        if r > s.rollouts {
+            return Err(format!(
+                "rollouts_to_threshold {r} exceeds rollouts {}",
+                s.rollouts
+            ));
+        }
+    }
+    let mut last = 0;
+    for (i, p) in s.curve.iter().enumerate() {
+        if p.rollouts < last || p.rollouts > s.rollouts || p.env_steps > s.env_steps {
+            return Err(format!(
+                "curve point {i} (rollouts {}) is out of order or beyond the run",
+                p.rollouts
+            ));
+        }
+        last = p.rollouts;
+        if !p.eval_return.is_finite() || p.bq_variance.is_some_and(|v| !v.is_finite()) {
+            return Err(format!("curve point {i} is not finite"));
+        }
+    }
+    if s.iteration > 0 && s.curve.is_empty() {
+        return Err("the curve is empty after updates".into());
+    }
+    let batch = c.batch();
+    let mut prev = None;
+    for (k, (i, o)) in s.pending.iter().enumerate() {
+        if *i >= batch || prev.is_some_and(|p| p >= *i) {
+            return Err(format!(
+                "pending outcome {k} has position {i}, not increasing within the batch of {batch}"
+            ));
+        }
+        prev = Some(*i);
+        check_outcome(*i, o, c, task)?;
+    }
+    if s.finished && !s.pending.is_empty() {
+        return Err("a finished run has a pending batch".into());
+    }
+    if !s.wall_seconds.is_finite() || s.wall_seconds < 0.0 {
+        return Err(format!("wall_seconds {} is not a duration", s.wall_seconds));
+    }
+    check_estimator(&s.estimator, c, task)?;
+    if let Some(mark) = &ckpt.log {
+        if !is_segment_name(&mark.segment) {
+            return Err(format!(
+                "log segment {:?} is not a log file name of the run folder",
+                mark.segment
+            ));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fnv1a64_matches_its_published_test_vectors() {
+        assert_eq!(fnv1a64(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(fnv1a64(b"a"), 0xaf63_dc4c_8601_ec8c);
+        assert_eq!(fnv1a64(b"foobar"), 0x8594_4171_f739_67e8);
+    }
+}

@@ -1,0 +1,215 @@
+//! Crash-safe run folders: what a checkpoint records about the episode log, how a resumed run
+//! closes the log of a run that died, and how `--force` replaces an old result only once the
+//! new run has something to show.
+//!
+//! # The log and the checkpoint
+//! After every update the episode log ends its current MCAP chunk and syncs its `.partial`
+//! file ([`crate::log_observer::LogObserver::sync_point`]); the checkpoint then written records
+//! that length in a [`LogMark`]. Whatever kills the process afterwards (SIGKILL, a second
+//! Ctrl-C, a full disk), the last checkpoint and the first [`LogMark::bytes`] bytes of the log
+//! belong together. [`recover_log`] cuts the log there and closes it as a valid MCAP: the
+//! episodes logged after the checkpoint are dropped, and the resumed run, which continues from
+//! that checkpoint, logs them again. Every episode thus appears once across the segments.
+//!
+//! # Replacing a result
+//! With `--force`, a run into a folder that holds results is built in a sibling folder
+//! ([`staging_dir`]) and swapped in atomically ([`swap_in`]) after its first update; until
+//! then the old result is untouched, and afterwards none of its files remain.
+
+use std::ffi::CString;
+use std::fs;
+use std::os::unix::ffi::OsStrExt;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::TrainError;
+use episode_log::{partial_path, recover};
+use crate::run_dir::EPISODES;
+use crate::trainer::Checkpoint;
+
+/// Where the episode log stood when a checkpoint was written.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LogMark {
+    /// File name of the segment being written, in the run folder (`episodes.mcap`,
+    /// `episodes-resume-<k>.mcap`).
+    pub segment: String,
+    /// Length of the segment's synced `.partial` prefix; `None` once the segment is finished.
+    pub bytes: Option<u64>,
+}
+
+/// Whether `name` is a log segment's file name (and nothing else: no folder part).
+pub fn is_segment_name(name: &str) -> bool {
+    if name == EPISODES {
+        return true;
+    }
+    name.strip_prefix("episodes-resume-")
+        .and_then(|r| r.strip_suffix(".mcap"))
+        .is_some_and(|k| !k.is_empty() && k.bytes().all(|b| b.is_ascii_digit()))
+}
+
+/// Sync the folder holding `path`, so that a rename into it survives a power cut.
+pub fn sync_parent(path: &Path) -> Result<(), TrainError> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| TrainError::io("sync folder", dir, e))
+}
+
+/// Close the log segment the checkpoint of run folder `dir` refers to at the checkpoint's
+/// length (see the [module docs](self)), then remove every other unfinished log and temporary
+/// file of the folder: they hold only episodes after the checkpoint. Returns the closed
+/// segment, if one needed closing.
+pub fn recover_log(dir: &Path, ckpt: &Checkpoint) -> Result<Option<PathBuf>, TrainError> {
+    let mut closed = None;
+    if let Some(mark) = &ckpt.log {
+        if !is_segment_name(&mark.segment) {
+            return Err(TrainError::Corrupt {
+                path: dir.join(crate::run_dir::CHECKPOINT),
+                what: "checkpoint",
+                reason: format!("log segment {:?} is not a log file name", mark.segment),
+            });
+        }
+    }
+    if let Some(LogMark {
+        segment,
+        bytes: Some(len),
+    }) = &ckpt.log
+    {
+        let dest = dir.join(segment);
+        let partial = partial_path(&dest).unwrap_or_else(|| dest.clone());
+        // A crash after the log was finished but before the checkpoint was rewritten leaves
+        // the finished file: its first `len` bytes are the same.
+        let src = if partial.exists() {
+            partial
+        } else {
+            dest.clone()
+        };
+        recover::close_prefix(&src, *len, &dest).map_err(|source| TrainError::Log {
+            path: dest.clone(),
+            source,
+        })?;
+        closed = Some(dest);
+    }
+    remove_leftovers(dir)?;
+    Ok(closed)
+}
+
+/// Remove unfinished logs (`*.mcap.partial`) and temporary files (`.*.part`) from `dir`.
+pub fn remove_leftovers(dir: &Path) -> Result<(), TrainError> {
+    let entries = fs::read_dir(dir).map_err(|e| TrainError::io("read folder", dir, e))?;
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let stale =
+            name.ends_with(".mcap.partial") || (name.starts_with('.') && name.ends_with(".part"));
+        if stale {
+            let p = entry.path();
+            fs::remove_file(&p).map_err(|e| TrainError::io("remove", &p, e))?;
+        }
+    }
+    Ok(())
+}
+
+/// The sibling folder a `--force` run is built in: `.<name>.new-<pid>` beside `dir`.
+pub fn staging_dir(dir: &Path) -> Result<PathBuf, TrainError> {
+    let (parent, name) = crate::run_lock::split(dir)?;
+    Ok(parent.join(format!(".{name}.new-{}", std::process::id())))
+}
+
+/// Remove staging folders that runs on `dir` left behind when they died before swapping in.
+/// Call only while holding the folder's [`crate::run_lock::RunLock`].
+pub fn remove_stale_staging(dir: &Path) -> Result<(), TrainError> {
+    let (parent, name) = crate::run_lock::split(dir)?;
+    let prefix = format!(".{name}.new-");
+    let Ok(entries) = fs::read_dir(&parent) else {
+        return Ok(());
+    };
+    for entry in entries.flatten() {
+        if entry.file_name().to_string_lossy().starts_with(&prefix) {
+            let p = entry.path();
+            fs::remove_dir_all(&p).map_err(|e| TrainError::io("remove", &p, e))?;
+        }
+    }
+    Ok(())
+}
+
+fn c_path(p: &Path) -> Result<CString, TrainError> {
+    CString::new(p.as_os_str().as_bytes()).map_err(|_| {
+        TrainError::io(
+            "use",
+            p,
+            std::io::Error::other("the path contains a NUL byte"),
+        )
+    })
+}
+
+/// Put the folder `staged` in the place of `dir` in one atomic step (the old `dir`, if any, is
+/// exchanged into `staged`'s place and then removed). A crash leaves either the old result or
+/// the new run in `dir`, plus at most a staging folder that [`remove_stale_staging`] clears.
+pub fn swap_in(staged: &Path, dir: &Path) -> Result<(), TrainError> {
+    if dir.exists() {
+        let (a, b) = (c_path(staged)?, c_path(dir)?);
+        // SAFETY: both are valid NUL-terminated paths; renameat2 only reads them.
+        let rc = unsafe {
+            libc::renameat2(
+                libc::AT_FDCWD,
+                a.as_ptr(),
+                libc::AT_FDCWD,
+                b.as_ptr(),
+                libc::RENAME_EXCHANGE,
+            )
+        };
+        if rc != 0 {
+            return Err(TrainError::io(
+                "swap in the new run as",
+                dir,
+                std::io::Error::last_os_error(),
+            ));
+        }
+        sync_parent(dir)?;
+        fs::remove_dir_all(staged).map_err(|e| TrainError::io("remove the old result", staged, e))
+    } else {
+        fs::rename(staged, dir).map_err(|e| TrainError::io("rename onto", dir, e))?;
+        sync_parent(dir)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn segment_names_are_plain_file_names() {
+        assert!(is_segment_name("episodes.mcap"));
+        assert!(is_segment_name("episodes-resume-12.mcap"));
+        for bad in [
+            "../episodes.mcap",
+            "episodes-resume-.mcap",
+            "x.mcap",
+            "episodes-resume-1/.mcap",
+        ] {
+            assert!(!is_segment_name(bad), "{bad}");
+        }
+    }
+
+    #[test]
+    fn swap_in_replaces_the_old_folder_whole() {
+        let base = std::env::temp_dir().join(format!("offbpg-swap-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&base);
+        let dir = base.join("run");
+        fs::create_dir_all(&dir).unwrap();
+        fs::write(dir.join("old-only.txt"), "old").unwrap();
+        let staged = staging_dir(&dir).unwrap();
+        fs::create_dir_all(&staged).unwrap();
+        fs::write(staged.join("summary.json"), "new").unwrap();
+        swap_in(&staged, &dir).unwrap();
+        assert!(!staged.exists());
+        assert!(!dir.join("old-only.txt").exists());
+        assert_eq!(fs::read_to_string(dir.join("summary.json")).unwrap(), "new");
+        fs::remove_dir_all(&base).unwrap();
+    }
+}

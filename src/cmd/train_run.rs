@@ -327,7 +327,7 @@ pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         model,
     );
     match outcome {
-        Ok((end, stats)) => report(&trainer, end, &stats, &dir, ui),
+        Ok((end, stats)) => report(&trainer, &task, end, &stats, &dir, ui),
         Err(e) => {
             // A --force run that never swapped in leaves the old result as it was.
             if let Some((staged, _)) = &swap {
@@ -433,28 +433,43 @@ fn task_dt(task: &SimTask) -> f64 {
 
 fn report(
     trainer: &Trainer<'_>,
+    task: &SimTask,
     end: RunEnd,
     stats: &episode_log::McapLogStats,
     dir: &Path,
     ui: &Ui,
 ) -> anyhow::Result<ExitCode> {
     let s = trainer.summary();
+    let final_eval = match trainer.state().curve.last() {
+        Some(p) if p.eval_diverged > 0 => "failed (diverged)".to_string(),
+        Some(p) => format!("{:.3}", p.eval_return),
+        None => "none".to_string(),
+    };
     let reached = match s.rollouts_to_threshold {
         Some(r) => format!("threshold {} reached after {r} rollouts", s.threshold),
         None => format!("threshold {} not reached", s.threshold),
     };
     ui.result(&format!(
-        "{} {} seed {}: {} rollouts, {} env steps, final eval return {:.3}; {reached}; {:.1} s; log {} ({} bytes)",
+        "{} {} seed {}: {} rollouts, {} env steps, final eval return {final_eval}; {reached}; {:.1} s; log {} ({} bytes)",
         s.env,
         s.method,
         s.seed,
         s.rollouts,
         s.env_steps,
-        s.final_eval_return.unwrap_or(f64::NAN),
         s.wall_seconds,
         dir.join(stats.path.file_name().unwrap_or_default()).display(),
         stats.bytes,
     ));
+    if s.failed_evaluations > 0 && s.failed_evaluations == trainer.state().curve.len() {
+        use train::task::Task;
+        anyhow::bail!(
+            "every evaluation diverged ({} of {}): the model {} is not simulable as configured (check its damping, gear and timestep); results in {}",
+            s.failed_evaluations,
+            trainer.state().curve.len(),
+            task.model_label(),
+            dir.display()
+        );
+    }
     match end {
         RunEnd::Finished => Ok(ExitCode::SUCCESS),
         RunEnd::Interrupted => {

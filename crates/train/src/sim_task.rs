@@ -120,6 +120,10 @@ impl Task for SimTask {
         Some(self.features.dim() - 1)
     }
 
+    fn model_label(&self) -> String {
+        self.task.spec().model_origin.clone()
+    }
+
     fn body_names(&self) -> Vec<String> {
         self.task.model().body_names()
     }

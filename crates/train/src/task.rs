@@ -93,6 +93,10 @@ pub trait Task: Sync {
     fn dt(&self) -> f64;
     /// Index of a constant feature (always 1), if the feature map has one.
     fn bias_feature(&self) -> Option<usize>;
+    /// The model the task runs on, for messages (a file path, or the built-in model's name).
+    fn model_label(&self) -> String {
+        self.name().to_string()
+    }
     /// Names of the logged bodies, in the order of [`StepTrace::poses`].
     fn body_names(&self) -> Vec<String> {
         Vec::new()

@@ -34,6 +34,13 @@ pub struct CurvePoint {
     pub eval_return: f64,
     /// BQ variance of the last gradient estimate (Bayesian methods).
     pub bq_variance: Option<f64>,
+    /// Learning episodes that diverged so far.
+    #[serde(default)]
+    pub diverged_episodes: usize,
+    /// Evaluation episodes of this evaluation that diverged; any makes the evaluation fail
+    /// (it never counts as reaching the threshold).
+    #[serde(default)]
+    pub eval_diverged: usize,
 }
 
 /// Everything a run needs to continue (saved in `checkpoint.json`).
@@ -164,6 +171,9 @@ pub struct Summary {
     pub reached: bool,
     pub budget: usize,
     pub diverged_episodes: usize,
+    /// Evaluations that failed because an evaluation episode diverged.
+    #[serde(default)]
+    pub failed_evaluations: usize,
     pub active_picks: usize,
     pub finished: bool,
     pub wall_seconds: f64,
@@ -304,6 +314,7 @@ impl<'t> Trainer<'t> {
             reached: s.rollouts_to_threshold.is_some(),
             budget: c.budget,
             diverged_episodes: s.diverged_episodes,
+            failed_evaluations: s.curve.iter().filter(|p| p.eval_diverged > 0).count(),
             active_picks: s.active_picks,
             finished: s.finished,
             wall_seconds: s.wall_seconds,
@@ -324,8 +335,8 @@ impl<'t> Trainer<'t> {
         stop: &AtomicBool,
     ) -> Result<RunEnd, TrainError> {
         if self.state.curve.is_empty() {
-            let ret = self.evaluate()?;
-            self.record_eval(ret, None);
+            let (ret, diverged) = self.evaluate_counting()?;
+            self.record_eval(ret, None, diverged, obs);
             if self.threshold_stop() {
                 self.state.finished = true;
             }
@@ -356,14 +367,34 @@ impl<'t> Trainer<'t> {
         self.config.stop_at_threshold && self.state.rollouts_to_threshold.is_some()
     }
 
-    fn record_eval(&mut self, eval_return: f64, bq_variance: Option<f64>) {
+    fn record_eval(
+        &mut self,
+        eval_return: f64,
+        bq_variance: Option<f64>,
+        eval_diverged: usize,
+        obs: &mut dyn Observer,
+    ) {
         let s = &mut self.state;
         s.curve.push(CurvePoint {
             rollouts: s.rollouts,
             env_steps: s.env_steps,
             eval_return,
             bq_variance,
+            diverged_episodes: s.diverged_episodes,
+            eval_diverged,
         });
+        if eval_diverged > 0 {
+            obs.warning(
+                s.clock_ns,
+                &format!(
+                    "evaluation after {} rollouts failed: {eval_diverged} of {} episodes diverged (model {})",
+                    s.rollouts,
+                    self.config.eval_episodes,
+                    self.task.model_label()
+                ),
+            );
+            return;
+        }
         if s.rollouts_to_threshold.is_none() && eval_return >= self.config.threshold {
             s.rollouts_to_threshold = Some(s.rollouts);
         }
@@ -371,6 +402,11 @@ impl<'t> Trainer<'t> {
 
     /// Mean return of the mean policy over the held-out start states.
     pub fn evaluate(&mut self) -> Result<f64, TrainError> {
+        self.evaluate_counting().map(|(ret, _)| ret)
+    }
+
+    /// The mean evaluation return and how many evaluation episodes diverged.
+    fn evaluate_counting(&mut self) -> Result<(f64, usize), TrainError> {
         let weights = self.state.policy.eval_controller();
         let specs: Vec<EpisodeSpec> = (0..self.config.eval_episodes)
             .map(|i| EpisodeSpec {
@@ -385,13 +421,15 @@ impl<'t> Trainer<'t> {
             .pool
             .install(|| specs.par_iter().map(|s| task.run(s)).collect());
         let mut total = 0.0;
+        let mut diverged = 0;
         for r in results {
             let ep = r?;
             total += ep.ret;
+            diverged += usize::from(ep.diverged);
             self.state.eval_env_steps += ep.length as u64;
             self.state.eval_episodes += 1;
         }
-        Ok(total / self.config.eval_episodes as f64)
+        Ok((total / self.config.eval_episodes as f64, diverged))
     }
 
     fn spec(&self, plan: &Planned, episode: u64) -> EpisodeSpec {
@@ -561,8 +599,8 @@ impl<'t> Trainer<'t> {
         self.state.iteration += 1;
         let last = self.state.rollouts >= self.config.budget;
         let eval_return = if self.state.iteration.is_multiple_of(self.config.eval_every) || last {
-            let r = self.evaluate()?;
-            self.record_eval(r, est.bq_variance);
+            let (r, diverged) = self.evaluate_counting()?;
+            self.record_eval(r, est.bq_variance, diverged, obs);
             Some(r)
         } else {
             None

@@ -100,14 +100,19 @@ pub fn read_json<T: DeserializeOwned>(path: &Path, what: &'static str) -> Result
     })
 }
 
-/// `curve.csv`: `rollouts,env_steps,eval_return,bq_variance` (last empty without BQ).
+/// `curve.csv`: `rollouts,env_steps,eval_return,bq_variance,diverged_episodes,eval_diverged`
+/// (`bq_variance` empty without BQ; `diverged_episodes` counts the learning episodes that
+/// diverged so far, `eval_diverged` the episodes of this evaluation that did; an evaluation
+/// with any is a failure).
 pub fn curve_csv(curve: &[CurvePoint]) -> String {
-    let mut s = String::from("rollouts,env_steps,eval_return,bq_variance\n");
+    let mut s = String::from(
+        "rollouts,env_steps,eval_return,bq_variance,diverged_episodes,eval_diverged\n",
+    );
     for p in curve {
         let v = p.bq_variance.map(|v| format!("{v}")).unwrap_or_default();
         s.push_str(&format!(
-            "{},{},{},{}\n",
-            p.rollouts, p.env_steps, p.eval_return, v
+            "{},{},{},{},{},{}\n",
+            p.rollouts, p.env_steps, p.eval_return, v, p.diverged_episodes, p.eval_diverged
         ));
     }
     s

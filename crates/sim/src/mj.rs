@@ -381,6 +381,16 @@ impl Model {
         let r = self.arr(self.raw().actuator_ctrlrange, self.nu(), 2);
         limited.then(|| (r[2 * i], r[2 * i + 1]))
     }
+    /// Number of joints.
+    pub fn njnt(&self) -> usize {
+        self.raw().njnt as usize
+    }
+    /// The joint that actuator `i` drives, if its transmission is a joint (`mjTRN_JOINT`).
+    pub fn actuator_joint(&self, i: usize) -> Option<usize> {
+        let ty = self.arr(self.raw().actuator_trntype, self.nu(), 1)[i];
+        let id = self.arr(self.raw().actuator_trnid, self.nu(), 2)[2 * i];
+        (ty as u32 == sys::mjTRN_JOINT && id >= 0).then_some(id as usize)
+    }
     /// Gear of actuator `i` (first of its six gear entries).
     pub fn actuator_gear(&self, i: usize) -> f64 {
         self.arr(self.raw().actuator_gear, self.nu(), 6)[6 * i]

@@ -226,6 +226,29 @@ impl Task {
                 )
             }
         };
+        // Structure: exactly the task's joints, and each actuator on its joint, in order.
+        let (want_joints, driven): (usize, &[&str]) = match kind {
+            TaskKind::Reacher => (4, &["joint0", "joint1"]),
+            TaskKind::Pendulum => (2, &["slider"]),
+        };
+        if model.njnt() != want_joints {
+            return Err(bad(format!(
+                "it has {} joints, expected {want_joints}",
+                model.njnt()
+            )));
+        }
+        for (i, name) in driven.iter().enumerate() {
+            let want = model.name2id(ObjType::Joint, name);
+            let got = model.actuator_joint(i);
+            if got.is_none() || got != want {
+                let on = got
+                    .map(|j| format!("joint '{}'", model.id2name(ObjType::Joint, j)))
+                    .unwrap_or_else(|| "no joint".to_string());
+                return Err(bad(format!(
+                    "actuator {i} drives {on}, expected joint '{name}'"
+                )));
+            }
+        }
         let (action_low, action_high) = (0..model.nu())
             .map(|i| {
                 model

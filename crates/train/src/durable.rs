@@ -24,9 +24,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::error::TrainError;
-use episode_log::{partial_path, recover};
 use crate::run_dir::EPISODES;
 use crate::trainer::Checkpoint;
+use episode_log::{partial_path, recover};
 
 /// Where the episode log stood when a checkpoint was written.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]

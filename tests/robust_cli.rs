@@ -1,0 +1,689 @@
+//! End-to-end tests of how `offbpg train` survives faults: a second process on the same folder,
+//! SIGTERM/SIGHUP/SIGKILL at random moments, `--force` killed early, a full disk, a model that
+//! diverges, corrupt checkpoints, an edited model, and out-of-range flags.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{bin, json, run, stderr, with_out};
+
+fn scratch(name: &str) -> PathBuf {
+    common::scratch("offbpg-robust", name)
+}
+
+fn spawn(args: &[String]) -> Child {
+    bin()
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+fn signal(child: &Child, sig: &str) {
+    let ok = Command::new("kill")
+        .args([&format!("-{sig}"), &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(ok.success());
+}
+
+fn wait_for(p: &Path) {
+    let t = Instant::now();
+    while !p.exists() {
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "{} never appeared",
+            p.display()
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// A small pseudo-random delay in [0, max_ms), different for every call.
+fn random_ms(max_ms: u64) -> u64 {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .subsec_nanos() as u64;
+    (t ^ (t >> 7)).wrapping_mul(0x9e37_79b9_7f4a_7c15) % max_ms
+}
+
+/// Files of a folder, sorted.
+fn files(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+/// (episode, return bits) of every `/rl/episode` message across the log segments of `dir`,
+/// in segment order.
+fn logged_episodes(dir: &Path) -> Vec<(u64, u64)> {
+    let mut segments = vec![dir.join("episodes.mcap")];
+    for k in 1.. {
+        let p = dir.join(format!("episodes-resume-{k}.mcap"));
+        if !p.exists() {
+            break;
+        }
+        segments.push(p);
+    }
+    let mut out = Vec::new();
+    for s in segments {
+        let bytes = std::fs::read(&s).unwrap();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap_or_else(|e| panic!("{}: {e}", s.display()));
+            if m.channel.topic == "/rl/episode" {
+                let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+                let ret = v["return"].as_f64().unwrap();
+                out.push((v["episode"].as_u64().unwrap(), ret.to_bits()));
+            }
+        }
+    }
+    out
+}
+
+fn reacher_args(out: &Path, budget: &str) -> Vec<String> {
+    with_out(
+        &[
+            "--quiet",
+            "train",
+            "--env",
+            "reacher",
+            "--budget",
+            budget,
+            "--keep-going",
+            "--eval-episodes",
+            "2",
+            "--log-every",
+            "7",
+            "--threads",
+            "1",
+            "--out",
+        ],
+        out,
+    )
+}
+
+fn resume(dir: &Path) -> std::process::Output {
+    run(&["--quiet", "train", "--resume", dir.to_str().unwrap()])
+}
+
+/// The results that must not depend on interruptions.
+fn assert_same_run(full: &Path, cut: &Path) {
+    let (a, b) = (
+        json(&full.join("checkpoint.json")),
+        json(&cut.join("checkpoint.json")),
+    );
+    for k in [
+        "policy",
+        "curve",
+        "rollouts",
+        "estimator",
+        "clock_ns",
+        "log_clock_ns",
+    ] {
+        assert_eq!(a["state"][k], b["state"][k], "state.{k}");
+    }
+    let (mut sa, mut sb) = (
+        json(&full.join("summary.json")),
+        json(&cut.join("summary.json")),
+    );
+    sa["wall_seconds"] = 0.into();
+    sb["wall_seconds"] = 0.into();
+    assert_eq!(sa, sb);
+    assert_eq!(
+        std::fs::read(full.join("curve.csv")).unwrap(),
+        std::fs::read(cut.join("curve.csv")).unwrap()
+    );
+    // every episode is in the log exactly once, with the uninterrupted run's return
+    assert_eq!(logged_episodes(full), logged_episodes(cut));
+    assert!(
+        files(cut)
+            .iter()
+            .all(|f| !f.ends_with(".partial") && !f.ends_with(".part")),
+        "{:?}",
+        files(cut)
+    );
+}
+
+#[test]
+fn a_second_process_on_a_run_folder_is_refused_and_a_dead_holder_is_taken_over() {
+    let out = scratch("lock");
+    let mut a = spawn(&reacher_args(&out, "300"));
+    wait_for(&out.join("checkpoint.json"));
+    signal(&a, "STOP"); // hold A inside its run
+    let pid = a.id().to_string();
+    let before = files(&out);
+    let refused = |o: std::process::Output| {
+        assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+        let e = stderr(&o);
+        assert!(e.contains(out.to_str().unwrap()) && e.contains(&pid), "{e}");
+    };
+    refused(bin().args(reacher_args(&out, "300")).output().unwrap());
+    let mut forced = reacher_args(&out, "300");
+    forced.push("--force".into());
+    refused(bin().args(forced).output().unwrap());
+    refused(resume(&out));
+    refused(run(&[
+        "--quiet",
+        "compare",
+        "--env",
+        "pendulum",
+        "--methods",
+        "mc",
+        "--seeds",
+        "1",
+        "--budget",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+    ]));
+    assert_eq!(files(&out), before, "the refused processes wrote nothing");
+    signal(&a, "CONT");
+    assert!(a.wait().unwrap().success());
+    assert_eq!(
+        json(&out.join("checkpoint.json"))["state"]["finished"],
+        true
+    );
+
+    // a lock file left by a process that died is taken over
+    let lock = out.parent().unwrap().join(format!(
+        ".{}.lock",
+        out.file_name().unwrap().to_string_lossy()
+    ));
+    std::fs::write(&lock, "999999999\n").unwrap();
+    let mut forced = reacher_args(&out, "20");
+    forced.push("--force".into());
+    let o = bin().args(forced).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!lock.exists(), "the lock file is removed at the end");
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// SIGTERM, SIGHUP, two SIGTERMs and SIGKILL at random moments, then `--resume`: the run ends
+/// bit-identical to an uninterrupted one, and its log holds every episode exactly once.
+#[test]
+fn signals_and_sigkill_at_random_points_then_resume_match_an_uninterrupted_run() {
+    let full = scratch("full");
+    let o = bin().args(reacher_args(&full, "600")).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    for (name, signals, code) in [
+        ("term", &["TERM"][..], Some(143)),
+        ("hup", &["HUP"][..], Some(129)),
+        ("term-twice", &["TERM", "TERM"][..], Some(143)),
+        ("kill", &["KILL"][..], None),
+    ] {
+        let cut = scratch(name);
+        let mut child = spawn(&reacher_args(&cut, "600"));
+        wait_for(&cut.join("checkpoint.json"));
+        std::thread::sleep(Duration::from_millis(random_ms(600)));
+        for s in signals {
+            signal(&child, s);
+        }
+        let status: ExitStatus = child.wait().unwrap();
+        if status.success() {
+            // the run ended before the signal arrived
+        } else {
+            assert_eq!(status.code(), code, "{name}: {status:?}");
+            let o = resume(&cut);
+            assert!(o.status.success(), "{name}: {}", stderr(&o));
+        }
+        assert_same_run(&full, &cut);
+        std::fs::remove_dir_all(&cut).unwrap();
+    }
+    std::fs::remove_dir_all(&full).unwrap();
+}
+
+fn pendulum(out: &Path, extra: &[&str]) -> Vec<String> {
+    let mut v = with_out(
+        &[
+            "--quiet",
+            "train",
+            "--env",
+            "pendulum",
+            "--budget",
+            "10",
+            "--eval-episodes",
+            "2",
+            "--threads",
+            "1",
+            "--out",
+        ],
+        out,
+    );
+    v.extend(extra.iter().map(|s| s.to_string()));
+    v
+}
+
+#[test]
+fn force_replaces_the_old_result_only_after_the_new_run_checkpointed() {
+    let out = scratch("force");
+    let o = bin().args(pendulum(&out, &[])).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    std::fs::write(
+        out.join("episodes-resume-1.mcap"),
+        "a stale segment of the old run",
+    )
+    .unwrap();
+    let old = files(&out);
+    let old_summary = std::fs::read(out.join("summary.json")).unwrap();
+
+    // killed during its first evaluation (5000 reacher episodes, seconds): the old result is
+    // untouched
+    let staging = out.parent().unwrap();
+    let mut slow = reacher_args(&out, "20");
+    let k = slow.iter().position(|a| a == "--eval-episodes").unwrap();
+    slow[k + 1] = "5000".into();
+    slow.push("--force".into());
+    let mut child = spawn(&slow);
+    let prefix = format!(
+        ".{}.new-{}",
+        out.file_name().unwrap().to_string_lossy(),
+        child.id()
+    );
+    wait_for(&staging.join(&prefix).join("checkpoint.json"));
+    signal(&child, "KILL");
+    child.wait().unwrap();
+    assert_eq!(files(&out), old);
+    assert_eq!(
+        std::fs::read(out.join("summary.json")).unwrap(),
+        old_summary
+    );
+
+    // run to the end: the new result replaces the old one whole, and the staging folder left
+    // by the killed run is gone
+    let o = bin()
+        .args(pendulum(&out, &["--force", "--seed", "7"]))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        files(&out),
+        [
+            "checkpoint.json",
+            "config.json",
+            "curve.csv",
+            "episodes.mcap",
+            "summary.json"
+        ]
+    );
+    assert_eq!(json(&out.join("summary.json"))["seed"], 7);
+    assert!(!staging.join(&prefix).exists());
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn a_full_disk_names_the_cause_and_keeps_the_last_checkpoint_and_its_log() {
+    let mnt = scratch("tmpfs");
+    std::fs::create_dir_all(&mnt).unwrap();
+    let mounted = Command::new("mount")
+        .args([
+            "-t",
+            "tmpfs",
+            "-o",
+            "size=400k",
+            "tmpfs",
+            mnt.to_str().unwrap(),
+        ])
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !mounted {
+        eprintln!("skipped: cannot mount a small tmpfs here (needs root)");
+        let _ = std::fs::remove_dir(&mnt);
+        return;
+    }
+    let out = mnt.join("run");
+    let mut args = reacher_args(&out, "2000");
+    let k = args.iter().position(|a| a == "--log-every").unwrap();
+    args[k + 1] = "1".into();
+    let o = bin().args(&args).output().unwrap();
+    let e = stderr(&o);
+    let umount = || {
+        let _ = Command::new("umount").arg(&mnt).status();
+        let _ = std::fs::remove_dir_all(&mnt);
+    };
+    let check = || {
+        assert_eq!(o.status.code(), Some(1), "{e}");
+        assert!(e.contains("No space left on device"), "{e}");
+        assert!(
+            e.contains(out.to_str().unwrap()),
+            "the error names the file: {e}"
+        );
+        let names = files(&out);
+        assert!(
+            names
+                .iter()
+                .all(|f| !f.ends_with(".part") && !f.ends_with(".partial")),
+            "{names:?}"
+        );
+        // the last checkpoint is readable, and the log was closed where it says
+        let ckpt = json(&out.join("checkpoint.json"));
+        let logged = logged_episodes(&out);
+        let rollouts = ckpt["state"]["rollouts"].as_u64().unwrap();
+        assert!(rollouts > 0, "{ckpt}");
+        assert_eq!(logged.len() as u64, rollouts);
+        assert!(logged
+            .iter()
+            .enumerate()
+            .all(|(i, (ep, _))| *ep == i as u64));
+    };
+    let r = std::panic::catch_unwind(check);
+    umount();
+    if let Err(p) = r {
+        std::panic::resume_unwind(p);
+    }
+}
+
+#[test]
+fn a_diverging_model_fails_loudly_and_a_misbuilt_one_is_refused() {
+    let dir = scratch("models");
+    std::fs::create_dir_all(&dir).unwrap();
+    let xml = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/models/reacher.xml"))
+        .unwrap();
+    let nan = dir.join("nan-damping.xml");
+    std::fs::write(&nan, xml.replace("damping=\"1\"", "damping=\"nan\"")).unwrap();
+    let out = dir.join("nan-run");
+    let mut args = reacher_args(&out, "20");
+    args.extend(["--model".into(), nan.display().to_string()]);
+    // stderr is a pipe, not a terminal, and --quiet is on: the warnings still arrive
+    let o = bin().args(&args).output().unwrap();
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("warning: episode 0 diverged"), "{e}");
+    assert!(
+        e.contains("every evaluation diverged") && e.contains(nan.to_str().unwrap()),
+        "{e}"
+    );
+    let s = json(&out.join("summary.json"));
+    assert_eq!(s["reached"], false);
+    assert_eq!(s["diverged_episodes"], 20);
+    assert_eq!(
+        s["failed_evaluations"],
+        json(&out.join("checkpoint.json"))["state"]["curve"]
+            .as_array()
+            .unwrap()
+            .len()
+    );
+    let curve = std::fs::read_to_string(out.join("curve.csv")).unwrap();
+    assert!(curve.lines().nth(1).unwrap().ends_with(",0,2"), "{curve}");
+    let bytes = std::fs::read(out.join("episodes.mcap")).unwrap();
+    let warned = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .any(|m| {
+            m.channel.topic == "/log" && String::from_utf8_lossy(&m.data).contains("diverged")
+        });
+    assert!(warned, "the warnings are in the log's /log topic");
+
+    // an actuator moved onto the target's joint is refused, naming it
+    let moved = dir.join("moved.xml");
+    std::fs::write(
+        &moved,
+        xml.replace("joint=\"joint1\" gear", "joint=\"target_x\" gear"),
+    )
+    .unwrap();
+    let out = dir.join("moved-run");
+    let mut args = reacher_args(&out, "20");
+    args.extend(["--model".into(), moved.display().to_string()]);
+    let o = bin().args(&args).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr(&o).contains("actuator 1 drives joint 'target_x'"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A finished pendulum run turned back into an unfinished one (its budget raised in both
+/// files): a valid checkpoint that resumes with one more update.
+fn resumable(dir: &Path, method: &str, extra: &[&str]) -> (serde_json::Value, serde_json::Value) {
+    let mut a = pendulum(dir, &["--method", method, "--keep-going"]);
+    a.extend(extra.iter().map(|s| s.to_string()));
+    let o = bin().args(a).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut config = json(&dir.join("config.json"));
+    let mut ckpt = json(&dir.join("checkpoint.json"));
+    let budget = config["budget"].as_u64().unwrap() + config["samples"].as_u64().unwrap().max(8);
+    config["budget"] = budget.into();
+    ckpt["config"]["budget"] = budget.into();
+    ckpt["state"]["finished"] = false.into();
+    (config, ckpt)
+}
+
+fn write_run(dir: &Path, config: &serde_json::Value, ckpt: &str) {
+    std::fs::write(
+        dir.join("config.json"),
+        serde_json::to_string_pretty(config).unwrap(),
+    )
+    .unwrap();
+    std::fs::write(dir.join("checkpoint.json"), ckpt).unwrap();
+}
+
+#[test]
+fn corrupt_checkpoints_are_refused_by_name_and_never_panic() {
+    let base = scratch("corrupt");
+    let dir = base.join("run");
+    // named faults, each on the method that has the state
+    let cases: Vec<(&str, &[&str], Box<dyn Fn(&mut serde_json::Value)>)> = vec![
+        (
+            "ars",
+            &[],
+            Box::new(|c| c["state"]["policy"]["normaliser"]["sum"] = serde_json::json!([1.0])),
+        ),
+        (
+            "ars",
+            &[],
+            Box::new(|c| c["state"]["policy"]["normaliser"]["bias"] = 99.into()),
+        ),
+        (
+            "mc",
+            &[],
+            Box::new(|c| c["state"]["rollouts"] = 1_000_000.into()),
+        ),
+        (
+            "mc",
+            &[],
+            Box::new(|c| {
+                c["state"]["pending"] = serde_json::json!([[0, {"ret": 1.0, "length": 3, "terminated": false,
+                "truncated": false, "diverged": false, "score": [1.0], "fisher": [], "feat_sum": [],
+                "feat_sq": [], "features": []}]]);
+            }),
+        ),
+        (
+            "off-bpg",
+            &["--reuse", "20"],
+            Box::new(|c| {
+                c["state"]["estimator"]["entries"][0]["weights"] = serde_json::json!([0.5]);
+            }),
+        ),
+        (
+            "off-bpg-se",
+            &[],
+            Box::new(|c| c["state"]["estimator"]["lengthscales"] = serde_json::json!([1.0, 2.0])),
+        ),
+    ];
+    for (method, extra, edit) in &cases {
+        let _ = std::fs::remove_dir_all(&dir);
+        let (config, mut ckpt) = resumable(&dir, method, extra);
+        edit(&mut ckpt);
+        write_run(&dir, &config, &ckpt.to_string());
+        let before = files(&dir);
+        let o = resume(&dir);
+        assert_eq!(o.status.code(), Some(1), "{method}: {}", stderr(&o));
+        assert!(stderr(&o).contains("checkpoint.json"), "{}", stderr(&o));
+        assert_eq!(files(&dir), before, "nothing written");
+    }
+    // the method changed in both files: the state no longer fits
+    let _ = std::fs::remove_dir_all(&dir);
+    let (mut config, mut ckpt) = resumable(&dir, "ars", &[]);
+    config["method"] = "mc".into();
+    ckpt["config"]["method"] = "mc".into();
+    write_run(&dir, &config, &ckpt.to_string());
+    let o = resume(&dir);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+
+    // fuzz: random truncations and mutations of a real checkpoint (with a pending outcome and
+    // an estimator state) never panic: every resume either works or fails with exit code 1
+    let _ = std::fs::remove_dir_all(&dir);
+    let (config, ckpt) = resumable(&dir, "off-bpg-se", &[]);
+    let text = serde_json::to_string_pretty(&ckpt).unwrap();
+    let bytes = text.as_bytes();
+    let mut rng: u64 = 0x2545_f491_4f6c_dd1d;
+    let mut next = |n: usize| {
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        (rng % n as u64) as usize
+    };
+    let extremes = [
+        "1e308",
+        "-1",
+        "18446744073709551615",
+        "0",
+        "99",
+        "1e-320",
+        "null",
+        "[]",
+        "\"x\"",
+    ];
+    let digits: Vec<usize> = (0..bytes.len())
+        .filter(|&i| bytes[i].is_ascii_digit())
+        .collect();
+    let (mut ok, mut refused) = (0, 0);
+    for case in 0..160 {
+        let mut m = bytes.to_vec();
+        match case % 4 {
+            0 => m.truncate(next(bytes.len())),
+            1 => {
+                let i = digits[next(digits.len())];
+                m[i] = b"0123456789"[next(10)];
+            }
+            2 => {
+                let i = digits[next(digits.len())];
+                let e = extremes[next(extremes.len())];
+                let end = (i..m.len())
+                    .find(|&j| !(m[j].is_ascii_digit() || b".e-+".contains(&m[j])))
+                    .unwrap_or(m.len());
+                m.splice(i..end, e.bytes());
+            }
+            _ => {
+                let i = next(m.len());
+                m.remove(i);
+            }
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        write_run(&dir, &config, &String::from_utf8_lossy(&m));
+        let o = resume(&dir);
+        match o.status.code() {
+            Some(0) => ok += 1,
+            Some(1) => refused += 1,
+            other => panic!(
+                "case {case}: exit {other:?} (a panic or abort)\n{}\n{}",
+                stderr(&o),
+                String::from_utf8_lossy(&m)
+            ),
+        }
+    }
+    assert!(refused > 0 && ok > 0, "{ok} resumed, {refused} refused");
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
+#[test]
+fn a_relative_model_is_stored_absolute_and_an_edited_model_is_refused_on_resume() {
+    let dir = scratch("model-edit");
+    std::fs::create_dir_all(&dir).unwrap();
+    let xml = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/models/pendulum.xml"))
+        .unwrap();
+    std::fs::write(dir.join("mine.xml"), &xml).unwrap();
+    let out = dir.join("run");
+    let o = bin()
+        .current_dir(&dir)
+        .args(pendulum(
+            Path::new("run"),
+            &["--model", "mine.xml", "--keep-going"],
+        ))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut config = json(&out.join("config.json"));
+    let model = config["model"].as_str().unwrap().to_string();
+    assert!(Path::new(&model).is_absolute(), "{model}");
+    // make it resumable (one more update), consistently in both files
+    let mut ckpt = json(&out.join("checkpoint.json"));
+    config["budget"] = 15.into();
+    ckpt["config"]["budget"] = 15.into();
+    ckpt["state"]["finished"] = false.into();
+    write_run(&out, &config, &ckpt.to_string());
+
+    std::fs::write(
+        dir.join("mine.xml"),
+        xml.replace("gear=\"100\"", "gear=\"150\""),
+    )
+    .unwrap();
+    let o = resume(&out); // from another working folder
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert!(e.contains(&model) && e.contains("changed"), "{e}");
+    std::fs::write(dir.join("mine.xml"), &xml).unwrap();
+    let o = resume(&out);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(json(&out.join("summary.json"))["rollouts"], 15);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn out_of_range_flags_are_refused_up_front_naming_the_flag() {
+    let out = scratch("bounds");
+    let o = out.to_str().unwrap();
+    let cases: [(&[&str], &str); 8] = [
+        (&["train", "--threads", "100000", "--out", o], "--threads"),
+        (
+            &["train", "--samples", "1000000000", "--out", o],
+            "--samples",
+        ),
+        (
+            &["train", "--eval-episodes", "1000000000000", "--out", o],
+            "--eval-episodes",
+        ),
+        (&["train", "--kl=1e308", "--out", o], "--kl"),
+        (&["train", "--init-std=1e308", "--out", o], "--init-std"),
+        (
+            &["train", "--resume", o, "--threads", "100000"],
+            "--threads",
+        ),
+        (
+            &[
+                "compare",
+                "--env",
+                "pendulum",
+                "--seeds",
+                "18446744073709551615",
+                "--out",
+                o,
+            ],
+            "--seeds",
+        ),
+        (&["bench-pick", "--dim", "100000"], "--dim"),
+    ];
+    for (args, flag) in cases {
+        let t = Instant::now();
+        let r = run(args);
+        assert_eq!(r.status.code(), Some(1), "{args:?}: {}", stderr(&r));
+        assert!(stderr(&r).contains(flag), "{args:?}: {}", stderr(&r));
+        assert!(
+            t.elapsed() < Duration::from_secs(20),
+            "{args:?} was not refused up front"
+        );
+        assert!(!out.exists(), "{args:?} wrote {}", out.display());
+    }
+}

@@ -137,7 +137,7 @@ mod tests {
 
     #[test]
     fn defaults_are_within_bounds_and_each_bound_names_its_flag() {
-        for env in crate::config::KNOWN_ENVS {
+        for env in crate::tasks::TASKS.iter().map(|t| t.name) {
             for m in Method::ALL {
                 check_config(&TrainConfig::defaults(env, m).unwrap()).unwrap();
             }

@@ -9,12 +9,12 @@
 
 use std::path::{Path, PathBuf};
 
+use policy::PolicyState;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Exploration, Method, TrainConfig};
 use crate::durable::is_segment_name;
 use crate::estimator::Outcome;
-use crate::policy_state::PolicyState;
 use crate::task::Task;
 use crate::trainer::{Checkpoint, CHECKPOINT_FORMAT, CHECKPOINT_VERSION};
 
@@ -114,12 +114,12 @@ fn count(what: &str, v: u64) -> Result<(), String> {
 /// The policy a fresh run of `config` on `task` starts from (its shape is what a checkpoint's
 /// policy must have).
 fn expected_policy(config: &TrainConfig, task: &dyn Task) -> PolicyState {
-    let (a, f) = (task.action_dim(), task.feature_dim());
-    match (config.method, config.exploration) {
-        (Method::Ars, _) => PolicyState::ars(a, f, task.bias_feature()),
-        (_, Exploration::Parameter) => PolicyState::parameter(a, f, config.init_std),
-        (_, Exploration::Action) => PolicyState::action(a, f, config.init_std),
-    }
+    crate::estimator::registry::spec(config.method).initial_policy(
+        config,
+        task.action_dim(),
+        task.feature_dim(),
+        task.bias_feature(),
+    )
 }
 
 fn check_policy(p: &PolicyState, config: &TrainConfig, task: &dyn Task) -> Result<(), String> {

@@ -473,7 +473,8 @@ fn corrupt_checkpoints_are_refused_by_name_and_never_panic() {
     let base = scratch("corrupt");
     let dir = base.join("run");
     // named faults, each on the method that has the state
-    let cases: Vec<(&str, &[&str], Box<dyn Fn(&mut serde_json::Value)>)> = vec![
+    type Edit = Box<dyn Fn(&mut serde_json::Value)>;
+    let cases: Vec<(&str, &[&str], Edit)> = vec![
         (
             "ars",
             &[],

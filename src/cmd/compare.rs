@@ -193,7 +193,7 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         bar.inc(1);
         bar.set_message(format!("{} seed {}", r.method, r.seed));
     };
-    let results = compare::run_all(&configs, &task, threads, &done, &stop)?;
+    let results = compare::run_all(&configs, &task, threads, &done, stop)?;
     bar.finish_and_clear();
     if stop.load(Ordering::SeqCst) || results.iter().any(|r| r.interrupted) {
         ui.result("interrupted: no comparison written (only config.json)");

@@ -198,7 +198,7 @@ fn check_outcome(
     optional("fisher", &o.fisher, fisher_len)?;
     optional("feat_sum", &o.feat_sum, f)?;
     optional("feat_sq", &o.feat_sq, f)?;
-    if o.features.len() > h * f || o.features.len() % f.max(1) != 0 {
+    if o.features.len() > h * f || !o.features.len().is_multiple_of(f.max(1)) {
         return Err(format!(
             "{} has {} entries, not a whole number of steps of {f} features within the horizon",
             what("features"),
@@ -296,7 +296,7 @@ fn check_estimator(
             let f = task.feature_dim();
             for (i, ep) in array(state, "features")?.iter().enumerate() {
                 let v = f64_vec(ep, "features")?;
-                if v.len() % f.max(1) != 0 || v.len() > task.horizon() * f {
+                if !v.len().is_multiple_of(f.max(1)) || v.len() > task.horizon() * f {
                     return Err(format!(
                         "estimator features of episode {i} have {} entries, not whole steps of {f} features",
                         v.len()

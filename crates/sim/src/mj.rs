@@ -412,7 +412,7 @@ impl Model {
     pub fn actuator_joint(&self, i: usize) -> Option<usize> {
         let ty = self.arr(self.raw().actuator_trntype, self.nu(), 1)[i] as u32;
         let id = self.arr(self.raw().actuator_trnid, self.nu(), 2)[2 * i];
-        (ty == sys::mjTRN_JOINT).then_some(id as usize)
+        (ty == sys::mjTRN_JOINT && id >= 0).then_some(id as usize)
     }
     /// Gear of actuator `i` (first of its six gear entries).
     pub fn actuator_gear(&self, i: usize) -> f64 {

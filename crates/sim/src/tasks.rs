@@ -342,6 +342,33 @@ impl Task {
                 (Layout::Reach(r), 3 * n + 6)
             }
         };
+        // Structure: exactly the task's joints, and each actuator on its joint, in order. The
+        // reach tasks check their own structure (actuated hinge/slide joints, tip site) above.
+        let structure: Option<(usize, &[&str])> = match kind {
+            TaskKind::Reacher => Some((4, &["joint0", "joint1"])),
+            TaskKind::Pendulum => Some((2, &["slider"])),
+            TaskKind::Arm7 | TaskKind::Reach => None,
+        };
+        if let Some((want_joints, driven)) = structure {
+            if model.njnt() != want_joints {
+                return Err(bad(format!(
+                    "it has {} joints, expected {want_joints}",
+                    model.njnt()
+                )));
+            }
+            for (i, name) in driven.iter().enumerate() {
+                let want = model.name2id(ObjType::Joint, name);
+                let got = model.actuator_joint(i);
+                if got.is_none() || got != want {
+                    let on = got
+                        .map(|j| format!("joint '{}'", model.id2name(ObjType::Joint, j)))
+                        .unwrap_or_else(|| "no joint".to_string());
+                    return Err(bad(format!(
+                        "actuator {i} drives {on}, expected joint '{name}'"
+                    )));
+                }
+            }
+        }
         let (action_low, action_high) = (0..model.nu())
             .map(|i| {
                 model

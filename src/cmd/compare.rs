@@ -3,8 +3,7 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 
 use anyhow::Context;
 use experiments::compare::{self, RunResult};
@@ -22,7 +21,7 @@ use crate::ui::Ui;
 /// compare.csv, compare.md, learning_curves.svg, curves.csv and config.json into --out.
 #[derive(Debug, clap::Args)]
 pub struct CompareArgs {
-    /// Task: reacher or pendulum.
+    /// Task: reacher, pendulum or arm7 (7-DoF arm in 3-D).
     #[arg(long)]
     pub env: String,
     /// Comma-separated methods (off-bpg, bpg, mc, ars, off-bpg-se).
@@ -54,6 +53,10 @@ pub struct CompareArgs {
     /// posterior's signal-to-noise ratio).
     #[arg(long)]
     pub update: Option<String>,
+    /// Reacher reward: distance after the physics step (post, Gymnasium Reacher-v5) or before
+    /// it (pre, the v2/v4 convention of published SAC/TD3 curves).
+    #[arg(long, default_value = "post", value_name = "pre|post")]
+    pub reward_timing: String,
     /// Rollouts per update for the gradient methods [default: per task].
     #[arg(long)]
     pub samples: Option<usize>,
@@ -111,16 +114,12 @@ const FILES: [&str; 5] = [
 ];
 
 pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
-    if args.seeds == 0 {
-        anyhow::bail!("invalid value for --seeds: 0 (must be at least 1)");
-    }
+    train::bounds::check_seeds(args.seeds, args.first_seed)?;
     if args.methods.is_empty() {
         anyhow::bail!("--methods is empty");
     }
     let threads = args.threads.unwrap_or_else(super::train::default_threads);
-    if threads == 0 {
-        anyhow::bail!("invalid value for --threads: 0 (must be at least 1)");
-    }
+    train::bounds::check_threads(threads)?;
     let mut methods: Vec<Method> = Vec::new();
     for m in &args.methods {
         let m: Method = m.trim().parse()?;
@@ -132,11 +131,16 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         .exploration
         .parse()
         .context("invalid value for --exploration")?;
+    let reward_timing: sim::RewardTiming = args
+        .reward_timing
+        .parse()
+        .context("invalid value for --reward-timing")?;
     let mut configs = Vec::new();
     for &m in &methods {
         for k in 0..args.seeds {
             let mut c = TrainConfig::defaults(&args.env, m)?;
             c.exploration = exploration;
+            c.reward_timing = reward_timing;
             c.seed = args.first_seed + k as u64;
             c.threads = 1;
             if let Some(f) = &args.features {
@@ -201,25 +205,28 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("logs/compare-{}", args.env)));
-    let task = SimTask::load(&args.env, None, &configs[0].features)?;
+    let task = SimTask::load(
+        &args.env,
+        None,
+        &configs[0].features,
+        configs[0].reward_timing,
+        &configs[0].tip_site,
+    )?;
+    let _lock = train::run_lock::RunLock::acquire(&dir)?;
     run_dir::prepare(&dir, args.force, &FILES)?;
     run_dir::write_json(&dir.join("config.json"), &configs)?;
 
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let s = stop.clone();
-        let _ = ctrlc::set_handler(move || s.store(true, Ordering::SeqCst));
-    }
+    let stop = crate::signals::install();
     let bar = ui.bar(configs.len() as u64, "compare");
     let done = |r: &RunResult| {
         bar.inc(1);
         bar.set_message(format!("{} seed {}", r.method, r.seed));
     };
-    let results = compare::run_all(&configs, &task, threads, &done, &stop)?;
+    let results = compare::run_all(&configs, &task, threads, &done, stop)?;
     bar.finish_and_clear();
     if stop.load(Ordering::SeqCst) || results.iter().any(|r| r.interrupted) {
         ui.result("interrupted: no comparison written (only config.json)");
-        return Ok(ExitCode::from(130));
+        return Ok(ExitCode::from(crate::signals::exit_status()));
     }
     let rows = compare::aggregate(&results);
     let command = std::env::args()

@@ -19,6 +19,8 @@ impl TrainConfig {
             model: None,
             features: task.features.to_string(),
             policy: task.policy,
+            reward_timing: sim::RewardTiming::default(),
+            tip_site: sim::tasks::DEFAULT_TIP_SITE.to_string(),
             method,
             exploration: Exploration::Parameter,
             seed: 0,
@@ -71,6 +73,7 @@ impl TrainConfig {
 
     /// Check every value except the environment name (library tasks may have other names).
     pub fn validate_numbers(&self) -> Result<(), TrainError> {
+        crate::bounds::check_config(self)?;
         let pos_f = |flag: &'static str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())

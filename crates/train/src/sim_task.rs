@@ -25,8 +25,16 @@ fn sim_err(e: sim::SimError) -> TrainError {
 
 impl SimTask {
     /// Load `env` (`reacher` or `pendulum`), on its built-in model or on `model` (a user's MJCF),
-    /// with the feature map named `features` (`raw-bias`, `jacobian-transpose`, `joint-servo`).
-    pub fn load(env: &str, model: Option<&Path>, features: &str) -> Result<SimTask, TrainError> {
+    /// with the feature map named `features` (`raw-bias`, `jacobian-transpose`, `joint-servo`)
+    /// the reward's distance measured at `reward_timing` and, for the reach tasks, the tool tip
+    /// at site `tip_site`.
+    pub fn load(
+        env: &str,
+        model: Option<&Path>,
+        features: &str,
+        reward_timing: sim::RewardTiming,
+        tip_site: &str,
+    ) -> Result<SimTask, TrainError> {
         let kind = sim::TaskKind::ALL
             .into_iter()
             .find(|k| k.name() == env)
@@ -35,7 +43,9 @@ impl SimTask {
                 known: crate::tasks::known(),
             })?;
         sim::init().map_err(sim_err)?;
-        let task = sim::Task::new(kind, model).map_err(sim_err)?;
+        let task = sim::Task::with_tip_site(kind, model, tip_site)
+            .map_err(sim_err)?
+            .with_reward_timing(reward_timing);
         let kind: sim::FeatureKind = features
             .parse()
             .map_err(|e: String| TrainError::invalid("--features", features, e))?;
@@ -118,6 +128,10 @@ impl Task for SimTask {
     /// Every feature map ends with the constant 1.
     fn bias_feature(&self) -> Option<usize> {
         Some(self.features.dim() - 1)
+    }
+
+    fn model_label(&self) -> String {
+        self.task.spec().model_origin.clone()
     }
 
     fn body_names(&self) -> Vec<String> {

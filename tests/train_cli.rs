@@ -252,7 +252,7 @@ fn compare_writes_its_three_files() {
     assert_eq!(csv.lines().count(), 1 + 4 * 2);
     let md = std::fs::read_to_string(out.join("compare.md")).unwrap();
     assert!(
-        md.contains("| off-bpg |") && md.contains("ratio to bpg"),
+        md.contains("| off-bpg |") && md.contains("ratio of medians to bpg"),
         "{md}"
     );
     let svg = std::fs::read_to_string(out.join("learning_curves.svg")).unwrap();

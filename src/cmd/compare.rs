@@ -1,5 +1,5 @@
-//! `offbpg compare`: every method × seed on one task in one run, in parallel, aggregated into
-//! rollouts-to-threshold tables and learning curves.
+//! `offbpg compare`: every method × seed on one task, in parallel, in one process or as shards
+//! merged afterwards, aggregated into rollouts-to-threshold statistics and plots.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -7,9 +7,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use anyhow::Context;
-use experiments::compare::{self, RunResult};
+use experiments::compare::{self, CompareSpec, FolderConfig, PlotSettings, RunResult, Shard};
 use train::estimator::registry;
-use train::run_dir;
 use train::sim_task::SimTask;
 use train::{Method, TrainConfig};
 
@@ -19,104 +18,165 @@ use crate::ui::Ui;
 ///
 /// Runs every (method, seed) with the per-task defaults of `offbpg train` (each run on one
 /// thread, runs spread over --threads; results do not depend on the thread count) and writes
-/// compare.csv, compare.md, learning_curves.svg, curves.csv and config.json into --out.
+/// into --out: compare.csv (one row per run), compare.md and stats.json (median and IQM with
+/// 95 % bootstrap CIs, share reached; against the reference: ratio of medians, probability of
+/// improvement, Mann-Whitney U), learning_curves.svg, profile.svg + profile.csv (performance
+/// profile), curves.csv, config.json and runs/ (one file per finished run).
+///
+/// A run that never reaches the threshold is censored: it counts as more than the budget.
+///
+/// `--shard K/N` runs only runs i with i mod N = K and leaves a part folder;
+/// `offbpg compare merge PART...` combines the parts into the same files as one process.
+/// Ctrl-C or SIGTERM stops at the next episode boundary and checkpoints the runs in flight;
+/// the same command with --resume continues (finished runs are kept, stopped ones resume
+/// bit-identically).
 #[derive(Debug, clap::Args)]
-pub struct CompareArgs {
-    /// Task: reacher, pendulum or arm7 (7-DoF arm in 3-D).
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct CompareCmd {
+    #[command(subcommand)]
+    pub sub: Option<CompareSub>,
+    #[command(flatten)]
+    pub args: CompareArgs,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum CompareSub {
+    /// Merge the part folders of a sharded comparison into the files of one run.
+    Merge(MergeArgs),
+}
+
+/// Merge the part folders written by `offbpg compare --shard K/N` (all N of them) into the
+/// result files a single-process `offbpg compare` would have written. The parts must hold the
+/// same comparison (config.json), every run exactly once, all finished.
+#[derive(Debug, clap::Args)]
+pub struct MergeArgs {
+    /// Part folders (the --out of each shard).
+    #[arg(required = true, value_name = "PART")]
+    pub parts: Vec<PathBuf>,
+    /// Output folder of the merged comparison.
     #[arg(long)]
-    pub env: String,
-    /// Comma-separated methods (off-bpg, bpg, mc, ars, off-bpg-se).
-    #[arg(long, default_value = "off-bpg,bpg,mc,ars", value_delimiter = ',')]
-    pub methods: Vec<String>,
-    /// Number of seeds per method (seeds first-seed .. first-seed + N − 1).
-    #[arg(long, default_value_t = 10)]
-    pub seeds: usize,
-    /// First seed.
-    #[arg(long, default_value_t = 0)]
-    pub first_seed: u64,
-    /// Learning-rollout budget per run [default: per task, pendulum 200, reacher 2000].
-    #[arg(long)]
-    pub budget: Option<usize>,
-    /// Evaluation-return threshold [default: pendulum 950, reacher -6.0].
-    #[arg(long, allow_hyphen_values = true)]
-    pub threshold: Option<f64>,
-    /// Exploration mode of every method: parameter or action (ars: parameter only).
-    #[arg(long, default_value = "parameter")]
-    pub exploration: String,
-    /// Controller features: raw-bias, jacobian-transpose or joint-servo (reacher only).
-    #[arg(long)]
-    pub features: Option<String>,
-    /// Reacher reward: distance after the physics step (post, Gymnasium Reacher-v5) or before
-    /// it (pre, the v2/v4 convention of published SAC/TD3 curves).
-    #[arg(long, default_value = "post", value_name = "pre|post")]
-    pub reward_timing: String,
-    /// Rollouts per update for the gradient methods [default: per task].
-    #[arg(long)]
-    pub samples: Option<usize>,
-    /// KL bound of the natural step [default: per task].
-    #[arg(long)]
-    pub kl: Option<f64>,
-    /// Initial exploration std [default: per task].
-    #[arg(long)]
-    pub init_std: Option<f64>,
-    /// Keep the exploration std fixed (only the mean is learned).
-    #[arg(long)]
-    pub fixed_std: bool,
-    /// All episodes of a batch start from the same start state (common random numbers).
-    #[arg(long)]
-    pub shared_starts: bool,
-    /// BPG model for off-bpg and bpg: 1 or 2.
-    #[arg(long, default_value_t = 1)]
-    pub bq_model: u8,
-    /// Active sampler trust region, standard deviations per coordinate [default: pendulum 2, reacher 1].
-    #[arg(long)]
-    pub trust_region: Option<f64>,
-    /// Past rollouts kept in the BQ design by off-bpg, bpg and off-bpg-se (parameter
-    /// exploration) [default: off-bpg-se 100, others 0]; the other methods ignore it.
-    #[arg(long, value_name = "N")]
-    pub reuse: Option<usize>,
-    /// ARS: directions per update [default: per task].
-    #[arg(long)]
-    pub ars_directions: Option<usize>,
-    /// ARS: best directions kept [default: per task].
-    #[arg(long)]
-    pub ars_top: Option<usize>,
-    /// ARS: step size [default: per task].
-    #[arg(long)]
-    pub ars_step: Option<f64>,
-    /// ARS: perturbation scale [default: per task].
-    #[arg(long)]
-    pub ars_noise: Option<f64>,
-    /// Output folder [default: logs/compare-<env>/].
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Worker threads [default: all cores].
-    #[arg(long)]
-    pub threads: Option<usize>,
+    pub out: PathBuf,
     /// Overwrite the results in an existing output folder.
     #[arg(long)]
     pub force: bool,
 }
 
-const FILES: [&str; 5] = [
-    "compare.csv",
-    "compare.md",
-    "learning_curves.svg",
-    "curves.csv",
-    "config.json",
-];
+#[derive(Debug, clap::Args)]
+pub struct CompareArgs {
+    /// Task: reacher, pendulum or arm7 (7-DoF arm in 3-D).
+    #[arg(long, required = true, help_heading = "Runs")]
+    pub env: Option<String>,
+    /// Comma-separated methods (off-bpg, bpg, mc, ars, off-bpg-se).
+    #[arg(
+        long,
+        default_value = "off-bpg,bpg,mc,ars",
+        value_delimiter = ',',
+        help_heading = "Runs"
+    )]
+    pub methods: Vec<String>,
+    /// Number of seeds per method (seeds first-seed .. first-seed + N − 1).
+    #[arg(long, default_value_t = 10, help_heading = "Runs")]
+    pub seeds: usize,
+    /// First seed.
+    #[arg(long, default_value_t = 0, help_heading = "Runs")]
+    pub first_seed: u64,
+    /// Learning-rollout budget per run [default: per task, pendulum 200, reacher 2000].
+    #[arg(long, help_heading = "Runs")]
+    pub budget: Option<usize>,
+    /// Evaluation-return threshold [default: pendulum 950, reacher -6.0].
+    #[arg(long, allow_hyphen_values = true, help_heading = "Runs")]
+    pub threshold: Option<f64>,
+    /// Exploration mode of every method: parameter or action (ars: parameter only).
+    #[arg(long, default_value = "parameter", help_heading = "Methods")]
+    pub exploration: String,
+    /// Controller features: raw-bias, jacobian-transpose or joint-servo (reacher only).
+    #[arg(long, help_heading = "Methods")]
+    pub features: Option<String>,
+    /// Reacher reward: distance after the physics step (post, Gymnasium Reacher-v5) or before
+    /// it (pre, the v2/v4 convention of published SAC/TD3 curves).
+    #[arg(
+        long,
+        default_value = "post",
+        value_name = "pre|post",
+        help_heading = "Runs"
+    )]
+    pub reward_timing: String,
+    /// Rollouts per update for the gradient methods [default: per task].
+    #[arg(long, help_heading = "Methods")]
+    pub samples: Option<usize>,
+    /// KL bound of the natural step [default: per task].
+    #[arg(long, help_heading = "Methods")]
+    pub kl: Option<f64>,
+    /// Initial exploration std [default: per task].
+    #[arg(long, help_heading = "Methods")]
+    pub init_std: Option<f64>,
+    /// Keep the exploration std fixed (only the mean is learned).
+    #[arg(long, help_heading = "Methods")]
+    pub fixed_std: bool,
+    /// All episodes of a batch start from the same start state (common random numbers).
+    #[arg(long, help_heading = "Methods")]
+    pub shared_starts: bool,
+    /// BPG model for off-bpg and bpg: 1 or 2.
+    #[arg(long, default_value_t = 1, help_heading = "Methods")]
+    pub bq_model: u8,
+    /// Active sampler trust region, standard deviations per coordinate [default: pendulum 2, reacher 1].
+    #[arg(long, help_heading = "Methods")]
+    pub trust_region: Option<f64>,
+    /// Past rollouts kept in the BQ design by off-bpg, bpg and off-bpg-se (parameter
+    /// exploration) [default: off-bpg-se 100, others 0]; the other methods ignore it.
+    #[arg(long, value_name = "N", help_heading = "Methods")]
+    pub reuse: Option<usize>,
+    /// ARS: directions per update [default: per task].
+    #[arg(long, help_heading = "Methods")]
+    pub ars_directions: Option<usize>,
+    /// ARS: best directions kept [default: per task].
+    #[arg(long, help_heading = "Methods")]
+    pub ars_top: Option<usize>,
+    /// ARS: step size [default: per task].
+    #[arg(long, help_heading = "Methods")]
+    pub ars_step: Option<f64>,
+    /// ARS: perturbation scale [default: per task].
+    #[arg(long, help_heading = "Methods")]
+    pub ars_noise: Option<f64>,
+    /// Method the others are compared against [default: bpg if compared, else none].
+    #[arg(long, value_name = "METHOD", help_heading = "Statistics")]
+    pub reference: Option<String>,
+    /// Bootstrap replicates of every confidence interval.
+    #[arg(long, default_value_t = 10_000, help_heading = "Statistics")]
+    pub bootstrap_reps: usize,
+    /// Seed of the bootstrap.
+    #[arg(long, default_value_t = 0, help_heading = "Statistics")]
+    pub bootstrap_seed: u64,
+    /// Confidence level of the intervals.
+    #[arg(long, default_value_t = 0.95, help_heading = "Statistics")]
+    pub confidence: f64,
+    /// Right end of the plots' x-axis in rollouts [default: where the last run reached the
+    /// threshold or stopped].
+    #[arg(long, value_name = "ROLLOUTS", help_heading = "Plots")]
+    pub x_max: Option<f64>,
+    /// Logarithmic x-axis in the plots.
+    #[arg(long, help_heading = "Plots")]
+    pub log_x: bool,
+    /// Output folder [default: logs/compare-<env>/; with --shard K/N: logs/compare-<env>/part-K].
+    #[arg(long, help_heading = "Output")]
+    pub out: Option<PathBuf>,
+    /// Run only the runs i with i mod N = K (0 ≤ K < N; runs are numbered methods × seeds)
+    /// and leave a part folder for `offbpg compare merge`.
+    #[arg(long, value_name = "K/N", help_heading = "Output")]
+    pub shard: Option<String>,
+    /// Continue the interrupted comparison (or shard) in --out: same flags as when it started.
+    #[arg(long, help_heading = "Output")]
+    pub resume: bool,
+    /// Overwrite the results in an existing output folder.
+    #[arg(long, help_heading = "Output")]
+    pub force: bool,
+    /// Worker threads [default: all cores].
+    #[arg(long, help_heading = "Output")]
+    pub threads: Option<usize>,
+}
 
-pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
-    if args.seeds == 0 {
-        anyhow::bail!("invalid value for --seeds: 0 (must be at least 1)");
-    }
-    if args.methods.is_empty() {
-        anyhow::bail!("--methods is empty");
-    }
-    let threads = args.threads.unwrap_or_else(super::train::default_threads);
-    if threads == 0 {
-        anyhow::bail!("invalid value for --threads: 0 (must be at least 1)");
-    }
+/// The run configurations of the comparison, methods × seeds.
+fn build_configs(args: &CompareArgs, env: &str) -> anyhow::Result<Vec<TrainConfig>> {
     let mut methods: Vec<Method> = Vec::new();
     for m in &args.methods {
         let m: Method = m.trim().parse()?;
@@ -135,7 +195,7 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     let mut configs = Vec::new();
     for &m in &methods {
         for k in 0..args.seeds {
-            let mut c = TrainConfig::defaults(&args.env, m)?;
+            let mut c = TrainConfig::defaults(env, m)?;
             c.exploration = exploration;
             c.reward_timing = reward_timing;
             c.seed = args.first_seed + k as u64;
@@ -190,76 +250,211 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
             configs.push(c);
         }
     }
-    let budget = configs.iter().map(|c| c.budget).max().unwrap_or(0);
-    let threshold = configs[0].threshold;
-    let dir = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("logs/compare-{}", args.env)));
-    let task = SimTask::load(
-        &args.env,
-        None,
-        &configs[0].features,
-        configs[0].reward_timing,
-        &configs[0].tip_site,
-    )?;
-    run_dir::prepare(&dir, args.force, &FILES)?;
-    run_dir::write_json(&dir.join("config.json"), &configs)?;
+    Ok(configs)
+}
 
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let s = stop.clone();
-        let _ = ctrlc::set_handler(move || s.store(true, Ordering::SeqCst));
+/// The command line that defines the comparison: argv without the flags that only say where
+/// and how it runs (--out, --shard, --threads, --resume, --force, --quiet).
+fn defining_command() -> String {
+    let mut out = vec!["offbpg".to_string()];
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        let name = a.split('=').next().unwrap_or("");
+        match name {
+            "--out" | "--shard" | "--threads" if !a.contains('=') => {
+                args.next();
+            }
+            "--out" | "--shard" | "--threads" | "--resume" | "--force" | "--quiet" | "-q" => {}
+            _ if a.contains(' ') => out.push(format!("'{a}'")),
+            _ => out.push(a),
+        }
     }
-    let bar = ui.bar(configs.len() as u64, "compare");
+    out.join(" ")
+}
+
+fn stop_flag() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    let _ = ctrlc::set_handler(move || {
+        if s.swap(true, Ordering::SeqCst) {
+            eprintln!("second stop signal: exiting without checkpoints");
+            std::process::exit(130);
+        }
+        eprintln!("stop signal: checkpointing the runs in flight at the next episode boundary");
+    });
+    stop
+}
+
+pub fn run(cmd: CompareCmd, ui: &Ui) -> anyhow::Result<ExitCode> {
+    match cmd.sub {
+        Some(CompareSub::Merge(m)) => merge(m, ui),
+        None => compare(cmd.args, ui),
+    }
+}
+
+fn compare(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
+    let env = args.env.clone().unwrap_or_default();
+    if args.seeds == 0 {
+        anyhow::bail!("invalid value for --seeds: 0 (must be at least 1)");
+    }
+    if args.methods.is_empty() {
+        anyhow::bail!("--methods is empty");
+    }
+    let threads = args.threads.unwrap_or_else(super::train::default_threads);
+    if threads == 0 {
+        anyhow::bail!("invalid value for --threads: 0 (must be at least 1)");
+    }
+    let shard: Shard = match &args.shard {
+        Some(s) => s.parse()?,
+        None => Shard::ALL,
+    };
+    if let Some(x) = args.x_max {
+        if !(x.is_finite() && x >= 1.0) {
+            anyhow::bail!("invalid value for --x-max: {x} (must be a number of rollouts ≥ 1)");
+        }
+    }
+    let configs = build_configs(&args, &env)?;
+    let methods: Vec<Method> = {
+        let mut m: Vec<Method> = Vec::new();
+        for c in &configs {
+            if !m.contains(&c.method) {
+                m.push(c.method);
+            }
+        }
+        m
+    };
+    let reference = match &args.reference {
+        Some(r) => {
+            let r: Method = r.trim().parse().context("invalid value for --reference")?;
+            if !methods.contains(&r) {
+                anyhow::bail!(
+                    "invalid value for --reference: {r} (not among --methods {})",
+                    args.methods.join(",")
+                );
+            }
+            Some(r)
+        }
+        None => methods.contains(&Method::Bpg).then_some(Method::Bpg),
+    };
+    let bootstrap = rl_stats::Bootstrap {
+        reps: args.bootstrap_reps,
+        confidence: args.confidence,
+        seed: args.bootstrap_seed,
+    };
+    bootstrap
+        .validate()
+        .map_err(|e| anyhow::anyhow!("invalid value for --bootstrap-reps or --confidence: {e}"))?;
+    let spec = CompareSpec {
+        format: compare::FORMAT.into(),
+        version: compare::VERSION,
+        env: env.clone(),
+        command: defining_command(),
+        reference,
+        bootstrap,
+        plot: PlotSettings {
+            x_max: args.x_max,
+            log_x: args.log_x,
+        },
+        runs: configs,
+    };
+    let cfg = FolderConfig { shard, spec };
+    let dir = args.out.clone().unwrap_or_else(|| {
+        let base = PathBuf::from(format!("logs/compare-{env}"));
+        if shard == Shard::ALL {
+            base
+        } else {
+            base.join(format!("part-{}", shard.index))
+        }
+    });
+    let first = &cfg.spec.runs[0];
+    let task = SimTask::load(
+        &env,
+        None,
+        &first.features,
+        first.reward_timing,
+        &first.tip_site,
+    )?;
+    compare::open_folder(&dir, &cfg, args.resume, args.force)?;
+
+    let stop = stop_flag();
+    let held = (0..cfg.spec.runs.len()).filter(|&i| shard.holds(i)).count();
+    let bar = ui.bar(held as u64, "compare");
     let done = |r: &RunResult| {
         bar.inc(1);
         bar.set_message(format!("{} seed {}", r.method, r.seed));
     };
-    let results = compare::run_all(&configs, &task, threads, &done, &stop)?;
+    let outcome = compare::run_folder(&dir, &cfg, &task, threads, &done, &stop)?;
     bar.finish_and_clear();
-    if stop.load(Ordering::SeqCst) || results.iter().any(|r| r.interrupted) {
-        ui.result("interrupted: no comparison written (only config.json)");
+    if outcome.reused > 0 {
+        ui.result(&format!(
+            "{} finished runs read back from {}",
+            outcome.reused,
+            dir.join(compare::RUNS).display()
+        ));
+    }
+    if outcome.unfinished > 0 || stop.load(Ordering::SeqCst) {
+        ui.result(&format!(
+            "interrupted: {} of {held} runs unfinished (checkpoints in {}); continue with the \
+             same command and --resume",
+            outcome.unfinished,
+            dir.join(compare::RUNS).display()
+        ));
         return Ok(ExitCode::from(130));
     }
-    let rows = compare::aggregate(&results);
-    let command = std::env::args()
-        .enumerate()
-        .map(|(i, a)| match i {
-            0 => "offbpg".to_string(),
-            _ if a.contains(' ') => format!("'{a}'"),
-            _ => a,
-        })
-        .collect::<Vec<_>>()
-        .join(" ");
-    let md = compare::compare_md(&rows, &args.env, threshold, budget, &command);
-    let mut curves = String::from("method,seed,rollouts,env_steps,eval_return,bq_variance\n");
-    for r in &results {
-        for p in &r.curve {
-            curves.push_str(&format!(
-                "{},{},{},{},{},{}\n",
-                r.method,
-                r.seed,
-                p.rollouts,
-                p.env_steps,
-                p.eval_return,
-                p.bq_variance.map(|v| v.to_string()).unwrap_or_default()
-            ));
-        }
+    if shard != Shard::ALL {
+        ui.result(&format!(
+            "shard {shard}: {held} runs in {}; combine all {} parts with `offbpg compare merge`",
+            dir.display(),
+            shard.count
+        ));
+        return Ok(ExitCode::SUCCESS);
     }
-    run_dir::write_atomic(
-        &dir.join("compare.csv"),
-        compare::compare_csv(&results).as_bytes(),
-    )?;
-    run_dir::write_atomic(&dir.join("compare.md"), md.as_bytes())?;
-    run_dir::write_atomic(&dir.join("curves.csv"), curves.as_bytes())?;
-    compare::curves_svg(
-        &results,
-        &dir.join("learning_curves.svg"),
-        &format!("{}: evaluation return, {} seeds", args.env, args.seeds),
-        threshold,
-    )?;
+    let md = compare::write_outputs(&dir, &cfg.spec, &outcome.results)?;
     ui.result(&md);
     ui.result(&format!("written to {}", dir.display()));
+    Ok(ExitCode::SUCCESS)
+}
+
+fn merge(args: MergeArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
+    let out_abs = std::fs::canonicalize(&args.out).ok();
+    for p in &args.parts {
+        if out_abs.is_some() && std::fs::canonicalize(p).ok() == out_abs {
+            anyhow::bail!(
+                "--out {} is one of the parts; merge into another folder",
+                args.out.display()
+            );
+        }
+    }
+    let (spec, results) = compare::load_parts(&args.parts)?;
+    let cfg = FolderConfig {
+        shard: Shard::ALL,
+        spec,
+    };
+    compare::open_folder(&args.out, &cfg, false, args.force)?;
+    // the merged folder is a complete comparison folder: copy the per-run files
+    for p in &args.parts {
+        let runs = p.join(compare::RUNS);
+        for e in std::fs::read_dir(&runs).with_context(|| format!("read {}", runs.display()))? {
+            let e = e.with_context(|| format!("read {}", runs.display()))?;
+            let name = e.file_name();
+            let name = name.to_string_lossy();
+            if name.ends_with(".json")
+                && !name.ends_with(".checkpoint.json")
+                && !name.starts_with('.')
+            {
+                let to = args.out.join(compare::RUNS).join(&*name);
+                std::fs::copy(e.path(), &to)
+                    .with_context(|| format!("copy {} to {}", e.path().display(), to.display()))?;
+            }
+        }
+    }
+    let md = compare::write_outputs(&args.out, &cfg.spec, &results)?;
+    ui.result(&md);
+    ui.result(&format!(
+        "merged {} parts ({} runs) into {}",
+        args.parts.len(),
+        results.len(),
+        args.out.display()
+    ));
     Ok(ExitCode::SUCCESS)
 }

@@ -1,22 +1,204 @@
-//! `compare`: many (method, seed) runs of one task in one process, in parallel, and their
-//! aggregation into `compare.csv`, `compare.md` and `learning_curves.svg`.
+//! `compare`: many (method, seed) runs of one task, in parallel, optionally split into shards
+//! that run anywhere (a Slurm job array) and are merged afterwards, and their aggregation into
+//! `compare.csv` (one row per run), `curves.csv`, `compare.md` and `stats.json` (robust
+//! statistics with bootstrap CIs, [`crate::compare_stats`]), `learning_curves.svg`,
+//! `profile.svg` and `profile.csv` ([`crate::compare_plot`]).
 //!
-//! Each run is single-threaded and deterministic, and runs are distributed over a pool, so the
-//! results of every (method, seed) do not depend on the thread count. A run that never reaches the
-//! threshold counts as its budget in the order statistics and is flagged (`reached = false`).
+//! A comparison is defined by its [`CompareSpec`]: the task, every run's [`TrainConfig`] in a
+//! fixed order (methods × seeds), and the settings of the statistics and plots. A folder holds
+//! the runs of one [`Shard`] of it (`config.json` = spec + shard; the whole comparison is shard
+//! 0/1): run `i` belongs to shard `K/N` when `i mod N = K`. Every finished run is saved as
+//! `runs/<method>-seed<seed>.json` the moment it ends; a run stopped by SIGINT/SIGTERM saves
+//! the trainer's checkpoint as `runs/<method>-seed<seed>.checkpoint.json`, and `--resume`
+//! continues it bit-identically (finished runs are read back, not rerun). A run killed without
+//! warning (SIGKILL, node failure) has no checkpoint and simply starts again, with the same
+//! result since every run is deterministic.
+//!
+//! Each run is single-threaded, so results do not depend on the thread count, and the
+//! outputs are a function of the spec and the runs only: merging the part folders of all
+//! shards gives byte-identical files to one process running everything.
 
-use std::path::Path;
-use std::sync::atomic::AtomicBool;
+use std::fmt;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::sync::atomic::{AtomicBool, Ordering};
 
-use plotters::prelude::*;
 use rayon::prelude::*;
-
-use train::stats::{median, quantile};
-use train::{Method, TrainConfig};
+use serde::{Deserialize, Serialize};
 
 use crate::error::ExperimentError;
+use train::config::{Method, TrainConfig};
+use train::run_dir;
 use train::task::Task;
-use train::trainer::{CurvePoint, NoObserver, RunEnd, Summary, Trainer};
+use train::trainer::{Checkpoint, CurvePoint, NoObserver, RunEnd, Summary, Trainer};
+
+pub use crate::compare_plot::{curves, curves_svg, profile_csv, profile_svg, PlotSettings};
+pub use crate::compare_stats::{compare_md, stats_report, StatsReport};
+
+/// `format` of a comparison's `config.json`.
+pub const FORMAT: &str = "offbpg-compare";
+/// Version of that format.
+pub const VERSION: u32 = 1;
+
+/// Result files written by a whole comparison or a merge.
+pub const OUTPUTS: [&str; 7] = [
+    "compare.csv",
+    "compare.md",
+    "stats.json",
+    "learning_curves.svg",
+    "profile.svg",
+    "profile.csv",
+    "curves.csv",
+];
+
+/// Folder of the per-run files inside a comparison folder.
+pub const RUNS: &str = "runs";
+
+/// Shard `index` of `count`: the runs `i` with `i mod count = index`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    /// The whole comparison (0/1).
+    pub const ALL: Shard = Shard { index: 0, count: 1 };
+
+    /// Whether run `i` (in spec order) belongs to this shard.
+    pub fn holds(&self, i: usize) -> bool {
+        i % self.count == self.index
+    }
+}
+
+impl fmt::Display for Shard {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
+impl FromStr for Shard {
+    type Err = ExperimentError;
+    /// `K/N` with 0 ≤ K < N.
+    fn from_str(s: &str) -> Result<Self, ExperimentError> {
+        let bad = |reason: &str| ExperimentError::invalid("--shard", s, reason);
+        let (k, n) = s
+            .split_once('/')
+            .ok_or_else(|| bad("expected K/N, e.g. 0/4"))?;
+        let index: usize = k
+            .trim()
+            .parse()
+            .map_err(|_| bad("K is not a whole number"))?;
+        let count: usize = n
+            .trim()
+            .parse()
+            .map_err(|_| bad("N is not a whole number"))?;
+        if count == 0 {
+            return Err(bad("N must be at least 1"));
+        }
+        if index >= count {
+            return Err(bad("K must lie in 0..N-1 (shards are numbered from 0)"));
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+/// Everything the results of a comparison depend on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CompareSpec {
+    pub format: String,
+    pub version: u32,
+    pub env: String,
+    /// The command that defines the comparison (without output, shard and thread flags), for
+    /// `compare.md`.
+    pub command: String,
+    /// Method the others are compared against (ratio of medians, P(improvement), U test).
+    pub reference: Option<Method>,
+    pub bootstrap: rl_stats::Bootstrap,
+    pub plot: PlotSettings,
+    /// Every run of the comparison, methods × seeds, in this order.
+    pub runs: Vec<TrainConfig>,
+}
+
+impl CompareSpec {
+    /// Same comparison: everything but the recorded command line.
+    pub fn same_comparison(&self, other: &CompareSpec) -> bool {
+        let mut a = self.clone();
+        a.command = other.command.clone();
+        a == *other
+    }
+
+    /// The largest budget of any run.
+    pub fn budget(&self) -> usize {
+        self.runs.iter().map(|c| c.budget).max().unwrap_or(0)
+    }
+
+    /// The threshold (the same for every run).
+    pub fn threshold(&self) -> f64 {
+        self.runs.first().map(|c| c.threshold).unwrap_or(f64::NAN)
+    }
+
+    /// Methods in the order they first appear.
+    pub fn methods(&self) -> Vec<Method> {
+        let mut m: Vec<Method> = Vec::new();
+        for c in &self.runs {
+            if !m.contains(&c.method) {
+                m.push(c.method);
+            }
+        }
+        m
+    }
+
+    /// Checks what a spec read from a file must satisfy.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.format != FORMAT || self.version != VERSION {
+            return Err(format!(
+                "format {} v{} is not {FORMAT} v{VERSION}",
+                self.format, self.version
+            ));
+        }
+        if self.runs.is_empty() {
+            return Err("no runs".into());
+        }
+        for (i, a) in self.runs.iter().enumerate() {
+            if self.runs[..i]
+                .iter()
+                .any(|b| b.method == a.method && b.seed == a.seed)
+            {
+                return Err(format!("run {} is listed twice", run_id(a)));
+            }
+            if a.env != self.env || a.threshold != self.threshold() {
+                return Err(format!(
+                    "run {} has another task or threshold than the first run",
+                    run_id(a)
+                ));
+            }
+        }
+        if let Some(r) = self.reference {
+            if !self.methods().contains(&r) {
+                return Err(format!("reference method {r} has no runs"));
+            }
+        }
+        self.bootstrap.validate().map_err(|e| e.to_string())
+    }
+}
+
+/// `config.json` of a comparison folder: the spec and the shard the folder holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FolderConfig {
+    pub shard: Shard,
+    #[serde(flatten)]
+    pub spec: CompareSpec,
+}
+
+/// One finished run, as saved in `runs/<id>.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    pub config: TrainConfig,
+    pub summary: Summary,
+    pub curve: Vec<CurvePoint>,
+}
 
 /// One finished run.
 #[derive(Debug, Clone, PartialEq)]
@@ -29,121 +211,359 @@ pub struct RunResult {
 }
 
 impl RunResult {
-    /// Rollouts to threshold, or the budget if never reached.
+    /// Rollouts to threshold, or the budget if never reached (the `compare.csv` column).
     pub fn rollouts_or_budget(&self) -> usize {
         self.summary
             .rollouts_to_threshold
             .unwrap_or(self.summary.budget)
     }
+
+    /// The value of the run in the statistics: rollouts to threshold, or
+    /// `rl_stats::censor_level(budget)` = budget + 1 if never reached (censored).
+    pub fn stat_value(&self, budget: usize) -> f64 {
+        match self.summary.rollouts_to_threshold {
+            Some(r) if self.summary.reached => r as f64,
+            _ => rl_stats::censor_level(budget),
+        }
+    }
+
+    /// Where the run's learning ended: when it reached the threshold, else its last
+    /// evaluation.
+    pub fn end_rollouts(&self) -> usize {
+        self.summary.rollouts_to_threshold.unwrap_or_else(|| {
+            self.curve
+                .last()
+                .map(|p| p.rollouts)
+                .unwrap_or(self.summary.rollouts)
+        })
+    }
+
+    fn from_record(r: RunRecord) -> RunResult {
+        RunResult {
+            method: r.config.method,
+            seed: r.config.seed,
+            summary: r.summary,
+            curve: r.curve,
+            interrupted: false,
+        }
+    }
 }
 
-/// Run every configuration (each on one thread) over a pool of `threads`; `done` is called
-/// after each run. Results come back in the order of `configs`.
-pub fn run_all(
-    configs: &[TrainConfig],
+/// File stem of a run: `<method>-seed<seed>`.
+pub fn run_id(c: &TrainConfig) -> String {
+    format!("{}-seed{}", c.method, c.seed)
+}
+
+fn record_path(dir: &Path, c: &TrainConfig) -> PathBuf {
+    dir.join(RUNS).join(format!("{}.json", run_id(c)))
+}
+
+fn checkpoint_path(dir: &Path, c: &TrainConfig) -> PathBuf {
+    dir.join(RUNS)
+        .join(format!("{}.checkpoint.json", run_id(c)))
+}
+
+/// Reads `dir/config.json`.
+pub fn read_folder_config(dir: &Path) -> Result<FolderConfig, ExperimentError> {
+    let path = dir.join(run_dir::CONFIG);
+    let cfg: FolderConfig = run_dir::read_json(&path, "comparison config")?;
+    cfg.spec
+        .validate()
+        .map_err(|reason| ExperimentError::Corrupt {
+            path: path.clone(),
+            what: "comparison config",
+            reason,
+        })?;
+    if cfg.shard.count == 0 || cfg.shard.index >= cfg.shard.count {
+        return Err(ExperimentError::Corrupt {
+            path,
+            what: "comparison config",
+            reason: format!("shard {} is not K/N with K < N", cfg.shard),
+        });
+    }
+    Ok(cfg)
+}
+
+/// Makes `dir` ready for the runs of `cfg`. New folder: refuses one with results unless
+/// `force` (which removes the results, the config and the per-run files), then writes
+/// `config.json`. `resume`: the folder must hold the same comparison and shard.
+pub fn open_folder(
+    dir: &Path,
+    cfg: &FolderConfig,
+    resume: bool,
+    force: bool,
+) -> Result<(), ExperimentError> {
+    if resume {
+        let old = read_folder_config(dir)?;
+        if old.shard != cfg.shard || !old.spec.same_comparison(&cfg.spec) {
+            return Err(ExperimentError::Corrupt {
+                path: dir.join(run_dir::CONFIG),
+                what: "comparison to resume",
+                reason: format!(
+                    "it holds shard {} of another comparison or shard than this command \
+                     (shard {}); rerun with the flags it was started with",
+                    old.shard, cfg.shard
+                ),
+            });
+        }
+    } else {
+        let mut files: Vec<&str> = OUTPUTS.to_vec();
+        files.push(run_dir::CONFIG);
+        run_dir::prepare(dir, force, &files)?;
+        let runs = dir.join(RUNS);
+        if runs.exists() {
+            fs::remove_dir_all(&runs).map_err(|e| ExperimentError::io("remove", &runs, e))?;
+        }
+    }
+    let runs = dir.join(RUNS);
+    fs::create_dir_all(&runs).map_err(|e| ExperimentError::io("create folder", &runs, e))?;
+    Ok(run_dir::write_json(&dir.join(run_dir::CONFIG), cfg)?)
+}
+
+/// How [`run_folder`] ended.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FolderRun {
+    /// Finished runs of the shard, in spec order (those read back included).
+    pub results: Vec<RunResult>,
+    /// Runs of the shard that did not finish (stopped, or never started because of the stop).
+    pub unfinished: usize,
+    /// Runs read back from an earlier, interrupted invocation.
+    pub reused: usize,
+}
+
+/// Runs (or reads back, or resumes) every run of `cfg.shard` into `dir`, over a pool of
+/// `threads`, each run on one thread; `done` is called after each finished run.
+pub fn run_folder(
+    dir: &Path,
+    cfg: &FolderConfig,
     task: &dyn Task,
     threads: usize,
     done: &(dyn Fn(&RunResult) + Sync),
     stop: &AtomicBool,
-) -> Result<Vec<RunResult>, ExperimentError> {
+) -> Result<FolderRun, ExperimentError> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .map_err(|e| ExperimentError::invalid("--threads", threads, e))?;
-    let out: Vec<Result<RunResult, ExperimentError>> = pool.install(|| {
-        configs
-            .par_iter()
-            .map(|c| {
-                let mut c = c.clone();
-                c.threads = 1;
-                let mut t = Trainer::new(c.clone(), task)?;
-                let end = t.run(&mut NoObserver, stop)?;
-                let r = RunResult {
-                    method: c.method,
-                    seed: c.seed,
-                    summary: t.summary(),
-                    curve: t.state().curve.clone(),
-                    interrupted: end == RunEnd::Interrupted,
+    let held: Vec<&TrainConfig> = cfg
+        .spec
+        .runs
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| cfg.shard.holds(*i))
+        .map(|(_, c)| c)
+        .collect();
+    // (result, reused)
+    type One = Option<(RunResult, bool)>;
+    let out: Vec<Result<One, ExperimentError>> = pool.install(|| {
+        held.par_iter()
+            .map(|&c| -> Result<One, ExperimentError> {
+                let rec = record_path(dir, c);
+                if rec.exists() {
+                    let r = read_record(&rec, c)?;
+                    done(&r);
+                    return Ok(Some((r, true)));
+                }
+                if stop.load(Ordering::SeqCst) {
+                    return Ok(None);
+                }
+                let ck = checkpoint_path(dir, c);
+                let mut t = if ck.exists() {
+                    let ckpt: Checkpoint = run_dir::read_json(&ck, "checkpoint")?;
+                    let (mut a, mut b) = (ckpt.config.clone(), c.clone());
+                    a.threads = 1;
+                    b.threads = 1;
+                    if a != b {
+                        return Err(ExperimentError::Corrupt {
+                            path: ck,
+                            what: "checkpoint of this run",
+                            reason: "its configuration differs from config.json".into(),
+                        });
+                    }
+                    Trainer::from_checkpoint(ckpt, task, 1)?
+                } else {
+                    let mut c1 = c.clone();
+                    c1.threads = 1;
+                    Trainer::new(c1, task)?
                 };
-                done(&r);
-                Ok(r)
+                match t.run(&mut NoObserver, stop)? {
+                    RunEnd::Interrupted => {
+                        run_dir::write_json(&ck, &t.checkpoint())?;
+                        Ok(None)
+                    }
+                    RunEnd::Finished => {
+                        let record = RunRecord {
+                            config: c.clone(),
+                            summary: t.summary(),
+                            curve: t.state().curve.clone(),
+                        };
+                        run_dir::write_json(&rec, &record)?;
+                        if ck.exists() {
+                            fs::remove_file(&ck)
+                                .map_err(|e| ExperimentError::io("remove", &ck, e))?;
+                        }
+                        let r = RunResult::from_record(record);
+                        done(&r);
+                        Ok(Some((r, false)))
+                    }
+                }
             })
             .collect()
     });
-    out.into_iter().collect()
-}
-
-/// Aggregates of one method.
-#[derive(Debug, Clone, PartialEq)]
-pub struct MethodRow {
-    pub method: Method,
-    pub runs: usize,
-    pub reached: usize,
-    /// Median and quartiles of rollouts-to-threshold (budget for runs that never reached it).
-    pub median: f64,
-    pub q25: f64,
-    pub q75: f64,
-    /// The median counts runs that never reached the threshold (a lower bound then).
-    pub median_censored: bool,
-    /// Median divided by bpg's median.
-    pub ratio_to_bpg: Option<f64>,
-    pub median_final_return: f64,
-    pub median_rollouts: f64,
-}
-
-/// Per-method aggregates, in the order methods first appear.
-pub fn aggregate(results: &[RunResult]) -> Vec<MethodRow> {
-    let mut methods: Vec<Method> = Vec::new();
-    for r in results {
-        if !methods.contains(&r.method) {
-            methods.push(r.method);
+    let mut results = Vec::new();
+    let mut unfinished = 0;
+    let mut reused = 0;
+    for r in out {
+        match r? {
+            Some((r, again)) => {
+                reused += again as usize;
+                results.push(r);
+            }
+            None => unfinished += 1,
         }
     }
-    let mut rows: Vec<MethodRow> = methods
-        .iter()
-        .map(|&m| {
-            let rs: Vec<&RunResult> = results.iter().filter(|r| r.method == m).collect();
-            let rtt: Vec<f64> = rs.iter().map(|r| r.rollouts_or_budget() as f64).collect();
-            let reached = rs.iter().filter(|r| r.summary.reached).count();
-            let med = median(&rtt).unwrap_or(f64::NAN);
-            // censored if the median is not below every unreached run's budget
-            let censored = rs
-                .iter()
-                .any(|r| !r.summary.reached && (r.summary.budget as f64) <= med);
-            let finals: Vec<f64> = rs
-                .iter()
-                .filter_map(|r| r.summary.final_eval_return)
-                .collect();
-            let used: Vec<f64> = rs.iter().map(|r| r.summary.rollouts as f64).collect();
-            MethodRow {
-                method: m,
-                runs: rs.len(),
-                reached,
-                median: med,
-                q25: quantile(&rtt, 0.25).unwrap_or(f64::NAN),
-                q75: quantile(&rtt, 0.75).unwrap_or(f64::NAN),
-                median_censored: censored,
-                ratio_to_bpg: None,
-                median_final_return: median(&finals).unwrap_or(f64::NAN),
-                median_rollouts: median(&used).unwrap_or(f64::NAN),
+    Ok(FolderRun {
+        results,
+        unfinished,
+        reused,
+    })
+}
+
+fn read_record(path: &Path, c: &TrainConfig) -> Result<RunResult, ExperimentError> {
+    let r: RunRecord = run_dir::read_json(path, "finished run")?;
+    let (mut a, mut b) = (r.config.clone(), c.clone());
+    a.threads = 1;
+    b.threads = 1;
+    if a != b {
+        return Err(ExperimentError::Corrupt {
+            path: path.to_path_buf(),
+            what: "finished run of this comparison",
+            reason: "its configuration differs from config.json".into(),
+        });
+    }
+    Ok(RunResult::from_record(r))
+}
+
+/// Reads the part folders of a sharded comparison and checks that they fit together: one
+/// comparison (the same spec), every run present exactly once and finished. Returns the spec
+/// (with the first part's command) and all runs in spec order.
+pub fn load_parts(parts: &[PathBuf]) -> Result<(CompareSpec, Vec<RunResult>), ExperimentError> {
+    let first = parts
+        .first()
+        .ok_or_else(|| ExperimentError::Merge("no part folders given".into()))?;
+    let base = read_folder_config(first)?;
+    let mut cfgs = Vec::new();
+    for p in parts {
+        let c = read_folder_config(p)?;
+        if !c.spec.same_comparison(&base.spec) {
+            return Err(ExperimentError::Merge(format!(
+                "{} holds another comparison than {} (config.json differs: task, runs, \
+                 statistics or plot settings)",
+                p.display(),
+                first.display()
+            )));
+        }
+        cfgs.push(c);
+    }
+    let spec = base.spec;
+    let mut owner: Vec<Option<usize>> = vec![None; spec.runs.len()];
+    let mut results: Vec<Option<RunResult>> = vec![None; spec.runs.len()];
+    for (k, (p, c)) in parts.iter().zip(&cfgs).enumerate() {
+        for (i, run) in spec.runs.iter().enumerate() {
+            if !c.shard.holds(i) {
+                continue;
             }
-        })
+            if let Some(j) = owner[i] {
+                return Err(ExperimentError::Merge(format!(
+                    "run {} is in two parts: {} (shard {}) and {} (shard {})",
+                    run_id(run),
+                    parts[j].display(),
+                    cfgs[j].shard,
+                    p.display(),
+                    c.shard
+                )));
+            }
+            owner[i] = Some(k);
+            let rec = record_path(p, run);
+            if !rec.exists() {
+                return Err(ExperimentError::Merge(format!(
+                    "run {} of shard {} has not finished: {} is missing (resume that shard \
+                     with --resume)",
+                    run_id(run),
+                    c.shard,
+                    rec.display()
+                )));
+            }
+            results[i] = Some(read_record(&rec, run)?);
+        }
+    }
+    let missing: Vec<String> = spec
+        .runs
+        .iter()
+        .zip(&owner)
+        .filter(|(_, o)| o.is_none())
+        .map(|(r, _)| run_id(r))
         .collect();
-    if let Some(bpg) = rows
-        .iter()
-        .find(|r| r.method == Method::Bpg)
-        .map(|r| r.median)
-    {
-        for r in &mut rows {
-            if bpg > 0.0 {
-                r.ratio_to_bpg = Some(r.median / bpg);
-            }
-        }
+    if !missing.is_empty() {
+        let counts: Vec<String> = cfgs.iter().map(|c| c.shard.to_string()).collect();
+        return Err(ExperimentError::Merge(format!(
+            "{} of {} runs are in none of the parts (a shard is missing; parts given: {}): {}",
+            missing.len(),
+            spec.runs.len(),
+            counts.join(", "),
+            missing.join(", ")
+        )));
     }
-    rows
+    Ok((
+        spec,
+        results.into_iter().map(|r| r.expect("owned")).collect(),
+    ))
 }
 
-/// `compare.csv`: `method,seed,rollouts_to_threshold,reached,final_eval_return,rollouts`.
+/// Writes every result file of a comparison ([`OUTPUTS`]) into `dir` from its spec and all
+/// its runs (in spec order); returns the Markdown table.
+pub fn write_outputs(
+    dir: &Path,
+    spec: &CompareSpec,
+    results: &[RunResult],
+) -> Result<String, ExperimentError> {
+    let report = stats_report(spec, results)?;
+    let md = compare_md(&report, spec, results);
+    run_dir::write_atomic(&dir.join("compare.csv"), compare_csv(results).as_bytes())?;
+    run_dir::write_atomic(&dir.join("curves.csv"), curves_csv(results).as_bytes())?;
+    run_dir::write_atomic(&dir.join("compare.md"), md.as_bytes())?;
+    run_dir::write_json(&dir.join("stats.json"), &report)?;
+    let runs_per_method = results.len() / spec.methods().len().max(1);
+    curves_svg(
+        results,
+        &dir.join("learning_curves.svg"),
+        &format!(
+            "{}: evaluation return, {} runs per method",
+            spec.env, runs_per_method
+        ),
+        spec.threshold(),
+        &spec.plot,
+    )?;
+    profile_svg(
+        results,
+        spec.budget(),
+        &dir.join("profile.svg"),
+        &format!(
+            "{}: share of runs at return ≥ {} within r rollouts",
+            spec.env,
+            spec.threshold()
+        ),
+        &spec.plot,
+    )?;
+    run_dir::write_atomic(
+        &dir.join("profile.csv"),
+        profile_csv(results, spec.budget(), &spec.plot)?.as_bytes(),
+    )?;
+    Ok(md)
+}
+
+/// `compare.csv`: `method,seed,rollouts_to_threshold,reached,final_eval_return,rollouts`
+/// (one row per run; rollouts_to_threshold is the budget for runs that never reached it).
 pub fn compare_csv(results: &[RunResult]) -> String {
     let mut s =
         String::from("method,seed,rollouts_to_threshold,reached,final_eval_return,rollouts\n");
@@ -164,180 +584,37 @@ pub fn compare_csv(results: &[RunResult]) -> String {
     s
 }
 
-/// `compare.md`: one table row per method.
-pub fn compare_md(
-    rows: &[MethodRow],
-    env: &str,
-    threshold: f64,
-    budget: usize,
-    command: &str,
-) -> String {
-    let mut s = format!(
-        "# {env}: rollouts to an evaluation return of {threshold}\n\n\
-         Command: `{command}`\n\n\
-         Budget {budget} learning rollouts per run; a run that never reaches the threshold counts as its \
-         budget (flagged: `≥` marks a median that includes such runs). IQR = interquartile range \
-         (25th–75th percentile).\n\n\
-         | method | runs | reached | median rollouts to threshold | IQR | ratio to bpg | median final eval return |\n\
-         |---|---:|---:|---:|---:|---:|---:|\n"
-    );
-    for r in rows {
-        let flag = if r.median_censored { "≥ " } else { "" };
-        let ratio = r
-            .ratio_to_bpg
-            .map(|v| format!("{v:.2}"))
-            .unwrap_or_else(|| "–".into());
-        s.push_str(&format!(
-            "| {} | {} | {}/{} ({:.0}%) | {flag}{:.0} | {:.0}–{:.0} | {ratio} | {:.2} |\n",
-            r.method,
-            r.runs,
-            r.reached,
-            r.runs,
-            100.0 * r.reached as f64 / r.runs.max(1) as f64,
-            r.median,
-            r.q25,
-            r.q75,
-            r.median_final_return
-        ));
+/// `curves.csv`: every evaluation of every run,
+/// `method,seed,rollouts,env_steps,eval_return,bq_variance`.
+pub fn curves_csv(results: &[RunResult]) -> String {
+    let mut s = String::from("method,seed,rollouts,env_steps,eval_return,bq_variance\n");
+    for r in results {
+        for p in &r.curve {
+            s.push_str(&format!(
+                "{},{},{},{},{},{}\n",
+                r.method,
+                r.seed,
+                p.rollouts,
+                p.env_steps,
+                p.eval_return,
+                p.bq_variance.map(|v| v.to_string()).unwrap_or_default()
+            ));
+        }
     }
     s
 }
 
-/// The evaluation return of a run after `x` rollouts: the last evaluation at or before `x`
-/// (a run that stopped early keeps its last value).
-fn value_at(curve: &[CurvePoint], x: f64) -> Option<f64> {
-    curve
-        .iter()
-        .take_while(|p| p.rollouts as f64 <= x)
-        .last()
-        .map(|p| p.eval_return)
-}
-
-/// Points (rollouts, 25th percentile, median, 75th percentile) of one method's curve.
-pub type Band = Vec<(f64, f64, f64, f64)>;
-
-/// Median learning curve per method with its interquartile band.
-pub fn curves(results: &[RunResult], points: usize) -> Vec<(Method, Band)> {
-    let xmax = results.iter().map(|r| r.summary.budget).max().unwrap_or(1) as f64;
-    let mut methods: Vec<Method> = Vec::new();
-    for r in results {
-        if !methods.contains(&r.method) {
-            methods.push(r.method);
-        }
-    }
-    methods
-        .into_iter()
-        .map(|m| {
-            let rs: Vec<&RunResult> = results.iter().filter(|r| r.method == m).collect();
-            let pts = (0..=points)
-                .filter_map(|i| {
-                    let x = xmax * i as f64 / points as f64;
-                    let vals: Vec<f64> = rs.iter().filter_map(|r| value_at(&r.curve, x)).collect();
-                    Some((
-                        x,
-                        quantile(&vals, 0.25)?,
-                        median(&vals)?,
-                        quantile(&vals, 0.75)?,
-                    ))
-                })
-                .collect();
-            (m, pts)
-        })
-        .collect()
-}
-
-/// `learning_curves.svg`: median evaluation return against rollouts with the IQR band, and the
-/// threshold as a dashed line.
-pub fn curves_svg(
-    results: &[RunResult],
-    path: &Path,
-    title: &str,
-    threshold: f64,
-) -> Result<(), ExperimentError> {
-    let plot_err = |e: &dyn std::fmt::Display| ExperimentError::Plot {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    };
-    let data = curves(results, 200);
-    let xmax = results.iter().map(|r| r.summary.budget).max().unwrap_or(1) as f64;
-    let mut ymin = threshold;
-    let mut ymax = threshold;
-    for (_, pts) in &data {
-        for &(_, lo, _, hi) in pts {
-            ymin = ymin.min(lo);
-            ymax = ymax.max(hi);
-        }
-    }
-    let pad = 0.05 * (ymax - ymin).max(1e-9);
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (900, 560)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| plot_err(&e))?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 22))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(70)
-            .build_cartesian_2d(0f64..xmax, (ymin - pad)..(ymax + pad))
-            .map_err(|e| plot_err(&e))?;
-        chart
-            .configure_mesh()
-            .x_desc("learning rollouts")
-            .y_desc("evaluation return (median, IQR band)")
-            .draw()
-            .map_err(|e| plot_err(&e))?;
-        let colours = [
-            RGBColor(0xd6, 0x27, 0x28),
-            RGBColor(0x1f, 0x77, 0xb4),
-            RGBColor(0x2c, 0xa0, 0x2c),
-            RGBColor(0x94, 0x67, 0xbd),
-            RGBColor(0xff, 0x7f, 0x0e),
-            RGBColor(0x8c, 0x56, 0x4b),
-        ];
-        for (i, (m, pts)) in data.iter().enumerate() {
-            let c = colours[i % colours.len()];
-            let mut band: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.3)).collect();
-            band.extend(pts.iter().rev().map(|p| (p.0, p.1)));
-            chart
-                .draw_series(std::iter::once(Polygon::new(band, c.mix(0.18).filled())))
-                .map_err(|e| plot_err(&e))?;
-            chart
-                .draw_series(LineSeries::new(
-                    pts.iter().map(|p| (p.0, p.2)),
-                    c.stroke_width(2),
-                ))
-                .map_err(|e| plot_err(&e))?
-                .label(m.name())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
-                });
-        }
-        // threshold, dashed
-        let n = 60;
-        let dashes = (0..n).step_by(2).map(|k| {
-            let a = xmax * k as f64 / n as f64;
-            let b = xmax * (k + 1) as f64 / n as f64;
-            PathElement::new(vec![(a, threshold), (b, threshold)], BLACK.stroke_width(1))
-        });
-        chart.draw_series(dashes).map_err(|e| plot_err(&e))?;
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::LowerRight)
-            .draw()
-            .map_err(|e| plot_err(&e))?;
-        root.present().map_err(|e| plot_err(&e))?;
-    }
-    Ok(train::run_dir::write_atomic(path, svg.as_bytes())?)
-}
-
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
-    use train::Exploration;
+    use train::config::Exploration;
 
-    fn result(method: Method, seed: u64, rtt: Option<usize>, budget: usize) -> RunResult {
+    pub(crate) fn result(
+        method: Method,
+        seed: u64,
+        rtt: Option<usize>,
+        budget: usize,
+    ) -> RunResult {
         RunResult {
             method,
             seed,
@@ -381,54 +658,36 @@ mod tests {
     }
 
     #[test]
-    fn unreached_runs_count_as_budget_and_ratios_use_bpg() {
-        let rs = vec![
-            result(Method::Bpg, 0, Some(40), 100),
-            result(Method::Bpg, 1, Some(60), 100),
-            result(Method::Bpg, 2, None, 100),
-            result(Method::OffBpg, 0, Some(10), 100),
-            result(Method::OffBpg, 1, Some(20), 100),
-            result(Method::OffBpg, 2, Some(30), 100),
-        ];
-        let rows = aggregate(&rs);
-        let bpg = &rows[0];
-        assert_eq!(
-            (bpg.median, bpg.q25, bpg.q75, bpg.reached),
-            (60.0, 50.0, 80.0, 2)
-        );
-        assert!(!bpg.median_censored);
-        let off = &rows[1];
-        assert_eq!(off.median, 20.0);
-        assert!((off.ratio_to_bpg.unwrap() - 20.0 / 60.0).abs() < 1e-12);
-        let csv = compare_csv(&rs);
-        assert!(csv.lines().nth(3).unwrap().starts_with("bpg,2,100,false,"));
-        let md = compare_md(&rows, "pendulum", 950.0, 100, "offbpg compare");
-        assert!(
-            md.contains("| off-bpg | 3 | 3/3 (100%) | 20 | 15–25 | 0.33 |"),
-            "{md}"
-        );
-        // censoring flag when most runs fail
-        let rows = aggregate(&[
-            result(Method::Mc, 0, None, 50),
-            result(Method::Mc, 1, None, 50),
-            result(Method::Mc, 2, Some(5), 50),
-        ]);
-        assert!(rows[0].median_censored);
+    fn shards_parse_and_partition_the_runs() {
+        let s: Shard = "1/3".parse().unwrap();
+        assert_eq!(s, Shard { index: 1, count: 3 });
+        assert_eq!(s.to_string(), "1/3");
+        for bad in ["3/3", "1", "a/2", "0/0", "-1/2"] {
+            let e = bad.parse::<Shard>().unwrap_err().to_string();
+            assert!(e.contains("--shard") && e.contains(bad), "{e}");
+        }
+        // every run in exactly one shard
+        for n in 1..5 {
+            for i in 0..11 {
+                let owners = (0..n)
+                    .filter(|&k| Shard { index: k, count: n }.holds(i))
+                    .count();
+                assert_eq!(owners, 1);
+            }
+        }
     }
 
     #[test]
-    fn curves_carry_the_last_value_and_band_orders() {
+    fn csv_rows_count_unreached_runs_as_budget() {
         let rs = vec![
             result(Method::Bpg, 0, Some(40), 100),
-            result(Method::Bpg, 1, Some(80), 100),
+            result(Method::Bpg, 2, None, 100),
         ];
-        let c = curves(&rs, 10);
-        let pts = &c[0].1;
-        assert_eq!(pts[0], (0.0, 0.0, 0.0, 0.0));
-        // at x = 50: run 0 is at 1.0, run 1 still at 0.0
-        let p = pts[5];
-        assert_eq!(p.0, 50.0);
-        assert!(p.1 <= p.2 && p.2 <= p.3 && (p.2 - 0.5).abs() < 1e-12);
-        assert_eq!(pts[10].2, 1.0);
+        let csv = compare_csv(&rs);
+        assert!(csv.lines().nth(1).unwrap().starts_with("bpg,0,40,true,"));
+        assert!(csv.lines().nth(2).unwrap().starts_with("bpg,2,100,false,"));
+        assert_eq!(rs[1].stat_value(100), 101.0);
+        assert_eq!(rs[0].stat_value(100), 40.0);
+        assert_eq!((rs[0].end_rollouts(), rs[1].end_rollouts()), (40, 100));
     }
 }

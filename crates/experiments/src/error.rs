@@ -26,6 +26,20 @@ pub enum ExperimentError {
     /// Plotting failed.
     #[error("plot {}: {reason}", path.display())]
     Plot { path: PathBuf, reason: String },
+    /// A JSON file of a comparison (config, finished run, checkpoint) is malformed or does not
+    /// belong to this comparison.
+    #[error("{} is not a valid {what}: {reason}", path.display())]
+    Corrupt {
+        path: PathBuf,
+        what: &'static str,
+        reason: String,
+    },
+    /// Part folders of a sharded comparison that do not fit together.
+    #[error("cannot merge: {0}")]
+    Merge(String),
+    /// A statistic of the comparison could not be computed.
+    #[error("statistics: {0}")]
+    Stats(#[from] rl_stats::StatsError),
     /// A training run failed.
     #[error(transparent)]
     Train(#[from] train::TrainError),

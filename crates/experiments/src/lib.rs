@@ -1,14 +1,17 @@
 //! `experiments`: what is built on top of the training loop, kept apart from it.
 //!
 //! - [`bandit`]: the seed paper's 1-D bandit experiments (`offbpg bandit`).
-//! - [`compare`]: many methods × seeds of one task in one run, with its CSV, Markdown and SVG
-//!   (`offbpg compare`).
+//! - [`compare`]: many methods × seeds of one task, sharded or in one process, with its CSV,
+//!   Markdown and SVG (`offbpg compare`); [`compare_stats`] its statistics (`rl-stats`),
+//!   [`compare_plot`] its plots.
 //! - [`pick_bench`]: the cost of one active pick against one rollout (`offbpg bench-pick`).
 //!
 //! Libraries never draw progress bars: every long function takes a callback instead.
 
 pub mod bandit;
 pub mod compare;
+pub mod compare_plot;
+pub mod compare_stats;
 pub mod error;
 pub mod pick_bench;
 

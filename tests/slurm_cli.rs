@@ -59,7 +59,8 @@ fn unable() -> Option<String> {
         ));
     }
     let have = |p: &str| sh(&format!("command -v {p}")).status.success();
-    if !(have("slurmctld") && have("munged")) && !have("apt-get") {
+    let installed = have("slurmctld") && have("munged");
+    if !installed && !have("apt-get") {
         return Some("slurm-wlm is not installed and apt-get is not available".into());
     }
     None

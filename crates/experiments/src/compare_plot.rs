@@ -139,6 +139,39 @@ const COLOURS: [RGBColor; 6] = [
     RGBColor(0x8c, 0x56, 0x4b),
 ];
 const GRID: RGBColor = RGBColor(0xe4, 0xe4, 0xe4);
+/// Size of a plot, and the width of the panel on its right that holds the legend and the
+/// threshold's label (outside the data, so they never hide a curve).
+const WIDTH: u32 = 1000;
+const HEIGHT: u32 = 560;
+const PANEL: u32 = 150;
+
+/// The legend in the side panel: one line sample and name per method, in the plot's colours,
+/// from the top, moved below the threshold label at pixel row `avoid` if they would meet.
+fn side_legend<DB: DrawingBackend>(
+    side: &DrawingArea<DB, plotters::coord::Shift>,
+    names: &[&str],
+    avoid: Option<i32>,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let row = 22;
+    let mut top = 60;
+    let bottom = top + row * names.len() as i32;
+    if let Some(y) = avoid {
+        if y + 12 > top - 12 && y - 12 < bottom {
+            top = y + 24;
+        }
+    }
+    for (i, name) in names.iter().enumerate() {
+        let c = COLOURS[i % COLOURS.len()];
+        let y = top + row * i as i32;
+        side.draw(&PathElement::new(vec![(6, y), (30, y)], c.stroke_width(2)))?;
+        side.draw(&Text::new(
+            name.to_string(),
+            (36, y - 8),
+            ("sans-serif", 14).into_font().color(&BLACK),
+        ))?;
+    }
+    Ok(())
+}
 
 fn methods_of(results: &[RunResult]) -> Vec<Method> {
     let mut methods: Vec<Method> = Vec::new();
@@ -237,9 +270,10 @@ pub fn curves_svg(
     let (a0, a1) = (s.axis_value(s.x_start()), s.axis_value(x_end));
     let mut svg = String::new();
     {
-        let root = SVGBackend::with_string(&mut svg, (900, 560)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, (WIDTH, HEIGHT)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(&e))?;
-        let mut chart = ChartBuilder::on(&root)
+        let (plot, side) = root.split_horizontally(WIDTH - PANEL);
+        let mut chart = ChartBuilder::on(&plot)
             .caption(title, ("sans-serif", 22))
             .margin(14)
             .x_label_area_size(44)
@@ -262,7 +296,7 @@ pub fn curves_svg(
             .axis_desc_style(("sans-serif", 15))
             .draw()
             .map_err(|e| err(&e))?;
-        for (i, (m, pts)) in data.iter().enumerate() {
+        for (i, (_, pts)) in data.iter().enumerate() {
             let c = COLOURS[i % COLOURS.len()];
             let mut band: Vec<(f64, f64)> = pts.iter().map(|p| (s.axis_value(p.0), p.3)).collect();
             band.extend(pts.iter().rev().map(|p| (s.axis_value(p.0), p.1)));
@@ -274,11 +308,7 @@ pub fn curves_svg(
                     pts.iter().map(|p| (s.axis_value(p.0), p.2)),
                     c.stroke_width(2),
                 ))
-                .map_err(|e| err(&e))?
-                .label(m.name())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
-                });
+                .map_err(|e| err(&e))?;
         }
         let n = 80;
         let dashes = (0..n).step_by(2).map(|k| {
@@ -287,25 +317,16 @@ pub fn curves_svg(
             PathElement::new(vec![(a, threshold), (b, threshold)], BLACK.stroke_width(1))
         });
         chart.draw_series(dashes).map_err(|e| err(&e))?;
-        let label = format!("threshold {threshold}");
-        chart
-            .draw_series(std::iter::once(
-                EmptyElement::at((a0, threshold))
-                    + Text::new(
-                        label,
-                        (6, -18),
-                        ("sans-serif", 13).into_font().color(&BLACK),
-                    ),
-            ))
-            .map_err(|e| err(&e))?;
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(0x99, 0x99, 0x99))
-            .label_font(("sans-serif", 14))
-            .position(SeriesLabelPosition::UpperLeft)
-            .draw()
-            .map_err(|e| err(&e))?;
+        // the threshold's label sits in the side panel, level with its line
+        let (_, ty) = chart.backend_coord(&(a1, threshold));
+        side.draw(&Text::new(
+            format!("threshold {threshold}"),
+            (6, ty - 7),
+            ("sans-serif", 13).into_font().color(&BLACK),
+        ))
+        .map_err(|e| err(&e))?;
+        let names: Vec<&str> = data.iter().map(|(m, _)| m.name()).collect();
+        side_legend(&side, &names, Some(ty)).map_err(|e| err(&e))?;
         root.present().map_err(|e| err(&e))?;
     }
     Ok(train::run_dir::write_atomic(path, svg.as_bytes())?)
@@ -378,9 +399,10 @@ pub fn profile_svg(
     let axis = RolloutAxis::new(s, x_end);
     let mut svg = String::new();
     {
-        let root = SVGBackend::with_string(&mut svg, (900, 560)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, (WIDTH, HEIGHT)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(&e))?;
-        let mut chart = ChartBuilder::on(&root)
+        let (plot, side) = root.split_horizontally(WIDTH - PANEL);
+        let mut chart = ChartBuilder::on(&plot)
             .caption(title, ("sans-serif", 20))
             .margin(14)
             .x_label_area_size(44)
@@ -403,7 +425,7 @@ pub fn profile_svg(
             .axis_desc_style(("sans-serif", 15))
             .draw()
             .map_err(|e| err(&e))?;
-        for (i, (m, steps)) in data.iter().enumerate() {
+        for (i, (_, steps)) in data.iter().enumerate() {
             let c = COLOURS[i % COLOURS.len()];
             let mut line: Vec<(f64, f64)> = Vec::new();
             for (k, &(x, f)) in steps.iter().enumerate() {
@@ -414,20 +436,10 @@ pub fn profile_svg(
             }
             chart
                 .draw_series(LineSeries::new(line, c.stroke_width(2)))
-                .map_err(|e| err(&e))?
-                .label(m.name())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
-                });
+                .map_err(|e| err(&e))?;
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(0x99, 0x99, 0x99))
-            .label_font(("sans-serif", 14))
-            .position(SeriesLabelPosition::UpperLeft)
-            .draw()
-            .map_err(|e| err(&e))?;
+        let names: Vec<&str> = data.iter().map(|(m, _)| m.name()).collect();
+        side_legend(&side, &names, None).map_err(|e| err(&e))?;
         root.present().map_err(|e| err(&e))?;
     }
     Ok(train::run_dir::write_atomic(path, svg.as_bytes())?)

@@ -40,8 +40,9 @@ pub enum FeatureMap {
     /// elbow angle relative to the first link), q̇ and tip − target.
     ReacherJacobian { l1: f64, l2: f64 },
     /// Reacher: φ = (q0* − q0, q1* − q1, q̇0/10, q̇1/10, 1), 5-D, where q* solves the two-link
-    /// inverse kinematics for the target (elbow on the side of the current elbow angle; targets
-    /// out of reach clamp to the stretched or folded arm) and q0* − q0 is wrapped into (−π, π].
+    /// inverse kinematics for the target (of the two solutions, the one nearest to the current
+    /// joint angles, see [`reacher_ik_nearest`]; targets out of reach clamp to the stretched or
+    /// folded arm) and q0* − q0 is wrapped into (−π, π].
     /// A linear policy on it is a joint-space PD servo; unlike Jacobian-transpose control it
     /// does not stall near the stretched (singular) arm where every episode starts.
     ReacherJointServo { l1: f64, l2: f64 },
@@ -99,11 +100,7 @@ impl FeatureMap {
             }
             FeatureMap::ReacherJointServo { l1, l2 } => {
                 let (q0, q1) = (obs[2].atan2(obs[0]), obs[3].atan2(obs[1]));
-                let (tx, ty) = (obs[4], obs[5]);
-                let c =
-                    ((tx * tx + ty * ty - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)).clamp(-1.0, 1.0);
-                let q1s = if q1 >= 0.0 { c.acos() } else { -c.acos() };
-                let q0s = ty.atan2(tx) - (l2 * q1s.sin()).atan2(l1 + l2 * q1s.cos());
+                let [q0s, q1s] = reacher_ik_nearest(l1, l2, [obs[4], obs[5]], [q0, q1]);
                 out[0] = wrap_angle(q0s - q0);
                 out[1] = q1s - q1;
                 out[2] = obs[6] * 0.1;
@@ -118,6 +115,35 @@ impl FeatureMap {
         let mut out = vec![0.0; self.dim()];
         self.compute(obs, &mut out);
         out
+    }
+}
+
+/// Both solutions of the planar two-link inverse kinematics for the fingertip at `target`
+/// (link lengths `l1`, `l2`; q1 is the elbow angle relative to the first link): elbow
+/// `+acos c` first, then `−acos c`. A target out of reach clamps `c` to ±1 (stretched or folded
+/// arm pointing at the target), where the two coincide.
+pub fn reacher_ik_solutions(l1: f64, l2: f64, target: [f64; 2]) -> [[f64; 2]; 2] {
+    let [tx, ty] = target;
+    let c = ((tx * tx + ty * ty - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)).clamp(-1.0, 1.0);
+    let bearing = ty.atan2(tx);
+    let elbow = c.acos();
+    [elbow, -elbow].map(|q1s| [bearing - (l2 * q1s.sin()).atan2(l1 + l2 * q1s.cos()), q1s])
+}
+
+/// Squared joint-space distance from `q` to `qs`, the base angle wrapped (it turns freely), the
+/// elbow not (it is limited to less than ±π).
+pub fn reacher_joint_distance2(q: [f64; 2], qs: [f64; 2]) -> f64 {
+    wrap_angle(qs[0] - q[0]).powi(2) + (qs[1] - q[1]).powi(2)
+}
+
+/// The inverse-kinematics solution nearest to the current joint angles `q`
+/// ([`reacher_joint_distance2`]); on a tie the `+acos` elbow.
+pub fn reacher_ik_nearest(l1: f64, l2: f64, target: [f64; 2], q: [f64; 2]) -> [f64; 2] {
+    let [a, b] = reacher_ik_solutions(l1, l2, target);
+    if reacher_joint_distance2(q, b) < reacher_joint_distance2(q, a) {
+        b
+    } else {
+        a
     }
 }
 
@@ -199,6 +225,69 @@ mod tests {
                 prop_assert!((phi[j] - jt_e / big).abs() < 1e-7);
             }
         }
+    }
+
+    proptest! {
+        #[test]
+        fn both_ik_solutions_put_the_tip_on_a_reachable_target(
+            r in 0.02f64..0.2, bearing in -3.1f64..3.1,
+        ) {
+            let (l1, l2) = (0.1, 0.11);
+            let t = [r * bearing.cos(), r * bearing.sin()];
+            for [a, b] in reacher_ik_solutions(l1, l2, t) {
+                let tip = [l1 * a.cos() + l2 * (a + b).cos(), l1 * a.sin() + l2 * (a + b).sin()];
+                prop_assert!((tip[0] - t[0]).abs() < 1e-12 && (tip[1] - t[1]).abs() < 1e-12);
+            }
+        }
+
+        #[test]
+        fn joint_servo_targets_the_solution_of_smallest_wrapped_distance(
+            q0 in -6.0f64..6.0, q1 in -3.0f64..3.0, r in 0.02f64..0.2, bearing in -3.1f64..3.1,
+        ) {
+            let (l1, l2) = (0.1, 0.11);
+            let t = [r * bearing.cos(), r * bearing.sin()];
+            let sols = reacher_ik_solutions(l1, l2, t);
+            let o = obs(l1, l2, q0, q1, t, [0.0, 0.0]);
+            let phi = FeatureMap::ReacherJointServo { l1, l2 }.features(&o);
+            // The features' target is q + Δq (Δq0 wrapped) and must be the nearest solution.
+            let (q0w, q1w) = (o[2].atan2(o[0]), o[3].atan2(o[1]));
+            let chosen = [q0w + phi[0], q1w + phi[1]];
+            let d = |s: [f64; 2]| reacher_joint_distance2([q0w, q1w], s);
+            let best = sols.iter().copied().fold(f64::INFINITY, |m, s| m.min(d(s)));
+            prop_assert!((d(chosen) - best).abs() < 1e-9, "{chosen:?} {sols:?}");
+            prop_assert!(sols.iter().any(|s| wrap_angle(s[0] - chosen[0]).abs() < 1e-9
+                && (s[1] - chosen[1]).abs() < 1e-9));
+        }
+    }
+
+    #[test]
+    fn nearest_ik_takes_either_elbow_and_not_the_side_of_the_current_one() {
+        let (l1, l2) = (0.1, 0.11);
+        let fm = FeatureMap::ReacherJointServo { l1, l2 };
+        let t = [0.05, 0.12];
+        let [plus, minus] = reacher_ik_solutions(l1, l2, t);
+        assert!(plus[1] > 0.5 && minus[1] < -0.5, "{plus:?} {minus:?}");
+        // Start next to each solution, with the elbow barely on the other side of zero: the
+        // old "same side as the current elbow" rule would pick the far solution both times.
+        for (near, start_elbow) in [(plus, -0.01), (minus, 0.01)] {
+            let q0 = near[0] + 0.02;
+            let o = obs(l1, l2, q0, start_elbow, t, [0.0, 0.0]);
+            let phi = fm.features(&o);
+            let chosen = [q0 + phi[0], start_elbow + phi[1]];
+            assert!(
+                (chosen[1] - near[1]).abs() < 1e-12
+                    && wrap_angle(chosen[0] - near[0]).abs() < 1e-12,
+                "start elbow {start_elbow}: chose {chosen:?}, nearest {near:?}"
+            );
+        }
+        // The base angle is compared wrapped: q0 = near + 2π is as near as q0 = near.
+        let q0 = plus[0] + std::f64::consts::TAU + 0.02;
+        let phi = fm.features(&obs(l1, l2, q0, 0.3, t, [0.0, 0.0]));
+        assert!((phi[0] + 0.02).abs() < 1e-9 && (0.3 + phi[1] - plus[1]).abs() < 1e-12);
+        // Out of reach: both solutions coincide (stretched arm towards the target).
+        let [a, b] = reacher_ik_solutions(l1, l2, [0.5, 0.0]);
+        assert_eq!(a, b);
+        assert_eq!(a, [0.0, 0.0]);
     }
 
     #[test]

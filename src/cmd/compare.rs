@@ -44,6 +44,10 @@ pub struct CompareArgs {
     /// Controller features: raw-bias, jacobian-transpose or joint-servo (reacher only).
     #[arg(long)]
     pub features: Option<String>,
+    /// Reacher reward: distance after the physics step (post, Gymnasium Reacher-v5) or before
+    /// it (pre, the v2/v4 convention of published SAC/TD3 curves).
+    #[arg(long, default_value = "post", value_name = "pre|post")]
+    pub reward_timing: String,
     /// Rollouts per update for the gradient methods [default: per task].
     #[arg(long)]
     pub samples: Option<usize>,
@@ -119,11 +123,16 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         }
     }
     let exploration = args.exploration.parse()?;
+    let reward_timing: sim::RewardTiming = args
+        .reward_timing
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--reward-timing: {e}"))?;
     let mut configs = Vec::new();
     for &m in &methods {
         for k in 0..args.seeds {
             let mut c = TrainConfig::defaults(&args.env, m)?;
             c.exploration = exploration;
+            c.reward_timing = reward_timing;
             c.seed = args.first_seed + k as u64;
             c.threads = 1;
             if let Some(f) = &args.features {
@@ -181,7 +190,12 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("logs/compare-{}", args.env)));
-    let task = SimTask::load(&args.env, None, &configs[0].features)?;
+    let task = SimTask::load(
+        &args.env,
+        None,
+        &configs[0].features,
+        configs[0].reward_timing,
+    )?;
     run_dir::prepare(&dir, args.force, &FILES)?;
     run_dir::write_json(&dir.join("config.json"), &configs)?;
 

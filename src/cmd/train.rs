@@ -39,6 +39,10 @@ pub struct TrainArgs {
     /// [default: reacher joint-servo, pendulum raw-bias].
     #[arg(long)]
     pub features: Option<String>,
+    /// Reacher reward: distance after the physics step (post, Gymnasium Reacher-v5) or before
+    /// it (pre, the v2/v4 convention of published SAC/TD3 curves).
+    #[arg(long, default_value = "post", value_name = "pre|post")]
+    pub reward_timing: String,
     /// Rollouts per policy update, M [default: 5].
     #[arg(long)]
     pub samples: Option<usize>,
@@ -65,7 +69,7 @@ pub struct TrainArgs {
         "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "shared_starts", "eval_episodes",
         "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
         "sampler_starts", "sampler_steps", "ars_directions", "ars_top", "ars_step", "ars_noise",
-        "reuse",
+        "reuse", "reward_timing",
     ])]
     pub resume: Option<PathBuf>,
     /// Overwrite the results in an existing output folder.
@@ -149,6 +153,10 @@ impl TrainArgs {
         if let Some(f) = &self.features {
             c.features = f.clone();
         }
+        c.reward_timing = self
+            .reward_timing
+            .parse()
+            .map_err(|e| anyhow::anyhow!("--reward-timing: {e}"))?;
         c.exploration = self.exploration.parse()?;
         c.seed = self.seed;
         c.update = self.update.parse()?;
@@ -328,7 +336,12 @@ pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         config.threads
     });
     // Load the model before creating anything: a bad --model must leave no output behind.
-    let task = SimTask::load(&config.env, config.model.as_deref(), &config.features)?;
+    let task = SimTask::load(
+        &config.env,
+        config.model.as_deref(),
+        &config.features,
+        config.reward_timing,
+    )?;
     let mut trainer = match ckpt {
         Some(c) => Trainer::from_checkpoint(c, &task, threads)?,
         None => {

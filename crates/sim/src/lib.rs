@@ -45,4 +45,4 @@ pub use rollout::{
     episode_rng, from_row_major, row_major, run_episode, thread_pool, Controller, EpisodeJob,
     EpisodeRecord, Noise, Runner, Start, Threads,
 };
-pub use tasks::{Task, TaskEnv, TaskKind};
+pub use tasks::{RewardTiming, Task, TaskEnv, TaskKind};

@@ -4,9 +4,10 @@
 //! Semantics follow Gymnasium's v5 environments (Reacher-v5, InvertedPendulum-v5):
 //!
 //! - **reacher**: 10-D observation `(cos q0, cos q1, sin q0, sin q1, target x, target y,
-//!   q̇0, q̇1, (tip − target) x, (tip − target) y)`; reward `−‖tip − target‖ − ‖a‖²` where, as in
-//!   v5, the distance is taken *before* the step is simulated and `a` is the (clipped) applied
-//!   action; 50 steps, never terminates. Reset: joint angles `U(±0.1)`, joint velocities
+//!   q̇0, q̇1, (tip − target) x, (tip − target) y)`; reward `−‖tip − target‖ − ‖a‖²` where `a`
+//!   is the (clipped) applied action and the distance is taken, by default, on the state *after*
+//!   the step as in Reacher-v5 ([`RewardTiming::Post`]); [`RewardTiming::Pre`] takes it before
+//!   the step, the v2/v4 convention. 50 steps, never terminates. Reset: joint angles `U(±0.1)`, joint velocities
 //!   `U(±0.005)`, target uniform in the disc of radius 0.2 (rejection sampling in the square).
 //! - **pendulum**: 4-D observation `(cart x, pole angle, cart ẋ, pole angular velocity)`;
 //!   reward 1 per step while alive and 0 on the terminating step (v5's `int(not terminated)`);
@@ -91,6 +92,50 @@ impl FromStr for TaskKind {
     }
 }
 
+/// When the reacher's distance term is measured.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardTiming {
+    /// On the state before the physics step (Gymnasium Reacher-v2/v4, the convention of the
+    /// published SAC/TD3 curves).
+    Pre,
+    /// On the state after the physics step (Gymnasium Reacher-v5).
+    #[default]
+    Post,
+}
+
+impl RewardTiming {
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            RewardTiming::Pre => "pre",
+            RewardTiming::Post => "post",
+        }
+    }
+}
+
+impl std::fmt::Display for RewardTiming {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for RewardTiming {
+    type Err = SimError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "pre" => Ok(RewardTiming::Pre),
+            "post" => Ok(RewardTiming::Post),
+            other => Err(SimError::Config {
+                what: "reward-timing",
+                reason: format!("unknown reward timing '{other}' (expected pre or post)"),
+            }),
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 struct ReacherLayout {
     q: [usize; 2],
@@ -123,6 +168,7 @@ pub struct Task {
     model: Arc<Model>,
     layout: Layout,
     spec: EnvSpec,
+    reward_timing: RewardTiming,
 }
 
 impl Task {
@@ -253,7 +299,20 @@ impl Task {
             model,
             layout,
             spec,
+            reward_timing: RewardTiming::default(),
         })
+    }
+
+    /// The same task with the reacher's distance measured at `timing` (the pendulum's reward
+    /// does not depend on it).
+    pub fn with_reward_timing(mut self, timing: RewardTiming) -> Task {
+        self.reward_timing = timing;
+        self
+    }
+
+    /// When the reacher's distance term is measured.
+    pub fn reward_timing(&self) -> RewardTiming {
+        self.reward_timing
     }
 
     /// Which task.
@@ -368,6 +427,14 @@ impl TaskEnv {
         )))
     }
 
+    /// ‖xpos(tip) − xpos(target)‖ at the last kinematics pass.
+    fn tip_distance(&self, tip: usize, target: usize) -> f64 {
+        let x = self.data.xpos();
+        let (t, g) = (3 * tip, 3 * target);
+        ((x[t] - x[g]).powi(2) + (x[t + 1] - x[g + 1]).powi(2) + (x[t + 2] - x[g + 2]).powi(2))
+            .sqrt()
+    }
+
     fn fresh_kinematics(&mut self) -> Result<()> {
         if !self.kin_fresh {
             self.data.kinematics()?;
@@ -477,19 +544,16 @@ impl Env for TaskEnv {
         self.ctrl.copy_from_slice(action);
         self.task.spec.clip(&mut self.ctrl);
 
-        // Reacher reward on the pre-step state, as Gymnasium v5 does.
-        let pre_reward = match &self.task.layout {
-            Layout::Reacher(r) => {
-                let x = self.data.xpos();
-                let (t, g) = (3 * r.tip, 3 * r.target);
-                let d = ((x[t] - x[g]).powi(2)
-                    + (x[t + 1] - x[g + 1]).powi(2)
-                    + (x[t + 2] - x[g + 2]).powi(2))
-                .sqrt();
-                let ctrl_cost: f64 = self.ctrl.iter().map(|a| a * a).sum();
-                -d - ctrl_cost
+        // The reacher's control cost is on the applied action; its distance term on the state
+        // before or after the step (`RewardTiming`).
+        let ctrl_cost: f64 = self.ctrl.iter().map(|a| a * a).sum();
+        let pre_distance = match (&self.task.layout, self.task.reward_timing) {
+            (Layout::Reacher(r), RewardTiming::Pre) => {
+                let (tip, target) = (r.tip, r.target);
+                self.fresh_kinematics()?;
+                Some(self.tip_distance(tip, target))
             }
-            Layout::Pendulum(_) => 0.0,
+            _ => None,
         };
 
         self.data.ctrl_mut().copy_from_slice(&self.ctrl);
@@ -508,10 +572,15 @@ impl Env for TaskEnv {
         }
         self.kin_fresh = false;
         let reward = match &self.task.layout {
-            Layout::Reacher(_) => {
+            Layout::Reacher(r) => {
+                let (tip, target) = (r.tip, r.target);
                 self.fresh_kinematics()?;
                 self.write_obs();
-                pre_reward
+                let d = match pre_distance {
+                    Some(d) => d,
+                    None => self.tip_distance(tip, target),
+                };
+                -d - ctrl_cost
             }
             Layout::Pendulum(_) => {
                 self.write_obs();

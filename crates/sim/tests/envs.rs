@@ -106,8 +106,11 @@ fn reacher_reward_and_observation_recomputed_from_body_poses() {
         let mut saturated = 0;
         for k in 0..r.length {
             let (p, g) = (poses[k][tip].pos, poses[k][target].pos);
+            // Post-step reward (the default, Reacher-v5): the distance on the state after step k.
+            let (pn, gn) = (poses[k + 1][tip].pos, poses[k + 1][target].pos);
             let dist =
-                ((p[0] - g[0]).powi(2) + (p[1] - g[1]).powi(2) + (p[2] - g[2]).powi(2)).sqrt();
+                ((pn[0] - gn[0]).powi(2) + (pn[1] - gn[1]).powi(2) + (pn[2] - gn[2]).powi(2))
+                    .sqrt();
             let a = r.applied_actions.row(k);
             let expect = -dist - a.dot(&a);
             assert!(
@@ -132,6 +135,76 @@ fn reacher_reward_and_observation_recomputed_from_body_poses() {
         );
         assert!((r.episode_return - r.rewards.sum()).abs() < 1e-12);
     }
+}
+
+/// Distance fingertip–target on an independent copy of the state, from MuJoCo's kinematics.
+fn distance_of(t: &Task, qpos: &[f64]) -> f64 {
+    let (tip, target) = t.reacher_bodies().unwrap();
+    let mut d = sim::Data::new(t.model()).unwrap();
+    d.qpos_mut().copy_from_slice(qpos);
+    d.kinematics().unwrap();
+    let (p, g) = (d.body_pose(tip).pos, d.body_pose(target).pos);
+    ((p[0] - g[0]).powi(2) + (p[1] - g[1]).powi(2) + (p[2] - g[2]).powi(2)).sqrt()
+}
+
+#[test]
+fn reacher_reward_timing_post_is_the_distance_after_mj_step_and_pre_before() {
+    use sim::{Env, RewardTiming};
+    let post = reacher();
+    assert_eq!(
+        post.reward_timing(),
+        RewardTiming::Post,
+        "post-step is the default"
+    );
+    let pre = reacher().with_reward_timing(RewardTiming::Pre);
+    let (mut ep, mut eq) = (post.make_env().unwrap(), pre.make_env().unwrap());
+    let action = [0.7, -0.4];
+    let mut differ = 0;
+    for seed in 0..3 {
+        ep.reset(seed).unwrap();
+        eq.reset(seed).unwrap();
+        for k in 0..10 {
+            // Replicate the step on a separate mjData: same state, same control, frame_skip
+            // mj_steps, then the distance of the resulting state.
+            let mut d = sim::Data::new(post.model()).unwrap();
+            d.qpos_mut().copy_from_slice(ep.data().qpos());
+            d.qvel_mut().copy_from_slice(ep.data().qvel());
+            d.ctrl_mut().copy_from_slice(&action);
+            let before = distance_of(&post, ep.data().qpos());
+            for _ in 0..post.spec().frame_skip {
+                d.step().unwrap();
+            }
+            let after = distance_of(&post, d.qpos());
+            let cost = action[0] * action[0] + action[1] * action[1];
+            let rp = ep.step(&action).unwrap().reward;
+            let rq = eq.step(&action).unwrap().reward;
+            assert_eq!(
+                ep.data().qpos(),
+                d.qpos(),
+                "seed {seed} step {k}: same physics"
+            );
+            assert!(
+                (rp - (-after - cost)).abs() < 1e-12,
+                "post {rp} vs {}",
+                -after - cost
+            );
+            assert!(
+                (rq - (-before - cost)).abs() < 1e-12,
+                "pre {rq} vs {}",
+                -before - cost
+            );
+            if (after - before).abs() > 1e-6 {
+                differ += 1;
+            }
+        }
+    }
+    assert!(
+        differ > 20,
+        "the arm should move: {differ} of 30 steps changed the distance"
+    );
+    assert_eq!("pre".parse::<RewardTiming>().unwrap(), RewardTiming::Pre);
+    let e = "during".parse::<RewardTiming>().unwrap_err().to_string();
+    assert!(e.contains("during") && e.contains("pre or post"), "{e}");
 }
 
 #[test]

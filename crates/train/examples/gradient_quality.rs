@@ -72,7 +72,7 @@ fn main() {
     let env = args.get(1).cloned().unwrap_or_else(|| "pendulum".into());
     let m: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5);
     let base = TrainConfig::defaults(&env, Method::Mc).expect("known env");
-    let task = SimTask::load(&env, None, &base.features).expect("task loads");
+    let task = SimTask::load(&env, None, &base.features, base.reward_timing).expect("task loads");
     let p = PolicyState::parameter(task.action_dim(), task.feature_dim(), base.init_std);
     let s = p.std();
     // reference: 40 batches of 500 Monte-Carlo rollouts, averaged

@@ -221,6 +221,10 @@ pub struct TrainConfig {
     pub model: Option<PathBuf>,
     /// Feature map of the linear controller (`raw-bias`, `jacobian-transpose`, `joint-servo`).
     pub features: String,
+    /// Reacher: distance term on the state after the step (`post`, Gymnasium Reacher-v5) or
+    /// before it (`pre`, v2/v4). Absent in older configs: `post`.
+    #[serde(default)]
+    pub reward_timing: sim::RewardTiming,
     pub method: Method,
     pub exploration: Exploration,
     pub seed: u64,
@@ -290,6 +294,7 @@ impl TrainConfig {
                 "raw-bias"
             }
             .to_string(),
+            reward_timing: sim::RewardTiming::default(),
             method,
             exploration: Exploration::Parameter,
             seed: 0,

@@ -25,8 +25,14 @@ fn sim_err(e: sim::SimError) -> TrainError {
 
 impl SimTask {
     /// Load `env` (`reacher` or `pendulum`), on its built-in model or on `model` (a user's MJCF),
-    /// with the feature map named `features` (`raw-bias`, `jacobian-transpose`, `joint-servo`).
-    pub fn load(env: &str, model: Option<&Path>, features: &str) -> Result<SimTask, TrainError> {
+    /// with the feature map named `features` (`raw-bias`, `jacobian-transpose`, `joint-servo`)
+    /// and the reacher's reward measured at `reward_timing`.
+    pub fn load(
+        env: &str,
+        model: Option<&Path>,
+        features: &str,
+        reward_timing: sim::RewardTiming,
+    ) -> Result<SimTask, TrainError> {
         let kind = sim::TaskKind::ALL
             .into_iter()
             .find(|k| k.name() == env)
@@ -35,7 +41,9 @@ impl SimTask {
                 known: crate::config::KNOWN_ENVS.join(", "),
             })?;
         sim::init().map_err(sim_err)?;
-        let task = sim::Task::new(kind, model).map_err(sim_err)?;
+        let task = sim::Task::new(kind, model)
+            .map_err(sim_err)?
+            .with_reward_timing(reward_timing);
         let kind: sim::FeatureKind = features
             .parse()
             .map_err(|e: String| TrainError::invalid("--features", features, e))?;

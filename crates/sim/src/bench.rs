@@ -119,6 +119,39 @@ pub fn reference_controller(kind: TaskKind) -> DMatrix<f64> {
             DMatrix::from_row_slice(2, 5, &[0.25, 0.0, -0.5, 0.0, 0.0, 0.0, 0.2, 0.0, -0.4, 0.0])
         }
         TaskKind::Pendulum => DMatrix::from_row_slice(1, 5, &[0.1, 3.0, 0.1, 0.3, 0.0]),
+        TaskKind::Arm7 => reach_servo(&ARM7_KP, &ARM7_KD),
+        // No fixed size: see `reference_for`.
+        TaskKind::Reach => DMatrix::zeros(0, 1),
+    }
+}
+
+/// Hand-tuned arm7 servo gains per joint on the joint-servo features (shoulder pan, shoulder
+/// lift, upper-arm roll, elbow flex, forearm roll, wrist flex, wrist roll).
+pub const ARM7_KP: [f64; 7] = [4.0, 4.0, 2.0, 2.0, 1.0, 1.0, 0.5];
+/// Damping gains of the arm7 servo, on q̇/10.
+pub const ARM7_KD: [f64; 7] = [-4.0, -4.0, -1.5, -1.5, -0.5, -0.5, -0.2];
+
+/// The diagonal joint servo `a_k = kp_k (q*_k − q_k) + kd_k q̇_k/10` on the reach features
+/// (n × (2n + 1)).
+pub fn reach_servo(kp: &[f64], kd: &[f64]) -> DMatrix<f64> {
+    let n = kp.len();
+    let mut w = DMatrix::zeros(n, 2 * n + 1);
+    for k in 0..n {
+        w[(k, k)] = kp[k];
+        w[(k, n + k)] = kd[k];
+    }
+    w
+}
+
+/// The reference controller of `task`: [`reference_controller`] for the tasks with a fixed
+/// size; for `reach` the arm7 gains pattern reduced to one gain pair for every joint.
+pub fn reference_for(task: &Task) -> DMatrix<f64> {
+    match (task.kind(), task.reach_layout()) {
+        (TaskKind::Reach, Some(r)) => {
+            let n = r.n();
+            reach_servo(&vec![2.0; n], &vec![-1.5; n])
+        }
+        (kind, _) => reference_controller(kind),
     }
 }
 
@@ -127,7 +160,7 @@ pub fn reference_controller(kind: TaskKind) -> DMatrix<f64> {
 pub fn rollouts_per_s(task: &Task, episodes: usize, threads: usize, seed: u64) -> Result<f64> {
     let pool = crate::rollout::thread_pool(threads)?;
     let runner = Runner::new(task, task.default_feature_map()).threads(Threads::Pool(&pool));
-    let w = crate::rollout::row_major(&reference_controller(task.kind()));
+    let w = crate::rollout::row_major(&reference_for(task));
     let params = vec![w; episodes];
     // Warm the pool's threads (first use spawns them).
     runner.parameter_episodes(&params[..threads.min(episodes)], seed, 0)?;

@@ -46,6 +46,10 @@ pub enum FeatureMap {
     /// A linear policy on it is a joint-space PD servo; unlike Jacobian-transpose control it
     /// does not stall near the stretched (singular) arm where every episode starts.
     ReacherJointServo { l1: f64, l2: f64 },
+    /// Reach tasks with `joints` actuated joints: φ = (q* − q, q̇/10, 1), 2n + 1 values, where q*
+    /// is the numerical IK solution the environment puts in its observation (see
+    /// [`crate::tasks`]). A linear policy on it is a joint-space PD servo towards q*.
+    ReachJointServo { joints: usize },
 }
 
 impl FeatureMap {
@@ -54,6 +58,7 @@ impl FeatureMap {
         match self {
             FeatureMap::RawBias { obs_dim } => obs_dim + 1,
             FeatureMap::ReacherJacobian { .. } | FeatureMap::ReacherJointServo { .. } => 5,
+            FeatureMap::ReachJointServo { joints } => 2 * joints + 1,
         }
     }
 
@@ -62,6 +67,7 @@ impl FeatureMap {
         match self {
             FeatureMap::RawBias { obs_dim } => *obs_dim,
             FeatureMap::ReacherJacobian { .. } | FeatureMap::ReacherJointServo { .. } => 10,
+            FeatureMap::ReachJointServo { joints } => 3 * joints + 6,
         }
     }
 
@@ -70,7 +76,9 @@ impl FeatureMap {
         match self {
             FeatureMap::RawBias { .. } => FeatureKind::RawBias,
             FeatureMap::ReacherJacobian { .. } => FeatureKind::JacobianTranspose,
-            FeatureMap::ReacherJointServo { .. } => FeatureKind::JointServo,
+            FeatureMap::ReacherJointServo { .. } | FeatureMap::ReachJointServo { .. } => {
+                FeatureKind::JointServo
+            }
         }
     }
 
@@ -106,6 +114,13 @@ impl FeatureMap {
                 out[2] = obs[6] * 0.1;
                 out[3] = obs[7] * 0.1;
                 out[4] = 1.0;
+            }
+            FeatureMap::ReachJointServo { joints: n } => {
+                out[..n].copy_from_slice(&obs[2 * n + 6..3 * n + 6]);
+                for k in 0..n {
+                    out[n + k] = obs[n + k] * 0.1;
+                }
+                out[2 * n] = 1.0;
             }
         }
     }

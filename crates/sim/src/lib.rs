@@ -4,7 +4,10 @@
 //!   `mjData` (one per thread), the start-up version check and MuJoCo's error/warning handlers
 //!   (no process exit from C, no `MUJOCO_LOG.TXT`).
 //! - [`env`]: the [`Env`] trait every task implements.
-//! - [`tasks`]: `reacher` and `pendulum` on the MJCF of `models/` or a user's variant.
+//! - [`tasks`]: `reacher`, `pendulum` and the 7-DoF `arm7` on the MJCF of `models/` or a
+//!   user's variant, and `reach` on any user's arm.
+//! - [`reach`]: the reach tasks' model checks, target sampling and numerical inverse
+//!   kinematics (damped least squares on `mj_jacSite`).
 //! - [`features`]: feature maps φ(s) for linear policies.
 //! - [`rollout`]: parallel deterministic episodes (parameter-space, action-space Gaussian,
 //!   evaluation) with full episode records.
@@ -34,6 +37,7 @@ pub mod error;
 pub mod features;
 pub mod fisher;
 pub mod mj;
+pub mod reach;
 pub mod rollout;
 pub mod tasks;
 

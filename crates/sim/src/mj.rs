@@ -381,6 +381,39 @@ impl Model {
         let r = self.arr(self.raw().actuator_ctrlrange, self.nu(), 2);
         limited.then(|| (r[2 * i], r[2 * i + 1]))
     }
+    /// Number of joints.
+    pub fn njnt(&self) -> usize {
+        self.raw().njnt as usize
+    }
+    /// Number of sites.
+    pub fn nsite(&self) -> usize {
+        self.raw().nsite as usize
+    }
+    /// Number of mocap bodies.
+    pub fn nmocap(&self) -> usize {
+        self.raw().nmocap as usize
+    }
+    /// Range of joint `j`, if it is limited.
+    pub fn jnt_range(&self, j: usize) -> Option<(f64, f64)> {
+        let limited = self.arr(self.raw().jnt_limited, self.njnt(), 1)[j] != 0;
+        let r = self.arr(self.raw().jnt_range, self.njnt(), 2);
+        limited.then(|| (r[2 * j], r[2 * j + 1]))
+    }
+    /// `body_mocapid[b]`: index of body `b` among the mocap bodies, if it is one.
+    pub fn body_mocapid(&self, b: usize) -> Option<usize> {
+        usize::try_from(self.arr(self.raw().body_mocapid, self.nbody(), 1)[b]).ok()
+    }
+    /// `body_jntnum[b]`: number of joints of body `b`.
+    pub fn body_jntnum(&self, b: usize) -> usize {
+        self.arr(self.raw().body_jntnum, self.nbody(), 1)[b] as usize
+    }
+    /// What actuator `i` drives: `Some(joint id)` for a joint transmission, `None` otherwise
+    /// (tendon, site, slider-crank...).
+    pub fn actuator_joint(&self, i: usize) -> Option<usize> {
+        let ty = self.arr(self.raw().actuator_trntype, self.nu(), 1)[i] as u32;
+        let id = self.arr(self.raw().actuator_trnid, self.nu(), 2)[2 * i];
+        (ty == sys::mjTRN_JOINT).then_some(id as usize)
+    }
     /// Gear of actuator `i` (first of its six gear entries).
     pub fn actuator_gear(&self, i: usize) -> f64 {
         self.arr(self.raw().actuator_gear, self.nu(), 6)[6 * i]
@@ -702,6 +735,65 @@ impl Data {
             quat: [q[0], q[1], q[2], q[3]],
         }
     }
+    /// Site positions in the world (3 per site), as of the last kinematics pass.
+    pub fn site_xpos(&self) -> &[f64] {
+        self.slice(self.raw().site_xpos, 3 * self.model.nsite())
+    }
+    /// Mocap body positions (3 per mocap body), writable; read by the next kinematics pass.
+    pub fn mocap_pos_mut(&mut self) -> &mut [f64] {
+        let (p, n) = (self.raw().mocap_pos, 3 * self.model.nmocap());
+        self.slice_mut(p, n)
+    }
+    /// Mocap body positions.
+    pub fn mocap_pos(&self) -> &[f64] {
+        self.slice(self.raw().mocap_pos, 3 * self.model.nmocap())
+    }
+
+    /// Kinematics and the composite-body quantities (`mj_kinematics`, `mj_comPos`) that the
+    /// Jacobians need.
+    pub fn kinematics_com(&mut self) -> Result<()> {
+        if self.poisoned {
+            return Err(poisoned("mj_kinematics"));
+        }
+        self.call("mj_kinematics", sys::mj_kinematics)?;
+        self.call("mj_comPos", sys::mj_comPos)
+    }
+
+    /// `mj_jacSite`: the 3 × nv translational Jacobian of site `site` (row-major) into
+    /// `jacp`, at the state of the last [`Data::kinematics_com`].
+    pub fn jac_site(&mut self, site: usize, jacp: &mut [f64]) -> Result<()> {
+        let nv = self.model.nv();
+        if site >= self.model.nsite() || jacp.len() != 3 * nv {
+            return Err(SimError::Dimension {
+                what: "site Jacobian",
+                expected: 3 * nv,
+                found: jacp.len(),
+            });
+        }
+        if self.poisoned {
+            return Err(poisoned("mj_jacSite"));
+        }
+        let mut msg = msg_buf();
+        // SAFETY: matching model and data pointers, `jacp` writable for 3 nv values (checked),
+        // NULL jacr (not wanted), a site id in range (checked) and `msg` writable for MSG_LEN.
+        let rc = unsafe {
+            sys::offbpg_guard_jac_site(
+                self.model.as_ptr(),
+                self.ptr.as_ptr(),
+                jacp.as_mut_ptr(),
+                std::ptr::null_mut(),
+                site as i32,
+                msg.as_mut_ptr().cast(),
+                MSG_LEN as i32,
+            )
+        };
+        let r = check_guard("mj_jacSite", rc, &msg);
+        if r.is_err() {
+            self.poisoned = true;
+        }
+        r
+    }
+
     /// Simulated time.
     pub fn time(&self) -> f64 {
         self.raw().time

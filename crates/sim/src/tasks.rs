@@ -14,7 +14,16 @@
 //!   terminates when `|angle| > 0.2` or the observation is not finite; 1000 steps. Reset: every
 //!   position and velocity `U(±0.01)`.
 //!
-//! Both use frame skip 2. After every physics step the MuJoCo warning counters are checked
+//! - **arm7** (`models/arm7.xml`) and **reach** (any user's arm MJCF, [`crate::reach`]): for n
+//!   actuated joints, a (3n + 6)-D observation `(q, q̇, target xyz, (tip − target) xyz, q* − q)`
+//!   where q* is the numerical inverse-kinematics solution for the target started from the
+//!   current joint angles; reward `−‖tip − target‖ − 0.1 ‖a‖²` (distance after the step, or
+//!   before it with [`RewardTiming::Pre`]); 100 steps of frame skip 5, never terminates. Reset:
+//!   the target is the tip position at joint angles drawn uniformly within the joint ranges
+//!   (so it is always reachable; a mocap body `target` is moved there), then the joints start at
+//!   the model's qpos0 plus `U(±0.1)` (clamped into their ranges) with velocities `U(±0.005)`.
+//!
+//! The reacher and the pendulum use frame skip 2. After every physics step the MuJoCo warning counters are checked
 //! ([`crate::mj::DIVERGENCE_WARNINGS`]); a divergence ends the episode as truncated and flagged.
 
 use std::path::Path;
@@ -28,11 +37,18 @@ use crate::env::{Divergence, Env, EnvSpec, StepOutcome};
 use crate::error::{Result, SimError};
 use crate::features::{FeatureKind, FeatureMap};
 use crate::mj::{take_last_warning, BodyPose, Data, Model, ObjType};
+use crate::reach::{IkOptions, Kinematics, ReachLayout};
 
 /// The built-in reacher MJCF (`models/reacher.xml`).
 pub const REACHER_XML: &str = include_str!("../../../models/reacher.xml");
 /// The built-in pendulum MJCF (`models/pendulum.xml`).
 pub const PENDULUM_XML: &str = include_str!("../../../models/pendulum.xml");
+/// The built-in 7-DoF arm MJCF (`models/arm7.xml`).
+pub const ARM7_XML: &str = include_str!("../../../models/arm7.xml");
+/// The tip site a reach model is searched for unless told otherwise.
+pub const DEFAULT_TIP_SITE: &str = "fingertip";
+/// Weight c of the reach tasks' control cost c‖a‖².
+pub const REACH_CTRL_COST: f64 = 0.1;
 
 /// Which task.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -40,17 +56,28 @@ pub const PENDULUM_XML: &str = include_str!("../../../models/pendulum.xml");
 pub enum TaskKind {
     Reacher,
     Pendulum,
+    /// The built-in 7-DoF arm reaching in 3-D.
+    Arm7,
+    /// A user's arm MJCF reaching in 3-D (no built-in model).
+    Reach,
 }
 
 impl TaskKind {
     /// All tasks.
-    pub const ALL: [TaskKind; 2] = [TaskKind::Reacher, TaskKind::Pendulum];
+    pub const ALL: [TaskKind; 4] = [
+        TaskKind::Reacher,
+        TaskKind::Pendulum,
+        TaskKind::Arm7,
+        TaskKind::Reach,
+    ];
 
     /// Lower-case name.
     pub fn name(self) -> &'static str {
         match self {
             TaskKind::Reacher => "reacher",
             TaskKind::Pendulum => "pendulum",
+            TaskKind::Arm7 => "arm7",
+            TaskKind::Reach => "reach",
         }
     }
     /// Episode length in environment steps.
@@ -58,16 +85,26 @@ impl TaskKind {
         match self {
             TaskKind::Reacher => 50,
             TaskKind::Pendulum => 1000,
+            TaskKind::Arm7 | TaskKind::Reach => 100,
         }
     }
     /// Physics steps per environment step.
     pub fn frame_skip(self) -> usize {
-        2
-    }
-    fn builtin(self) -> (&'static str, &'static str) {
         match self {
-            TaskKind::Reacher => (REACHER_XML, "built-in models/reacher.xml"),
-            TaskKind::Pendulum => (PENDULUM_XML, "built-in models/pendulum.xml"),
+            TaskKind::Reacher | TaskKind::Pendulum => 2,
+            TaskKind::Arm7 | TaskKind::Reach => 5,
+        }
+    }
+    fn builtin(self) -> Result<(&'static str, &'static str)> {
+        match self {
+            TaskKind::Reacher => Ok((REACHER_XML, "built-in models/reacher.xml")),
+            TaskKind::Pendulum => Ok((PENDULUM_XML, "built-in models/pendulum.xml")),
+            TaskKind::Arm7 => Ok((ARM7_XML, "built-in models/arm7.xml")),
+            TaskKind::Reach => Err(SimError::Config {
+                what: "model",
+                reason: "the reach task has no built-in model: give your arm's MJCF with --model"
+                    .into(),
+            }),
         }
     }
 }
@@ -84,9 +121,13 @@ impl FromStr for TaskKind {
         match s {
             "reacher" => Ok(TaskKind::Reacher),
             "pendulum" => Ok(TaskKind::Pendulum),
+            "arm7" => Ok(TaskKind::Arm7),
+            "reach" => Ok(TaskKind::Reach),
             other => Err(SimError::Config {
                 what: "env",
-                reason: format!("unknown task '{other}' (expected reacher or pendulum)"),
+                reason: format!(
+                    "unknown task '{other}' (expected reacher, pendulum, arm7 or reach)"
+                ),
             }),
         }
     }
@@ -158,6 +199,7 @@ struct PendulumLayout {
 enum Layout {
     Reacher(ReacherLayout),
     Pendulum(PendulumLayout),
+    Reach(ReachLayout),
 }
 
 /// A task bound to a compiled model: cheap to clone (the model is shared), `Send + Sync`, and
@@ -182,8 +224,24 @@ impl Task {
 
     /// The task on its built-in model.
     pub fn builtin(kind: TaskKind) -> Result<Task> {
-        let (xml, label) = kind.builtin();
+        let (xml, label) = kind.builtin()?;
         Task::from_model(kind, Model::from_xml_str(xml, label)?)
+    }
+
+    /// As [`Task::new`], with the tip site of the reach tasks named (the other tasks ignore it).
+    pub fn with_tip_site(
+        kind: TaskKind,
+        model_path: Option<&Path>,
+        tip_site: &str,
+    ) -> Result<Task> {
+        let model = match model_path {
+            Some(p) => Model::from_xml_path(p)?,
+            None => {
+                let (xml, label) = kind.builtin()?;
+                Model::from_xml_str(xml, label)?
+            }
+        };
+        Task::from_model_with_tip(kind, model, tip_site)
     }
 
     /// The task on a user's MJCF file.
@@ -198,6 +256,11 @@ impl Task {
 
     /// Binds a compiled model, checking that it has what the task needs.
     pub fn from_model(kind: TaskKind, model: Arc<Model>) -> Result<Task> {
+        Task::from_model_with_tip(kind, model, DEFAULT_TIP_SITE)
+    }
+
+    /// As [`Task::from_model`], with the tip site of the reach tasks named.
+    pub fn from_model_with_tip(kind: TaskKind, model: Arc<Model>, tip_site: &str) -> Result<Task> {
         let bad = |reason: String| SimError::TaskModel {
             origin: model.origin().to_string(),
             task: kind.name(),
@@ -224,6 +287,8 @@ impl Task {
         let want_nu = match kind {
             TaskKind::Reacher => 2,
             TaskKind::Pendulum => 1,
+            TaskKind::Arm7 => 7,
+            TaskKind::Reach => model.nu(),
         };
         if model.nu() != want_nu {
             return Err(bad(format!(
@@ -270,6 +335,11 @@ impl Task {
                     }),
                     4,
                 )
+            }
+            TaskKind::Arm7 | TaskKind::Reach => {
+                let r = ReachLayout::from_model(&model, tip_site).map_err(bad)?;
+                let n = r.n();
+                (Layout::Reach(r), 3 * n + 6)
             }
         };
         let (action_low, action_high) = (0..model.nu())
@@ -330,13 +400,27 @@ impl Task {
 
     /// A fresh environment with its own `mjData` (one per thread), already reset with seed 0.
     pub fn make_env(&self) -> Result<TaskEnv> {
+        let kin = match &self.layout {
+            Layout::Reach(r) => Some(Kinematics::new(
+                &self.model,
+                r.clone(),
+                IkOptions::default(),
+            )?),
+            _ => None,
+        };
+        let data = Data::new(&self.model)?;
+        let qpos0 = data.qpos().to_vec();
         let mut env = TaskEnv {
             task: self.clone(),
-            data: Data::new(&self.model)?,
+            data,
             obs: vec![0.0; self.spec.obs_dim],
             t: 0,
             kin_fresh: false,
             ctrl: vec![0.0; self.spec.act_dim],
+            kin,
+            qpos0,
+            goal: [0.0; 3],
+            joint_q: Vec::new(),
         };
         env.reset(0)?;
         Ok(env)
@@ -355,9 +439,18 @@ impl Task {
             (FeatureKind::JointServo, Layout::Reacher(r)) => {
                 Ok(FeatureMap::ReacherJointServo { l1: r.l1, l2: r.l2 })
             }
+            (FeatureKind::JointServo, Layout::Reach(r)) => {
+                Ok(FeatureMap::ReachJointServo { joints: r.n() })
+            }
             (k, Layout::Pendulum(_)) => Err(SimError::Config {
                 what: "features",
                 reason: format!("the {k:?} features exist for the reacher only"),
+            }),
+            (k, Layout::Reach(_)) => Err(SimError::Config {
+                what: "features",
+                reason: format!(
+                    "the {k:?} features exist for the two-link reacher only (use joint-servo or raw-bias)"
+                ),
             }),
         }
     }
@@ -371,6 +464,15 @@ impl Task {
             Layout::Pendulum(_) => FeatureMap::RawBias {
                 obs_dim: self.spec.obs_dim,
             },
+            Layout::Reach(r) => FeatureMap::ReachJointServo { joints: r.n() },
+        }
+    }
+
+    /// Reach tasks only: the model checks' result (joints, tip site, target body).
+    pub fn reach_layout(&self) -> Option<&ReachLayout> {
+        match &self.layout {
+            Layout::Reach(r) => Some(r),
+            _ => None,
         }
     }
 
@@ -378,12 +480,12 @@ impl Task {
     pub fn reacher_bodies(&self) -> Option<(usize, usize)> {
         match &self.layout {
             Layout::Reacher(r) => Some((r.tip, r.target)),
-            Layout::Pendulum(_) => None,
+            _ => None,
         }
     }
 }
 
-fn joint_type_name(t: u32) -> &'static str {
+pub(crate) fn joint_type_name(t: u32) -> &'static str {
     match t {
         mujoco_sys::mjJNT_FREE => "free",
         mujoco_sys::mjJNT_BALL => "ball",
@@ -401,9 +503,27 @@ pub struct TaskEnv {
     t: usize,
     kin_fresh: bool,
     ctrl: Vec<f64>,
+    /// Reach tasks: forward/inverse kinematics on a scratch mjData.
+    kin: Option<Kinematics>,
+    /// The model's qpos0 (reach: start pose centre and the unactuated joints' values for IK).
+    qpos0: Vec<f64>,
+    /// Reach tasks: the target point of this episode.
+    goal: [f64; 3],
+    /// Scratch: the actuated joints' angles.
+    joint_q: Vec<f64>,
 }
 
 impl TaskEnv {
+    /// Reach tasks: `(tip, target)` world positions at the current state.
+    pub fn reach_points(&mut self) -> Result<Option<([f64; 3], [f64; 3])>> {
+        let Layout::Reach(r) = &self.task.layout else {
+            return Ok(None);
+        };
+        let s = 3 * r.tip_site;
+        self.fresh_kinematics()?;
+        let x = &self.data.site_xpos()[s..s + 3];
+        Ok(Some(([x[0], x[1], x[2]], self.goal)))
+    }
     /// The task this environment runs.
     pub fn task(&self) -> &Task {
         &self.task
@@ -443,7 +563,32 @@ impl TaskEnv {
         Ok(())
     }
 
-    fn write_obs(&mut self) {
+    fn write_obs(&mut self) -> Result<()> {
+        if let Layout::Reach(r) = &self.task.layout {
+            let n = r.n();
+            let s = 3 * r.tip_site;
+            let tip = {
+                let x = &self.data.site_xpos()[s..s + 3];
+                [x[0], x[1], x[2]]
+            };
+            self.joint_q.clear();
+            self.joint_q
+                .extend(r.joints.iter().map(|j| self.data.qpos()[j.qadr]));
+            let kin = self.kin.as_mut().expect("reach environments own a solver");
+            let ik = kin.solve(self.data.qpos(), &self.joint_q, self.goal)?;
+            let (q, v) = (self.data.qpos(), self.data.qvel());
+            let o = &mut self.obs;
+            for (k, j) in r.joints.iter().enumerate() {
+                o[k] = q[j.qadr];
+                o[n + k] = v[j.dadr];
+                o[2 * n + 6 + k] = ik.q[k] - q[j.qadr];
+            }
+            for a in 0..3 {
+                o[2 * n + a] = self.goal[a];
+                o[2 * n + 3 + a] = tip[a] - self.goal[a];
+            }
+            return Ok(());
+        }
         let q = self.data.qpos();
         let v = self.data.qvel();
         match &self.task.layout {
@@ -470,7 +615,18 @@ impl TaskEnv {
                 o[2] = v[p.v[0]];
                 o[3] = v[p.v[1]];
             }
+            Layout::Reach(_) => unreachable!("handled above"),
         }
+        Ok(())
+    }
+
+    /// ‖site(tip) − goal‖ at the last kinematics pass.
+    fn site_distance(&self, site: usize) -> f64 {
+        let x = &self.data.site_xpos()[3 * site..3 * site + 3];
+        ((x[0] - self.goal[0]).powi(2)
+            + (x[1] - self.goal[1]).powi(2)
+            + (x[2] - self.goal[2]).powi(2))
+        .sqrt()
     }
 }
 
@@ -513,10 +669,27 @@ impl Env for TaskEnv {
                     *x += rng.random_range(-0.01..0.01);
                 }
             }
+            Layout::Reach(r) => {
+                let kin = self.kin.as_mut().expect("reach environments own a solver");
+                let aim = r.random_angles(&mut rng);
+                self.goal = kin.tip_at(&self.qpos0, &aim)?;
+                let q = self.data.qpos_mut();
+                for j in &r.joints {
+                    q[j.qadr] = j.clamp(q[j.qadr] + rng.random_range(-0.1..0.1));
+                }
+                let v = self.data.qvel_mut();
+                for j in &r.joints {
+                    v[j.dadr] = rng.random_range(-0.005..0.005);
+                }
+                if let Some((_, k)) = r.target {
+                    let goal = self.goal;
+                    self.data.mocap_pos_mut()[3 * k..3 * k + 3].copy_from_slice(&goal);
+                }
+            }
         }
         self.kin_fresh = false;
         self.fresh_kinematics()?;
-        self.write_obs();
+        self.write_obs()?;
         self.t = 0;
         Ok(())
     }
@@ -553,6 +726,11 @@ impl Env for TaskEnv {
                 self.fresh_kinematics()?;
                 Some(self.tip_distance(tip, target))
             }
+            (Layout::Reach(r), RewardTiming::Pre) => {
+                let site = r.tip_site;
+                self.fresh_kinematics()?;
+                Some(self.site_distance(site))
+            }
             _ => None,
         };
 
@@ -575,20 +753,30 @@ impl Env for TaskEnv {
             Layout::Reacher(r) => {
                 let (tip, target) = (r.tip, r.target);
                 self.fresh_kinematics()?;
-                self.write_obs();
+                self.write_obs()?;
                 let d = match pre_distance {
                     Some(d) => d,
                     None => self.tip_distance(tip, target),
                 };
                 -d - ctrl_cost
             }
+            Layout::Reach(r) => {
+                let site = r.tip_site;
+                self.fresh_kinematics()?;
+                self.write_obs()?;
+                let d = match pre_distance {
+                    Some(d) => d,
+                    None => self.site_distance(site),
+                };
+                -d - REACH_CTRL_COST * ctrl_cost
+            }
             Layout::Pendulum(_) => {
-                self.write_obs();
+                self.write_obs()?;
                 0.0
             }
         };
         let (reward, terminated) = match &self.task.layout {
-            Layout::Reacher(_) => (reward, false),
+            Layout::Reacher(_) | Layout::Reach(_) => (reward, false),
             Layout::Pendulum(_) => {
                 let fell = !self.obs.iter().all(|x| x.is_finite()) || self.obs[1].abs() > 0.2;
                 (if fell { 0.0 } else { 1.0 }, fell)

@@ -45,6 +45,8 @@ fn main() {
             .with_reward_timing(timing);
         let (m, se) = mean_se(&task, &reference_controller(TaskKind::Reacher), &eval);
         println!("reference servo, reward {timing}: mean return {m:.3} ± {se:.3} (seeds 0..1000)");
+        let (z, zse) = mean_se(&task, &DMatrix::zeros(2, 5), &eval);
+        println!("zero controller, reward {timing}: mean return {z:.3} ± {zse:.3} (seeds 0..1000)");
         if !grid {
             continue;
         }

@@ -126,10 +126,14 @@ pub fn reference_controller(kind: TaskKind) -> DMatrix<f64> {
 }
 
 /// Hand-tuned arm7 servo gains per joint on the joint-servo features (shoulder pan, shoulder
-/// lift, upper-arm roll, elbow flex, forearm roll, wrist flex, wrist roll).
+/// lift, upper-arm roll, elbow flex, forearm roll, wrist flex, wrist roll): a pattern set by
+/// hand (large joints get large gains), then the best of a 5 × 5 search over one scale for all
+/// kp and one for all kd, scored on start seeds 5000..5200
+/// (`cargo run --release -p sim --example arm7_reference -- --grid`). Mean return −16.47 ± 0.26
+/// over start seeds 0..1000, against −89.2 for doing nothing.
 pub const ARM7_KP: [f64; 7] = [4.0, 4.0, 2.0, 2.0, 1.0, 1.0, 0.5];
 /// Damping gains of the arm7 servo, on q̇/10.
-pub const ARM7_KD: [f64; 7] = [-4.0, -4.0, -1.5, -1.5, -0.5, -0.5, -0.2];
+pub const ARM7_KD: [f64; 7] = [-8.0, -8.0, -3.0, -3.0, -1.0, -1.0, -0.4];
 
 /// The diagonal joint servo `a_k = kp_k (q*_k − q_k) + kd_k q̇_k/10` on the reach features
 /// (n × (2n + 1)).

@@ -176,6 +176,18 @@ impl Default for IkOptions {
     }
 }
 
+impl IkOptions {
+    /// The settings the reach environments use every step for the servo target: 1 mm and at
+    /// most 20 steps (the servo needs a direction and a size, not a micrometre).
+    pub fn servo() -> IkOptions {
+        IkOptions {
+            tolerance: 1e-3,
+            max_iterations: 20,
+            ..IkOptions::default()
+        }
+    }
+}
+
 /// An IK solution: joint angles (actuated joints, in actuator order), remaining tip error and
 /// steps taken.
 #[derive(Debug, Clone, PartialEq)]

@@ -401,11 +401,7 @@ impl Task {
     /// A fresh environment with its own `mjData` (one per thread), already reset with seed 0.
     pub fn make_env(&self) -> Result<TaskEnv> {
         let kin = match &self.layout {
-            Layout::Reach(r) => Some(Kinematics::new(
-                &self.model,
-                r.clone(),
-                IkOptions::default(),
-            )?),
+            Layout::Reach(r) => Some(Kinematics::new(&self.model, r.clone(), IkOptions::servo())?),
             _ => None,
         };
         let data = Data::new(&self.model)?;

@@ -150,6 +150,7 @@ fn arm7_reset_targets_are_reachable_and_the_mocap_target_follows() {
     let mut env = t.make_env().unwrap();
     let target_body = t.reach_layout().unwrap().target.unwrap().0;
     let mut poses = Vec::new();
+    let mut solved = 0;
     for seed in 0..20 {
         env.reset(seed).unwrap();
         let (tip, goal) = env.reach_points().unwrap().unwrap();
@@ -178,11 +179,20 @@ fn arm7_reset_targets_are_reachable_and_the_mocap_target_follows() {
             .map(|a| (at[a] - goal[a]).powi(2))
             .sum::<f64>()
             .sqrt();
+        let start = (0..3)
+            .map(|a| (tip[a] - goal[a]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        // The per-step servo IK (at most 20 steps, 1 mm) gets most of the way at once.
         assert!(
-            err < 0.05,
-            "seed {seed}: IK target leaves the tip {err} m from the goal"
+            err < 0.5 * start,
+            "seed {seed}: IK target leaves the tip {err} m from the goal (start {start})"
         );
+        if err <= 1e-3 + 1e-12 {
+            solved += 1;
+        }
     }
+    assert!(solved >= 15, "{solved} of 20 reset IK solves within 1 mm");
 }
 
 #[test]

@@ -22,12 +22,15 @@ use crate::ui::Ui;
 #[derive(Debug, clap::Args)]
 pub struct BenchArgs {
     /// Task to measure.
-    #[arg(long, default_value = "reacher", value_parser = clap::builder::PossibleValuesParser::new(["reacher", "pendulum"]))]
+    #[arg(long, default_value = "reacher", value_parser = clap::builder::PossibleValuesParser::new(["reacher", "pendulum", "arm7", "reach"]))]
     env: String,
     /// Your own MJCF variant of the task instead of the built-in model (it must keep the
     /// task's joint, body and actuator names).
     #[arg(long, value_name = "PATH")]
     model: Option<PathBuf>,
+    /// Reach tasks: the site of the tool tip.
+    #[arg(long, default_value = sim::tasks::DEFAULT_TIP_SITE, value_name = "NAME")]
+    tip_site: String,
     /// Print one JSON object (keys: env, raw_steps_per_s, env_steps_per_s, step_cost_ratio,
     /// rollouts_per_s_1thread, rollouts_per_s_2threads, speedup) instead of a table.
     #[arg(long)]
@@ -63,10 +66,13 @@ pub fn run(args: BenchArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         bail!("--rounds must be at least 1, got 0");
     }
     sim::init().context("checking the MuJoCo library")?;
-    let task = Task::new(kind, args.model.as_deref()).with_context(|| match &args.model {
-        Some(p) => format!("loading --model {}", p.display()),
-        None => format!("loading the built-in {kind} model"),
-    })?;
+    let task =
+        Task::with_tip_site(kind, args.model.as_deref(), &args.tip_site).with_context(|| {
+            match &args.model {
+                Some(p) => format!("loading --model {}", p.display()),
+                None => format!("loading the built-in {kind} model"),
+            }
+        })?;
 
     let horizon = task.spec().horizon;
     let episodes = args.episodes.unwrap_or((50_000 / horizon).max(2));

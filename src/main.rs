@@ -39,6 +39,8 @@ enum Command {
     Train(Box<cmd::train::TrainArgs>),
     /// Run several methods over several seeds and compare rollouts-to-threshold.
     Compare(cmd::compare::CompareArgs),
+    /// Mean return of one fixed controller over many start states, with its standard error.
+    Evaluate(cmd::evaluate::EvaluateArgs),
 }
 
 fn main() -> ExitCode {
@@ -50,6 +52,7 @@ fn main() -> ExitCode {
         Command::BenchPick(a) => cmd::bench_pick::run(a, &ui),
         Command::Train(a) => cmd::train::run(*a, &ui),
         Command::Compare(a) => cmd::compare::run(a, &ui),
+        Command::Evaluate(a) => cmd::evaluate::run(a, &ui),
     };
     match result {
         Ok(code) => code,

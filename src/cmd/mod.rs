@@ -4,4 +4,5 @@ pub mod bandit;
 pub mod bench;
 pub mod bench_pick;
 pub mod compare;
+pub mod evaluate;
 pub mod train;

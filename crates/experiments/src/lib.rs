@@ -3,6 +3,8 @@
 //! - [`bandit`]: the seed paper's 1-D bandit experiments (`offbpg bandit`).
 //! - [`compare`]: many methods × seeds of one task in one run, with its CSV, Markdown and SVG
 //!   (`offbpg compare`).
+//! - [`evaluate`]: a fixed controller's mean return over many starts, with its Monte Carlo
+//!   error (`offbpg evaluate`).
 //! - [`pick_bench`]: the cost of one active pick against one rollout (`offbpg bench-pick`).
 //!
 //! Libraries never draw progress bars: every long function takes a callback instead.
@@ -10,6 +12,7 @@
 pub mod bandit;
 pub mod compare;
 pub mod error;
+pub mod evaluate;
 pub mod pick_bench;
 
 pub use error::ExperimentError;

@@ -1,0 +1,251 @@
+//! `evaluate`: the return of one fixed controller (no exploration) over many start states, with
+//! its Monte Carlo error. The same episodes as the training loop's evaluation
+//! ([`train::task::Task::run`] with a fixed start seed), run in parallel, in start order, so the
+//! figures do not depend on the thread count.
+//!
+//! Two families of start states:
+//! - [`Starts::Plain`]: reset seeds `first .. first + n`, as in Gymnasium's `reset(seed=s)`;
+//! - [`Starts::HeldOut`]: the training loop's held-out evaluation starts (`first .. first + n` of
+//!   the evaluation stream, [`train::seeds::Purpose::Eval`]), to measure the bias of the set a
+//!   run is judged on against a large reference set.
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use train::seeds::{stream_seed, Purpose};
+use train::task::{EpisodeSpec, Task};
+
+use crate::error::ExperimentError;
+
+/// Which start states to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Starts {
+    /// Reset seeds `first, first + 1, ...`.
+    Plain,
+    /// Positions `first, first + 1, ...` of the held-out evaluation stream.
+    HeldOut,
+}
+
+impl Starts {
+    /// The reset seed of position `i`.
+    pub fn reset_seed(self, i: u64) -> u64 {
+        match self {
+            Starts::Plain => i,
+            Starts::HeldOut => stream_seed(0, Purpose::Eval, i),
+        }
+    }
+}
+
+/// Mean return of a fixed controller and its Monte Carlo error.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalStats {
+    pub episodes: usize,
+    pub first_start: u64,
+    pub starts: Starts,
+    pub mean: f64,
+    /// Sample standard deviation of the per-episode returns (n − 1 in the denominator).
+    pub std: f64,
+    /// Standard error of the mean, std / √n.
+    pub stderr: f64,
+    pub min: f64,
+    pub max: f64,
+    /// Episodes cut short because the simulation became unstable (their returns are included).
+    pub diverged: usize,
+    /// Episodes that terminated before the horizon (the pendulum falling).
+    pub terminated: usize,
+    /// Mean episode length in steps.
+    pub mean_length: f64,
+}
+
+/// Mean, std, standard error of `returns` (std and stderr are 0 for a single episode).
+pub fn mean_std_stderr(returns: &[f64]) -> (f64, f64, f64) {
+    let n = returns.len() as f64;
+    if returns.is_empty() {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    let m = returns.iter().sum::<f64>() / n;
+    if returns.len() < 2 {
+        return (m, 0.0, 0.0);
+    }
+    let v = returns.iter().map(|r| (r - m) * (r - m)).sum::<f64>() / (n - 1.0);
+    (m, v.sqrt(), (v / n).sqrt())
+}
+
+/// Run the controller `weights` (row-major, action × feature, the task's feature map) on
+/// `episodes` starts from `first` in the family `starts`, over a pool of `threads`; `progress`
+/// is called with the number of episodes finished so far, in chunks.
+pub fn evaluate(
+    task: &dyn Task,
+    weights: &[f64],
+    starts: Starts,
+    first: u64,
+    episodes: usize,
+    threads: usize,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<EvalStats, ExperimentError> {
+    let expected = task.action_dim() * task.feature_dim();
+    if weights.len() != expected {
+        return Err(ExperimentError::invalid(
+            "--weights",
+            weights.len(),
+            format!(
+                "the task's controller has {} rows of {} features = {expected} weights",
+                task.action_dim(),
+                task.feature_dim()
+            ),
+        ));
+    }
+    if weights.iter().any(|w| !w.is_finite()) {
+        return Err(ExperimentError::invalid(
+            "--weights",
+            "a non-finite value",
+            "every weight must be finite",
+        ));
+    }
+    if episodes == 0 {
+        return Err(ExperimentError::invalid(
+            "--episodes",
+            0,
+            "must be at least 1",
+        ));
+    }
+    if first.checked_add(episodes as u64).is_none() {
+        return Err(ExperimentError::invalid(
+            "--first-start",
+            first,
+            "first start + episodes overflows",
+        ));
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()
+        .map_err(|e| ExperimentError::invalid("--threads", threads, e))?;
+    let mut returns = Vec::with_capacity(episodes);
+    let (mut diverged, mut terminated, mut steps) = (0usize, 0usize, 0usize);
+    const CHUNK: usize = 256;
+    let mut done = 0;
+    while done < episodes {
+        let n = CHUNK.min(episodes - done);
+        let specs: Vec<EpisodeSpec> = (done..done + n)
+            .map(|i| EpisodeSpec {
+                start_seed: starts.reset_seed(first + i as u64),
+                weights: weights.to_vec(),
+                noise: None,
+                record: false,
+            })
+            .collect();
+        let eps: Vec<_> = pool.install(|| specs.par_iter().map(|s| task.run(s)).collect());
+        for e in eps {
+            let e = e?;
+            returns.push(e.ret);
+            diverged += e.diverged as usize;
+            terminated += e.terminated as usize;
+            steps += e.length;
+        }
+        done += n;
+        progress(done);
+    }
+    let (mean, std, stderr) = mean_std_stderr(&returns);
+    Ok(EvalStats {
+        episodes,
+        first_start: first,
+        starts,
+        mean,
+        std,
+        stderr,
+        min: returns.iter().copied().fold(f64::INFINITY, f64::min),
+        max: returns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        diverged,
+        terminated,
+        mean_length: steps as f64 / episodes as f64,
+    })
+}
+
+/// Parse controller rows `"r1c1,r1c2,...;r2c1,..."` into a row-major vector, checking the shape
+/// against `rows × cols`.
+pub fn parse_weights(text: &str, rows: usize, cols: usize) -> Result<Vec<f64>, ExperimentError> {
+    let parts: Vec<&str> = text.trim().split(';').collect();
+    if parts.len() != rows {
+        return Err(ExperimentError::invalid(
+            "--weights",
+            text,
+            format!("expected {rows} row(s) separated by ';', got {}", parts.len()),
+        ));
+    }
+    let mut out = Vec::with_capacity(rows * cols);
+    for (r, row) in parts.iter().enumerate() {
+        let vals: Vec<&str> = row.split(',').collect();
+        if vals.len() != cols {
+            return Err(ExperimentError::invalid(
+                "--weights",
+                text,
+                format!(
+                    "row {} has {} value(s), the task's features need {cols}",
+                    r + 1,
+                    vals.len()
+                ),
+            ));
+        }
+        for v in vals {
+            let x: f64 = v.trim().parse().map_err(|_| {
+                ExperimentError::invalid("--weights", text, format!("`{}` is not a number", v.trim()))
+            })?;
+            if !x.is_finite() {
+                return Err(ExperimentError::invalid(
+                    "--weights",
+                    text,
+                    format!("`{}` is not finite", v.trim()),
+                ));
+            }
+            out.push(x);
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use train::task::toy::Quadratic;
+
+    #[test]
+    fn weights_parse_by_rows_and_reject_bad_shapes() {
+        assert_eq!(
+            parse_weights("1,2,3;4,5,6", 2, 3).unwrap(),
+            vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+        );
+        assert!(parse_weights("1,2,3", 2, 3).is_err());
+        assert!(parse_weights("1,2;4,5,6", 2, 3).is_err());
+        assert!(parse_weights("1,x,3;4,5,6", 2, 3).is_err());
+        assert!(parse_weights("1,inf,3;4,5,6", 2, 3).is_err());
+    }
+
+    #[test]
+    fn stats_match_closed_forms() {
+        let (m, s, se) = mean_std_stderr(&[1.0, 2.0, 3.0, 6.0]);
+        assert!((m - 3.0).abs() < 1e-12);
+        // sample variance (4 + 1 + 0 + 9) / 3
+        assert!((s - (14.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert!((se - s / 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn noisy_quadratic_mean_is_within_its_error_and_thread_count_free() {
+        // R(w) = −|w − w*|² + U(±√3·0.5) noise: mean −|w − w*|², per-episode std 0.5.
+        let task = Quadratic {
+            target: vec![1.0, -1.0],
+            noise: 0.5,
+        };
+        let w = [0.0, 0.0];
+        let a = evaluate(&task, &w, Starts::Plain, 0, 4000, 1, &|_| {}).unwrap();
+        let b = evaluate(&task, &w, Starts::Plain, 0, 4000, 3, &|_| {}).unwrap();
+        assert_eq!(a, b);
+        assert!((a.mean + 2.0).abs() < 4.0 * a.stderr, "{a:?}");
+        assert!((a.std - 0.5).abs() < 0.05, "{a:?}");
+        let h = evaluate(&task, &w, Starts::HeldOut, 0, 100, 2, &|_| {}).unwrap();
+        assert_ne!(h.mean, evaluate(&task, &w, Starts::Plain, 0, 100, 2, &|_| {}).unwrap().mean);
+        assert!(evaluate(&task, &[0.0], Starts::Plain, 0, 10, 1, &|_| {}).is_err());
+        assert!(evaluate(&task, &w, Starts::Plain, 0, 0, 1, &|_| {}).is_err());
+    }
+}

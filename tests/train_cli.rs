@@ -101,7 +101,7 @@ fn tiny_run_writes_five_files_and_a_readable_mcap_then_refuses_to_overwrite() {
     let curve = std::fs::read_to_string(out.join("curve.csv")).unwrap();
     assert_eq!(
         curve.lines().next().unwrap(),
-        "rollouts,env_steps,eval_return,bq_variance"
+        "rollouts,env_steps,eval_return,bq_variance,eval_starts"
     );
     assert_eq!(curve.lines().count(), 4);
 

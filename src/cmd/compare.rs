@@ -63,6 +63,23 @@ pub struct CompareArgs {
     /// All episodes of a batch start from the same start state (common random numbers).
     #[arg(long)]
     pub shared_starts: bool,
+    /// Held-out starts of the full evaluation set, on which the threshold is judged
+    /// [default: pendulum 5, reacher 800].
+    #[arg(long, value_name = "N")]
+    pub eval_episodes: Option<usize>,
+    /// Screen: each evaluation runs this many held-out starts first, then doubles them up to
+    /// the full set, stopping at a stage whose mean + Z stderr is below the threshold; the
+    /// threshold is judged on the full set only (0: the full set every time) [default:
+    /// pendulum 0, reacher 20].
+    #[arg(long, value_name = "N")]
+    pub screen_episodes: Option<usize>,
+    /// Z of --screen-episodes [default: 3].
+    #[arg(long, value_name = "Z")]
+    pub screen_z: Option<f64>,
+    /// After an evaluation past the first screen stage, screen only on the first stage for
+    /// the next N learning rollouts (0: no limit) [default: 0].
+    #[arg(long, value_name = "N")]
+    pub screen_gap: Option<usize>,
     /// BPG model for off-bpg and bpg: 1 or 2.
     #[arg(long, default_value_t = 1)]
     pub bq_model: u8,
@@ -157,6 +174,18 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
                 c.adapt_std = false;
             }
             c.shared_starts = args.shared_starts;
+            if let Some(v) = args.eval_episodes {
+                c.eval_episodes = v;
+            }
+            if let Some(v) = args.screen_episodes {
+                c.screen_episodes = v;
+            }
+            if let Some(v) = args.screen_z {
+                c.screen_z = v;
+            }
+            if let Some(v) = args.screen_gap {
+                c.screen_gap = v;
+            }
             if let Some(v) = args.ars_directions {
                 c.ars_directions = v;
             }
@@ -226,17 +255,19 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         .collect::<Vec<_>>()
         .join(" ");
     let md = compare::compare_md(&rows, &args.env, threshold, budget, &command);
-    let mut curves = String::from("method,seed,rollouts,env_steps,eval_return,bq_variance\n");
+    let mut curves =
+        String::from("method,seed,rollouts,env_steps,eval_return,bq_variance,eval_starts\n");
     for r in &results {
         for p in &r.curve {
             curves.push_str(&format!(
-                "{},{},{},{},{},{}\n",
+                "{},{},{},{},{},{},{}\n",
                 r.method,
                 r.seed,
                 p.rollouts,
                 p.env_steps,
                 p.eval_return,
-                p.bq_variance.map(|v| v.to_string()).unwrap_or_default()
+                p.bq_variance.map(|v| v.to_string()).unwrap_or_default(),
+                p.eval_starts
             ));
         }
     }

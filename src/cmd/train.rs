@@ -67,6 +67,7 @@ pub struct TrainArgs {
     #[arg(long, value_name = "DIR", conflicts_with_all = [
         "env", "method", "exploration", "features", "samples", "budget", "seed", "out", "model", "force",
         "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "shared_starts", "eval_episodes",
+        "screen_episodes", "screen_z", "screen_gap",
         "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
         "sampler_starts", "sampler_steps", "ars_directions", "ars_top", "ars_step", "ars_noise",
         "reuse", "reward_timing",
@@ -99,9 +100,23 @@ pub struct TrainArgs {
     /// All episodes of a batch start from the same start state (common random numbers).
     #[arg(long)]
     pub shared_starts: bool,
-    /// Held-out start states per evaluation [default: per task].
+    /// Held-out start states of the full evaluation set, on which the threshold is judged
+    /// [default: pendulum 5, reacher 800].
     #[arg(long)]
     pub eval_episodes: Option<usize>,
+    /// Screen: each evaluation runs this many held-out starts first, then doubles them up to
+    /// the full set, stopping at a stage whose mean + Z stderr is below the threshold; the
+    /// threshold is judged on the full set only (0: the full set every time) [default:
+    /// pendulum 0, reacher 20].
+    #[arg(long, value_name = "N")]
+    pub screen_episodes: Option<usize>,
+    /// Z of --screen-episodes.
+    #[arg(long, value_name = "Z")]
+    pub screen_z: Option<f64>,
+    /// After an evaluation past the first screen stage, screen only on the first stage for
+    /// the next N learning rollouts (bounds the cost near the threshold; 0: no limit).
+    #[arg(long, value_name = "N")]
+    pub screen_gap: Option<usize>,
     /// Evaluate the mean policy after every N updates.
     #[arg(long, default_value_t = 1, value_name = "N")]
     pub eval_every: usize,
@@ -181,6 +196,15 @@ impl TrainArgs {
         c.shared_starts = self.shared_starts;
         if let Some(v) = self.eval_episodes {
             c.eval_episodes = v;
+        }
+        if let Some(v) = self.screen_episodes {
+            c.screen_episodes = v;
+        }
+        if let Some(v) = self.screen_z {
+            c.screen_z = v;
+        }
+        if let Some(v) = self.screen_gap {
+            c.screen_gap = v;
         }
         c.eval_every = self.eval_every;
         if let Some(v) = self.threshold {

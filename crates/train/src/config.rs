@@ -141,6 +141,10 @@ impl FromStr for UpdateRule {
     }
 }
 
+fn default_screen_z() -> f64 {
+    3.0
+}
+
 /// Environments known to the command line.
 pub const KNOWN_ENVS: [&str; 2] = ["reacher", "pendulum"];
 
@@ -159,8 +163,12 @@ pub struct EnvDefaults {
     pub kl: f64,
     /// Step size of the plain step.
     pub step_size: f64,
-    /// Held-out evaluation episodes per evaluation.
+    /// Held-out evaluation episodes of the full (decision) set.
     pub eval_episodes: usize,
+    /// Held-out episodes of the screen evaluated first (0: always the full set).
+    pub screen_episodes: usize,
+    /// A screen stage stops the evaluation when its mean + z·stderr is below the threshold.
+    pub screen_z: f64,
     /// ARS step size and perturbation scale.
     pub ars_step: f64,
     pub ars_noise: f64,
@@ -183,6 +191,8 @@ impl EnvDefaults {
                 kl: 1.0,
                 step_size: 0.05,
                 eval_episodes: 5,
+                screen_episodes: 0,
+                screen_z: 3.0,
                 ars_step: 0.1,
                 ars_noise: 0.1,
                 ars_directions: 4,
@@ -196,7 +206,12 @@ impl EnvDefaults {
                 init_std: 0.3,
                 kl: 0.1,
                 step_size: 0.05,
-                eval_episodes: 10,
+                // 800 common starts: standard error ≤ 0.05 at the per-episode std ≈ 1.4 of a
+                // good servo. Screen stages of 20, 40, 80, ... starts stop far from the
+                // threshold.
+                eval_episodes: 800,
+                screen_episodes: 20,
+                screen_z: 3.0,
                 ars_step: 0.02,
                 ars_noise: 0.03,
                 ars_directions: 8,
@@ -249,8 +264,23 @@ pub struct TrainConfig {
     /// Learn the exploration std too (false: only the mean moves; the whole KL budget of a
     /// natural step goes to it).
     pub adapt_std: bool,
-    /// Held-out evaluation episodes per evaluation.
+    /// Held-out evaluation episodes of the full set, on which the threshold is judged.
     pub eval_episodes: usize,
+    /// Screen: an evaluation runs the first `screen_episodes` held-out starts, then doubles
+    /// the count (40, 80, ...) up to the full set, and stops early at a stage whose mean +
+    /// `screen_z` standard errors is below the threshold (never at the last evaluation).
+    /// The threshold is judged on the full set only. 0 (or ≥ `eval_episodes`): the full set
+    /// every time. Absent in older configs: 0.
+    #[serde(default)]
+    pub screen_episodes: usize,
+    /// See `screen_episodes`.
+    #[serde(default = "default_screen_z")]
+    pub screen_z: f64,
+    /// After an evaluation that went past the screen's first stage, the next this many
+    /// learning rollouts are screened on the first stage only (bounds the cost of a policy
+    /// that hovers just under the threshold; 0: no limit). Absent in older configs: 0.
+    #[serde(default)]
+    pub screen_gap: usize,
     /// Evaluate after every this many updates.
     pub eval_every: usize,
     /// Threshold on the evaluation return.
@@ -309,6 +339,9 @@ impl TrainConfig {
             adapt_std: true,
             shared_starts: false,
             eval_episodes: d.eval_episodes,
+            screen_episodes: d.screen_episodes,
+            screen_z: d.screen_z,
+            screen_gap: 0,
             eval_every: 1,
             threshold: d.threshold,
             stop_at_threshold: true,
@@ -401,6 +434,13 @@ impl TrainConfig {
         pos_f("--ars-step", self.ars_step)?;
         pos_f("--ars-noise", self.ars_noise)?;
         pos_f("--fisher-damping", self.fisher_damping)?;
+        if !(self.screen_z.is_finite() && self.screen_z >= 0.0) {
+            return Err(TrainError::invalid(
+                "--screen-z",
+                self.screen_z,
+                "must be a finite number ≥ 0",
+            ));
+        }
         if !self.threshold.is_finite() {
             return Err(TrainError::invalid(
                 "--threshold",

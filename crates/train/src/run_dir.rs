@@ -85,14 +85,16 @@ pub fn read_json<T: DeserializeOwned>(path: &Path, what: &'static str) -> Result
     })
 }
 
-/// `curve.csv`: `rollouts,env_steps,eval_return,bq_variance` (last empty without BQ).
+/// `curve.csv`: `rollouts,env_steps,eval_return,bq_variance,eval_starts` (`bq_variance`
+/// empty without BQ; `eval_starts`: the held-out starts the return is over, the full set or
+/// the screen).
 pub fn curve_csv(curve: &[CurvePoint]) -> String {
-    let mut s = String::from("rollouts,env_steps,eval_return,bq_variance\n");
+    let mut s = String::from("rollouts,env_steps,eval_return,bq_variance,eval_starts\n");
     for p in curve {
         let v = p.bq_variance.map(|v| format!("{v}")).unwrap_or_default();
         s.push_str(&format!(
-            "{},{},{},{}\n",
-            p.rollouts, p.env_steps, p.eval_return, v
+            "{},{},{},{},{}\n",
+            p.rollouts, p.env_steps, p.eval_return, v, p.eval_starts
         ));
     }
     s

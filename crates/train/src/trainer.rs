@@ -32,6 +32,11 @@ pub struct CurvePoint {
     pub env_steps: u64,
     /// Mean return of the mean policy on the held-out start states.
     pub eval_return: f64,
+    /// How many held-out starts `eval_return` is over: the full set (`eval_episodes`), on which
+    /// the threshold is judged, or the screen (`screen_episodes`). Absent in older
+    /// checkpoints: 0 (they always used the full set).
+    #[serde(default)]
+    pub eval_starts: usize,
     /// BQ variance of the last gradient estimate (Bayesian methods).
     pub bq_variance: Option<f64>,
 }
@@ -64,6 +69,9 @@ pub struct TrainState {
     pub finished: bool,
     /// Wall-clock seconds spent so far (all segments).
     pub wall_seconds: f64,
+    /// Learning rollouts at the last evaluation that went past the screen's first stage.
+    #[serde(default)]
+    pub last_deep_eval: Option<usize>,
 }
 
 /// Facts about one learning episode, for observers.
@@ -204,6 +212,7 @@ impl<'t> Trainer<'t> {
                 active_picks: 0,
                 finished: false,
                 wall_seconds: 0.0,
+                last_deep_eval: None,
             },
             config,
             task,
@@ -292,8 +301,18 @@ impl<'t> Trainer<'t> {
             iterations: s.iteration,
             eval_episodes: s.eval_episodes,
             eval_env_steps: s.eval_env_steps,
-            final_eval_return: s.curve.last().map(|p| p.eval_return),
-            best_eval_return: s.curve.iter().map(|p| p.eval_return).reduce(f64::max),
+            final_eval_return: s
+                .curve
+                .iter()
+                .rev()
+                .find(|p| self.is_full(p))
+                .map(|p| p.eval_return),
+            best_eval_return: s
+                .curve
+                .iter()
+                .filter(|p| self.is_full(p))
+                .map(|p| p.eval_return)
+                .reduce(f64::max),
             threshold: c.threshold,
             rollouts_to_threshold: s.rollouts_to_threshold,
             reached: s.rollouts_to_threshold.is_some(),
@@ -319,8 +338,8 @@ impl<'t> Trainer<'t> {
         stop: &AtomicBool,
     ) -> Result<RunEnd, TrainError> {
         if self.state.curve.is_empty() {
-            let ret = self.evaluate()?;
-            self.record_eval(ret, None);
+            let (ret, starts) = self.evaluation(false)?;
+            self.record_eval(ret, starts, None);
             if self.threshold_stop() {
                 self.state.finished = true;
             }
@@ -352,23 +371,77 @@ impl<'t> Trainer<'t> {
         self.config.stop_at_threshold && self.state.rollouts_to_threshold.is_some()
     }
 
-    fn record_eval(&mut self, eval_return: f64, bq_variance: Option<f64>) {
+    /// The curve point is over the full held-out set (older checkpoints record 0: full).
+    fn is_full(&self, p: &CurvePoint) -> bool {
+        p.eval_starts == 0 || p.eval_starts >= self.config.eval_episodes
+    }
+
+    fn record_eval(&mut self, eval_return: f64, eval_starts: usize, bq_variance: Option<f64>) {
+        let full = eval_starts >= self.config.eval_episodes;
         let s = &mut self.state;
         s.curve.push(CurvePoint {
             rollouts: s.rollouts,
             env_steps: s.env_steps,
             eval_return,
+            eval_starts,
             bq_variance,
         });
-        if s.rollouts_to_threshold.is_none() && eval_return >= self.config.threshold {
+        // The threshold is judged on the full set only.
+        if full && s.rollouts_to_threshold.is_none() && eval_return >= self.config.threshold {
             s.rollouts_to_threshold = Some(s.rollouts);
         }
     }
 
-    /// Mean return of the mean policy over the held-out start states.
+    /// One scheduled evaluation on the held-out starts. Without a screen, the full set. With
+    /// one, stages of `screen_episodes`, twice that, ... up to the full set, stopping at the
+    /// first stage whose mean + `screen_z` standard errors is below the threshold (never when
+    /// `last` is set). Returns the mean and how many starts it is over.
+    ///
+    /// The stages only decide *whether* to go on: every threshold decision is the mean over
+    /// the same full set of common starts, so a policy never passes on a small stage's luck.
+    /// A policy that a stage wrongly turns away is evaluated again after the next update, so
+    /// the screen can only delay a crossing, and z = 3 makes that rare (a one-sided 3σ event
+    /// for a policy at the threshold).
+    fn evaluation(&mut self, last: bool) -> Result<(f64, usize), TrainError> {
+        let full = self.config.eval_episodes;
+        let screen = self.config.screen_episodes;
+        if screen == 0 || screen >= full {
+            let r = self.evaluate_range(0, full)?;
+            return Ok((r.iter().sum::<f64>() / full as f64, full));
+        }
+        let mut returns = self.evaluate_range(0, screen)?;
+        let thr = self.config.threshold;
+        let z = self.config.screen_z;
+        let gap_blocks = self
+            .state
+            .last_deep_eval
+            .is_some_and(|r| self.state.rollouts < r + self.config.screen_gap);
+        loop {
+            let n = returns.len();
+            let (mean, se) = mean_se(&returns);
+            if n >= full {
+                return Ok((mean, n));
+            }
+            if !last && (mean + z * se < thr || gap_blocks) {
+                return Ok((mean, n));
+            }
+            self.state.last_deep_eval = Some(self.state.rollouts);
+            let next = (2 * n).min(full);
+            returns.extend(self.evaluate_range(n, next)?);
+        }
+    }
+
+    /// Mean return of the mean policy over the full held-out set.
     pub fn evaluate(&mut self) -> Result<f64, TrainError> {
+        let n = self.config.eval_episodes;
+        Ok(self.evaluate_range(0, n)?.iter().sum::<f64>() / n as f64)
+    }
+
+    /// Returns of the mean policy on held-out starts `from..to`, counted as evaluation
+    /// episodes (never as learning rollouts).
+    fn evaluate_range(&mut self, from: usize, to: usize) -> Result<Vec<f64>, TrainError> {
         let weights = self.state.policy.eval_controller();
-        let specs: Vec<EpisodeSpec> = (0..self.config.eval_episodes)
+        let specs: Vec<EpisodeSpec> = (from..to)
             .map(|i| EpisodeSpec {
                 start_seed: stream_seed(0, Purpose::Eval, i as u64),
                 weights: weights.clone(),
@@ -380,14 +453,14 @@ impl<'t> Trainer<'t> {
         let results: Vec<Result<Episode, TrainError>> = self
             .pool
             .install(|| specs.par_iter().map(|s| task.run(s)).collect());
-        let mut total = 0.0;
+        let mut out = Vec::with_capacity(to - from);
         for r in results {
             let ep = r?;
-            total += ep.ret;
+            out.push(ep.ret);
             self.state.eval_env_steps += ep.length as u64;
             self.state.eval_episodes += 1;
         }
-        Ok(total / self.config.eval_episodes as f64)
+        Ok(out)
     }
 
     fn spec(&self, plan: &Planned, episode: u64) -> EpisodeSpec {
@@ -557,8 +630,8 @@ impl<'t> Trainer<'t> {
         self.state.iteration += 1;
         let last = self.state.rollouts >= self.config.budget;
         let eval_return = if self.state.iteration.is_multiple_of(self.config.eval_every) || last {
-            let r = self.evaluate()?;
-            self.record_eval(r, est.bq_variance);
+            let (r, starts) = self.evaluation(last)?;
+            self.record_eval(r, starts, est.bq_variance);
             Some(r)
         } else {
             None
@@ -578,6 +651,17 @@ impl<'t> Trainer<'t> {
         })?;
         Ok(RunEnd::Finished)
     }
+}
+
+/// Mean and standard error (0 for fewer than two values).
+fn mean_se(x: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    let m = x.iter().sum::<f64>() / n;
+    if x.len() < 2 {
+        return (m, 0.0);
+    }
+    let v = x.iter().map(|r| (r - m) * (r - m)).sum::<f64>() / (n - 1.0);
+    (m, (v / n).sqrt())
 }
 
 fn ctx<'a>(

@@ -6,7 +6,9 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+use anyhow::Context;
 use experiments::compare::{self, RunResult};
+use train::estimator::registry;
 use train::run_dir;
 use train::sim_task::SimTask;
 use train::{Method, TrainConfig};
@@ -139,7 +141,10 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
             methods.push(m);
         }
     }
-    let exploration = args.exploration.parse()?;
+    let exploration = args
+        .exploration
+        .parse()
+        .context("invalid value for --exploration")?;
     let reward_timing: sim::RewardTiming = args
         .reward_timing
         .parse()
@@ -201,12 +206,13 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
             if let Some(v) = args.trust_region {
                 c.trust_region = v;
             }
+            let spec = registry::spec(m);
             if let Some(v) = args.reuse {
-                if matches!(m, Method::OffBpg | Method::Bpg | Method::OffBpgSe) {
+                if spec.reuse {
                     c.reuse = v;
                 }
             }
-            if matches!(m, Method::OffBpg | Method::Bpg) {
+            if spec.bq_models {
                 c.bq_model = args.bq_model;
             }
             c.validate()?;

@@ -172,7 +172,10 @@ impl TrainArgs {
             .reward_timing
             .parse()
             .map_err(|e| anyhow::anyhow!("--reward-timing: {e}"))?;
-        c.exploration = self.exploration.parse()?;
+        c.exploration = self
+            .exploration
+            .parse()
+            .context("invalid value for --exploration")?;
         c.seed = self.seed;
         c.update = self.update.parse()?;
         if let Some(v) = self.samples {

@@ -24,17 +24,19 @@ pub mod config;
 pub mod error;
 pub mod estimator;
 pub mod log_observer;
-pub mod policy_state;
 pub mod run_dir;
 pub mod seeds;
 pub mod sim_task;
 pub mod stats;
 pub mod task;
+pub mod tasks;
 pub mod trainer;
 pub mod update;
+pub mod vocab;
 
-pub use config::{Exploration, Method, TrainConfig, UpdateRule};
+pub use config::TrainConfig;
 pub use error::TrainError;
 pub use trainer::{
     Checkpoint, CurvePoint, IterationReport, Observer, RunEnd, Summary, TrainState, Trainer,
 };
+pub use vocab::{Exploration, Method, UpdateRule};

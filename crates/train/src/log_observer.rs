@@ -53,16 +53,14 @@ impl LogObserver {
                 meta.insert(k, s);
             }
         }
-        let json = serde_json::to_string(config).map_err(|source| {
-            log_err(
-                path,
-                LogError::Json {
-                    topic: episode_log::CONFIG_METADATA,
-                    source,
-                },
-            )
-        })?;
-        meta.insert("config_json".into(), json);
+        meta.insert(
+            "config_json".into(),
+            serde_json::to_string(config).map_err(|source| TrainError::Json {
+                path: path.to_path_buf(),
+                what: "configuration",
+                source,
+            })?,
+        );
         cfg.metadata = meta;
         let logger = McapLogger::create(path, cfg).map_err(|e| log_err(path, e))?;
         let bodies = scene.bodies.len();

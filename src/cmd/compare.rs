@@ -10,6 +10,7 @@ use anyhow::Context;
 use experiments::compare::{self, RunResult};
 use train::estimator::registry;
 use train::run_dir;
+use train::seeds::{SeedRole, TUNING_SEEDS};
 use train::sim_task::SimTask;
 use train::{Method, TrainConfig};
 
@@ -19,7 +20,8 @@ use crate::ui::Ui;
 ///
 /// Runs every (method, seed) with the per-task defaults of `offbpg train` (each run on one
 /// thread, runs spread over --threads; results do not depend on the thread count) and writes
-/// compare.csv, compare.md, learning_curves.svg, curves.csv and config.json into --out.
+/// compare.csv, compare.md, learning_curves.svg, curves.csv, config.json and seeds.json (the
+/// seeds' role: tuning or evaluation) into --out.
 #[derive(Debug, clap::Args)]
 pub struct CompareArgs {
     /// Task: reacher or pendulum.
@@ -31,9 +33,14 @@ pub struct CompareArgs {
     /// Number of seeds per method (seeds first-seed .. first-seed + N − 1).
     #[arg(long, default_value_t = 10)]
     pub seeds: usize,
-    /// First seed.
-    #[arg(long, default_value_t = 0)]
+    /// First seed. Seeds 0–99 are reserved for tuning (every default was chosen on seeds
+    /// 0–19); the default, 100, starts the evaluation seeds.
+    #[arg(long, default_value_t = train::seeds::FIRST_EVALUATION_SEED)]
     pub first_seed: u64,
+    /// What the seeds are for: tuning (inside 0–99) or evaluation (disjoint from them; an
+    /// error otherwise) [default: from the seeds]. Written into compare.md and seeds.json.
+    #[arg(long, value_name = "tuning|evaluation")]
+    pub seed_role: Option<String>,
     /// Learning-rollout budget per run [default: per task, pendulum 200, reacher 2000].
     #[arg(long)]
     pub budget: Option<usize>,
@@ -115,7 +122,8 @@ pub struct CompareArgs {
     pub force: bool,
 }
 
-const FILES: [&str; 5] = [
+const FILES: [&str; 6] = [
+    "seeds.json",
     "compare.csv",
     "compare.md",
     "learning_curves.svg",
@@ -149,6 +157,25 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         .reward_timing
         .parse()
         .map_err(|e| anyhow::anyhow!("--reward-timing: {e}"))?;
+    let derived = SeedRole::of(args.first_seed, args.seeds as u64);
+    let seed_role = match &args.seed_role {
+        None => derived,
+        Some(r) => {
+            let r: SeedRole = r.parse()?;
+            if r == SeedRole::Evaluation && derived == SeedRole::Tuning {
+                anyhow::bail!(
+                    "invalid value for --seed-role: evaluation (seeds {}..{} overlap the tuning \
+                     seeds {}..{}; use --first-seed {} or later)",
+                    args.first_seed,
+                    args.first_seed + args.seeds as u64,
+                    TUNING_SEEDS.start,
+                    TUNING_SEEDS.end,
+                    TUNING_SEEDS.end
+                );
+            }
+            r
+        }
+    };
     let mut configs = Vec::new();
     for &m in &methods {
         for k in 0..args.seeds {
@@ -233,6 +260,15 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     )?;
     run_dir::prepare(&dir, args.force, &FILES)?;
     run_dir::write_json(&dir.join("config.json"), &configs)?;
+    run_dir::write_json(
+        &dir.join("seeds.json"),
+        &serde_json::json!({
+            "role": seed_role.name(),
+            "first_seed": args.first_seed,
+            "seeds": args.seeds,
+            "tuning_seeds": [TUNING_SEEDS.start, TUNING_SEEDS.end],
+        }),
+    )?;
 
     let stop = Arc::new(AtomicBool::new(false));
     {
@@ -261,6 +297,19 @@ pub fn run(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         .collect::<Vec<_>>()
         .join(" ");
     let md = compare::compare_md(&rows, &args.env, threshold, budget, &command);
+    let note = format!(
+        "Seeds {}–{}: {} seeds (defaults were tuned on seeds inside {}–{}).\n\n",
+        args.first_seed,
+        args.first_seed + args.seeds as u64 - 1,
+        seed_role.name(),
+        TUNING_SEEDS.start,
+        TUNING_SEEDS.end - 1
+    );
+    // after the heading and the command line
+    let md = match md.match_indices("\n\n").nth(1) {
+        Some((i, _)) => format!("{}{note}{}", &md[..i + 2], &md[i + 2..]),
+        None => format!("{md}\n{note}"),
+    };
     let mut curves =
         String::from("method,seed,rollouts,env_steps,eval_return,bq_variance,eval_starts\n");
     for r in &results {

@@ -21,6 +21,58 @@ pub enum Purpose {
     Eval = 5,
 }
 
+/// Run seeds reserved for tuning. Every default of this crate was chosen on run seeds 0–19;
+/// the whole range 0..100 is kept for tuning, and every published comparison uses run seeds
+/// from [`FIRST_EVALUATION_SEED`] on, which no default has seen.
+pub const TUNING_SEEDS: std::ops::Range<u64> = 0..100;
+
+/// The first run seed of the published comparisons (evaluation seeds 100, 101, ...).
+pub const FIRST_EVALUATION_SEED: u64 = TUNING_SEEDS.end;
+
+/// What a set of run seeds is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SeedRole {
+    /// Choosing defaults: seeds inside [`TUNING_SEEDS`].
+    Tuning,
+    /// Reporting: seeds disjoint from [`TUNING_SEEDS`].
+    Evaluation,
+}
+
+impl SeedRole {
+    pub fn name(self) -> &'static str {
+        match self {
+            SeedRole::Tuning => "tuning",
+            SeedRole::Evaluation => "evaluation",
+        }
+    }
+
+    /// The role of the seeds `first .. first + count`: evaluation when none is a tuning seed.
+    pub fn of(first: u64, count: u64) -> SeedRole {
+        let end = first.saturating_add(count);
+        if end <= TUNING_SEEDS.start || first >= TUNING_SEEDS.end {
+            SeedRole::Evaluation
+        } else {
+            SeedRole::Tuning
+        }
+    }
+}
+
+impl std::str::FromStr for SeedRole {
+    type Err = crate::TrainError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "tuning" => Ok(SeedRole::Tuning),
+            "evaluation" => Ok(SeedRole::Evaluation),
+            _ => Err(crate::TrainError::invalid(
+                "--seed-role",
+                s,
+                "expected tuning or evaluation",
+            )),
+        }
+    }
+}
+
 /// SplitMix64 finaliser: a bijective mixer with good avalanche.
 fn mix(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -51,6 +103,15 @@ pub fn stream(seed: u64, purpose: Purpose, index: u64) -> ChaCha8Rng {
 mod tests {
     use super::*;
     use rand::Rng;
+
+    #[test]
+    fn seed_roles_follow_the_tuning_range() {
+        assert_eq!(SeedRole::of(0, 10), SeedRole::Tuning);
+        assert_eq!(SeedRole::of(95, 10), SeedRole::Tuning);
+        assert_eq!(SeedRole::of(100, 10), SeedRole::Evaluation);
+        assert_eq!(SeedRole::of(FIRST_EVALUATION_SEED, 1), SeedRole::Evaluation);
+        assert!("held-out".parse::<SeedRole>().is_err());
+    }
 
     #[test]
     fn streams_differ_by_every_part_of_their_name() {

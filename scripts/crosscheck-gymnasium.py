@@ -7,8 +7,15 @@ Runs the same fixed controllers over the same number of random starts in Gymnasi
 (|difference| <= Z * combined standard error). Start states are drawn independently on each side
 (the two simulators use different random streams), so only the means can be compared.
 
+Setup (once): pip install "gymnasium[mujoco]" numpy, and cargo build --release.
+
 Usage: scripts/crosscheck-gymnasium.py [--offbpg PATH] [--episodes N] [--z Z] [--json OUT]
-Exit status 0 when every controller agrees, 1 otherwise.
+Exit status 0 when every controller agrees, 1 otherwise. With 1000 starts per side it takes a
+few minutes (the pendulum's 1000-step episodes in Python dominate). A documented check, not CI.
+
+The controllers are linear in offbpg's default features (reacher: the joint servo with
+nearest-solution IK, recomputed here from Gymnasium's observation; pendulum: observation plus
+bias), and actions are clipped to the control range as both environments do.
 """
 import argparse
 import json

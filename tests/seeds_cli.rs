@@ -10,8 +10,20 @@ fn compare_records_the_seed_role_and_refuses_overlapping_evaluation_seeds() {
     let dir = scratch("offbpg-seeds-cli", "eval");
     let d = dir.to_str().unwrap();
     let base = [
-        "compare", "--env", "pendulum", "--methods", "bpg", "--seeds", "2", "--budget", "10",
-        "--threads", "2", "--quiet", "--out", d,
+        "compare",
+        "--env",
+        "pendulum",
+        "--methods",
+        "bpg",
+        "--seeds",
+        "2",
+        "--budget",
+        "10",
+        "--threads",
+        "2",
+        "--quiet",
+        "--out",
+        d,
     ];
     let out = run(&base);
     assert!(out.status.success(), "{}", stderr(&out));
@@ -39,6 +51,9 @@ fn compare_records_the_seed_role_and_refuses_overlapping_evaluation_seeds() {
     let out = run(&a);
     assert!(!out.status.success());
     let err = stderr(&out);
-    assert!(err.contains("--seed-role") && err.contains("0..100"), "{err}");
+    assert!(
+        err.contains("--seed-role") && err.contains("0..100"),
+        "{err}"
+    );
     assert!(!bad.exists(), "nothing written");
 }

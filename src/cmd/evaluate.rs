@@ -27,7 +27,12 @@ pub struct EvaluateArgs {
     pub env: Option<String>,
     /// Controller rows over the task's features, rows separated by ';', values by ','
     /// (reacher joint servo: "kp0,0,kd0,0,b0;0,kp1,0,kd1,b1").
-    #[arg(long, allow_hyphen_values = true, conflicts_with = "run", help_heading = "Controller")]
+    #[arg(
+        long,
+        allow_hyphen_values = true,
+        conflicts_with = "run",
+        help_heading = "Controller"
+    )]
     pub weights: Option<String>,
     /// A run folder (offbpg train --out): evaluate its final mean policy.
     #[arg(long, value_name = "DIR", help_heading = "Controller")]
@@ -38,10 +43,20 @@ pub struct EvaluateArgs {
     pub features: Option<String>,
     /// Reacher reward: distance after the physics step (post, Reacher-v5) or before it (pre,
     /// v2/v4).
-    #[arg(long, value_name = "pre|post", conflicts_with = "run", help_heading = "Controller")]
+    #[arg(
+        long,
+        value_name = "pre|post",
+        conflicts_with = "run",
+        help_heading = "Controller"
+    )]
     pub reward_timing: Option<String>,
     /// Your own MJCF variant of the task.
-    #[arg(long, value_name = "PATH", conflicts_with = "run", help_heading = "Controller")]
+    #[arg(
+        long,
+        value_name = "PATH",
+        conflicts_with = "run",
+        help_heading = "Controller"
+    )]
     pub model: Option<PathBuf>,
     /// Number of start states.
     #[arg(long, default_value_t = 1000, help_heading = "Start states")]

@@ -170,7 +170,10 @@ pub fn parse_weights(text: &str, rows: usize, cols: usize) -> Result<Vec<f64>, E
         return Err(ExperimentError::invalid(
             "--weights",
             text,
-            format!("expected {rows} row(s) separated by ';', got {}", parts.len()),
+            format!(
+                "expected {rows} row(s) separated by ';', got {}",
+                parts.len()
+            ),
         ));
     }
     let mut out = Vec::with_capacity(rows * cols);
@@ -189,7 +192,11 @@ pub fn parse_weights(text: &str, rows: usize, cols: usize) -> Result<Vec<f64>, E
         }
         for v in vals {
             let x: f64 = v.trim().parse().map_err(|_| {
-                ExperimentError::invalid("--weights", text, format!("`{}` is not a number", v.trim()))
+                ExperimentError::invalid(
+                    "--weights",
+                    text,
+                    format!("`{}` is not a number", v.trim()),
+                )
             })?;
             if !x.is_finite() {
                 return Err(ExperimentError::invalid(
@@ -244,7 +251,12 @@ mod tests {
         assert!((a.mean + 2.0).abs() < 4.0 * a.stderr, "{a:?}");
         assert!((a.std - 0.5).abs() < 0.05, "{a:?}");
         let h = evaluate(&task, &w, Starts::HeldOut, 0, 100, 2, &|_| {}).unwrap();
-        assert_ne!(h.mean, evaluate(&task, &w, Starts::Plain, 0, 100, 2, &|_| {}).unwrap().mean);
+        assert_ne!(
+            h.mean,
+            evaluate(&task, &w, Starts::Plain, 0, 100, 2, &|_| {})
+                .unwrap()
+                .mean
+        );
         assert!(evaluate(&task, &[0.0], Starts::Plain, 0, 10, 1, &|_| {}).is_err());
         assert!(evaluate(&task, &w, Starts::Plain, 0, 0, 1, &|_| {}).is_err());
     }

@@ -34,17 +34,16 @@ fn run(screen: usize) -> TrainState {
 fn screen_only_delays_and_decides_on_the_full_set() {
     let full = run(0);
     let screened = run(10);
-    let a = full.rollouts_to_threshold.expect("the unscreened run reaches −0.4");
+    let a = full
+        .rollouts_to_threshold
+        .expect("the unscreened run reaches −0.4");
     let b = screened
         .rollouts_to_threshold
         .expect("the screened run reaches it too");
     assert!(b >= a, "screened {b} before unscreened {a}");
     // stages double from 10 up to the full 200
     for p in &screened.curve {
-        assert!(
-            [10, 20, 40, 80, 160, 200].contains(&p.eval_starts),
-            "{p:?}"
-        );
+        assert!([10, 20, 40, 80, 160, 200].contains(&p.eval_starts), "{p:?}");
     }
     // where the screened run crossed, its return is the full set's, bit for bit
     let at = |s: &TrainState, r: usize| {
@@ -61,7 +60,10 @@ fn screen_only_delays_and_decides_on_the_full_set() {
     // the first and every screened-out point are below the threshold on the full set too
     // when the screen said so with z = 3 (here: never wrong on this seed)
     for p in screened.curve.iter().filter(|p| p.eval_starts < 200) {
-        assert!(at(&full, p.rollouts).0 < -0.4 + 1e-12 || p.rollouts > b, "{p:?}");
+        assert!(
+            at(&full, p.rollouts).0 < -0.4 + 1e-12 || p.rollouts > b,
+            "{p:?}"
+        );
     }
     // the last evaluation is always on the full set
     assert_eq!(screened.curve.last().unwrap().eval_starts, 200);

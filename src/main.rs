@@ -38,7 +38,7 @@ enum Command {
     /// Train a policy on a MuJoCo task and log every episode to MCAP.
     Train(Box<cmd::train::TrainArgs>),
     /// Run several methods over several seeds and compare rollouts-to-threshold.
-    Compare(cmd::compare::CompareArgs),
+    Compare(Box<cmd::compare::CompareArgs>),
     /// Mean return of one fixed controller over many start states, with its standard error.
     Evaluate(cmd::evaluate::EvaluateArgs),
 }
@@ -51,7 +51,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => cmd::bench::run(a, &ui),
         Command::BenchPick(a) => cmd::bench_pick::run(a, &ui),
         Command::Train(a) => cmd::train::run(*a, &ui),
-        Command::Compare(a) => cmd::compare::run(a, &ui),
+        Command::Compare(a) => cmd::compare::run(*a, &ui),
         Command::Evaluate(a) => cmd::evaluate::run(a, &ui),
     };
     match result {

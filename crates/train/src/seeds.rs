@@ -50,7 +50,8 @@ impl SeedRole {
     /// The role of the seeds `first .. first + count`: evaluation when none is a tuning seed.
     pub fn of(first: u64, count: u64) -> SeedRole {
         let end = first.saturating_add(count);
-        if end <= TUNING_SEEDS.start || first >= TUNING_SEEDS.end {
+        // no seed of the set is a tuning seed (the set is one seed per run, so short)
+        if !(first..end).any(|s| TUNING_SEEDS.contains(&s)) {
             SeedRole::Evaluation
         } else {
             SeedRole::Tuning

@@ -1,12 +1,14 @@
 //! `train`: the learning loop of Off-BPG and its baselines on the simulated arms.
 //!
-//! - [`config`]: methods, exploration modes, per-environment defaults and the validated
-//!   [`TrainConfig`] every run writes as `config.json`.
+//! - [`vocab`]: method, exploration and update names; [`config`]: the [`TrainConfig`] every run
+//!   writes as `config.json`; [`resolve`]: its defaults and validation from the registries.
+//! - [`tasks`]: the task registry (per-task defaults); [`estimator::registry`]: the estimator
+//!   registry (allowed explorations, batch sizes, defaults, constructor).
 //! - [`estimator`]: the gradient estimators behind one trait ([`estimator::Estimator`]):
 //!   `off-bpg` (seed Algorithm 2, every sample picked by gp-core's active sampler), `bpg`
 //!   (passive, Model 1 or 2), `mc` (PGPE / REINFORCE with a baseline), `ars` (ARS V2-t), and
-//!   issue 5's `off-bpg-se` (SE kernel over controller weights) and rollout reuse (`--reuse`).
-//! - [`update`]: plain and natural (fixed-KL) steps; [`policy_state`]: θ and controllers.
+//!   `off-bpg-se` (SE kernel over controller weights) and rollout reuse (`--reuse`).
+//! - [`update`]: plain and natural (fixed-KL) steps; θ and its scores are the `policy` crate's.
 //! - [`trainer`]: the loop, deterministic for any thread count, interruptible at episode
 //!   boundaries and resumable bit-identically from its checkpoint.
 //! - [`task`]: what the loop needs from an environment; [`sim_task`] implements it on the
@@ -24,6 +26,7 @@ pub mod config;
 pub mod error;
 pub mod estimator;
 pub mod log_observer;
+pub mod resolve;
 pub mod run_dir;
 pub mod seeds;
 pub mod sim_task;

@@ -1,4 +1,4 @@
-//! Policy-gradient estimators behind one trait, so that new ones (issue 5's `off-bpg-se`,
+//! Policy-gradient estimators behind one trait, so that new ones (`off-bpg-se`,
 //! rollout reuse) plug in as new files.
 //!
 //! An iteration is: [`Estimator::plan`] names the episodes of the batch (their exploration
@@ -7,7 +7,7 @@
 //! returns of its own batch: Bayesian-quadrature variance does not depend on returns, so
 //! Off-BPG picks all M samples of an iteration before any is run.
 //!
-//! Every estimator works on the batch's standardised returns (baseline and scale, design.md §3)
+//! Every estimator works on the batch's standardised returns (baseline and scale)
 //! and returns the gradient as Σ c_i u_i in θ coordinates together with G⁻¹ g.
 
 pub mod ars;
@@ -22,7 +22,6 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::config::TrainConfig;
 use crate::error::TrainError;
 use crate::seeds::{stream, stream_seed, Purpose};
 use crate::stats::standardise;
@@ -122,14 +121,6 @@ pub trait Estimator: Send {
     fn load_state(&mut self, _state: &serde_json::Value) -> Result<(), String> {
         Ok(())
     }
-}
-
-/// The estimator for a configuration (the registry's constructor, after the registry's check
-/// of the exploration mode).
-pub fn build(config: &TrainConfig) -> Result<Box<dyn Estimator>, TrainError> {
-    let spec = registry::spec(config.method);
-    spec.check_exploration(config.exploration)?;
-    Ok((spec.build)(config))
 }
 
 /// Passive exploration drawn from the policy: ε ~ N(0, I) per episode (parameter space) or a

@@ -10,7 +10,8 @@ use std::time::Duration;
 use common::{bin, json, run, scratch, stderr};
 
 /// Every file a whole comparison writes besides config.json and runs/.
-const OUTPUTS: [&str; 7] = [
+const OUTPUTS: [&str; 8] = [
+    "seeds.json",
     "compare.csv",
     "compare.md",
     "stats.json",

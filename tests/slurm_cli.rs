@@ -27,7 +27,8 @@ const SWEEP: [&str; 10] = [
     "300",
 ];
 
-const OUTPUTS: [&str; 7] = [
+const OUTPUTS: [&str; 8] = [
+    "seeds.json",
     "compare.csv",
     "compare.md",
     "stats.json",

@@ -8,6 +8,8 @@ use std::sync::atomic::Ordering;
 use anyhow::Context;
 use experiments::compare::{self, CompareSpec, FolderConfig, PlotSettings, RunResult, Shard};
 use train::estimator::registry;
+use train::run_dir;
+use train::seeds::{SeedRole, TUNING_SEEDS};
 use train::sim_task::SimTask;
 use train::{Method, TrainConfig};
 
@@ -20,7 +22,8 @@ use crate::ui::Ui;
 /// into --out: compare.csv (one row per run), compare.md and stats.json (median and IQM with
 /// 95 % bootstrap CIs, share reached; against the reference: ratio of medians, probability of
 /// improvement, Mann-Whitney U), learning_curves.svg, profile.svg + profile.csv (performance
-/// profile), curves.csv, config.json and runs/ (one file per finished run).
+/// profile), curves.csv, config.json, seeds.json (the seeds' role: tuning or
+/// evaluation) and runs/ (one file per finished run).
 ///
 /// A run that never reaches the threshold is censored: it counts as more than the budget.
 ///
@@ -76,9 +79,14 @@ pub struct CompareArgs {
     /// Number of seeds per method (seeds first-seed .. first-seed + N − 1).
     #[arg(long, default_value_t = 10, help_heading = "Runs")]
     pub seeds: usize,
-    /// First seed.
-    #[arg(long, default_value_t = 0, help_heading = "Runs")]
+    /// First seed. Seeds 0–99 are reserved for tuning (every default was chosen on seeds
+    /// 0–19); the default, 100, starts the evaluation seeds.
+    #[arg(long, default_value_t = train::seeds::FIRST_EVALUATION_SEED, help_heading = "Runs")]
     pub first_seed: u64,
+    /// What the seeds are for: tuning (inside 0–99) or evaluation (disjoint from them; an
+    /// error otherwise) [default: from the seeds]. Written into seeds.json.
+    #[arg(long, value_name = "tuning|evaluation", help_heading = "Runs")]
+    pub seed_role: Option<String>,
     /// Learning-rollout budget per run [default: per task, pendulum 200, reacher 2000].
     #[arg(long, help_heading = "Runs")]
     pub budget: Option<usize>,
@@ -115,6 +123,23 @@ pub struct CompareArgs {
     /// All episodes of a batch start from the same start state (common random numbers).
     #[arg(long, help_heading = "Methods")]
     pub shared_starts: bool,
+    /// Held-out starts of the full evaluation set, on which the threshold is judged
+    /// [default: pendulum 5, reacher 800].
+    #[arg(long, value_name = "N", help_heading = "Evaluation")]
+    pub eval_episodes: Option<usize>,
+    /// Screen: each evaluation runs this many held-out starts first, then doubles them up to
+    /// the full set, stopping at a stage whose mean + Z stderr is below the threshold; the
+    /// threshold is judged on the full set only (0: the full set every time) [default:
+    /// pendulum 0, reacher 20].
+    #[arg(long, value_name = "N", help_heading = "Evaluation")]
+    pub screen_episodes: Option<usize>,
+    /// Z of --screen-episodes [default: 3].
+    #[arg(long, value_name = "Z", help_heading = "Evaluation")]
+    pub screen_z: Option<f64>,
+    /// After an evaluation past the first screen stage, screen only on the first stage for
+    /// the next N learning rollouts (0: no limit) [default: 0].
+    #[arg(long, value_name = "N", help_heading = "Evaluation")]
+    pub screen_gap: Option<usize>,
     /// BPG model for off-bpg and bpg: 1 or 2.
     #[arg(long, default_value_t = 1, help_heading = "Methods")]
     pub bq_model: u8,
@@ -221,6 +246,18 @@ fn build_configs(args: &CompareArgs, env: &str) -> anyhow::Result<Vec<TrainConfi
                 c.adapt_std = false;
             }
             c.shared_starts = args.shared_starts;
+            if let Some(v) = args.eval_episodes {
+                c.eval_episodes = v;
+            }
+            if let Some(v) = args.screen_episodes {
+                c.screen_episodes = v;
+            }
+            if let Some(v) = args.screen_z {
+                c.screen_z = v;
+            }
+            if let Some(v) = args.screen_gap {
+                c.screen_gap = v;
+            }
             if let Some(v) = args.ars_directions {
                 c.ars_directions = v;
             }
@@ -271,6 +308,44 @@ fn defining_command() -> String {
     out.join(" ")
 }
 
+/// The seeds' role: derived from the seeds, or as `--seed-role` says (evaluation on tuning
+/// seeds is refused).
+fn seed_role(args: &CompareArgs) -> anyhow::Result<SeedRole> {
+    let derived = SeedRole::of(args.first_seed, args.seeds as u64);
+    let Some(r) = &args.seed_role else {
+        return Ok(derived);
+    };
+    let r: SeedRole = r.parse()?;
+    if r == SeedRole::Evaluation && derived == SeedRole::Tuning {
+        anyhow::bail!(
+            "invalid value for --seed-role: evaluation (seeds {}..{} overlap the tuning seeds \
+             {}..{}; use --first-seed {} or later)",
+            args.first_seed,
+            args.first_seed + args.seeds as u64,
+            TUNING_SEEDS.start,
+            TUNING_SEEDS.end,
+            TUNING_SEEDS.end
+        );
+    }
+    Ok(r)
+}
+
+/// `seeds.json`: which seeds the comparison ran and what they are for.
+fn write_seeds(dir: &std::path::Path, role: SeedRole, spec: &CompareSpec) -> anyhow::Result<()> {
+    let mut seeds: Vec<u64> = spec.runs.iter().map(|c| c.seed).collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    run_dir::write_json(
+        &dir.join("seeds.json"),
+        &serde_json::json!({
+            "role": role.name(),
+            "seeds": seeds,
+            "tuning_seeds": [TUNING_SEEDS.start, TUNING_SEEDS.end],
+        }),
+    )?;
+    Ok(())
+}
+
 pub fn run(cmd: CompareCmd, ui: &Ui) -> anyhow::Result<ExitCode> {
     match cmd.sub {
         Some(CompareSub::Merge(m)) => merge(m, ui),
@@ -295,6 +370,7 @@ fn compare(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
             anyhow::bail!("invalid value for --x-max: {x} (must be a number of rollouts ≥ 1)");
         }
     }
+    let seed_role = seed_role(&args)?;
     let configs = build_configs(&args, &env)?;
     let methods: Vec<Method> = {
         let mut m: Vec<Method> = Vec::new();
@@ -393,6 +469,7 @@ fn compare(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     let md = compare::write_outputs(&dir, &cfg.spec, &outcome.results)?;
+    write_seeds(&dir, seed_role, &cfg.spec)?;
     ui.result(&md);
     ui.result(&format!("written to {}", dir.display()));
     Ok(ExitCode::SUCCESS)
@@ -432,6 +509,12 @@ fn merge(args: MergeArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         }
     }
     let md = compare::write_outputs(&args.out, &cfg.spec, &results)?;
+    let role = if cfg.spec.runs.iter().any(|c| TUNING_SEEDS.contains(&c.seed)) {
+        SeedRole::Tuning
+    } else {
+        SeedRole::Evaluation
+    };
+    write_seeds(&args.out, role, &cfg.spec)?;
     ui.result(&md);
     ui.result(&format!(
         "merged {} parts ({} runs) into {}",

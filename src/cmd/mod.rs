@@ -4,5 +4,6 @@ pub mod bandit;
 pub mod bench;
 pub mod bench_pick;
 pub mod compare;
+pub mod evaluate;
 pub mod train;
 pub mod train_run;

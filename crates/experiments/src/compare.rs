@@ -42,8 +42,9 @@ pub const FORMAT: &str = "offbpg-compare";
 pub const VERSION: u32 = 1;
 
 /// Result files written by a whole comparison or a merge.
-pub const OUTPUTS: [&str; 7] = [
+pub const OUTPUTS: [&str; 8] = [
     "compare.csv",
+    "seeds.json",
     "compare.md",
     "stats.json",
     "learning_curves.svg",
@@ -585,19 +586,22 @@ pub fn compare_csv(results: &[RunResult]) -> String {
 }
 
 /// `curves.csv`: every evaluation of every run,
-/// `method,seed,rollouts,env_steps,eval_return,bq_variance`.
+/// `method,seed,rollouts,env_steps,eval_return,bq_variance,eval_starts` (`eval_starts`: the
+/// held-out starts the return is over, the full set or the screen).
 pub fn curves_csv(results: &[RunResult]) -> String {
-    let mut s = String::from("method,seed,rollouts,env_steps,eval_return,bq_variance\n");
+    let mut s =
+        String::from("method,seed,rollouts,env_steps,eval_return,bq_variance,eval_starts\n");
     for r in results {
         for p in &r.curve {
             s.push_str(&format!(
-                "{},{},{},{},{},{}\n",
+                "{},{},{},{},{},{},{}\n",
                 r.method,
                 r.seed,
                 p.rollouts,
                 p.env_steps,
                 p.eval_return,
-                p.bq_variance.map(|v| v.to_string()).unwrap_or_default()
+                p.bq_variance.map(|v| v.to_string()).unwrap_or_default(),
+                p.eval_starts
             ));
         }
     }
@@ -645,6 +649,7 @@ pub(crate) mod tests {
                     rollouts: 0,
                     env_steps: 0,
                     eval_return: 0.0,
+                    eval_starts: 0,
                     bq_variance: None,
                     diverged_episodes: 0,
                     eval_diverged: 0,
@@ -653,6 +658,7 @@ pub(crate) mod tests {
                     rollouts: rtt.unwrap_or(budget),
                     env_steps: 0,
                     eval_return: 1.0,
+                    eval_starts: 0,
                     bq_variance: None,
                     diverged_episodes: 0,
                     eval_diverged: 0,

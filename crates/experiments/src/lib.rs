@@ -4,6 +4,8 @@
 //! - [`compare`]: many methods × seeds of one task, sharded or in one process, with its CSV,
 //!   Markdown and SVG (`offbpg compare`); [`compare_stats`] its statistics (`rl-stats`),
 //!   [`compare_plot`] its plots.
+//! - [`evaluate`]: a fixed controller's mean return over many starts, with its Monte Carlo
+//!   error (`offbpg evaluate`).
 //! - [`pick_bench`]: the cost of one active pick against one rollout (`offbpg bench-pick`).
 //!
 //! Libraries never draw progress bars: every long function takes a callback instead.
@@ -13,6 +15,7 @@ pub mod compare;
 pub mod compare_plot;
 pub mod compare_stats;
 pub mod error;
+pub mod evaluate;
 pub mod pick_bench;
 
 pub use error::ExperimentError;

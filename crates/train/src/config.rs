@@ -12,6 +12,10 @@ fn default_tip_site() -> String {
     sim::tasks::DEFAULT_TIP_SITE.to_string()
 }
 
+fn default_screen_z() -> f64 {
+    3.0
+}
+
 /// A fully resolved, validated training configuration (written as `config.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -53,8 +57,23 @@ pub struct TrainConfig {
     /// Learn the exploration std too (false: only the mean moves; the whole KL budget of a
     /// natural step goes to it).
     pub adapt_std: bool,
-    /// Held-out evaluation episodes per evaluation.
+    /// Held-out evaluation episodes of the full set, on which the threshold is judged.
     pub eval_episodes: usize,
+    /// Screen: an evaluation runs the first `screen_episodes` held-out starts, then doubles
+    /// the count (40, 80, ...) up to the full set, and stops early at a stage whose mean +
+    /// `screen_z` standard errors is below the threshold (never at the last evaluation).
+    /// The threshold is judged on the full set only. 0 (or ≥ `eval_episodes`): the full set
+    /// every time. Absent in older configs: 0.
+    #[serde(default)]
+    pub screen_episodes: usize,
+    /// See `screen_episodes`.
+    #[serde(default = "default_screen_z")]
+    pub screen_z: f64,
+    /// After an evaluation that went past the screen's first stage, the next this many
+    /// learning rollouts are screened on the first stage only (bounds the cost of a policy
+    /// that hovers just under the threshold; 0: no limit). Absent in older configs: 0.
+    #[serde(default)]
+    pub screen_gap: usize,
     /// Evaluate after every this many updates.
     pub eval_every: usize,
     /// Threshold on the evaluation return.

@@ -34,6 +34,9 @@ impl TrainConfig {
             adapt_std: true,
             shared_starts: false,
             eval_episodes: d.eval_episodes,
+            screen_episodes: d.screen_episodes,
+            screen_z: d.screen_z,
+            screen_gap: 0,
             eval_every: 1,
             threshold: d.threshold,
             stop_at_threshold: true,
@@ -113,6 +116,13 @@ impl TrainConfig {
         pos_f("--ars-step", self.ars_step)?;
         pos_f("--ars-noise", self.ars_noise)?;
         pos_f("--fisher-damping", self.fisher_damping)?;
+        if !(self.screen_z.is_finite() && self.screen_z >= 0.0) {
+            return Err(TrainError::invalid(
+                "--screen-z",
+                self.screen_z,
+                "must be a finite number ≥ 0",
+            ));
+        }
         if !self.threshold.is_finite() {
             return Err(TrainError::invalid(
                 "--threshold",

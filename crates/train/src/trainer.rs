@@ -32,6 +32,11 @@ pub struct CurvePoint {
     pub env_steps: u64,
     /// Mean return of the mean policy on the held-out start states.
     pub eval_return: f64,
+    /// How many held-out starts `eval_return` is over: the full set (`eval_episodes`), on which
+    /// the threshold is judged, or the screen (`screen_episodes`). Absent in older
+    /// checkpoints: 0 (they always used the full set).
+    #[serde(default)]
+    pub eval_starts: usize,
     /// BQ variance of the last gradient estimate (Bayesian methods).
     pub bq_variance: Option<f64>,
     /// Learning episodes that diverged so far.
@@ -71,6 +76,9 @@ pub struct TrainState {
     pub finished: bool,
     /// Wall-clock seconds spent so far (all segments).
     pub wall_seconds: f64,
+    /// Learning rollouts at the last evaluation that went past the screen's first stage.
+    #[serde(default)]
+    pub last_deep_eval: Option<usize>,
 }
 
 /// Facts about one learning episode, for observers.
@@ -222,6 +230,7 @@ impl<'t> Trainer<'t> {
                 active_picks: 0,
                 finished: false,
                 wall_seconds: 0.0,
+                last_deep_eval: None,
             },
             config,
             task,
@@ -307,8 +316,18 @@ impl<'t> Trainer<'t> {
             iterations: s.iteration,
             eval_episodes: s.eval_episodes,
             eval_env_steps: s.eval_env_steps,
-            final_eval_return: s.curve.last().map(|p| p.eval_return),
-            best_eval_return: s.curve.iter().map(|p| p.eval_return).reduce(f64::max),
+            final_eval_return: s
+                .curve
+                .iter()
+                .rev()
+                .find(|p| self.is_full(p))
+                .map(|p| p.eval_return),
+            best_eval_return: s
+                .curve
+                .iter()
+                .filter(|p| self.is_full(p))
+                .map(|p| p.eval_return)
+                .reduce(f64::max),
             threshold: c.threshold,
             rollouts_to_threshold: s.rollouts_to_threshold,
             reached: s.rollouts_to_threshold.is_some(),
@@ -335,8 +354,8 @@ impl<'t> Trainer<'t> {
         stop: &AtomicBool,
     ) -> Result<RunEnd, TrainError> {
         if self.state.curve.is_empty() {
-            let (ret, diverged) = self.evaluate_counting()?;
-            self.record_eval(ret, None, diverged, obs);
+            let (ret, starts, diverged) = self.evaluation(false)?;
+            self.record_eval(ret, starts, None, diverged, obs);
             if self.threshold_stop() {
                 self.state.finished = true;
             }
@@ -367,18 +386,26 @@ impl<'t> Trainer<'t> {
         self.config.stop_at_threshold && self.state.rollouts_to_threshold.is_some()
     }
 
+    /// The curve point is over the full held-out set (older checkpoints record 0: full).
+    fn is_full(&self, p: &CurvePoint) -> bool {
+        p.eval_starts == 0 || p.eval_starts >= self.config.eval_episodes
+    }
+
     fn record_eval(
         &mut self,
         eval_return: f64,
+        eval_starts: usize,
         bq_variance: Option<f64>,
         eval_diverged: usize,
         obs: &mut dyn Observer,
     ) {
+        let full = eval_starts >= self.config.eval_episodes;
         let s = &mut self.state;
         s.curve.push(CurvePoint {
             rollouts: s.rollouts,
             env_steps: s.env_steps,
             eval_return,
+            eval_starts,
             bq_variance,
             diverged_episodes: s.diverged_episodes,
             eval_diverged,
@@ -387,28 +414,74 @@ impl<'t> Trainer<'t> {
             obs.warning(
                 s.clock_ns,
                 &format!(
-                    "evaluation after {} rollouts failed: {eval_diverged} of {} episodes diverged (model {})",
+                    "evaluation after {} rollouts failed: {eval_diverged} of {eval_starts} episodes diverged (model {})",
                     s.rollouts,
-                    self.config.eval_episodes,
                     self.task.model_label()
                 ),
             );
             return;
         }
-        if s.rollouts_to_threshold.is_none() && eval_return >= self.config.threshold {
+        // The threshold is judged on the full set only.
+        if full && s.rollouts_to_threshold.is_none() && eval_return >= self.config.threshold {
             s.rollouts_to_threshold = Some(s.rollouts);
         }
     }
 
-    /// Mean return of the mean policy over the held-out start states.
-    pub fn evaluate(&mut self) -> Result<f64, TrainError> {
-        self.evaluate_counting().map(|(ret, _)| ret)
+    /// One scheduled evaluation on the held-out starts. Without a screen, the full set. With
+    /// one, stages of `screen_episodes`, twice that, ... up to the full set, stopping at the
+    /// first stage whose mean + `screen_z` standard errors is below the threshold (never when
+    /// `last` is set). Returns the mean, how many starts it is over and how many of them
+    /// diverged (a diverged episode ends the evaluation: it has failed).
+    ///
+    /// The stages only decide *whether* to go on: every threshold decision is the mean over
+    /// the same full set of common starts, so a policy never passes on a small stage's luck.
+    /// A policy that a stage wrongly turns away is evaluated again after the next update, so
+    /// the screen can only delay a crossing, and z = 3 makes that rare (a one-sided 3σ event
+    /// for a policy at the threshold).
+    fn evaluation(&mut self, last: bool) -> Result<(f64, usize, usize), TrainError> {
+        let full = self.config.eval_episodes;
+        let screen = self.config.screen_episodes;
+        if screen == 0 || screen >= full {
+            let (r, diverged) = self.evaluate_range(0, full)?;
+            return Ok((r.iter().sum::<f64>() / full as f64, full, diverged));
+        }
+        let (mut returns, mut diverged) = self.evaluate_range(0, screen)?;
+        let thr = self.config.threshold;
+        let z = self.config.screen_z;
+        let gap_blocks = self
+            .state
+            .last_deep_eval
+            .is_some_and(|r| self.state.rollouts < r + self.config.screen_gap);
+        loop {
+            let n = returns.len();
+            let (mean, se) = mean_se(&returns);
+            // A diverged episode fails the evaluation whatever the rest would give.
+            if n >= full || diverged > 0 {
+                return Ok((mean, n, diverged));
+            }
+            if !last && (mean + z * se < thr || gap_blocks) {
+                return Ok((mean, n, diverged));
+            }
+            self.state.last_deep_eval = Some(self.state.rollouts);
+            let next = (2 * n).min(full);
+            let (more, d) = self.evaluate_range(n, next)?;
+            returns.extend(more);
+            diverged += d;
+        }
     }
 
-    /// The mean evaluation return and how many evaluation episodes diverged.
-    fn evaluate_counting(&mut self) -> Result<(f64, usize), TrainError> {
+    /// Mean return of the mean policy over the full held-out set.
+    pub fn evaluate(&mut self) -> Result<f64, TrainError> {
+        let n = self.config.eval_episodes;
+        let (r, _) = self.evaluate_range(0, n)?;
+        Ok(r.iter().sum::<f64>() / n as f64)
+    }
+
+    /// Returns of the mean policy on held-out starts `from..to`, and how many of those
+    /// episodes diverged; counted as evaluation episodes (never as learning rollouts).
+    fn evaluate_range(&mut self, from: usize, to: usize) -> Result<(Vec<f64>, usize), TrainError> {
         let weights = self.state.policy.eval_controller();
-        let specs: Vec<EpisodeSpec> = (0..self.config.eval_episodes)
+        let specs: Vec<EpisodeSpec> = (from..to)
             .map(|i| EpisodeSpec {
                 start_seed: stream_seed(0, Purpose::Eval, i as u64),
                 weights: weights.clone(),
@@ -420,16 +493,16 @@ impl<'t> Trainer<'t> {
         let results: Vec<Result<Episode, TrainError>> = self
             .pool
             .install(|| specs.par_iter().map(|s| task.run(s)).collect());
-        let mut total = 0.0;
+        let mut out = Vec::with_capacity(to - from);
         let mut diverged = 0;
         for r in results {
             let ep = r?;
-            total += ep.ret;
+            out.push(ep.ret);
             diverged += usize::from(ep.diverged);
             self.state.eval_env_steps += ep.length as u64;
             self.state.eval_episodes += 1;
         }
-        Ok((total / self.config.eval_episodes as f64, diverged))
+        Ok((out, diverged))
     }
 
     fn spec(&self, plan: &Planned, episode: u64) -> EpisodeSpec {
@@ -599,8 +672,8 @@ impl<'t> Trainer<'t> {
         self.state.iteration += 1;
         let last = self.state.rollouts >= self.config.budget;
         let eval_return = if self.state.iteration.is_multiple_of(self.config.eval_every) || last {
-            let (r, diverged) = self.evaluate_counting()?;
-            self.record_eval(r, est.bq_variance, diverged, obs);
+            let (r, starts, diverged) = self.evaluation(last)?;
+            self.record_eval(r, starts, est.bq_variance, diverged, obs);
             Some(r)
         } else {
             None
@@ -620,6 +693,17 @@ impl<'t> Trainer<'t> {
         })?;
         Ok(RunEnd::Finished)
     }
+}
+
+/// Mean and standard error (0 for fewer than two values).
+fn mean_se(x: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    let m = x.iter().sum::<f64>() / n;
+    if x.len() < 2 {
+        return (m, 0.0);
+    }
+    let v = x.iter().map(|r| (r - m) * (r - m)).sum::<f64>() / (n - 1.0);
+    (m, (v / n).sqrt())
 }
 
 fn ctx<'a>(

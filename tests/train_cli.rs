@@ -101,7 +101,7 @@ fn tiny_run_writes_five_files_and_a_readable_mcap_then_refuses_to_overwrite() {
     let curve = std::fs::read_to_string(out.join("curve.csv")).unwrap();
     assert_eq!(
         curve.lines().next().unwrap(),
-        "rollouts,env_steps,eval_return,bq_variance,diverged_episodes,eval_diverged"
+        "rollouts,env_steps,eval_return,bq_variance,diverged_episodes,eval_diverged,eval_starts"
     );
     assert_eq!(curve.lines().count(), 4);
 
@@ -252,7 +252,7 @@ fn compare_writes_its_three_files() {
     assert_eq!(csv.lines().count(), 1 + 4 * 2);
     let md = std::fs::read_to_string(out.join("compare.md")).unwrap();
     assert!(
-        md.contains("| off-bpg |") && md.contains("ratio to bpg"),
+        md.contains("| off-bpg |") && md.contains("ratio of medians to bpg"),
         "{md}"
     );
     let svg = std::fs::read_to_string(out.join("learning_curves.svg")).unwrap();

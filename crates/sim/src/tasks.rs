@@ -439,6 +439,7 @@ impl Task {
             obs: vec![0.0; self.spec.obs_dim],
             t: 0,
             kin_fresh: false,
+            last_distance: 0.0,
             ctrl: vec![0.0; self.spec.act_dim],
             kin,
             qpos0,
@@ -525,6 +526,10 @@ pub struct TaskEnv {
     obs: Vec<f64>,
     t: usize,
     kin_fresh: bool,
+    /// Reacher and reach tasks: the tip's distance to the target at the last valid state. A
+    /// step that diverges is rewarded on it, not on the state MuJoCo left behind (which can be
+    /// non-finite, or a silent reset).
+    last_distance: f64,
     ctrl: Vec<f64>,
     /// Reach tasks: forward/inverse kinematics on a scratch mjData.
     kin: Option<Kinematics>,
@@ -644,6 +649,18 @@ impl TaskEnv {
     }
 
     /// ‖site(tip) − goal‖ at the last kinematics pass.
+    /// `d` if this step's state is valid, else the distance at the last valid state; remembers
+    /// the result for the next step.
+    fn valid_distance(&mut self, d: f64, diverged: bool) -> f64 {
+        let d = if diverged || !d.is_finite() {
+            self.last_distance
+        } else {
+            d
+        };
+        self.last_distance = d;
+        d
+    }
+
     fn site_distance(&self, site: usize) -> f64 {
         let x = &self.data.site_xpos()[3 * site..3 * site + 3];
         ((x[0] - self.goal[0]).powi(2)
@@ -713,6 +730,11 @@ impl Env for TaskEnv {
         self.kin_fresh = false;
         self.fresh_kinematics()?;
         self.write_obs()?;
+        self.last_distance = match &self.task.layout {
+            Layout::Reacher(r) => self.tip_distance(r.tip, r.target),
+            Layout::Reach(r) => self.site_distance(r.tip_site),
+            Layout::Pendulum(_) => 0.0,
+        };
         self.t = 0;
         Ok(())
     }
@@ -781,6 +803,7 @@ impl Env for TaskEnv {
                     Some(d) => d,
                     None => self.tip_distance(tip, target),
                 };
+                let d = self.valid_distance(d, diverged.is_some());
                 -d - ctrl_cost
             }
             Layout::Reach(r) => {
@@ -791,6 +814,7 @@ impl Env for TaskEnv {
                     Some(d) => d,
                     None => self.site_distance(site),
                 };
+                let d = self.valid_distance(d, diverged.is_some());
                 -d - REACH_CTRL_COST * ctrl_cost
             }
             Layout::Pendulum(_) => {

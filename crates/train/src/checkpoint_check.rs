@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Exploration, Method, TrainConfig};
 use crate::durable::is_segment_name;
-use crate::estimator::Outcome;
+use crate::estimator::{EstimatorState, Outcome, StateDims};
 use crate::task::Task;
 use crate::trainer::{Checkpoint, CHECKPOINT_FORMAT, CHECKPOINT_VERSION};
 
@@ -216,97 +216,22 @@ fn check_outcome(
     Ok(())
 }
 
-fn array<'a>(v: &'a serde_json::Value, key: &str) -> Result<&'a [serde_json::Value], String> {
-    match v.get(key) {
-        Some(serde_json::Value::Array(a)) => Ok(a),
-        _ => Err(format!("estimator state has no array `{key}`")),
-    }
-}
-
-fn f64_vec(v: &serde_json::Value, what: &str) -> Result<Vec<f64>, String> {
-    serde_json::from_value::<Vec<f64>>(v.clone()).map_err(|e| format!("{what}: {e}"))
-}
-
-fn check_memory(
-    mem: &serde_json::Value,
-    n_weights: usize,
-    config: &TrainConfig,
-) -> Result<(), String> {
-    let entries = array(mem, "entries")?;
-    let cap = crate::estimator::reuse::pool_capacity(config.reuse);
-    if entries.len() > cap {
-        return Err(format!(
-            "the reuse memory holds {} rollouts, more than its capacity {cap}",
-            entries.len()
-        ));
-    }
-    for (i, e) in entries.iter().enumerate() {
-        let w = e
-            .get("weights")
-            .ok_or_else(|| format!("reuse entry {i} has no weights"))?;
-        len_is(
-            &format!("reuse entry {i} weights"),
-            &f64_vec(w, "weights")?,
-            n_weights,
-        )?;
-    }
-    Ok(())
-}
-
-/// Lengths of the estimator state saved by the method of `config`.
+/// The estimator state against the method of `config` (the estimator it builds must keep that
+/// kind of state) and the sizes of `task`: lengths, capacity of the reuse window, finiteness.
 fn check_estimator(
-    state: &serde_json::Value,
+    state: &EstimatorState,
     config: &TrainConfig,
     task: &dyn Task,
 ) -> Result<(), String> {
-    let n = task.action_dim() * task.feature_dim();
-    if state.is_null() {
-        return Ok(()); // the state before the first update
-    }
-    let reuse = config.reuse > 0 && config.exploration == Exploration::Parameter;
-    match config.method {
-        Method::Mc | Method::Ars => Err(format!(
-            "method {} keeps no estimator state, but the checkpoint has one",
-            config.method
-        )),
-        Method::OffBpgSe => {
-            check_memory(
-                state
-                    .get("memory")
-                    .ok_or("estimator state has no `memory`")?,
-                n,
-                config,
-            )?;
-            let l = f64_vec(
-                state
-                    .get("lengthscales")
-                    .ok_or("estimator state has no `lengthscales`")?,
-                "lengthscales",
-            )?;
-            if !l.is_empty() {
-                len_is("estimator lengthscales", &l, n)?;
-                if l.iter().any(|&x| x <= 0.0) {
-                    return Err("estimator lengthscales must be positive".into());
-                }
-            }
-            Ok(())
-        }
-        Method::Bpg | Method::OffBpg if reuse => check_memory(state, n, config),
-        Method::Bpg | Method::OffBpg => {
-            let f = task.feature_dim();
-            for (i, ep) in array(state, "features")?.iter().enumerate() {
-                let v = f64_vec(ep, "features")?;
-                if !v.len().is_multiple_of(f.max(1)) || v.len() > task.horizon() * f {
-                    return Err(format!(
-                        "estimator features of episode {i} have {} entries, not whole steps of {f} features",
-                        v.len()
-                    ));
-                }
-                finite("estimator features", &v)?;
-            }
-            Ok(())
-        }
-    }
+    let dims = StateDims {
+        n_weights: task.action_dim() * task.feature_dim(),
+        feature_dim: task.feature_dim(),
+        horizon: task.horizon(),
+    };
+    let mut estimator = crate::estimator::registry::build(config).map_err(|e| e.to_string())?;
+    estimator
+        .load_state(state.clone(), &dims)
+        .map_err(|e| e.to_string())
 }
 
 /// Check a checkpoint against the run it claims to continue: its format, the policy's shape,

@@ -48,11 +48,10 @@ pub enum TrainError {
         reason: String,
     },
     /// The saved state of an estimator does not fit it.
-    #[error("the saved state of estimator `{method}` does not fit it")]
+    #[error("the saved state of estimator `{method}` does not fit it: {reason}")]
     EstimatorState {
         method: &'static str,
-        #[source]
-        source: serde_json::Error,
+        reason: String,
     },
     /// The output folder already holds results.
     #[error("output folder {} already exists (pass --force to overwrite it, or --resume to continue it)", path.display())]

@@ -17,7 +17,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Exploration, Method, TrainConfig};
 use crate::error::TrainError;
-use crate::estimator::{self, registry, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
+use crate::estimator::{
+    self, registry, Estimate, Estimator, EstimatorState, Needs, Outcome, PlanCtx, Planned,
+    StateDims,
+};
 use crate::seeds::{stream_seed, Purpose};
 use crate::task::{ActionNoise, Episode, EpisodeSpec, Task};
 use crate::update;
@@ -60,7 +63,7 @@ pub struct TrainState {
     /// Outcomes of the interrupted batch, by position in the batch.
     pub pending: Vec<(usize, Outcome)>,
     /// Estimator state carried between iterations.
-    pub estimator: serde_json::Value,
+    pub estimator: EstimatorState,
     /// Simulated nanoseconds of the learning episodes so far (episodes laid end to end).
     pub clock_ns: u64,
     /// Where the episode log's clock stood when the run last stopped (set by the caller).
@@ -150,7 +153,8 @@ pub struct Checkpoint {
 
 /// Name and version written into every checkpoint.
 pub const CHECKPOINT_FORMAT: &str = "offbpg-checkpoint";
-pub const CHECKPOINT_VERSION: u32 = 1;
+/// Version 2: the estimator state is a tagged [`EstimatorState`].
+pub const CHECKPOINT_VERSION: u32 = 2;
 
 /// End-of-run numbers (`summary.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -203,6 +207,7 @@ impl<'t> Trainer<'t> {
         let policy =
             registry::spec(config.method).initial_policy(&config, a, f, task.bias_feature());
         let estimator = estimator::registry::build(&config)?;
+        let estimator_state = estimator.save_state()?;
         let pool = build_pool(config.threads)?;
         Ok(Trainer {
             state: TrainState {
@@ -215,7 +220,7 @@ impl<'t> Trainer<'t> {
                 curve: Vec::new(),
                 rollouts_to_threshold: None,
                 pending: Vec::new(),
-                estimator: serde_json::Value::Null,
+                estimator: estimator_state,
                 clock_ns: 0,
                 log_clock_ns: 0,
                 diverged_episodes: 0,
@@ -261,9 +266,9 @@ impl<'t> Trainer<'t> {
         if p.mean.iter().chain(&p.log_std).any(|v| !v.is_finite()) {
             return Err(corrupt("policy parameters are not finite".into()));
         }
+        let dims = StateDims::of(p, task.horizon());
         t.estimator
-            .load_state(&ckpt.state.estimator)
-            .map_err(corrupt)?;
+            .load_state(ckpt.state.estimator.clone(), &dims)?;
         t.state = ckpt.state;
         Ok(t)
     }
@@ -577,6 +582,9 @@ impl<'t> Trainer<'t> {
                 iteration: self.state.iteration,
             });
         }
+        // Saved before anything changes, so that a state that cannot be saved stops the run
+        // before this update.
+        let saved = self.estimator.save_state()?;
         let gradient_norm = est.gradient.iter().map(|v| v * v).sum::<f64>().sqrt();
         update::apply(
             &mut self.state.policy,
@@ -592,7 +600,7 @@ impl<'t> Trainer<'t> {
                 norm.add(o.length, &o.feat_sum, &o.feat_sq);
             }
         }
-        self.state.estimator = self.estimator.save_state();
+        self.state.estimator = saved;
         self.state.rollouts += outcomes.len();
         self.state.env_steps += outcomes.iter().map(|o| o.length as u64).sum::<u64>();
         self.state.active_picks += plan.iter().filter(|p| p.active).count();

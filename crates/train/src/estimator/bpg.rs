@@ -26,8 +26,9 @@ use serde::{Deserialize, Serialize};
 
 use super::bq::{self, BqModel};
 use super::{
-    active_parameter_plan, batch_returns, combine, gp, load_json, passive_plan, save_json,
-    score_batch, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned,
+    active_parameter_plan, batch_returns, combine, gp, passive_plan, save_checked, score_batch,
+    state_error, wrong_kind, Estimate, Estimator, EstimatorState, Needs, Outcome, PlanCtx, Planned,
+    StateDims,
 };
 use crate::config::Exploration;
 use crate::error::TrainError;
@@ -46,9 +47,26 @@ pub struct SamplerSettings {
 
 /// What the action-space active plan remembers of the last batch.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-struct LastBatch {
+pub struct LastBatch {
     /// Features of each episode (row-major step × feature).
-    features: Vec<Vec<f64>>,
+    pub features: Vec<Vec<f64>>,
+}
+
+impl LastBatch {
+    /// Every episode holds whole steps of `dims.feature_dim` features within the horizon.
+    pub fn check(&self, dims: &StateDims) -> Result<(), String> {
+        let f = dims.feature_dim;
+        for (i, v) in self.features.iter().enumerate() {
+            if !v.len().is_multiple_of(f.max(1)) || v.len() > dims.horizon * f {
+                return Err(format!(
+                    "features of episode {i} have {} entries, not whole steps of {f} features within the horizon {}",
+                    v.len(),
+                    dims.horizon
+                ));
+            }
+        }
+        EstimatorState::LastBatch(self.clone()).check_finite()
+    }
 }
 
 /// Passive or active BPG.
@@ -357,12 +375,16 @@ impl Estimator for Bpg {
         Ok(combine(&batch, &c, Some(var)))
     }
 
-    fn save_state(&self) -> serde_json::Value {
-        save_json(&self.last)
+    fn save_state(&self) -> Result<EstimatorState, TrainError> {
+        save_checked(self.name(), EstimatorState::LastBatch(self.last.clone()))
     }
 
-    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        self.last = load_json(state)?;
+    fn load_state(&mut self, state: EstimatorState, dims: &StateDims) -> Result<(), TrainError> {
+        let EstimatorState::LastBatch(last) = state else {
+            return Err(wrong_kind(self.name(), "last-batch", &state));
+        };
+        last.check(dims).map_err(|r| state_error(self.name(), r))?;
+        self.last = last;
         Ok(())
     }
 }

@@ -19,7 +19,6 @@ pub mod reuse;
 pub mod se;
 
 use rand_distr::{Distribution, StandardNormal};
-use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::error::TrainError;
@@ -113,14 +112,122 @@ pub trait Estimator: Send {
         plan: &[Planned],
         outcomes: &[Outcome],
     ) -> Result<Estimate, TrainError>;
-    /// State carried between iterations, for the checkpoint.
-    fn save_state(&self) -> serde_json::Value {
-        serde_json::Value::Null
+    /// State carried between iterations, for the checkpoint. Fails rather than save a state
+    /// that could not be restored exactly (a non-finite number has no JSON form).
+    fn save_state(&self) -> Result<EstimatorState, TrainError> {
+        Ok(EstimatorState::Stateless)
     }
-    /// Restore what `save_state` gave.
-    fn load_state(&mut self, _state: &serde_json::Value) -> Result<(), String> {
-        Ok(())
+    /// Restore what `save_state` gave. A state of another estimator, or one that does not fit
+    /// `dims`, is an error: the estimator is never reset to its initial state instead.
+    fn load_state(&mut self, state: EstimatorState, _dims: &StateDims) -> Result<(), TrainError> {
+        match state {
+            EstimatorState::Stateless => Ok(()),
+            other => Err(wrong_kind(self.name(), "stateless", &other)),
+        }
     }
+}
+
+/// What an estimator carries from one update to the next, as saved in the checkpoint
+/// (`"kind"` names the variant, the variant's fields sit beside it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum EstimatorState {
+    /// Nothing (`mc`, `ars`).
+    Stateless,
+    /// `bpg` / `off-bpg` without reuse: the features of the last batch.
+    LastBatch(bpg::LastBatch),
+    /// `bpg` / `off-bpg` with `--reuse`: the window of past rollouts.
+    Reuse(reuse::Memory),
+    /// `off-bpg-se`: the reuse window and the last hyperparameters.
+    Se(se::SeState),
+}
+
+/// The sizes a saved state must fit: those of the policy and the task it continues on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StateDims {
+    /// Controller weights (the length of every stored weight vector and length-scale list).
+    pub n_weights: usize,
+    /// Features per step.
+    pub feature_dim: usize,
+    /// Maximum episode length.
+    pub horizon: usize,
+}
+
+impl StateDims {
+    /// The sizes of `policy` with episodes of at most `horizon` steps.
+    pub fn of(policy: &PolicyState, horizon: usize) -> Self {
+        StateDims {
+            n_weights: policy.n_weights(),
+            feature_dim: policy.feature_dim,
+            horizon,
+        }
+    }
+}
+
+impl EstimatorState {
+    /// The variant's name, as written in the checkpoint.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            EstimatorState::Stateless => "stateless",
+            EstimatorState::LastBatch(_) => "last-batch",
+            EstimatorState::Reuse(_) => "reuse",
+            EstimatorState::Se(_) => "se",
+        }
+    }
+
+    /// Every number is finite (JSON cannot hold the others, so they would not survive a save).
+    pub fn check_finite(&self) -> Result<(), String> {
+        match self {
+            EstimatorState::Stateless => Ok(()),
+            EstimatorState::LastBatch(b) => b
+                .features
+                .iter()
+                .enumerate()
+                .try_for_each(|(i, v)| finite(&format!("features of episode {i}"), v)),
+            EstimatorState::Reuse(m) => m.check_finite(),
+            EstimatorState::Se(s) => s.check_finite(),
+        }
+    }
+}
+
+/// `v` holds only finite numbers.
+pub(crate) fn finite(what: &str, v: &[f64]) -> Result<(), String> {
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(i) => Err(format!("{what}[{i}] is not finite")),
+        None => Ok(()),
+    }
+}
+
+/// The error for a saved state of the wrong kind: names the kind the estimator keeps and the
+/// kind found.
+pub(crate) fn wrong_kind(
+    method: &'static str,
+    keeps: &'static str,
+    found: &EstimatorState,
+) -> TrainError {
+    TrainError::EstimatorState {
+        method,
+        reason: format!(
+            "it keeps `{keeps}` state but was given `{}` state",
+            found.kind()
+        ),
+    }
+}
+
+/// A state problem of `method` as the crate's error.
+pub(crate) fn state_error(method: &'static str, reason: String) -> TrainError {
+    TrainError::EstimatorState { method, reason }
+}
+
+/// `Estimator::save_state` for a state that must be finite to be saved.
+pub(crate) fn save_checked(
+    method: &'static str,
+    state: EstimatorState,
+) -> Result<EstimatorState, TrainError> {
+    state
+        .check_finite()
+        .map_err(|reason| state_error(method, reason))?;
+    Ok(state)
 }
 
 /// Passive exploration drawn from the policy: ε ~ N(0, I) per episode (parameter space) or a
@@ -186,21 +293,6 @@ pub(crate) fn active_parameter_plan(p: &PolicyState, picks: Vec<Vec<f64>>) -> Ve
 /// A gp-core error as the crate's error.
 pub(crate) fn gp(e: gp_core::GpError) -> TrainError {
     TrainError::Gp(e)
-}
-
-/// `Estimator::save_state` for state kept as one serialisable value.
-pub(crate) fn save_json<T: Serialize>(state: &T) -> serde_json::Value {
-    serde_json::to_value(state).unwrap_or(serde_json::Value::Null)
-}
-
-/// `Estimator::load_state` for state kept as one serialisable value: null restores the default.
-pub(crate) fn load_json<T: DeserializeOwned + Default>(
-    state: &serde_json::Value,
-) -> Result<T, String> {
-    if state.is_null() {
-        return Ok(T::default());
-    }
-    serde_json::from_value(state.clone()).map_err(|e| e.to_string())
 }
 
 /// θ-space scores, whitened scores and the Fisher operator of a batch.
@@ -271,3 +363,254 @@ pub(crate) fn batch_returns(outcomes: &[Outcome]) -> Vec<f64> {
 
 /// Damping of the action-space Fisher used by the estimators (relative to its mean diagonal).
 pub(crate) const ACTION_DAMPING: f64 = 1e-3;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{Method, TrainConfig};
+
+    const DIMS: StateDims = StateDims {
+        n_weights: 3,
+        feature_dim: 3,
+        horizon: 10,
+    };
+
+    fn config(method: Method, reuse: usize) -> TrainConfig {
+        let mut c = TrainConfig::defaults("pendulum", method).unwrap();
+        c.exploration = Exploration::Parameter;
+        c.reuse = reuse;
+        c.samples = 4;
+        c.ars_directions = 2;
+        c.ars_top = 2;
+        c.sampler_starts = 2;
+        c.sampler_steps = 5;
+        c.validate().unwrap();
+        c
+    }
+
+    fn policy(c: &TrainConfig) -> PolicyState {
+        registry::spec(c.method).initial_policy(c, 1, 3, None)
+    }
+
+    fn ctx<'a>(p: &'a PolicyState, iteration: usize, count: usize) -> PlanCtx<'a> {
+        PlanCtx {
+            policy: p,
+            iteration,
+            count,
+            first_episode: (iteration * count) as u64,
+            seed: 7,
+            horizon: DIMS.horizon,
+        }
+    }
+
+    /// A deterministic stand-in for a rollout: the return of a quadratic bowl at the weights.
+    fn outcomes(plan: &[Planned]) -> Vec<Outcome> {
+        plan.iter()
+            .map(|p| Outcome {
+                ret: -p
+                    .weights
+                    .iter()
+                    .enumerate()
+                    .map(|(k, w)| (w - 0.3 * k as f64).powi(2))
+                    .sum::<f64>(),
+                length: 1,
+                feat_sum: vec![1.0, 0.5, -0.5],
+                feat_sq: vec![1.0, 0.25, 0.25],
+                ..Outcome::default()
+            })
+            .collect()
+    }
+
+    /// Run `updates` plan/estimate rounds, stepping the mean a little along each estimate.
+    fn advance(e: &mut dyn Estimator, p: &mut PolicyState, from: usize, updates: usize) {
+        for it in from..from + updates {
+            let plan = e.plan(&ctx(p, it, 4)).unwrap();
+            let est = e.estimate(&ctx(p, it, 4), &plan, &outcomes(&plan)).unwrap();
+            for (m, g) in p.mean.iter_mut().zip(&est.gradient) {
+                *m += 0.01 * g;
+            }
+        }
+    }
+
+    /// The next plan and estimate, the facts a restored estimator must reproduce.
+    fn next(e: &mut dyn Estimator, p: &PolicyState, it: usize) -> (Vec<Planned>, Estimate) {
+        let plan = e.plan(&ctx(p, it, 4)).unwrap();
+        let est = e.estimate(&ctx(p, it, 4), &plan, &outcomes(&plan)).unwrap();
+        (plan, est)
+    }
+
+    fn every_estimator() -> Vec<TrainConfig> {
+        vec![
+            config(Method::OffBpg, 0),
+            config(Method::OffBpg, 5),
+            config(Method::Bpg, 0),
+            config(Method::Bpg, 5),
+            config(Method::Mc, 0),
+            config(Method::Ars, 0),
+            config(Method::OffBpgSe, 5),
+        ]
+    }
+
+    #[test]
+    fn a_saved_state_round_trips_through_json_and_restores_bit_identical_behaviour() {
+        for c in every_estimator() {
+            let mut p = policy(&c);
+            let mut a = registry::build(&c).unwrap();
+            advance(a.as_mut(), &mut p, 0, 3);
+            let saved = a.save_state().unwrap();
+            let text = serde_json::to_string_pretty(&saved).unwrap();
+            let back: EstimatorState = serde_json::from_str(&text).unwrap();
+            assert_eq!(back, saved, "{}", c.method);
+            let mut b = registry::build(&c).unwrap();
+            b.load_state(back, &DIMS).unwrap();
+            assert_eq!(b.save_state().unwrap(), saved, "{}", c.method);
+            let (pa, ea) = next(a.as_mut(), &p, 3);
+            let (pb, eb) = next(b.as_mut(), &p, 3);
+            assert_eq!(pa, pb, "{}: plans differ after a restore", c.method);
+            assert_eq!(ea, eb, "{}: estimates differ after a restore", c.method);
+            if c.reuse > 0 {
+                // the state matters: a fresh estimator does not reproduce the run
+                let mut fresh = registry::build(&c).unwrap();
+                let (pf, ef) = next(fresh.as_mut(), &p, 3);
+                assert!(
+                    pf != pa || ef != ea,
+                    "{}: the state had no effect",
+                    c.method
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_state_of_another_estimator_is_refused_naming_both_kinds() {
+        let states = [
+            EstimatorState::Stateless,
+            EstimatorState::LastBatch(bpg::LastBatch::default()),
+            EstimatorState::Reuse(reuse::Memory::default()),
+            EstimatorState::Se(se::SeState::default()),
+        ];
+        for c in every_estimator() {
+            let own = registry::build(&c).unwrap().save_state().unwrap();
+            for s in &states {
+                let mut e = registry::build(&c).unwrap();
+                let r = e.load_state(s.clone(), &DIMS);
+                if s.kind() == own.kind() {
+                    r.unwrap();
+                    continue;
+                }
+                let err = r.unwrap_err();
+                assert!(
+                    matches!(err, TrainError::EstimatorState { .. }),
+                    "{}: {err}",
+                    c.method
+                );
+                let msg = err.to_string();
+                assert!(msg.contains(c.method.name()), "{msg}");
+                assert!(msg.contains(&format!("`{}`", own.kind())), "{msg}");
+                assert!(msg.contains(&format!("`{}`", s.kind())), "{msg}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_state_of_the_wrong_size_is_refused() {
+        let past = |w: Vec<f64>| reuse::Past {
+            weights: w,
+            ret: 1.0,
+            episode: 0,
+        };
+        let window = |w: Vec<f64>| reuse::Memory {
+            entries: vec![past(vec![0.0; 3]), past(w)],
+        };
+        let cases = [
+            (
+                config(Method::OffBpg, 5),
+                EstimatorState::Reuse(window(vec![0.0; 2])),
+                "reuse entry 1 weights has 2 entries, expected 3",
+            ),
+            (
+                config(Method::Bpg, 1),
+                EstimatorState::Reuse(reuse::Memory {
+                    entries: vec![past(vec![0.0; 3]); 5],
+                }),
+                "more than its capacity 4",
+            ),
+            (
+                config(Method::OffBpg, 0),
+                EstimatorState::LastBatch(bpg::LastBatch {
+                    features: vec![vec![0.0; 6], vec![0.0; 7]],
+                }),
+                "features of episode 1 have 7 entries",
+            ),
+            (
+                config(Method::Bpg, 0),
+                EstimatorState::LastBatch(bpg::LastBatch {
+                    features: vec![vec![0.0; 33]],
+                }),
+                "within the horizon 10",
+            ),
+            (
+                config(Method::OffBpgSe, 5),
+                EstimatorState::Se(se::SeState {
+                    lengthscales: vec![1.0; 4],
+                    ..se::SeState::default()
+                }),
+                "lengthscales has 4 entries, expected 3",
+            ),
+            (
+                config(Method::OffBpgSe, 5),
+                EstimatorState::Se(se::SeState {
+                    memory: window(vec![0.0; 4]),
+                    ..se::SeState::default()
+                }),
+                "reuse entry 1 weights has 4 entries",
+            ),
+            (
+                config(Method::OffBpgSe, 5),
+                EstimatorState::Se(se::SeState {
+                    lengthscales: vec![1.0, 0.0, 1.0],
+                    ..se::SeState::default()
+                }),
+                "lengthscales must be positive",
+            ),
+        ];
+        for (c, state, want) in cases {
+            let mut e = registry::build(&c).unwrap();
+            let before = e.save_state().unwrap();
+            let err = e.load_state(state, &DIMS).unwrap_err();
+            assert!(matches!(err, TrainError::EstimatorState { .. }), "{err}");
+            assert!(err.to_string().contains(want), "{}: {err}", c.method);
+            assert_eq!(
+                e.save_state().unwrap(),
+                before,
+                "a refused state changed nothing"
+            );
+        }
+    }
+
+    #[test]
+    fn a_non_finite_state_cannot_be_saved_and_null_is_no_state() {
+        let nan = EstimatorState::Reuse(reuse::Memory {
+            entries: vec![reuse::Past {
+                weights: vec![0.0, f64::NAN, 0.0],
+                ret: 1.0,
+                episode: 0,
+            }],
+        });
+        let err = save_checked("off-bpg", nan).unwrap_err();
+        assert!(
+            err.to_string().contains("weights[1] is not finite"),
+            "{err}"
+        );
+        // JSON keeps the kind beside the fields, and nothing parses as a default state
+        let s = serde_json::to_value(EstimatorState::Se(se::SeState::default())).unwrap();
+        assert_eq!(s["kind"], "se");
+        assert!(s["memory"]["entries"].is_array());
+        for bad in ["null", "{}", r#"{"entries": []}"#, r#"{"kind": "other"}"#] {
+            assert!(
+                serde_json::from_str::<EstimatorState>(bad).is_err(),
+                "{bad}"
+            );
+        }
+    }
+}

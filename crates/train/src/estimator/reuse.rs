@@ -27,8 +27,8 @@ use super::bpg::{pick_sequence, SamplerSettings};
 use super::bq::{self, BqModel};
 use super::ScoreBatch;
 use super::{
-    active_parameter_plan, combine, gp, load_json, passive_plan, save_json, Estimate, Estimator,
-    Needs, Outcome, PlanCtx, Planned,
+    active_parameter_plan, combine, finite, gp, passive_plan, save_checked, state_error,
+    wrong_kind, Estimate, Estimator, EstimatorState, Needs, Outcome, PlanCtx, Planned, StateDims,
 };
 use crate::error::TrainError;
 use crate::seeds::{stream, Purpose};
@@ -88,6 +88,37 @@ impl Memory {
         let mut idx: Vec<usize> = scored.into_iter().take(n).map(|t| t.2).collect();
         idx.sort_unstable();
         idx
+    }
+
+    /// Every weight and return is finite.
+    pub fn check_finite(&self) -> Result<(), String> {
+        for (i, p) in self.entries.iter().enumerate() {
+            finite(&format!("reuse entry {i} weights"), &p.weights)?;
+            if !p.ret.is_finite() {
+                return Err(format!("reuse entry {i} return is not finite"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The window fits a run keeping `reuse` rollouts on controllers of `n_weights` weights.
+    pub fn check(&self, n_weights: usize, reuse: usize) -> Result<(), String> {
+        let cap = pool_capacity(reuse);
+        if self.entries.len() > cap {
+            return Err(format!(
+                "the reuse memory holds {} rollouts, more than its capacity {cap}",
+                self.entries.len()
+            ));
+        }
+        for (i, p) in self.entries.iter().enumerate() {
+            if p.weights.len() != n_weights {
+                return Err(format!(
+                    "reuse entry {i} weights has {} entries, expected {n_weights}",
+                    p.weights.len()
+                ));
+            }
+        }
+        self.check_finite()
     }
 
     /// The past pairs of a batch that has just been run.
@@ -236,12 +267,18 @@ impl Estimator for ReuseBpg {
         Ok(combine(&batch, &c, Some(var)))
     }
 
-    fn save_state(&self) -> serde_json::Value {
-        save_json(&self.memory)
+    fn save_state(&self) -> Result<EstimatorState, TrainError> {
+        save_checked(self.name(), EstimatorState::Reuse(self.memory.clone()))
     }
 
-    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        self.memory = load_json(state)?;
+    fn load_state(&mut self, state: EstimatorState, dims: &StateDims) -> Result<(), TrainError> {
+        let EstimatorState::Reuse(memory) = state else {
+            return Err(wrong_kind(self.name(), "reuse", &state));
+        };
+        memory
+            .check(dims.n_weights, self.reuse)
+            .map_err(|r| state_error(self.name(), r))?;
+        self.memory = memory;
         Ok(())
     }
 }

@@ -33,7 +33,10 @@ use serde::{Deserialize, Serialize};
 
 use super::bpg::{build_sampler, SamplerSettings};
 use super::reuse::{pool_capacity, Memory, Past};
-use super::{gp, load_json, save_json, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned};
+use super::{
+    finite, gp, save_checked, state_error, wrong_kind, Estimate, Estimator, EstimatorState, Needs,
+    Outcome, PlanCtx, Planned, StateDims,
+};
 use crate::config::TrainConfig;
 use crate::error::TrainError;
 use crate::seeds::{stream, Purpose};
@@ -115,6 +118,38 @@ pub struct SeState {
     pub lengthscales: Vec<f64>,
     /// Last fitted σ_n²/a (0 before the first fit).
     pub noise_ratio: f64,
+}
+
+impl SeState {
+    /// Every number is finite.
+    pub fn check_finite(&self) -> Result<(), String> {
+        self.memory.check_finite()?;
+        finite("lengthscales", &self.lengthscales)?;
+        if !self.noise_ratio.is_finite() {
+            return Err(format!("noise ratio {} is not finite", self.noise_ratio));
+        }
+        Ok(())
+    }
+
+    /// The state fits a run keeping `reuse` rollouts on controllers of `n_weights` weights.
+    pub fn check(&self, n_weights: usize, reuse: usize) -> Result<(), String> {
+        self.memory.check(n_weights, reuse)?;
+        self.check_finite()?;
+        let l = &self.lengthscales;
+        if !l.is_empty() && l.len() != n_weights {
+            return Err(format!(
+                "lengthscales has {} entries, expected {n_weights}",
+                l.len()
+            ));
+        }
+        if l.iter().any(|&x| x <= 0.0) {
+            return Err("lengthscales must be positive".into());
+        }
+        if self.noise_ratio < 0.0 {
+            return Err(format!("noise ratio {} is negative", self.noise_ratio));
+        }
+        Ok(())
+    }
 }
 
 /// The `off-bpg-se` estimator.
@@ -305,12 +340,17 @@ impl Estimator for OffBpgSe {
         })
     }
 
-    fn save_state(&self) -> serde_json::Value {
-        save_json(&self.state)
+    fn save_state(&self) -> Result<EstimatorState, TrainError> {
+        save_checked(self.name(), EstimatorState::Se(self.state.clone()))
     }
 
-    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        self.state = load_json(state)?;
+    fn load_state(&mut self, state: EstimatorState, dims: &StateDims) -> Result<(), TrainError> {
+        let EstimatorState::Se(s) = state else {
+            return Err(wrong_kind(self.name(), "se", &state));
+        };
+        s.check(dims.n_weights, self.settings.reuse)
+            .map_err(|r| state_error(self.name(), r))?;
+        self.state = s;
         Ok(())
     }
 }
@@ -570,11 +610,11 @@ mod tests {
                         "{m}: reuse had no effect"
                     );
                 }
-                let window = full
-                    .estimator
-                    .get("entries")
-                    .or_else(|| full.estimator.get("memory").and_then(|v| v.get("entries")));
-                let kept = window.and_then(|v| v.as_array()).map_or(0, Vec::len);
+                let kept = match &full.estimator {
+                    EstimatorState::Reuse(m) => m.entries.len(),
+                    EstimatorState::Se(s) => s.memory.entries.len(),
+                    other => panic!("{m}: a run with reuse saved `{}` state", other.kind()),
+                };
                 assert_eq!(
                     kept,
                     super::super::reuse::pool_capacity(reuse).min(60),

@@ -269,3 +269,61 @@ fn compare_writes_its_three_files() {
     assert!(!o.status.success() && stderr(&o).contains("--seeds"));
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn train_and_compare_help_group_their_flags_under_headings() {
+    for (cmd, flags) in [
+        (
+            "train",
+            [
+                "--env",
+                "--method",
+                "--kl",
+                "--trust-region",
+                "--ars-top",
+                "--out",
+            ],
+        ),
+        (
+            "compare",
+            [
+                "--env",
+                "--methods",
+                "--kl",
+                "--trust-region",
+                "--ars-top",
+                "--out",
+            ],
+        ),
+    ] {
+        let o = bin().args([cmd, "--help"]).output().unwrap();
+        assert!(o.status.success());
+        let help = String::from_utf8(o.stdout).unwrap();
+        let headings = [
+            "Task:",
+            "Method:",
+            "Policy update:",
+            "Active sampler:",
+            "ARS:",
+            "Output:",
+        ];
+        // each flag is listed under its heading: after it and before the next one
+        for (heading, flag) in headings.iter().zip(flags) {
+            let at = help
+                .lines()
+                .position(|l| l == *heading)
+                .unwrap_or_else(|| panic!("{cmd} --help has no heading {heading}\n{help}"));
+            let section: Vec<&str> = help
+                .lines()
+                .skip(at + 1)
+                .take_while(|l| !l.is_empty())
+                .collect();
+            assert!(
+                section
+                    .iter()
+                    .any(|l| l.trim_start().starts_with(&format!("{flag} "))),
+                "{cmd}: {flag} is not under {heading}\n{help}"
+            );
+        }
+    }
+}

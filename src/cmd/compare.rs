@@ -12,6 +12,7 @@ use train::run_dir;
 use train::sim_task::SimTask;
 use train::{Method, TrainConfig};
 
+use super::heading;
 use crate::ui::Ui;
 
 /// Compare how many learning rollouts each method needs to reach the task threshold.
@@ -22,77 +23,101 @@ use crate::ui::Ui;
 #[derive(Debug, clap::Args)]
 pub struct CompareArgs {
     /// Task: reacher, pendulum or arm7 (7-DoF arm in 3-D).
+    #[arg(help_heading = heading::TASK)]
     #[arg(long)]
     pub env: String,
     /// Comma-separated methods (off-bpg, bpg, mc, ars, off-bpg-se).
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long, default_value = "off-bpg,bpg,mc,ars", value_delimiter = ',')]
     pub methods: Vec<String>,
     /// Number of seeds per method (seeds first-seed .. first-seed + N − 1).
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long, default_value_t = 10)]
     pub seeds: usize,
     /// First seed.
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long, default_value_t = 0)]
     pub first_seed: u64,
     /// Learning-rollout budget per run [default: per task, pendulum 200, reacher 2000].
+    #[arg(help_heading = heading::TASK)]
     #[arg(long)]
     pub budget: Option<usize>,
     /// Evaluation-return threshold [default: pendulum 950, reacher -6.0].
+    #[arg(help_heading = heading::TASK)]
     #[arg(long, allow_hyphen_values = true)]
     pub threshold: Option<f64>,
     /// Exploration mode of every method: parameter or action (ars: parameter only).
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long, default_value = "parameter")]
     pub exploration: String,
     /// Controller features: raw-bias, jacobian-transpose or joint-servo (reacher only).
+    #[arg(help_heading = heading::TASK)]
     #[arg(long)]
     pub features: Option<String>,
     /// Reacher reward: distance after the physics step (post, Gymnasium Reacher-v5) or before
     /// it (pre, the v2/v4 convention of published SAC/TD3 curves).
+    #[arg(help_heading = heading::TASK)]
     #[arg(long, default_value = "post", value_name = "pre|post")]
     pub reward_timing: String,
     /// Rollouts per update for the gradient methods [default: per task].
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long)]
     pub samples: Option<usize>,
     /// KL bound of the natural step [default: per task].
+    #[arg(help_heading = heading::UPDATE)]
     #[arg(long)]
     pub kl: Option<f64>,
     /// Initial exploration std [default: per task].
+    #[arg(help_heading = heading::UPDATE)]
     #[arg(long)]
     pub init_std: Option<f64>,
     /// Keep the exploration std fixed (only the mean is learned).
+    #[arg(help_heading = heading::UPDATE)]
     #[arg(long)]
     pub fixed_std: bool,
     /// All episodes of a batch start from the same start state (common random numbers).
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long)]
     pub shared_starts: bool,
     /// BPG model for off-bpg and bpg: 1 or 2.
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long, default_value_t = 1)]
     pub bq_model: u8,
     /// Active sampler trust region, standard deviations per coordinate [default: pendulum 2, reacher 1].
+    #[arg(help_heading = heading::SAMPLER)]
     #[arg(long)]
     pub trust_region: Option<f64>,
     /// Past rollouts kept in the BQ design by off-bpg, bpg and off-bpg-se (parameter
     /// exploration) [default: off-bpg-se 100, others 0]; the other methods ignore it.
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long, value_name = "N")]
     pub reuse: Option<usize>,
     /// ARS: directions per update [default: per task].
+    #[arg(help_heading = heading::ARS)]
     #[arg(long)]
     pub ars_directions: Option<usize>,
     /// ARS: best directions kept [default: per task].
+    #[arg(help_heading = heading::ARS)]
     #[arg(long)]
     pub ars_top: Option<usize>,
     /// ARS: step size [default: per task].
+    #[arg(help_heading = heading::ARS)]
     #[arg(long)]
     pub ars_step: Option<f64>,
     /// ARS: perturbation scale [default: per task].
+    #[arg(help_heading = heading::ARS)]
     #[arg(long)]
     pub ars_noise: Option<f64>,
     /// Output folder [default: logs/compare-<env>/].
+    #[arg(help_heading = heading::OUTPUT)]
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Worker threads [default: all cores].
+    #[arg(help_heading = heading::OUTPUT)]
     #[arg(long)]
     pub threads: Option<usize>,
     /// Overwrite the results in an existing output folder.
+    #[arg(help_heading = heading::OUTPUT)]
     #[arg(long)]
     pub force: bool,
 }

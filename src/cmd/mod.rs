@@ -6,3 +6,13 @@ pub mod bench_pick;
 pub mod compare;
 pub mod train;
 pub mod train_run;
+
+/// The headings `train --help` and `compare --help` group their flags under.
+pub mod heading {
+    pub const TASK: &str = "Task";
+    pub const METHOD: &str = "Method";
+    pub const UPDATE: &str = "Policy update";
+    pub const SAMPLER: &str = "Active sampler";
+    pub const ARS: &str = "ARS";
+    pub const OUTPUT: &str = "Output";
+}

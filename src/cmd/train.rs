@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use train::{Method, TrainConfig};
 
+use super::heading;
 use crate::ui::Ui;
 
 /// Train a policy on a simulated arm and log every episode for Foxglove.
@@ -18,47 +19,60 @@ use crate::ui::Ui;
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
     /// Task: reacher, pendulum, arm7 (7-DoF arm in 3-D) or reach (your arm MJCF, with --model).
+    #[arg(help_heading = heading::TASK)]
     #[arg(long, default_value = "reacher")]
     pub env: String,
     /// Gradient estimator: off-bpg (active BQ), bpg (passive BQ), mc (PGPE/REINFORCE), ars,
     /// off-bpg-se (active BQ with an SE kernel over the controller parameters).
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long, default_value = "off-bpg")]
     pub method: String,
     /// Where exploration noise enters: parameter (w ~ N(m, s²) per episode) or action.
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long, default_value = "parameter")]
     pub exploration: String,
     /// Controller features: raw-bias, jacobian-transpose or joint-servo (reacher only)
     /// [default: reacher joint-servo, pendulum raw-bias].
+    #[arg(help_heading = heading::TASK)]
     #[arg(long)]
     pub features: Option<String>,
     /// Reacher reward: distance after the physics step (post, Gymnasium Reacher-v5) or before
     /// it (pre, the v2/v4 convention of published SAC/TD3 curves).
+    #[arg(help_heading = heading::TASK)]
     #[arg(long, default_value = "post", value_name = "pre|post")]
     pub reward_timing: String,
     /// Reach tasks (arm7, reach): the MJCF site at the tool tip.
+    #[arg(help_heading = heading::TASK)]
     #[arg(long, default_value = sim::tasks::DEFAULT_TIP_SITE, value_name = "NAME")]
     pub tip_site: String,
     /// Rollouts per policy update, M [default: 5].
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long)]
     pub samples: Option<usize>,
     /// Learning-rollout budget [default: per task, pendulum 200, reacher 2000].
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long)]
     pub budget: Option<usize>,
     /// Run seed: every random draw derives from it.
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Rollout threads (results do not depend on it) [default: all cores].
+    #[arg(help_heading = heading::OUTPUT)]
     #[arg(long)]
     pub threads: Option<usize>,
     /// Output folder [default: logs/<env>-<method>-<seed>/].
+    #[arg(help_heading = heading::OUTPUT)]
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// A user's MJCF variant of the task.
+    #[arg(help_heading = heading::TASK)]
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Continue the interrupted run in DIR (its config.json and checkpoint.json); only
     /// --threads may be given with it. The episode log continues, on the same clock, in
     /// DIR/episodes-resume-<k>.mcap; curve, summary and checkpoint are rewritten.
+    #[arg(help_heading = heading::OUTPUT)]
     #[arg(long, value_name = "DIR", conflicts_with_all = [
         "env", "method", "exploration", "features", "samples", "budget", "seed", "out", "model", "force",
         "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "shared_starts", "eval_episodes",
@@ -68,73 +82,96 @@ pub struct TrainArgs {
     ])]
     pub resume: Option<PathBuf>,
     /// Overwrite the results in an existing output folder.
+    #[arg(help_heading = heading::OUTPUT)]
     #[arg(long)]
     pub force: bool,
     /// Log the steps and body poses of every K-th episode (summaries of all episodes).
+    #[arg(help_heading = heading::OUTPUT)]
     #[arg(long, default_value_t = 10, value_name = "K")]
     pub log_every: usize,
     /// Policy update: natural (fixed-KL natural-gradient step) or plain (θ += α g, the paper's).
+    #[arg(help_heading = heading::UPDATE)]
     #[arg(long, default_value = "natural")]
     pub update: String,
     /// KL bound δ of the natural step [default: per task].
+    #[arg(help_heading = heading::UPDATE)]
     #[arg(long)]
     pub kl: Option<f64>,
     /// Step size α of the plain step [default: per task].
+    #[arg(help_heading = heading::UPDATE)]
     #[arg(long)]
     pub step_size: Option<f64>,
     /// Initial exploration std (s or σ) [default: per task].
+    #[arg(help_heading = heading::UPDATE)]
     #[arg(long)]
     pub init_std: Option<f64>,
     /// Floor of every exploration std.
+    #[arg(help_heading = heading::UPDATE)]
     #[arg(long, default_value_t = 1e-3)]
     pub min_std: f64,
     /// Keep the exploration std fixed (only the mean is learned).
+    #[arg(help_heading = heading::UPDATE)]
     #[arg(long)]
     pub fixed_std: bool,
     /// All episodes of a batch start from the same start state (common random numbers).
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long)]
     pub shared_starts: bool,
     /// Held-out start states per evaluation [default: per task].
+    #[arg(help_heading = heading::TASK)]
     #[arg(long)]
     pub eval_episodes: Option<usize>,
     /// Evaluate the mean policy after every N updates.
+    #[arg(help_heading = heading::TASK)]
     #[arg(long, default_value_t = 1, value_name = "N")]
     pub eval_every: usize,
     /// Evaluation-return threshold [default: pendulum 950, reacher -6.0].
+    #[arg(help_heading = heading::TASK)]
     #[arg(long, allow_hyphen_values = true)]
     pub threshold: Option<f64>,
     /// Keep training after the threshold is reached (default: stop there).
+    #[arg(help_heading = heading::TASK)]
     #[arg(long)]
     pub keep_going: bool,
     /// BPG model: 1 (quadratic Fisher kernel) or 2 (linear Fisher kernel + constant).
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long, default_value_t = 1)]
     pub bq_model: u8,
     /// GP noise variance relative to the kernel's prior scale.
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long)]
     pub bq_noise: Option<f64>,
     /// Active sampler trust region: |ε_j| ≤ r standard deviations [default: pendulum 2, reacher 1].
+    #[arg(help_heading = heading::SAMPLER)]
     #[arg(long)]
     pub trust_region: Option<f64>,
     /// Active sampler: random starts per pick.
+    #[arg(help_heading = heading::SAMPLER)]
     #[arg(long)]
     pub sampler_starts: Option<usize>,
     /// Active sampler: maximum descent steps per start.
+    #[arg(help_heading = heading::SAMPLER)]
     #[arg(long)]
     pub sampler_steps: Option<usize>,
     /// ARS: directions per update (2 rollouts each) [default: per task].
+    #[arg(help_heading = heading::ARS)]
     #[arg(long)]
     pub ars_directions: Option<usize>,
     /// ARS: best directions kept [default: per task].
+    #[arg(help_heading = heading::ARS)]
     #[arg(long)]
     pub ars_top: Option<usize>,
     /// ARS: step size [default: per task].
+    #[arg(help_heading = heading::ARS)]
     #[arg(long)]
     pub ars_step: Option<f64>,
     /// ARS: perturbation scale ν [default: per task].
+    #[arg(help_heading = heading::ARS)]
     #[arg(long)]
     pub ars_noise: Option<f64>,
     /// Keep the N most useful past rollouts in the BQ design (off-bpg, bpg, off-bpg-se with
     /// parameter exploration) [default: off-bpg-se 100, others 0].
+    #[arg(help_heading = heading::METHOD)]
     #[arg(long, value_name = "N")]
     pub reuse: Option<usize>,
 }

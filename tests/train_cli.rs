@@ -101,7 +101,7 @@ fn tiny_run_writes_five_files_and_a_readable_mcap_then_refuses_to_overwrite() {
     let curve = std::fs::read_to_string(out.join("curve.csv")).unwrap();
     assert_eq!(
         curve.lines().next().unwrap(),
-        "rollouts,env_steps,eval_return,bq_variance,diverged_episodes,eval_diverged"
+        "rollouts,env_steps,eval_return,bq_variance,diverged_episodes,eval_diverged,eval_starts"
     );
     assert_eq!(curve.lines().count(), 4);
 
@@ -252,7 +252,7 @@ fn compare_writes_its_three_files() {
     assert_eq!(csv.lines().count(), 1 + 4 * 2);
     let md = std::fs::read_to_string(out.join("compare.md")).unwrap();
     assert!(
-        md.contains("| off-bpg |") && md.contains("ratio to bpg"),
+        md.contains("| off-bpg |") && md.contains("ratio of medians to bpg"),
         "{md}"
     );
     let svg = std::fs::read_to_string(out.join("learning_curves.svg")).unwrap();
@@ -271,59 +271,29 @@ fn compare_writes_its_three_files() {
 }
 
 #[test]
-fn train_and_compare_help_group_their_flags_under_headings() {
-    for (cmd, flags) in [
-        (
-            "train",
-            [
-                "--env",
-                "--method",
-                "--kl",
-                "--trust-region",
-                "--ars-top",
-                "--out",
-            ],
-        ),
-        (
-            "compare",
-            [
-                "--env",
-                "--methods",
-                "--kl",
-                "--trust-region",
-                "--ars-top",
-                "--out",
-            ],
-        ),
-    ] {
-        let o = bin().args([cmd, "--help"]).output().unwrap();
-        assert!(o.status.success());
-        let help = String::from_utf8(o.stdout).unwrap();
-        let headings = [
-            "Task:",
-            "Method:",
-            "Policy update:",
-            "Active sampler:",
-            "ARS:",
-            "Output:",
-        ];
-        // each flag is listed under its heading: after it and before the next one
-        for (heading, flag) in headings.iter().zip(flags) {
-            let at = help
-                .lines()
-                .position(|l| l == *heading)
-                .unwrap_or_else(|| panic!("{cmd} --help has no heading {heading}\n{help}"));
-            let section: Vec<&str> = help
-                .lines()
-                .skip(at + 1)
-                .take_while(|l| !l.is_empty())
-                .collect();
-            assert!(
-                section
-                    .iter()
-                    .any(|l| l.trim_start().starts_with(&format!("{flag} "))),
-                "{cmd}: {flag} is not under {heading}\n{help}"
-            );
-        }
+fn train_help_groups_its_flags_under_headings() {
+    let o = bin().args(["train", "--help"]).output().unwrap();
+    assert!(o.status.success());
+    let help = String::from_utf8(o.stdout).unwrap();
+    let sections = [
+        ("Task:", "--env"),
+        ("Method:", "--method"),
+        ("Policy update:", "--kl"),
+        ("Active sampler:", "--trust-region"),
+        ("ARS:", "--ars-top"),
+        ("Output:", "--out"),
+    ];
+    // each flag is listed under its heading: after it and before the next blank line
+    for (heading, flag) in sections {
+        let at = help
+            .lines()
+            .position(|l| l == heading)
+            .unwrap_or_else(|| panic!("train --help has no heading {heading}\n{help}"));
+        let listed = help
+            .lines()
+            .skip(at + 1)
+            .take_while(|l| !l.is_empty())
+            .any(|l| l.trim_start().starts_with(&format!("{flag} ")));
+        assert!(listed, "{flag} is not under {heading}\n{help}");
     }
 }

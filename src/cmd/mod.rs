@@ -4,10 +4,11 @@ pub mod bandit;
 pub mod bench;
 pub mod bench_pick;
 pub mod compare;
+pub mod evaluate;
 pub mod train;
 pub mod train_run;
 
-/// The headings `train --help` and `compare --help` group their flags under.
+/// The headings `train --help` groups its flags under.
 pub mod heading {
     pub const TASK: &str = "Task";
     pub const METHOD: &str = "Method";

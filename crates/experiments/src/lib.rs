@@ -1,15 +1,21 @@
 //! `experiments`: what is built on top of the training loop, kept apart from it.
 //!
 //! - [`bandit`]: the seed paper's 1-D bandit experiments (`offbpg bandit`).
-//! - [`compare`]: many methods × seeds of one task in one run, with its CSV, Markdown and SVG
-//!   (`offbpg compare`).
+//! - [`compare`]: many methods × seeds of one task, sharded or in one process, with its CSV,
+//!   Markdown and SVG (`offbpg compare`); [`compare_stats`] its statistics (`rl-stats`),
+//!   [`compare_plot`] its plots.
+//! - [`evaluate`]: a fixed controller's mean return over many starts, with its Monte Carlo
+//!   error (`offbpg evaluate`).
 //! - [`pick_bench`]: the cost of one active pick against one rollout (`offbpg bench-pick`).
 //!
 //! Libraries never draw progress bars: every long function takes a callback instead.
 
 pub mod bandit;
 pub mod compare;
+pub mod compare_plot;
+pub mod compare_stats;
 pub mod error;
+pub mod evaluate;
 pub mod pick_bench;
 
 pub use error::ExperimentError;

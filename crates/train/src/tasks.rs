@@ -20,8 +20,12 @@ pub struct EnvDefaults {
     pub kl: f64,
     /// Step size of the plain step.
     pub step_size: f64,
-    /// Held-out evaluation episodes per evaluation.
+    /// Held-out evaluation episodes of the full (decision) set.
     pub eval_episodes: usize,
+    /// Held-out episodes of the screen's first stage (0: always the full set).
+    pub screen_episodes: usize,
+    /// A screen stage stops the evaluation when its mean + z·stderr is below the threshold.
+    pub screen_z: f64,
     /// ARS step size and perturbation scale.
     pub ars_step: f64,
     pub ars_noise: f64,
@@ -58,7 +62,11 @@ const fn reach_defaults(threshold: f64) -> EnvDefaults {
         init_std: 0.3,
         kl: 0.1,
         step_size: 0.05,
-        eval_episodes: 10,
+        // arm7's per-episode std is about 8 (reference servo over 1000 starts): 50 starts give
+        // a standard error near 1, against a threshold 17 below the reference.
+        eval_episodes: 50,
+        screen_episodes: 10,
+        screen_z: 3.0,
         ars_step: 0.02,
         ars_noise: 0.03,
         ars_directions: 8,
@@ -79,7 +87,11 @@ pub static TASKS: [TaskSpec; 4] = [
             init_std: 0.3,
             kl: 0.1,
             step_size: 0.05,
-            eval_episodes: 10,
+            // 800 common starts: standard error ≤ 0.05 at the per-episode std ≈ 1.4 of a
+            // good servo. Screen stages of 20, 40, 80, ... starts stop far from the threshold.
+            eval_episodes: 800,
+            screen_episodes: 20,
+            screen_z: 3.0,
             ars_step: 0.02,
             ars_noise: 0.03,
             ars_directions: 8,
@@ -105,6 +117,8 @@ pub static TASKS: [TaskSpec; 4] = [
             kl: 1.0,
             step_size: 0.05,
             eval_episodes: 5,
+            screen_episodes: 0,
+            screen_z: 3.0,
             ars_step: 0.1,
             ars_noise: 0.1,
             ars_directions: 4,

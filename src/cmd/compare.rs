@@ -99,6 +99,14 @@ pub struct CompareArgs {
     /// Controller features: raw-bias, jacobian-transpose or joint-servo (reacher only).
     #[arg(long, help_heading = "Methods")]
     pub features: Option<String>,
+    /// Controller class of every method but ars (which stays linear): linear, tanh-servo,
+    /// gain-schedule:K or mlp:H [default: per task].
+    #[arg(long, value_name = "CLASS", help_heading = "Methods")]
+    pub policy: Option<String>,
+    /// Policy update: natural (fixed KL), plain, or natural-bq (KL sized by the BQ
+    /// posterior's signal-to-noise ratio).
+    #[arg(long, help_heading = "Methods")]
+    pub update: Option<String>,
     /// Reacher reward: distance after the physics step (post, Gymnasium Reacher-v5) or before
     /// it (pre, the v2/v4 convention of published SAC/TD3 curves).
     #[arg(
@@ -226,6 +234,12 @@ fn build_configs(args: &CompareArgs, env: &str) -> anyhow::Result<Vec<TrainConfi
             c.threads = 1;
             if let Some(f) = &args.features {
                 c.features = f.clone();
+            }
+            if let (Some(p), false) = (&args.policy, m == Method::Ars) {
+                c.policy = p.parse().context("invalid value for --policy")?;
+            }
+            if let Some(u) = &args.update {
+                c.update = u.parse()?;
             }
             if let Some(v) = args.budget {
                 c.budget = v;

@@ -36,6 +36,12 @@ pub struct TrainArgs {
     #[arg(help_heading = heading::TASK)]
     #[arg(long)]
     pub features: Option<String>,
+    /// Controller class on the features: linear (a = W φ), tanh-servo (b·tanh(W φ / b)),
+    /// gain-schedule:K (servo gains scheduled by K RBFs in time, ProMP-style), mlp:H (servo plus
+    /// a tanh layer of H units); all but linear need parameter exploration [default: per task].
+    #[arg(help_heading = heading::METHOD)]
+    #[arg(long, value_name = "CLASS")]
+    pub policy: Option<String>,
     /// Reacher reward: distance after the physics step (post, Gymnasium Reacher-v5) or before
     /// it (pre, the v2/v4 convention of published SAC/TD3 curves).
     #[arg(help_heading = heading::TASK)]
@@ -74,7 +80,7 @@ pub struct TrainArgs {
     /// DIR/episodes-resume-<k>.mcap; curve, summary and checkpoint are rewritten.
     #[arg(help_heading = heading::OUTPUT)]
     #[arg(long, value_name = "DIR", conflicts_with_all = [
-        "env", "method", "exploration", "features", "samples", "budget", "seed", "out", "model", "force",
+        "env", "method", "exploration", "features", "policy", "samples", "budget", "seed", "out", "model", "force",
         "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "shared_starts", "eval_episodes",
         "screen_episodes", "screen_z", "screen_gap",
         "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
@@ -90,7 +96,8 @@ pub struct TrainArgs {
     #[arg(help_heading = heading::OUTPUT)]
     #[arg(long, default_value_t = 10, value_name = "K")]
     pub log_every: usize,
-    /// Policy update: natural (fixed-KL natural-gradient step) or plain (θ += α g, the paper's).
+    /// Policy update: natural (fixed-KL natural-gradient step), natural-bq (KL sized by the
+    /// BQ posterior: δ q/(q + e), e the expected squared error of g) or plain (θ += α g).
     #[arg(help_heading = heading::UPDATE)]
     #[arg(long, default_value = "natural")]
     pub update: String,
@@ -202,6 +209,9 @@ impl TrainArgs {
         c.model = self.model.as_deref().map(absolute_model).transpose()?;
         if let Some(f) = &self.features {
             c.features = f.clone();
+        }
+        if let Some(p) = &self.policy {
+            c.policy = p.parse().context("invalid value for --policy")?;
         }
         c.reward_timing = self
             .reward_timing

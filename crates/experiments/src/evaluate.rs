@@ -131,6 +131,8 @@ pub fn evaluate(
             .map(|i| EpisodeSpec {
                 start_seed: starts.reset_seed(first + i as u64),
                 weights: weights.to_vec(),
+                // `offbpg evaluate` takes linear controllers (weights over the features).
+                class: Default::default(),
                 noise: None,
                 record: false,
             })

@@ -24,8 +24,12 @@ pub struct TrainConfig {
     pub env: String,
     /// A user's MJCF variant of the environment, if any.
     pub model: Option<PathBuf>,
-    /// Feature map of the linear controller (`raw-bias`, `jacobian-transpose`, `joint-servo`).
+    /// Feature map of the controller (`raw-bias`, `jacobian-transpose`, `joint-servo`).
     pub features: String,
+    /// Controller class on those features (`--policy`: linear, tanh-servo, gain-schedule:K,
+    /// mlp:H); classes other than linear need parameter exploration.
+    #[serde(default)]
+    pub policy: policy::ControllerClass,
     /// Reacher: distance term on the state after the step (`post`, Gymnasium Reacher-v5) or
     /// before it (`pre`, v2/v4). Absent in older configs: `post`.
     #[serde(default)]
@@ -145,5 +149,29 @@ mod tests {
         let back: TrainConfig = serde_json::from_str(&s).unwrap();
         assert_eq!(back.kl.to_bits(), c.kl.to_bits());
         assert_eq!(back, c);
+    }
+
+    #[test]
+    fn policy_class_is_recorded_and_needs_parameter_exploration() {
+        let mut c = TrainConfig::defaults("reacher", Method::OffBpg).unwrap();
+        c.policy = policy::ControllerClass::GainSchedule { basis: 3 };
+        c.validate().unwrap();
+        let s = serde_json::to_string(&c).unwrap();
+        assert!(s.contains("\"policy\":\"gain-schedule:3\""), "{s}");
+        assert_eq!(serde_json::from_str::<TrainConfig>(&s).unwrap(), c);
+        c.exploration = Exploration::Action;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("--policy") && e.contains("gain-schedule:3"),
+            "{e}"
+        );
+        let mut a = TrainConfig::defaults("reacher", Method::Ars).unwrap();
+        assert!(a.policy.is_linear());
+        a.policy = policy::ControllerClass::TanhServo;
+        assert!(a.validate().unwrap_err().to_string().contains("--policy"));
+        // A config.json written before the field existed reads as the linear class.
+        let old = s.replace(",\"policy\":\"gain-schedule:3\"", "");
+        let back: TrainConfig = serde_json::from_str(&old).unwrap();
+        assert!(back.policy.is_linear());
     }
 }

@@ -18,6 +18,7 @@ impl TrainConfig {
             env: env.to_string(),
             model: None,
             features: task.features.to_string(),
+            policy: task.policy,
             reward_timing: sim::RewardTiming::default(),
             tip_site: sim::tasks::DEFAULT_TIP_SITE.to_string(),
             method,
@@ -53,6 +54,10 @@ impl TrainConfig {
             log_every: 10,
             reuse: 0,
         };
+        if registry::spec(method).normalises_features {
+            // ARS folds its normaliser into linear weights.
+            c.policy = policy::ControllerClass::Linear;
+        }
         (registry::spec(method).defaults)(&mut c);
         (task.tune)(method, &mut c);
         Ok(c)
@@ -159,6 +164,16 @@ impl TrainConfig {
             ));
         }
         spec.check_exploration(self.exploration)?;
+        if !self.policy.is_linear()
+            && (self.exploration != Exploration::Parameter || spec.normalises_features)
+        {
+            return Err(TrainError::invalid(
+                "--policy",
+                self.policy,
+                "controller classes other than linear need parameter exploration and a method \
+                 that does not fold a feature normaliser into linear weights (not ars)",
+            ));
+        }
         if self.reuse > 0 && !(spec.reuse && self.exploration == Exploration::Parameter) {
             return Err(TrainError::invalid(
                 "--reuse",

@@ -40,8 +40,10 @@ pub struct EnvDefaults {
 pub struct TaskSpec {
     /// The `--env` name (also sim's task name).
     pub name: &'static str,
-    /// Default feature map of its linear controller.
+    /// Default feature map of its controller.
     pub features: &'static str,
+    /// Default controller class on those features.
+    pub policy: policy::ControllerClass,
     pub defaults: EnvDefaults,
     /// Method-specific adjustments on this task, applied after the estimator's own defaults.
     pub tune: fn(Method, &mut TrainConfig),
@@ -80,6 +82,7 @@ pub static TASKS: [TaskSpec; 4] = [
     TaskSpec {
         name: "reacher",
         features: "joint-servo",
+        policy: policy::ControllerClass::Linear,
         defaults: EnvDefaults {
             samples: 5,
             budget: 2000,
@@ -109,6 +112,7 @@ pub static TASKS: [TaskSpec; 4] = [
     TaskSpec {
         name: "pendulum",
         features: "raw-bias",
+        policy: policy::ControllerClass::Linear,
         defaults: EnvDefaults {
             samples: 5,
             budget: 200,
@@ -136,6 +140,7 @@ pub static TASKS: [TaskSpec; 4] = [
     TaskSpec {
         name: "arm7",
         features: "joint-servo",
+        policy: policy::ControllerClass::Linear,
         defaults: reach_defaults(ARM7_THRESHOLD),
         tune: |_, _| {},
     },
@@ -144,6 +149,7 @@ pub static TASKS: [TaskSpec; 4] = [
     TaskSpec {
         name: "reach",
         features: "joint-servo",
+        policy: policy::ControllerClass::Linear,
         defaults: reach_defaults(0.0),
         tune: |_, _| {},
     },

@@ -269,3 +269,31 @@ fn compare_writes_its_three_files() {
     assert!(!o.status.success() && stderr(&o).contains("--seeds"));
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn train_help_groups_its_flags_under_headings() {
+    let o = bin().args(["train", "--help"]).output().unwrap();
+    assert!(o.status.success());
+    let help = String::from_utf8(o.stdout).unwrap();
+    let sections = [
+        ("Task:", "--env"),
+        ("Method:", "--method"),
+        ("Policy update:", "--kl"),
+        ("Active sampler:", "--trust-region"),
+        ("ARS:", "--ars-top"),
+        ("Output:", "--out"),
+    ];
+    // each flag is listed under its heading: after it and before the next blank line
+    for (heading, flag) in sections {
+        let at = help
+            .lines()
+            .position(|l| l == heading)
+            .unwrap_or_else(|| panic!("train --help has no heading {heading}\n{help}"));
+        let listed = help
+            .lines()
+            .skip(at + 1)
+            .take_while(|l| !l.is_empty())
+            .any(|l| l.trim_start().starts_with(&format!("{flag} ")));
+        assert!(listed, "{flag} is not under {heading}\n{help}");
+    }
+}

@@ -33,16 +33,16 @@ pub enum LogError {
         /// The OS error.
         source: std::io::Error,
     },
-    /// The MCAP writer failed.
+    /// The MCAP writer (or the live server) of the `foxglove` SDK failed.
     #[error("MCAP writer failed on {path}")]
-    Mcap {
-        /// The `.partial` file being written.
+    Foxglove {
+        /// The `.partial` file being written (or the address served).
         path: PathBuf,
-        /// The writer's error.
-        source: mcap::McapError,
+        /// The SDK's error.
+        source: foxglove::FoxgloveError,
     },
-    /// A payload could not be encoded as JSON.
-    #[error("cannot encode a {topic} message as JSON")]
+    /// A record could not be encoded as JSON (the configuration metadata).
+    #[error("cannot encode the {topic} record as JSON")]
     Json {
         /// The topic.
         topic: &'static str,

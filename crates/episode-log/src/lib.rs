@@ -40,14 +40,13 @@
 //! - [`sink`]: the file's lifecycle (`.partial`, schemas and channels, finish and rename);
 //! - [`logger`]: the episode/clock protocol on top of it ([`McapLogger`]);
 //! - [`scene`]: the bodies and geoms drawn, and their validation;
-//! - `messages` and [`schemas`]: the payloads and their JSON schemas;
+//! - [`messages`]: the payloads (the `foxglove` SDK's protobuf types, and ours derived with it);
 //! - [`error`]: the crate's one error type, [`LogError`].
 
 pub mod error;
 pub mod logger;
-mod messages;
+pub mod messages;
 pub mod scene;
-pub mod schemas;
 pub mod sink;
 #[cfg(test)]
 mod tests;
@@ -64,6 +63,8 @@ pub use sink::partial_path;
 pub const TOPIC_TRANSFORMS: &str = "/sim/transforms";
 /// Topic of the geometry.
 pub const TOPIC_SCENE: &str = "/sim/scene";
+/// Topic of the joint states.
+pub const TOPIC_JOINTS: &str = "/sim/joints";
 /// Topic of the per-step records.
 pub const TOPIC_STEP: &str = "/rl/step";
 /// Topic of the per-episode summaries.

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{LogError, StepLabel};
 use crate::messages;
 use crate::scene::{finite, validate_scene, Pose, Scene};
-use crate::sink::{Sink, Topic};
+use crate::sink::Sink;
 use crate::ROOT_FRAME;
 
 #[derive(Clone, Copy, Debug)]
@@ -22,6 +22,12 @@ pub struct StepRecord<'a> {
     pub reward: f64,
     /// World pose of every body of the episode's [`Scene`] after the step, in scene order.
     pub poses: &'a [Pose],
+    /// Position of every joint of [`Scene::joints`] after the step (empty: no `/sim/joints`).
+    pub joint_positions: &'a [f64],
+    /// Velocity of every joint after the step.
+    pub joint_velocities: &'a [f64],
+    /// Effort (actuator force or torque) on every joint during the step.
+    pub joint_efforts: &'a [f64],
 }
 
 /// Summary of one learning rollout (logged for every episode).
@@ -169,6 +175,9 @@ struct OpenEpisode {
     start_ns: u64,
     logged: bool,
     frames: Vec<String>,
+    joints: Vec<String>,
+    /// Last pose sent per frame in this episode.
+    sent: Vec<Option<Pose>>,
     steps: usize,
     non_finite: usize,
 }
@@ -289,22 +298,33 @@ impl McapLogger {
             start_ns,
             logged,
             frames,
+            joints: if logged {
+                scene.joints.clone()
+            } else {
+                Vec::new()
+            },
+            sent: Vec::new(),
             steps: 0,
             non_finite: 0,
         };
         if logged {
-            let msg = messages::SceneUpdate::new(
+            let msg = messages::scene_update(
                 start_ns,
                 &open.frames,
                 &scene.geoms,
                 self.cfg.plane_extent_m,
             );
-            self.sink.write_json(Topic::Scene, start_ns, &msg)?;
+            self.sink.write(start_ns, &msg);
             if let Some(poses) = reset_poses {
                 if poses.iter().all(|p| finite(&p.pos) && finite(&p.quat)) {
-                    let msg =
-                        messages::FrameTransforms::new(start_ns, ROOT_FRAME, &open.frames, poses);
-                    self.sink.write_json(Topic::Transforms, start_ns, &msg)?;
+                    let msg = messages::frame_transforms(
+                        start_ns,
+                        ROOT_FRAME,
+                        &open.frames,
+                        poses,
+                        &mut open.sent,
+                    );
+                    self.sink.write(start_ns, &msg);
                 } else {
                     open.non_finite += 1;
                 }
@@ -358,26 +378,30 @@ impl McapLogger {
         if !(poses_ok && values_ok) {
             o.non_finite += 1;
         }
-        // Temporarily take the frames out to borrow them alongside `self`.
-        let frames = std::mem::take(&mut o.frames);
-        let result = (|| {
-            if poses_ok {
-                let msg = messages::FrameTransforms::new(ns, ROOT_FRAME, &frames, record.poses);
-                self.sink.write_json(Topic::Transforms, ns, &msg)?;
-            }
-            let msg = messages::Step {
-                episode,
-                t: record.t,
-                observation: record.observation,
-                action: record.action,
-                reward: record.reward,
-            };
-            self.sink.write_json(Topic::Step, ns, &msg)
-        })();
-        if let Some(o) = self.open.as_mut() {
-            o.frames = frames;
+        if !o.joints.is_empty() && !record.joint_positions.is_empty() {
+            let msg = messages::joint_states(
+                ns,
+                &o.joints,
+                record.joint_positions,
+                record.joint_velocities,
+                record.joint_efforts,
+            );
+            self.sink.write(ns, &msg);
         }
-        result
+        if poses_ok {
+            let msg =
+                messages::frame_transforms(ns, ROOT_FRAME, &o.frames, record.poses, &mut o.sent);
+            self.sink.write(ns, &msg);
+        }
+        let msg = messages::Step {
+            episode,
+            t: record.t as u64,
+            observation: record.observation.iter().map(|&x| x as f32).collect(),
+            action: record.action.iter().map(|&x| x as f32).collect(),
+            reward: record.reward,
+        };
+        self.sink.write(ns, &msg);
+        Ok(())
     }
 
     /// Closes the open episode with its summary, stamped at `start + length·dt`, and advances the
@@ -413,17 +437,17 @@ impl McapLogger {
         let msg = messages::Episode {
             episode,
             iteration: summary.iteration,
-            ret: summary.ret,
-            length: summary.length,
+            episode_return: summary.ret,
+            length: summary.length as u64,
             terminated: summary.terminated,
             truncated: summary.truncated,
             diverged: summary.diverged,
             active_pick: summary.active_pick,
         };
-        self.sink.write_json(Topic::Episode, end_ns, &msg)?;
+        self.sink.write(end_ns, &msg);
         if non_finite > 0 || !summary.ret.is_finite() {
             let text = format!(
-                "episode {episode}: non-finite values in {non_finite} step(s){}; written as null, transforms skipped",
+                "episode {episode}: non-finite values in {non_finite} step(s){}; written as they are (NaN), transforms skipped",
                 if summary.ret.is_finite() { "" } else { " and in the return" }
             );
             self.log(LogLevel::Warning, &text)?;
@@ -444,22 +468,23 @@ impl McapLogger {
             grad_norm: it.grad_norm,
             bq_variance: it.bq_variance,
         };
-        self.sink
-            .write_json(Topic::Iteration, self.sink.last_ns(), &msg)
+        self.sink.write(self.sink.last_ns(), &msg);
+        Ok(())
     }
 
     /// Writes `message` on `/log` (name `offbpg`), stamped with the latest time so far.
     pub fn log(&mut self, level: LogLevel, message: &str) -> Result<(), LogError> {
         let ns = self.sink.last_ns();
-        let msg = messages::Log {
-            timestamp: messages::Time::from_ns(ns),
-            level: level as u8,
-            message,
-            name: "offbpg",
-            file: "",
+        let msg = foxglove::messages::Log {
+            timestamp: Some(messages::timestamp(ns)),
+            level: level as i32,
+            message: message.to_string(),
+            name: "offbpg".to_string(),
+            file: String::new(),
             line: 0,
         };
-        self.sink.write_json(Topic::Log, ns, &msg)
+        self.sink.write(ns, &msg);
+        Ok(())
     }
 
     /// Shorthand for [`Self::log`] at [`LogLevel::Warning`].

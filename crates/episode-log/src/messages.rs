@@ -1,49 +1,79 @@
-//! Serialisable message payloads (JSON field names as the schemas in [`crate::schemas`]) and the
-//! conversions from MuJoCo conventions to Foxglove's.
+//! The payloads, as the `foxglove` SDK's protobuf types, and the conversions from MuJoCo
+//! conventions to Foxglove's. The `/rl` and `/train` records are our own protobuf messages,
+//! described by the SDK's `Encode` derive (schema names `step.Step`, `episode.Episode`,
+//! `iteration.Iteration`).
 
-use serde::Serialize;
+use foxglove::messages::{
+    Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, FrameTransforms, JointState,
+    JointStates, KeyValuePair, Pose as FoxPose, Quaternion, SceneEntity, SceneUpdate,
+    SpherePrimitive, Timestamp, Vector3,
+};
 
 use crate::scene::{Geom, GeomKind, Pose};
 
-/// Foxglove `time`: seconds and nanoseconds since the log's epoch (here: simulated time).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-pub(crate) struct Time {
-    pub sec: u64,
-    pub nsec: u32,
+/// One environment step (`/rl/step`).
+#[derive(Clone, Debug, PartialEq, foxglove::Encode)]
+pub struct Step {
+    /// Global episode index.
+    pub episode: u64,
+    /// Step index within the episode.
+    pub t: u64,
+    /// The observation the action was chosen on (single precision: a log for viewing).
+    pub observation: Vec<f32>,
+    /// The action applied (single precision).
+    pub action: Vec<f32>,
+    /// The reward received.
+    pub reward: f64,
 }
 
-impl Time {
-    pub fn from_ns(ns: u64) -> Self {
-        Self {
-            sec: ns / 1_000_000_000,
-            nsec: (ns % 1_000_000_000) as u32,
-        }
+/// Summary of one learning rollout (`/rl/episode`).
+#[derive(Clone, Debug, PartialEq, foxglove::Encode)]
+pub struct Episode {
+    /// Global episode index.
+    pub episode: u64,
+    /// Training iteration the episode belongs to.
+    pub iteration: u64,
+    /// Undiscounted return.
+    pub episode_return: f64,
+    /// Steps taken.
+    pub length: u64,
+    /// Ended by the task's termination condition.
+    pub terminated: bool,
+    /// Ended by the horizon or by divergence.
+    pub truncated: bool,
+    /// The simulation went unstable; the episode was cut.
+    pub diverged: bool,
+    /// Chosen by active sampling, not drawn from the policy.
+    pub active_pick: bool,
+}
+
+/// One policy update (`/train/iteration`); the optional fields are absent when not computed.
+#[derive(Clone, Debug, PartialEq, foxglove::Encode)]
+pub struct Iteration {
+    /// Iteration index.
+    pub iteration: u64,
+    /// Learning rollouts used so far.
+    pub rollouts: u64,
+    /// Mean return of the mean policy on the held-out start states.
+    pub eval_return: Option<f64>,
+    /// Euclidean norm of the gradient estimate.
+    pub grad_norm: f64,
+    /// Posterior variance of the Bayesian-quadrature gradient estimate.
+    pub bq_variance: Option<f64>,
+}
+
+/// Simulated time as a Foxglove timestamp (seconds since the log's epoch). The clock is checked
+/// against `u32` seconds by the logger.
+pub(crate) fn timestamp(ns: u64) -> Timestamp {
+    Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
+}
+
+fn vec3(v: [f64; 3]) -> Vector3 {
+    Vector3 {
+        x: v[0],
+        y: v[1],
+        z: v[2],
     }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub(crate) struct Vector3 {
-    pub x: f64,
-    pub y: f64,
-    pub z: f64,
-}
-
-impl From<[f64; 3]> for Vector3 {
-    fn from(v: [f64; 3]) -> Self {
-        Self {
-            x: v[0],
-            y: v[1],
-            z: v[2],
-        }
-    }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub(crate) struct Quaternion {
-    pub x: f64,
-    pub y: f64,
-    pub z: f64,
-    pub w: f64,
 }
 
 /// MuJoCo stores quaternions as (w, x, y, z); Foxglove wants {x, y, z, w}.
@@ -51,11 +81,25 @@ pub fn foxglove_quat(wxyz: [f64; 4]) -> [f64; 4] {
     [wxyz[1], wxyz[2], wxyz[3], wxyz[0]]
 }
 
-impl Quaternion {
-    pub fn from_mujoco(wxyz: [f64; 4]) -> Self {
-        let [x, y, z, w] = foxglove_quat(wxyz);
-        Self { x, y, z, w }
-    }
+fn quat(wxyz: [f64; 4]) -> Quaternion {
+    let [x, y, z, w] = foxglove_quat(wxyz);
+    Quaternion { x, y, z, w }
+}
+
+fn fox_pose(pos: [f64; 3], quat_wxyz: [f64; 4]) -> Option<FoxPose> {
+    Some(FoxPose {
+        position: Some(vec3(pos)),
+        orientation: Some(quat(quat_wxyz)),
+    })
+}
+
+fn color(c: [f32; 4]) -> Option<Color> {
+    Some(Color {
+        r: f64::from(c[0]),
+        g: f64::from(c[1]),
+        b: f64::from(c[2]),
+        a: f64::from(c[3]),
+    })
 }
 
 /// Rotates `v` by the unit quaternion `q` given in MuJoCo order (w, x, y, z).
@@ -78,169 +122,63 @@ pub(crate) fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
     ]
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub(crate) struct FoxPose {
-    pub position: Vector3,
-    pub orientation: Quaternion,
+/// Rounds to the nearest `f32` (kept as `f64` on the wire): 7 significant digits, far below
+/// what a 3D view shows, and the zeroed low mantissa bits compress away.
+fn view(x: f64) -> f64 {
+    x as f32 as f64
 }
 
-impl FoxPose {
-    fn new(pos: [f64; 3], quat_wxyz: [f64; 4]) -> Self {
-        Self {
-            position: pos.into(),
-            orientation: Quaternion::from_mujoco(quat_wxyz),
+/// `root` → each body frame whose pose changed since `last` (all frames when `last` is `None`),
+/// skipping the root itself; `last` is updated. Foxglove keeps a frame's latest transform, so an
+/// unchanged pose need not be sent again. Poses are rounded with [`view`].
+pub(crate) fn frame_transforms(
+    ns: u64,
+    root: &str,
+    frames: &[String],
+    poses: &[Pose],
+    last: &mut Vec<Option<Pose>>,
+) -> FrameTransforms {
+    let ts = timestamp(ns);
+    last.resize(frames.len(), None);
+    let mut transforms = Vec::with_capacity(frames.len());
+    for ((name, p), prev) in frames.iter().zip(poses).zip(last.iter_mut()) {
+        if name.as_str() == root || prev.as_ref() == Some(p) {
+            continue;
         }
+        *prev = Some(*p);
+        transforms.push(FrameTransform {
+            timestamp: Some(ts),
+            parent_frame_id: root.to_string(),
+            child_frame_id: name.clone(),
+            translation: Some(vec3(p.pos.map(view))),
+            rotation: Some(quat(p.quat.map(view))),
+        });
     }
+    FrameTransforms { transforms }
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub(crate) struct Color {
-    pub r: f64,
-    pub g: f64,
-    pub b: f64,
-    pub a: f64,
-}
-
-impl From<[f32; 4]> for Color {
-    fn from(c: [f32; 4]) -> Self {
-        Self {
-            r: f64::from(c[0]),
-            g: f64::from(c[1]),
-            b: f64::from(c[2]),
-            a: f64::from(c[3]),
-        }
-    }
-}
-
-#[derive(Serialize)]
-pub(crate) struct FrameTransform<'a> {
-    pub timestamp: Time,
-    pub parent_frame_id: &'a str,
-    pub child_frame_id: &'a str,
-    pub translation: Vector3,
-    pub rotation: Quaternion,
-}
-
-#[derive(Serialize)]
-pub(crate) struct FrameTransforms<'a> {
-    pub transforms: Vec<FrameTransform<'a>>,
-}
-
-impl<'a> FrameTransforms<'a> {
-    /// `world` → each body frame, skipping the root itself.
-    pub fn new(ns: u64, root: &'a str, frames: &'a [String], poses: &[Pose]) -> Self {
-        let timestamp = Time::from_ns(ns);
-        let transforms = frames
-            .iter()
-            .zip(poses)
-            .filter(|(name, _)| name.as_str() != root)
-            .map(|(name, p)| FrameTransform {
-                timestamp,
-                parent_frame_id: root,
-                child_frame_id: name,
-                translation: p.pos.into(),
-                rotation: Quaternion::from_mujoco(p.quat),
-            })
-            .collect();
-        Self { transforms }
-    }
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub(crate) struct CubePrimitive {
-    pub pose: FoxPose,
-    pub size: Vector3,
-    pub color: Color,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub(crate) struct SpherePrimitive {
-    pub pose: FoxPose,
-    pub size: Vector3,
-    pub color: Color,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub(crate) struct CylinderPrimitive {
-    pub pose: FoxPose,
-    pub size: Vector3,
-    pub bottom_scale: f64,
-    pub top_scale: f64,
-    pub color: Color,
-}
-
-#[derive(Serialize)]
-pub(crate) struct KeyValuePair {
-    pub key: String,
-    pub value: String,
-}
-
-/// Placeholder element type of the primitive lists offbpg leaves empty.
-#[derive(Serialize)]
-pub(crate) struct Unused {}
-
-#[derive(Serialize)]
-pub(crate) struct SceneEntity<'a> {
-    pub timestamp: Time,
-    pub frame_id: &'a str,
-    pub id: &'a str,
-    pub lifetime: Time,
-    pub frame_locked: bool,
-    pub metadata: Vec<KeyValuePair>,
-    pub arrows: Vec<Unused>,
-    pub cubes: Vec<CubePrimitive>,
-    pub spheres: Vec<SpherePrimitive>,
-    pub cylinders: Vec<CylinderPrimitive>,
-    pub lines: Vec<Unused>,
-    pub triangles: Vec<Unused>,
-    pub texts: Vec<Unused>,
-    pub models: Vec<Unused>,
-}
-
-#[derive(Serialize)]
-pub(crate) struct SceneUpdate<'a> {
-    pub deletions: Vec<Unused>,
-    pub entities: Vec<SceneEntity<'a>>,
-}
-
-impl<'a> SceneUpdate<'a> {
-    /// One frame-locked entity per body (id and frame = the body's frame name) holding the
-    /// primitives of all its geoms, posed in the body frame.
-    pub fn new(ns: u64, frames: &'a [String], geoms: &[Geom], plane_extent: f64) -> Self {
-        let timestamp = Time::from_ns(ns);
-        let mut entities: Vec<SceneEntity<'a>> = frames
-            .iter()
-            .map(|name| SceneEntity {
-                timestamp,
-                frame_id: name,
-                id: name,
-                lifetime: Time { sec: 0, nsec: 0 },
-                frame_locked: true,
-                metadata: Vec::new(),
-                arrows: Vec::new(),
-                cubes: Vec::new(),
-                spheres: Vec::new(),
-                cylinders: Vec::new(),
-                lines: Vec::new(),
-                triangles: Vec::new(),
-                texts: Vec::new(),
-                models: Vec::new(),
-            })
-            .collect();
-        for g in geoms.iter().filter(|g| drawable(g.kind)) {
-            let e = &mut entities[g.body];
-            if !g.name.is_empty() {
-                e.metadata.push(KeyValuePair {
-                    key: format!("geom:{}", g.name),
-                    value: format!("{:?}", g.kind).to_lowercase(),
-                });
-            }
-            add_geom(e, g, plane_extent);
-        }
-        Self {
-            deletions: Vec::new(),
-            entities,
-        }
+/// Joint names with positions, velocities and efforts (`/sim/joints`).
+pub(crate) fn joint_states(
+    ns: u64,
+    names: &[String],
+    position: &[f64],
+    velocity: &[f64],
+    effort: &[f64],
+) -> JointStates {
+    let joints = names
+        .iter()
+        .enumerate()
+        .map(|(i, name)| JointState {
+            name: name.clone(),
+            position: position.get(i).map(|&x| view(x)),
+            velocity: velocity.get(i).map(|&x| view(x)),
+            acceleration: None,
+            effort: effort.get(i).map(|&x| view(x)),
+        })
+        .collect();
+    JointStates {
+        timestamp: Some(timestamp(ns)),
+        joints,
     }
 }
 
@@ -249,38 +187,74 @@ pub(crate) fn drawable(kind: GeomKind) -> bool {
     !matches!(kind, GeomKind::Hfield | GeomKind::Mesh | GeomKind::Other(_))
 }
 
+/// One frame-locked entity per body (id and frame = the body's frame name) holding the
+/// primitives of all its geoms, posed in the body frame.
+pub(crate) fn scene_update(
+    ns: u64,
+    frames: &[String],
+    geoms: &[Geom],
+    plane_extent: f64,
+) -> SceneUpdate {
+    let ts = timestamp(ns);
+    let mut entities: Vec<SceneEntity> = frames
+        .iter()
+        .map(|name| SceneEntity {
+            timestamp: Some(ts),
+            frame_id: name.clone(),
+            id: name.clone(),
+            lifetime: Some(Duration::new(0, 0)),
+            frame_locked: true,
+            ..Default::default()
+        })
+        .collect();
+    for g in geoms.iter().filter(|g| drawable(g.kind)) {
+        let e = &mut entities[g.body];
+        if !g.name.is_empty() {
+            e.metadata.push(KeyValuePair {
+                key: format!("geom:{}", g.name),
+                value: format!("{:?}", g.kind).to_lowercase(),
+            });
+        }
+        add_geom(e, g, plane_extent);
+    }
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities,
+    }
+}
+
 /// MuJoCo sizes are half-sizes and radii; Foxglove primitives take full sizes (diameters, edge
 /// lengths). Capsules become a cylinder between the two cap centres plus two spheres.
-fn add_geom(e: &mut SceneEntity<'_>, g: &Geom, plane_extent: f64) {
-    let color = Color::from(g.rgba);
+fn add_geom(e: &mut SceneEntity, g: &Geom, plane_extent: f64) {
+    let color = color(g.rgba);
     let [s0, s1, s2] = g.size;
     match g.kind {
         GeomKind::Sphere => e.spheres.push(SpherePrimitive {
-            pose: FoxPose::new(g.pos, g.quat),
-            size: [2.0 * s0; 3].into(),
+            pose: fox_pose(g.pos, g.quat),
+            size: Some(vec3([2.0 * s0; 3])),
             color,
         }),
         GeomKind::Ellipsoid => e.spheres.push(SpherePrimitive {
-            pose: FoxPose::new(g.pos, g.quat),
-            size: [2.0 * s0, 2.0 * s1, 2.0 * s2].into(),
+            pose: fox_pose(g.pos, g.quat),
+            size: Some(vec3([2.0 * s0, 2.0 * s1, 2.0 * s2])),
             color,
         }),
         GeomKind::Box => e.cubes.push(CubePrimitive {
-            pose: FoxPose::new(g.pos, g.quat),
-            size: [2.0 * s0, 2.0 * s1, 2.0 * s2].into(),
+            pose: fox_pose(g.pos, g.quat),
+            size: Some(vec3([2.0 * s0, 2.0 * s1, 2.0 * s2])),
             color,
         }),
         GeomKind::Cylinder => e.cylinders.push(CylinderPrimitive {
-            pose: FoxPose::new(g.pos, g.quat),
-            size: [2.0 * s0, 2.0 * s0, 2.0 * s1].into(),
+            pose: fox_pose(g.pos, g.quat),
+            size: Some(vec3([2.0 * s0, 2.0 * s0, 2.0 * s1])),
             bottom_scale: 1.0,
             top_scale: 1.0,
             color,
         }),
         GeomKind::Capsule => {
             e.cylinders.push(CylinderPrimitive {
-                pose: FoxPose::new(g.pos, g.quat),
-                size: [2.0 * s0, 2.0 * s0, 2.0 * s1].into(),
+                pose: fox_pose(g.pos, g.quat),
+                size: Some(vec3([2.0 * s0, 2.0 * s0, 2.0 * s1])),
                 bottom_scale: 1.0,
                 top_scale: 1.0,
                 color,
@@ -289,13 +263,12 @@ fn add_geom(e: &mut SceneEntity<'_>, g: &Geom, plane_extent: f64) {
                 let off = rotate(g.quat, [0.0, 0.0, sign * s1]);
                 let centre = [g.pos[0] + off[0], g.pos[1] + off[1], g.pos[2] + off[2]];
                 e.spheres.push(SpherePrimitive {
-                    pose: FoxPose::new(centre, g.quat),
-                    size: [2.0 * s0; 3].into(),
+                    pose: fox_pose(centre, g.quat),
+                    size: Some(vec3([2.0 * s0; 3])),
                     color,
                 });
             }
         }
-        GeomKind::Hfield | GeomKind::Mesh | GeomKind::Other(_) => {}
         GeomKind::Plane => {
             // size = (half-x, half-y, grid spacing); a zero half-size means infinite. Drawn as
             // a thin slab whose top face is the plane (z = 0 in the geom frame).
@@ -304,53 +277,11 @@ fn add_geom(e: &mut SceneEntity<'_>, g: &Geom, plane_extent: f64) {
             let off = rotate(g.quat, [0.0, 0.0, -THICKNESS / 2.0]);
             let centre = [g.pos[0] + off[0], g.pos[1] + off[1], g.pos[2] + off[2]];
             e.cubes.push(CubePrimitive {
-                pose: FoxPose::new(centre, g.quat),
-                size: [2.0 * half(s0), 2.0 * half(s1), THICKNESS].into(),
+                pose: fox_pose(centre, g.quat),
+                size: Some(vec3([2.0 * half(s0), 2.0 * half(s1), THICKNESS])),
                 color,
             });
         }
+        GeomKind::Hfield | GeomKind::Mesh | GeomKind::Other(_) => {}
     }
-}
-
-#[derive(Serialize)]
-pub(crate) struct Log<'a> {
-    pub timestamp: Time,
-    pub level: u8,
-    pub message: &'a str,
-    pub name: &'a str,
-    pub file: &'a str,
-    pub line: u32,
-}
-
-#[derive(Serialize)]
-pub(crate) struct Step<'a> {
-    pub episode: u64,
-    pub t: usize,
-    pub observation: &'a [f64],
-    pub action: &'a [f64],
-    pub reward: f64,
-}
-
-#[derive(Serialize)]
-pub(crate) struct Episode {
-    pub episode: u64,
-    pub iteration: u64,
-    #[serde(rename = "return")]
-    pub ret: f64,
-    pub length: usize,
-    pub terminated: bool,
-    pub truncated: bool,
-    pub diverged: bool,
-    pub active_pick: bool,
-}
-
-#[derive(Serialize)]
-pub(crate) struct Iteration {
-    pub iteration: u64,
-    pub rollouts: u64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub eval_return: Option<f64>,
-    pub grad_norm: f64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub bq_variance: Option<f64>,
 }

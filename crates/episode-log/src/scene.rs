@@ -19,6 +19,8 @@ pub struct Scene {
     pub bodies: Vec<String>,
     /// Geoms to draw.
     pub geoms: Vec<Geom>,
+    /// Joint names in MuJoCo order, for `/sim/joints` (empty: no joint states are logged).
+    pub joints: Vec<String>,
 }
 
 pub(crate) fn frame_name(i: usize, name: &str) -> String {

@@ -1,23 +1,28 @@
-//! The file's lifecycle: one MCAP file written as `<path>.partial`, its schemas and channels,
-//! messages stamped and counted per channel, and the final rename.
+//! The file's lifecycle: one MCAP file written as `<path>.partial` through the `foxglove` SDK,
+//! its channels, messages stamped and counted per channel, and the final rename.
+//!
+//! Every sink has its own [`foxglove::Context`] (never the process-global one), so two logs in
+//! one process never share channels, and channel ids in the file follow the order in which the
+//! topics are first written: the bytes depend only on what was logged. A live WebSocket server
+//! ([`crate::live`]) can be attached to the same context to serve the same topics while training.
 //!
 //! The sink knows nothing about episodes: [`crate::McapLogger`] decides what is written when.
 //! A sink dropped without [`Sink::finish`] (an error, a panic) removes its `.partial` file.
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
-use mcap::records::{MessageHeader, Metadata};
-use mcap::{WriteOptions, Writer};
-use serde::Serialize;
+use foxglove::messages::{FrameTransforms, JointStates, Log, SceneUpdate};
+use foxglove::{Channel, Context, Encode, McapWriteOptions, McapWriterHandle};
 
 use crate::error::LogError;
-use crate::schemas;
+use crate::messages::{Episode, Iteration, Step};
 use crate::{
-    CONFIG_METADATA, TOPIC_EPISODE, TOPIC_ITERATION, TOPIC_LOG, TOPIC_SCENE, TOPIC_STEP,
-    TOPIC_TRANSFORMS,
+    CONFIG_METADATA, TOPIC_EPISODE, TOPIC_ITERATION, TOPIC_JOINTS, TOPIC_LOG, TOPIC_SCENE,
+    TOPIC_STEP, TOPIC_TRANSFORMS,
 };
 
 /// `<path>.partial`, next to `path`.
@@ -28,70 +33,61 @@ pub fn partial_path(path: &Path) -> Option<PathBuf> {
     Some(path.with_file_name(partial))
 }
 
-/// The channels of a log.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Topic {
-    /// `/sim/transforms`.
-    Transforms,
-    /// `/sim/scene`.
-    Scene,
-    /// `/rl/step`.
-    Step,
-    /// `/rl/episode`.
-    Episode,
-    /// `/train/iteration`.
-    Iteration,
-    /// `/log`.
-    Log,
-}
-
-#[derive(Clone, Copy, Debug)]
-struct Channel {
-    id: u16,
-    topic: &'static str,
-    seq: u32,
+/// A typed channel and how many messages went to it.
+pub(crate) struct Counted<T: Encode> {
+    channel: Channel<T>,
     count: u64,
 }
 
-struct Channels {
-    transforms: Channel,
-    scene: Channel,
-    step: Channel,
-    episode: Channel,
-    iteration: Channel,
-    log: Channel,
-}
-
-impl Channels {
-    fn all(&self) -> [&Channel; 6] {
-        [
-            &self.transforms,
-            &self.scene,
-            &self.step,
-            &self.episode,
-            &self.iteration,
-            &self.log,
-        ]
-    }
-
-    fn get(&mut self, topic: Topic) -> &mut Channel {
-        match topic {
-            Topic::Transforms => &mut self.transforms,
-            Topic::Scene => &mut self.scene,
-            Topic::Step => &mut self.step,
-            Topic::Episode => &mut self.episode,
-            Topic::Iteration => &mut self.iteration,
-            Topic::Log => &mut self.log,
+impl<T: Encode> Counted<T> {
+    fn new(ctx: &Arc<Context>, topic: &str) -> Self {
+        Self {
+            channel: ctx.channel_builder(topic).build::<T>(),
+            count: 0,
         }
     }
 }
+
+/// The channels of a log, one per topic.
+pub(crate) struct Channels {
+    transforms: Counted<FrameTransforms>,
+    scene: Counted<SceneUpdate>,
+    joints: Counted<JointStates>,
+    step: Counted<Step>,
+    episode: Counted<Episode>,
+    iteration: Counted<Iteration>,
+    log: Counted<Log>,
+}
+
+/// Messages that can be written, each to its own topic.
+pub(crate) trait Message: Encode + Sized {
+    #[doc(hidden)]
+    fn counted(ch: &mut Channels) -> &mut Counted<Self>;
+}
+
+macro_rules! message {
+    ($t:ty, $field:ident) => {
+        impl Message for $t {
+            fn counted(ch: &mut Channels) -> &mut Counted<Self> {
+                &mut ch.$field
+            }
+        }
+    };
+}
+message!(FrameTransforms, transforms);
+message!(SceneUpdate, scene);
+message!(JointStates, joints);
+message!(Step, step);
+message!(Episode, episode);
+message!(Iteration, iteration);
+message!(Log, log);
 
 /// What [`Sink::finish`] wrote.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SinkStats {
     /// Size of the final file.
     pub bytes: u64,
-    /// Messages per topic.
+    /// Messages per topic (topics never written included, with 0).
     pub messages: BTreeMap<String, u64>,
     /// Log time of the first and last message (0, 0 if none).
     pub time_range_ns: (u64, u64),
@@ -99,20 +95,20 @@ pub struct SinkStats {
 
 /// One MCAP file being written.
 pub struct Sink {
-    writer: Option<Writer<BufWriter<File>>>,
+    ctx: Arc<Context>,
+    writer: Option<McapWriterHandle<BufWriter<File>>>,
     partial: PathBuf,
     path: PathBuf,
     ch: Channels,
-    buf: Vec<u8>,
     /// Latest time stamped so far.
     last_ns: u64,
     first_ns: Option<u64>,
 }
 
 impl Sink {
-    /// Creates `<path>.partial` (truncating a stale one), writes the header, schemas, channels
-    /// and the `config` metadata record. `start_ns` is the time reported by [`Self::last_ns`]
-    /// until a message is written. On error nothing is left behind.
+    /// Creates `<path>.partial` (truncating a stale one), writes the header and the `config`
+    /// metadata record. `start_ns` is the time reported by [`Self::last_ns`] until a message is
+    /// written. On error nothing is left behind.
     pub fn create(
         path: &Path,
         compress: bool,
@@ -127,66 +123,51 @@ impl Sink {
             path: partial.clone(),
             source,
         })?;
-        let opts = WriteOptions::new()
+        let opts = McapWriteOptions::new()
             .compression(compress.then_some(mcap::Compression::Zstd))
             // Single-threaded compression: the trainer owns the cores, and the bytes are then
             // the same on every machine.
             .compression_threads(0)
             .library(concat!("offbpg-train ", env!("CARGO_PKG_VERSION")));
-        let mcap_err = |source| LogError::Mcap {
-            path: partial.clone(),
-            source,
-        };
-        let setup = || {
-            let mut writer = opts.create(BufWriter::new(file)).map_err(mcap_err)?;
-            let channel = |w: &mut Writer<_>, topic: &'static str, schema: serde_json::Value| {
-                let name = schema["title"].as_str().unwrap_or(topic).to_string();
-                let data = serde_json::to_vec(&schema)
-                    .map_err(|source| LogError::Json { topic, source })?;
-                let sid = w.add_schema(&name, "jsonschema", &data).map_err(mcap_err)?;
-                let id = w
-                    .add_channel(sid, topic, "json", &BTreeMap::new())
-                    .map_err(mcap_err)?;
-                Ok::<_, LogError>(Channel {
-                    id,
-                    topic,
-                    seq: 0,
-                    count: 0,
-                })
-            };
-            let ch = Channels {
-                transforms: channel(&mut writer, TOPIC_TRANSFORMS, schemas::frame_transforms())?,
-                scene: channel(&mut writer, TOPIC_SCENE, schemas::scene_update())?,
-                step: channel(&mut writer, TOPIC_STEP, schemas::step())?,
-                episode: channel(&mut writer, TOPIC_EPISODE, schemas::episode())?,
-                iteration: channel(&mut writer, TOPIC_ITERATION, schemas::iteration())?,
-                log: channel(&mut writer, TOPIC_LOG, schemas::log())?,
-            };
-            writer
-                .write_metadata(&Metadata {
-                    name: CONFIG_METADATA.to_string(),
-                    metadata: metadata.clone(),
-                })
-                .map_err(mcap_err)?;
-            Ok::<_, LogError>((writer, ch))
-        };
-        let (writer, ch) = match setup() {
-            Ok(x) => x,
-            Err(e) => {
-                // The writer (if any) was dropped inside `setup`; discard what it left.
-                let _ = std::fs::remove_file(&partial);
-                return Err(e);
+        let ctx = Context::new();
+        let fail = |source| {
+            let _ = std::fs::remove_file(&partial);
+            LogError::Foxglove {
+                path: partial.clone(),
+                source,
             }
         };
+        let writer = ctx
+            .mcap_writer_with_options(opts)
+            .create(BufWriter::new(file))
+            .map_err(fail)?;
+        if let Err(e) = writer.write_metadata(CONFIG_METADATA, metadata.clone()) {
+            drop(writer);
+            return Err(fail(e));
+        }
+        let ch = Channels {
+            transforms: Counted::new(&ctx, TOPIC_TRANSFORMS),
+            scene: Counted::new(&ctx, TOPIC_SCENE),
+            joints: Counted::new(&ctx, TOPIC_JOINTS),
+            step: Counted::new(&ctx, TOPIC_STEP),
+            episode: Counted::new(&ctx, TOPIC_EPISODE),
+            iteration: Counted::new(&ctx, TOPIC_ITERATION),
+            log: Counted::new(&ctx, TOPIC_LOG),
+        };
         Ok(Self {
+            ctx,
             writer: Some(writer),
             partial,
             path,
             ch,
-            buf: Vec::with_capacity(4096),
             last_ns: start_ns,
             first_ns: None,
         })
+    }
+
+    /// The SDK context the channels live in (a live server attaches here).
+    pub fn context(&self) -> &Arc<Context> {
+        &self.ctx
     }
 
     /// The final path (written by [`Self::finish`]).
@@ -204,39 +185,14 @@ impl Sink {
         self.last_ns
     }
 
-    /// Writes `msg` as JSON on `topic`, stamped `ns` (log and publish time).
-    pub fn write_json<T: Serialize>(
-        &mut self,
-        topic: Topic,
-        ns: u64,
-        msg: &T,
-    ) -> Result<(), LogError> {
-        let ch = self.ch.get(topic);
-        self.buf.clear();
-        serde_json::to_writer(&mut self.buf, msg).map_err(|source| LogError::Json {
-            topic: ch.topic,
-            source,
-        })?;
-        let header = MessageHeader {
-            channel_id: ch.id,
-            sequence: ch.seq,
-            log_time: ns,
-            publish_time: ns,
-        };
-        let w = self
-            .writer
-            .as_mut()
-            .expect("writer present until finish or drop");
-        w.write_to_known_channel(&header, &self.buf)
-            .map_err(|source| LogError::Mcap {
-                path: self.partial.clone(),
-                source,
-            })?;
-        ch.seq = ch.seq.wrapping_add(1);
-        ch.count += 1;
+    /// Writes `msg` on its topic, stamped `ns` (log and publish time), to the file and to any
+    /// live client subscribed to the topic.
+    pub(crate) fn write<T: Message>(&mut self, ns: u64, msg: &T) {
+        let c = T::counted(&mut self.ch);
+        c.channel.log_with_time(msg, ns);
+        c.count += 1;
         self.first_ns.get_or_insert(ns);
         self.last_ns = self.last_ns.max(ns);
-        Ok(())
     }
 
     /// Writes an MCAP metadata record.
@@ -247,22 +203,19 @@ impl Sink {
     ) -> Result<(), LogError> {
         let w = self
             .writer
-            .as_mut()
+            .as_ref()
             .expect("writer present until finish or drop");
-        w.write_metadata(&Metadata {
-            name: name.to_string(),
-            metadata: map.clone(),
-        })
-        .map_err(|source| LogError::Mcap {
-            path: self.partial.clone(),
-            source,
-        })
+        w.write_metadata(name, map.clone())
+            .map_err(|source| LogError::Foxglove {
+                path: self.partial.clone(),
+                source,
+            })
     }
 
     /// Writes the summary section, indexes and footer, flushes and syncs the file and renames it
     /// from `<path>.partial` to `<path>`. On error the partial file is removed.
     pub fn finish(mut self) -> Result<SinkStats, LogError> {
-        let mut writer = self
+        let writer = self
             .writer
             .take()
             .expect("writer present until finish or drop");
@@ -273,12 +226,11 @@ impl Sink {
             source,
         };
         let result = (|| {
-            writer.finish().map_err(|source| LogError::Mcap {
+            let buffered = writer.close().map_err(|source| LogError::Foxglove {
                 path: partial.clone(),
                 source,
             })?;
-            let file = writer
-                .into_inner()
+            let file = buffered
                 .into_inner()
                 .map_err(|e| io("flush", e.into_error()))?;
             file.sync_all().map_err(|e| io("sync", e))?;
@@ -298,12 +250,19 @@ impl Sink {
                 return Err(e);
             }
         };
-        let messages = self
-            .ch
-            .all()
-            .iter()
-            .map(|c| (c.topic.to_string(), c.count))
-            .collect();
+        let c = &self.ch;
+        let messages = [
+            (TOPIC_TRANSFORMS, c.transforms.count),
+            (TOPIC_SCENE, c.scene.count),
+            (TOPIC_JOINTS, c.joints.count),
+            (TOPIC_STEP, c.step.count),
+            (TOPIC_EPISODE, c.episode.count),
+            (TOPIC_ITERATION, c.iteration.count),
+            (TOPIC_LOG, c.log.count),
+        ]
+        .into_iter()
+        .map(|(t, n)| (t.to_string(), n))
+        .collect();
         Ok(SinkStats {
             bytes,
             messages,
@@ -316,10 +275,7 @@ impl Drop for Sink {
     /// Not finished: discard the half-written `.partial` file.
     fn drop(&mut self) {
         if let Some(w) = self.writer.take() {
-            // `into_inner` hands back the stream without writing a summary.
-            let mut inner = w.into_inner();
-            let _ = inner.flush();
-            drop(inner);
+            drop(w);
             let _ = std::fs::remove_file(&self.partial);
         }
     }

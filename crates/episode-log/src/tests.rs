@@ -12,6 +12,87 @@ use serde_json::Value;
 use super::messages::rotate;
 use super::*;
 
+/// Step-record fields a test without joints leaves empty.
+const NO_JOINTS: StepRecord<'static> = StepRecord {
+    t: 0,
+    observation: &[],
+    action: &[],
+    reward: 0.0,
+    poses: &[],
+    joint_positions: &[],
+    joint_velocities: &[],
+    joint_efforts: &[],
+};
+
+/// Test-side protobuf mirrors of the derived `/rl` and `/train` messages (field numbers follow
+/// declaration order), to decode what the logger wrote.
+mod pb {
+    #[derive(Clone, PartialEq, prost::Message, serde::Serialize)]
+    pub struct Step {
+        #[prost(uint64, tag = "1")]
+        pub episode: u64,
+        #[prost(uint64, tag = "2")]
+        pub t: u64,
+        #[prost(float, repeated, packed = "false", tag = "3")]
+        pub observation: Vec<f32>,
+        #[prost(float, repeated, packed = "false", tag = "4")]
+        pub action: Vec<f32>,
+        #[prost(double, tag = "5")]
+        pub reward: f64,
+    }
+    #[derive(Clone, PartialEq, prost::Message, serde::Serialize)]
+    pub struct Episode {
+        #[prost(uint64, tag = "1")]
+        pub episode: u64,
+        #[prost(uint64, tag = "2")]
+        pub iteration: u64,
+        #[prost(double, tag = "3")]
+        pub episode_return: f64,
+        #[prost(uint64, tag = "4")]
+        pub length: u64,
+        #[prost(bool, tag = "5")]
+        pub terminated: bool,
+        #[prost(bool, tag = "6")]
+        pub truncated: bool,
+        #[prost(bool, tag = "7")]
+        pub diverged: bool,
+        #[prost(bool, tag = "8")]
+        pub active_pick: bool,
+    }
+    #[derive(Clone, PartialEq, prost::Message, serde::Serialize)]
+    pub struct Iteration {
+        #[prost(uint64, tag = "1")]
+        pub iteration: u64,
+        #[prost(uint64, tag = "2")]
+        pub rollouts: u64,
+        #[prost(double, optional, tag = "3")]
+        pub eval_return: Option<f64>,
+        #[prost(double, tag = "4")]
+        pub grad_norm: f64,
+        #[prost(double, optional, tag = "5")]
+        pub bq_variance: Option<f64>,
+    }
+}
+
+/// Decodes a payload of `topic` into JSON for inspection.
+fn decode(topic: &str, data: &[u8]) -> Value {
+    use foxglove::messages as fm;
+    use foxglove::Decode;
+    fn j<T: serde::Serialize>(x: T) -> Value {
+        serde_json::to_value(x).unwrap()
+    }
+    match topic {
+        TOPIC_TRANSFORMS => j(fm::FrameTransforms::decode(data).unwrap()),
+        TOPIC_SCENE => j(fm::SceneUpdate::decode(data).unwrap()),
+        TOPIC_JOINTS => j(fm::JointStates::decode(data).unwrap()),
+        TOPIC_LOG => j(fm::Log::decode(data).unwrap()),
+        TOPIC_STEP => j(<pb::Step as prost::Message>::decode(data).unwrap()),
+        TOPIC_EPISODE => j(<pb::Episode as prost::Message>::decode(data).unwrap()),
+        TOPIC_ITERATION => j(<pb::Iteration as prost::Message>::decode(data).unwrap()),
+        other => panic!("unexpected topic {other}"),
+    }
+}
+
 const IDENTITY: Pose = Pose {
     pos: [0.0; 3],
     quat: [1.0, 0.0, 0.0, 0.0],
@@ -58,6 +139,7 @@ fn two_body_scene() -> Scene {
     // Capsule along local x: rotate the geom's z axis onto x (90° about y).
     let s = std::f64::consts::FRAC_1_SQRT_2;
     Scene {
+        joints: Vec::new(),
         bodies: vec!["world".into(), "arm".into(), "target".into()],
         geoms: vec![
             Geom {
@@ -165,6 +247,7 @@ fn write_log(path: &Path, log_every: u64, episodes: u64, len: usize) -> McapLogS
                 action: &act,
                 reward: -0.1 * t as f64,
                 poses: &poses(e, t + 1),
+                ..NO_JOINTS
             })
             .unwrap();
         }
@@ -202,7 +285,7 @@ fn read_messages(bytes: &[u8]) -> Vec<Msg> {
                 topic: m.channel.topic.clone(),
                 log_time: m.log_time,
                 publish_time: m.publish_time,
-                json: serde_json::from_slice(&m.data).unwrap(),
+                json: decode(&m.channel.topic, &m.data),
             }
         })
         .collect()
@@ -243,8 +326,8 @@ fn channels_schemas_summary_indexes_and_metadata() {
     let expect = |schema: &str| {
         (
             schema.to_string(),
-            "jsonschema".to_string(),
-            "json".to_string(),
+            "protobuf".to_string(),
+            "protobuf".to_string(),
         )
     };
     let want = BTreeMap::from([
@@ -253,9 +336,12 @@ fn channels_schemas_summary_indexes_and_metadata() {
             expect("foxglove.FrameTransforms"),
         ),
         ("/sim/scene".to_string(), expect("foxglove.SceneUpdate")),
-        ("/rl/step".to_string(), expect("offbpg.Step")),
-        ("/rl/episode".to_string(), expect("offbpg.Episode")),
-        ("/train/iteration".to_string(), expect("offbpg.Iteration")),
+        ("/rl/step".to_string(), expect("step.Step")),
+        ("/rl/episode".to_string(), expect("episode.Episode")),
+        (
+            "/train/iteration".to_string(),
+            expect("iteration.Iteration"),
+        ),
         ("/log".to_string(), expect("foxglove.Log")),
     ]);
     assert_eq!(topics, want);
@@ -344,124 +430,6 @@ fn one_clock_episodes_end_to_end() {
     }
 }
 
-/// Checks `value` against a (flat) JSON schema: types, required fields, and no field the schema
-/// does not declare.
-fn check(value: &Value, schema: &Value, at: &str) -> Result<(), String> {
-    let ty = schema["type"]
-        .as_str()
-        .ok_or(format!("{at}: schema without type"))?;
-    let ok = match ty {
-        "object" => {
-            let obj = value.as_object().ok_or(format!("{at}: not an object"))?;
-            let props = schema["properties"].as_object().unwrap();
-            for r in schema["required"].as_array().into_iter().flatten() {
-                let r = r.as_str().unwrap();
-                if !obj.contains_key(r) {
-                    return Err(format!("{at}: missing required field {r}"));
-                }
-            }
-            for (k, v) in obj {
-                let sub = props
-                    .get(k)
-                    .ok_or(format!("{at}: field {k} not in the schema"))?;
-                check(v, sub, &format!("{at}.{k}"))?;
-            }
-            true
-        }
-        "array" => {
-            let arr = value.as_array().ok_or(format!("{at}: not an array"))?;
-            for (i, v) in arr.iter().enumerate() {
-                check(v, &schema["items"], &format!("{at}[{i}]"))?;
-            }
-            true
-        }
-        "number" => value.is_number(),
-        "integer" => value.is_u64() || value.is_i64(),
-        "string" => value.is_string(),
-        "boolean" => value.is_boolean(),
-        other => return Err(format!("{at}: unexpected schema type {other}")),
-    };
-    if ok {
-        Ok(())
-    } else {
-        Err(format!("{at}: {value} is not of type {ty}"))
-    }
-}
-
-#[test]
-fn every_payload_matches_its_schema() {
-    let dir = TempDir::new("payloads");
-    let path = dir.path().join("e.mcap");
-    write_log(&path, 1, 4, 3);
-    let bytes = std::fs::read(&path).unwrap();
-    let mut seen = BTreeMap::new();
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let m = m.unwrap();
-        let schema: Value =
-            serde_json::from_slice(&m.channel.schema.as_ref().unwrap().data).unwrap();
-        let json: Value = serde_json::from_slice(&m.data).unwrap();
-        check(&json, &schema, &m.channel.topic).unwrap();
-        *seen.entry(m.channel.topic.clone()).or_insert(0) += 1;
-    }
-    assert_eq!(seen.len(), 6, "every channel carried a message: {seen:?}");
-    // The checker itself rejects what it should.
-    let step = schemas::step();
-    assert!(check(
-        &serde_json::json!({"episode": 1, "t": 0, "observation": [], "action": []}),
-        &step,
-        "s"
-    )
-    .is_err());
-    assert!(check(&serde_json::json!({"episode": 1, "t": 0, "observation": [null], "action": [], "reward": 0}), &step, "s").is_err());
-    assert!(check(&serde_json::json!({"episode": 1, "t": 0, "observation": [], "action": [], "reward": 0, "extra": 1}), &step, "s").is_err());
-}
-
-/// What Lichtblick's JSON Schema reader accepts: one string `type` per property among
-/// object/array/string/number/integer/boolean, `properties` on objects, typed `items` on arrays,
-/// and no `$ref` or unions anywhere.
-fn assert_flat(schema: &Value, at: &str) {
-    let obj = schema.as_object().unwrap();
-    for banned in ["$ref", "oneOf", "anyOf", "allOf", "$defs", "definitions"] {
-        assert!(!obj.contains_key(banned), "{at}: has {banned}");
-    }
-    let ty = schema["type"]
-        .as_str()
-        .unwrap_or_else(|| panic!("{at}: type must be one string, got {}", schema["type"]));
-    match ty {
-        "object" => {
-            let props = schema["properties"]
-                .as_object()
-                .unwrap_or_else(|| panic!("{at}: object without properties"));
-            for (k, v) in props {
-                assert_flat(v, &format!("{at}.{k}"));
-            }
-            for r in schema["required"].as_array().into_iter().flatten() {
-                assert!(
-                    props.contains_key(r.as_str().unwrap()),
-                    "{at}: required {r} undeclared"
-                );
-            }
-        }
-        "array" => assert_flat(&schema["items"], &format!("{at}[]")),
-        "string" | "number" | "integer" | "boolean" => {}
-        other => panic!("{at}: unsupported type {other}"),
-    }
-}
-
-#[test]
-fn schemas_are_flat() {
-    for (name, s) in [
-        ("FrameTransforms", schemas::frame_transforms()),
-        ("SceneUpdate", schemas::scene_update()),
-        ("Log", schemas::log()),
-        ("Step", schemas::step()),
-        ("Episode", schemas::episode()),
-        ("Iteration", schemas::iteration()),
-    ] {
-        assert_flat(&s, name);
-    }
-}
-
 #[test]
 fn quaternions_are_reordered_to_xyzw() {
     assert_eq!(foxglove_quat([1.0, 2.0, 3.0, 4.0]), [2.0, 3.0, 4.0, 1.0]);
@@ -475,7 +443,11 @@ fn quaternions_are_reordered_to_xyzw() {
         .nth(2)
         .unwrap(); // episode 0, after step 1
     let arr = tf.json["transforms"].as_array().unwrap();
-    assert_eq!(arr.len(), 2, "world gets no transform");
+    assert_eq!(
+        arr.len(),
+        1,
+        "world gets no transform, and the target, which has not moved, is not sent again"
+    );
     let arm = &arr[0];
     assert_eq!(arm["parent_frame_id"], "world");
     assert_eq!(arm["child_frame_id"], "arm");
@@ -488,9 +460,13 @@ fn quaternions_are_reordered_to_xyzw() {
             r["z"].as_f64(),
             r["w"].as_f64()
         ],
-        [Some(q[1]), Some(q[2]), Some(q[3]), Some(q[0])]
+        [q[1], q[2], q[3], q[0]].map(|v| Some(v as f32 as f64)),
+        "reordered, rounded to single precision"
     );
-    assert_eq!(arm["translation"]["z"].as_f64(), Some(0.01));
+    assert_eq!(arm["translation"]["z"].as_f64(), Some(0.01f32 as f64));
+    // The reset message carries every body but the root.
+    let reset = msgs.iter().find(|m| m.topic == TOPIC_TRANSFORMS).unwrap();
+    assert_eq!(reset.json["transforms"].as_array().unwrap().len(), 2);
 }
 
 #[test]
@@ -655,6 +631,7 @@ fn misuse_is_reported_with_the_facts() {
         action: &[],
         reward: 0.0,
         poses,
+        ..NO_JOINTS
     };
     assert!(matches!(
         log.step(&rec(0, &[])),
@@ -733,7 +710,7 @@ fn misuse_is_reported_with_the_facts() {
 }
 
 #[test]
-fn non_finite_values_become_null_with_a_warning() {
+fn non_finite_values_are_kept_with_a_warning() {
     let dir = TempDir::new("nan");
     let path = dir.path().join("e.mcap");
     let mut log = McapLogger::create(&path, config(1)).unwrap();
@@ -749,6 +726,7 @@ fn non_finite_values_become_null_with_a_warning() {
             action: &[0.0],
             reward: 0.0,
             poses: p,
+            ..NO_JOINTS
         })
         .unwrap();
     }
@@ -761,9 +739,12 @@ fn non_finite_values_become_null_with_a_warning() {
         "the NaN pose is not sent"
     );
     let step = &msgs.iter().find(|m| m.topic == TOPIC_STEP).unwrap().json;
-    assert!(step["observation"][0].is_null());
+    assert!(
+        step["observation"][0].is_null(),
+        "NaN reads back as NaN (JSON null)"
+    );
     let warn = &msgs.iter().find(|m| m.topic == TOPIC_LOG).unwrap().json;
-    assert_eq!(warn["level"], 3);
+    assert_eq!(warn["level"], "WARNING");
     assert!(warn["message"].as_str().unwrap().contains("2 step(s)"));
 }
 
@@ -838,6 +819,7 @@ fn write_reacher_like(path: &Path, log_every: u64, episodes: u64) -> McapLogStat
                     action: &act,
                     reward,
                     poses: &[],
+                    ..NO_JOINTS
                 })
                 .unwrap();
                 continue;
@@ -870,6 +852,7 @@ fn write_reacher_like(path: &Path, log_every: u64, episodes: u64) -> McapLogStat
                 action: &act,
                 reward,
                 poses: &p,
+                ..NO_JOINTS
             })
             .unwrap();
         }
@@ -940,19 +923,19 @@ fn layout_refers_to_logged_topics_and_fields() {
         for path in p["paths"].as_array().unwrap() {
             let value = path["value"].as_str().unwrap();
             let (topic, field) = value.split_once('.').unwrap();
-            let schema = match topic {
-                TOPIC_EPISODE => schemas::episode(),
-                TOPIC_ITERATION => schemas::iteration(),
+            let fields: &[&str] = match topic {
+                TOPIC_EPISODE => &["episode_return", "length"],
+                TOPIC_ITERATION => &["eval_return", "grad_norm", "bq_variance"],
                 other => panic!("plot of unexpected topic {other}"),
             };
-            assert_eq!(schema["properties"][field]["type"], "number", "{value}");
+            assert!(fields.contains(&field), "{value}");
             plotted.push(value.to_string());
         }
     }
     plotted.sort();
     assert_eq!(
         plotted,
-        ["/rl/episode.return", "/train/iteration.eval_return"]
+        ["/rl/episode.episode_return", "/train/iteration.eval_return"]
     );
     // Every panel named in the tree is configured.
     fn leaves(v: &Value, out: &mut Vec<String>) {

@@ -111,6 +111,9 @@ impl Observer for LogObserver {
                             action: &t.actions[s * a..(s + 1) * a],
                             reward: t.rewards[s],
                             poses,
+                            joint_positions: &[],
+                            joint_velocities: &[],
+                            joint_efforts: &[],
                         })
                         .map_err(|e| log_err(&path, e))?;
                 }

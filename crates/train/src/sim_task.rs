@@ -64,7 +64,11 @@ impl SimTask {
                 )
             })
             .collect();
-        Scene { bodies, geoms }
+        Scene {
+            bodies,
+            geoms,
+            joints: Vec::new(),
+        }
     }
 
     fn env(&self) -> Result<sim::TaskEnv, TrainError> {

@@ -71,6 +71,11 @@ pub struct TrainArgs {
     /// Overwrite the results in an existing output folder.
     #[arg(long)]
     pub force: bool,
+    /// Also serve the log's topics live over the Foxglove WebSocket protocol on ADDR while
+    /// training (Foxglove/Lichtblick: Open connection → ws://ADDR). Slow clients lose messages;
+    /// training never waits for them.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = episode_log::live::DEFAULT_ADDR)]
+    pub live: Option<String>,
     /// Log the steps and body poses of every K-th episode (summaries of all episodes).
     #[arg(long, default_value_t = 10, value_name = "K")]
     pub log_every: usize,
@@ -346,7 +351,22 @@ pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         }
     };
     let start_ns = trainer.state().log_clock_ns;
+    let live_addr = match &args.live {
+        Some(a) => Some(episode_log::live::parse_addr("--live", a)?),
+        None => None,
+    };
     let mut log = LogObserver::create(&log_path, &config, task.scene(), task.dt(), start_ns)?;
+    let live = match live_addr {
+        Some(addr) => {
+            let server = log.serve_live(addr)?;
+            ui.result(&format!(
+                "live: serving ws://{} (Foxglove or Lichtblick: Open connection)",
+                server.addr()
+            ));
+            Some(server)
+        }
+        None => None,
+    };
     let stop = stop_flag();
     let bar = ui.bar(config.budget as u64, "train");
     bar.set_position(trainer.state().rollouts as u64);
@@ -358,6 +378,9 @@ pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         trainer.run(&mut obs, &stop)
     };
     bar.finish_and_clear();
+    if let Some(server) = live {
+        server.stop();
+    }
     trainer.set_log_clock(log.now_ns());
     let stats = log.finish();
     // Whatever happened, save what can continue the run.

@@ -41,9 +41,11 @@
 //! - [`logger`]: the episode/clock protocol on top of it ([`McapLogger`]);
 //! - [`scene`]: the bodies and geoms drawn, and their validation;
 //! - [`messages`]: the payloads (the `foxglove` SDK's protobuf types, and ours derived with it);
+//! - [`live`]: the same topics served over the Foxglove WebSocket protocol while training;
 //! - [`error`]: the crate's one error type, [`LogError`].
 
 pub mod error;
+pub mod live;
 pub mod logger;
 pub mod messages;
 pub mod scene;
@@ -52,6 +54,7 @@ pub mod sink;
 mod tests;
 
 pub use error::{LogError, StepLabel};
+pub use live::LiveServer;
 pub use logger::{
     EpisodeSummary, IterationSummary, LogLevel, McapLogConfig, McapLogStats, McapLogger, StepRecord,
 };

@@ -953,3 +953,55 @@ fn layout_refers_to_logged_topics_and_fields() {
     assert_eq!(ids.len(), panels.len());
     assert!(ids.iter().all(|id| panels.contains_key(id)));
 }
+
+/// Serving a log live does not change a byte of the file, and the server reports the port the
+/// system chose.
+#[test]
+fn live_server_leaves_the_file_unchanged() {
+    let dir = TempDir::new("live");
+    let plain = dir.path().join("plain.mcap");
+    write_log(&plain, 1, 3, 4);
+    let served = dir.path().join("served.mcap");
+    let scene = two_body_scene();
+    let mut log = McapLogger::create(&served, config(1)).unwrap();
+    let server = log
+        .serve_live(live::parse_addr("--live", "127.0.0.1:0").unwrap())
+        .unwrap();
+    assert_ne!(server.addr().port(), 0);
+    assert_eq!(server.clients(), 0);
+    for e in 0..3 {
+        log.begin_episode(e, &scene, Some(&poses(e, 0))).unwrap();
+        for t in 0..4 {
+            let obs = [t as f64, e as f64, 0.25];
+            log.step(&StepRecord {
+                t,
+                observation: &obs,
+                action: &[0.5, -0.5],
+                reward: -0.1 * t as f64,
+                poses: &poses(e, t + 1),
+                ..NO_JOINTS
+            })
+            .unwrap();
+        }
+        log.end_episode(&summary(e, 4)).unwrap();
+        if e % 2 == 1 {
+            log.log_iteration(&IterationSummary {
+                iteration: e / 2,
+                rollouts: e + 1,
+                eval_return: (e % 4 == 1).then_some(-3.0),
+                grad_norm: 1.5,
+                bq_variance: Some(0.25),
+            })
+            .unwrap();
+        }
+    }
+    log.warn("synthetic warning").unwrap();
+    server.stop();
+    log.finish().unwrap();
+    assert_eq!(
+        std::fs::read(&plain).unwrap(),
+        std::fs::read(&served).unwrap()
+    );
+    let err = live::parse_addr("--live", "localhost").unwrap_err();
+    assert!(err.to_string().contains("--live = localhost"), "{err}");
+}

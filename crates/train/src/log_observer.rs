@@ -72,6 +72,16 @@ impl LogObserver {
         })
     }
 
+    /// Serves the log's topics live on `addr` while training (see `episode_log::live`).
+    pub fn serve_live(
+        &self,
+        addr: std::net::SocketAddr,
+    ) -> Result<episode_log::LiveServer, TrainError> {
+        self.logger
+            .serve_live(addr)
+            .map_err(|e| log_err(&self.path, e))
+    }
+
     /// Where the next episode would start (ns): a resumed run continues its log from there.
     pub fn now_ns(&self) -> u64 {
         self.logger.next_episode_ns()

@@ -62,6 +62,16 @@ fn files(dir: &Path) -> Vec<String> {
     v
 }
 
+/// The fields of the log's `/rl/episode` protobuf message read here (field numbers as in the
+/// schema the log carries).
+#[derive(Clone, PartialEq, prost::Message)]
+struct EpisodeRecord {
+    #[prost(uint64, tag = "1")]
+    episode: u64,
+    #[prost(double, tag = "3")]
+    episode_return: f64,
+}
+
 /// (episode, return bits) of every `/rl/episode` message across the log segments of `dir`,
 /// in segment order.
 fn logged_episodes(dir: &Path) -> Vec<(u64, u64)> {
@@ -79,9 +89,8 @@ fn logged_episodes(dir: &Path) -> Vec<(u64, u64)> {
         for m in mcap::MessageStream::new(&bytes).unwrap() {
             let m = m.unwrap_or_else(|e| panic!("{}: {e}", s.display()));
             if m.channel.topic == "/rl/episode" {
-                let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-                let ret = v["return"].as_f64().unwrap();
-                out.push((v["episode"].as_u64().unwrap(), ret.to_bits()));
+                let v = <EpisodeRecord as prost::Message>::decode(&m.data[..]).unwrap();
+                out.push((v.episode, v.episode_return.to_bits()));
             }
         }
     }

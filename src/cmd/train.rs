@@ -92,6 +92,11 @@ pub struct TrainArgs {
     #[arg(help_heading = heading::OUTPUT)]
     #[arg(long)]
     pub force: bool,
+    /// Also serve the log's topics live over the Foxglove WebSocket protocol on ADDR while
+    /// training (Foxglove/Lichtblick: Open connection → ws://ADDR). Slow clients lose messages;
+    /// training never waits for them.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = episode_log::live::DEFAULT_ADDR)]
+    pub live: Option<String>,
     /// Log the steps and body poses of every K-th episode (summaries of all episodes).
     #[arg(help_heading = heading::OUTPUT)]
     #[arg(long, default_value_t = 10, value_name = "K")]

@@ -234,6 +234,11 @@ fn resume(dir: &Path, args: &TrainArgs, ui: &Ui) -> anyhow::Result<Option<Start>
 }
 
 pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
+    // Flags are checked before the folder is even locked.
+    let live = match &args.live {
+        Some(a) => Some(episode_log::live::parse_addr("--live", a)?),
+        None => None,
+    };
     let stop = signals::install();
     // The lock comes first: nothing below may read a folder another process is writing.
     let (start, _lock) = match &args.resume {
@@ -331,6 +336,7 @@ pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         swap.clone(),
         &segment,
         model,
+        live,
     );
     match outcome {
         Ok((end, stats)) => report(&trainer, &task, end, &stats, &dir, ui),
@@ -358,6 +364,7 @@ fn train_in(
     swap: Option<(PathBuf, PathBuf)>,
     segment: &str,
     model: Option<ModelStamp>,
+    live: Option<std::net::SocketAddr>,
 ) -> anyhow::Result<(RunEnd, episode_log::McapLogStats)> {
     let config = trainer.config().clone();
     let start_ns = trainer.state().log_clock_ns;
@@ -368,6 +375,17 @@ fn train_in(
         task_dt(task),
         start_ns,
     )?;
+    let server = match live {
+        Some(addr) => {
+            let server = log.serve_live(addr)?;
+            ui.result(&format!(
+                "live: serving ws://{} (Foxglove or Lichtblick: Open connection)",
+                server.addr()
+            ));
+            Some(server)
+        }
+        None => None,
+    };
     let bar = ui.bar(config.budget as u64, "train");
     bar.set_position(trainer.state().rollouts as u64);
     let mut obs = Progress {
@@ -387,6 +405,9 @@ fn train_in(
         .save(trainer.checkpoint())
         .and_then(|()| trainer.run(&mut obs, stop));
     bar.finish_and_clear();
+    if let Some(server) = server {
+        server.stop();
+    }
     let (dir, swap, last, warnings) = (obs.dir, obs.swap, obs.last, obs.warnings);
     if warnings > MAX_PRINTED_WARNINGS {
         eprintln!("warning: {warnings} warnings in all (see the log's /log topic)");

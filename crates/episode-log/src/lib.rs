@@ -19,10 +19,11 @@
 //! the latest time written so far, so log times never decrease.
 //!
 //! # Channels
-//! | topic | schema (encoding `jsonschema`, messages `json`) | when |
+//! | topic | schema (encoding `protobuf`, messages `protobuf`) | when |
 //! |---|---|---|
 //! | `/sim/transforms` | `foxglove.FrameTransforms` | reset and every step of a logged episode |
 //! | `/sim/scene` | `foxglove.SceneUpdate` | start of every logged episode |
+//! | `/sim/joints` | `foxglove.JointStates` | every step of a logged episode whose scene names joints |
 //! | `/rl/step` | `offbpg.Step` | every step of a logged episode |
 //! | `/rl/episode` | `offbpg.Episode` | end of every episode |
 //! | `/train/iteration` | `offbpg.Iteration` | every [`McapLogger::log_iteration`] |
@@ -35,26 +36,27 @@
 //! [`McapLogger::finish`] succeeded (summary, indexes and footer written, data flushed and synced).
 //! A logger dropped without `finish` (an error, a panic) removes its `.partial` file, unless a
 //! [`McapLogger::sync_point`] was taken: then [`recover::close_prefix`] closes it at that point.
-
 //!
 //! # Modules
 //! - [`sink`]: the file's lifecycle (`.partial`, schemas and channels, finish and rename);
 //! - [`logger`]: the episode/clock protocol on top of it ([`McapLogger`]);
 //! - [`scene`]: the bodies and geoms drawn, and their validation;
-//! - `messages` and [`schemas`]: the payloads and their JSON schemas;
+//! - [`messages`]: the payloads (the `foxglove` SDK's protobuf types, and ours derived with it);
+//! - [`live`]: the same topics served over the Foxglove WebSocket protocol while training;
 //! - [`error`]: the crate's one error type, [`LogError`].
 
 pub mod error;
+pub mod live;
 pub mod logger;
-mod messages;
+pub mod messages;
 pub mod recover;
 pub mod scene;
-pub mod schemas;
 pub mod sink;
 #[cfg(test)]
 mod tests;
 
 pub use error::{LogError, StepLabel};
+pub use live::LiveServer;
 pub use logger::{
     EpisodeSummary, IterationSummary, LogLevel, McapLogConfig, McapLogStats, McapLogger, StepRecord,
 };
@@ -66,6 +68,8 @@ pub use sink::partial_path;
 pub const TOPIC_TRANSFORMS: &str = "/sim/transforms";
 /// Topic of the geometry.
 pub const TOPIC_SCENE: &str = "/sim/scene";
+/// Topic of the joint states.
+pub const TOPIC_JOINTS: &str = "/sim/joints";
 /// Topic of the per-step records.
 pub const TOPIC_STEP: &str = "/rl/step";
 /// Topic of the per-episode summaries.

@@ -129,21 +129,83 @@ mod tests {
             .map(|m| m.unwrap())
             .filter(|m| m.channel.topic == TOPIC_EPISODE)
             .map(|m| {
-                let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-                v["episode"].as_u64().unwrap()
+                crate::tests::decode(TOPIC_EPISODE, &m.data)["episode"]
+                    .as_u64()
+                    .unwrap()
             })
             .collect()
     }
 
-    #[test]
-    fn a_dropped_log_closes_at_its_last_sync_point() {
-        let dir = std::env::temp_dir().join(format!("offbpg-recover-{}", std::process::id()));
+    fn scratch(name: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("offbpg-{name}-{}", std::process::id()));
         let _ = fs::remove_dir_all(&dir);
         fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("episodes.mcap");
+        dir
+    }
+
+    fn summaries_only() -> McapLogConfig {
         let mut cfg = McapLogConfig::new(20_000_000);
         cfg.log_every = 1000;
-        let mut logger = McapLogger::create(&path, cfg).unwrap();
+        cfg
+    }
+
+    #[test]
+    fn the_file_on_disk_at_a_sync_point_closes_into_the_episodes_before_it() {
+        let dir = scratch("recover-disk");
+        let path = dir.join("episodes.mcap");
+        let mut logger = McapLogger::create(&path, summaries_only()).unwrap();
+        let mut marks = Vec::new();
+        for e in 0..9 {
+            episode(&mut logger, e);
+            if e % 3 == 2 {
+                let len = logger.sync_point().unwrap();
+                // What a kill -9 leaves from here on: the file exactly as it is now.
+                let copy = dir.join(format!("killed-{e}.partial"));
+                fs::copy(logger.partial_path(), &copy).unwrap();
+                assert_eq!(fs::metadata(&copy).unwrap().len(), len);
+                marks.push((e, copy, len));
+            }
+        }
+        for (e, copy, len) in marks {
+            let closed = dir.join(format!("closed-{e}.mcap"));
+            close_prefix(&copy, len, &closed).unwrap();
+            let bytes = fs::read(&closed).unwrap();
+            assert_eq!(episodes(&bytes), (0..=e).collect::<Vec<_>>());
+        }
+        logger.finish().unwrap();
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_bytes_do_not_depend_on_when_sync_points_are_taken() {
+        let dir = scratch("recover-bytes");
+        let write = |name: &str, sync_every: u64| {
+            let path = dir.join(name);
+            let mut logger = McapLogger::create(&path, summaries_only()).unwrap();
+            for e in 0..8 {
+                episode(&mut logger, e);
+                if e % 2 == 1 {
+                    if (e / 2) % sync_every == 0 {
+                        logger.sync_point().unwrap();
+                    } else {
+                        logger.end_chunk().unwrap();
+                    }
+                }
+            }
+            logger.finish().unwrap();
+            fs::read(&path).unwrap()
+        };
+        let every = write("every.mcap", 1);
+        let some = write("some.mcap", 3);
+        assert_eq!(every, some);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_dropped_log_closes_at_its_last_sync_point() {
+        let dir = scratch("recover");
+        let path = dir.join("episodes.mcap");
+        let mut logger = McapLogger::create(&path, summaries_only()).unwrap();
         for e in 0..3 {
             episode(&mut logger, e);
         }
@@ -152,7 +214,7 @@ mod tests {
             episode(&mut logger, e);
         }
         let partial = logger.partial_path().to_path_buf();
-        drop(logger); // a crash: no summary, no footer
+        drop(logger); // an error: the file is kept, whatever follows the sync point
         assert!(
             partial.exists(),
             "the partial file is kept after a sync point"

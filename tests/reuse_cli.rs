@@ -202,6 +202,8 @@ fn bench_pick_reports_every_size_and_rejects_bad_flags() {
         "2",
         "--rounds",
         "1",
+        "--rollout-env",
+        "pendulum",
         "--json",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));

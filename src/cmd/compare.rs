@@ -344,19 +344,35 @@ fn seed_role(args: &CompareArgs) -> anyhow::Result<SeedRole> {
     Ok(r)
 }
 
-/// `seeds.json`: which seeds the comparison ran and what they are for.
+/// `seeds.json` (which seeds the comparison ran and what they are for) and the same note in
+/// `compare.md`, after its command line.
 fn write_seeds(dir: &std::path::Path, role: SeedRole, spec: &CompareSpec) -> anyhow::Result<()> {
-    let mut seeds: Vec<u64> = spec.runs.iter().map(|c| c.seed).collect();
-    seeds.sort_unstable();
-    seeds.dedup();
+    let first = spec.runs.iter().map(|c| c.seed).min().unwrap_or(0);
+    let last = spec.runs.iter().map(|c| c.seed).max().unwrap_or(0);
     run_dir::write_json(
         &dir.join("seeds.json"),
         &serde_json::json!({
             "role": role.name(),
-            "seeds": seeds,
+            "first_seed": first,
+            "seeds": last - first + 1,
             "tuning_seeds": [TUNING_SEEDS.start, TUNING_SEEDS.end],
         }),
     )?;
+    let note = format!(
+        "Seeds {first}–{last}: {} seeds (defaults were tuned on seeds inside {}–{}).\n\n",
+        role.name(),
+        TUNING_SEEDS.start,
+        TUNING_SEEDS.end - 1
+    );
+    let path = dir.join("compare.md");
+    let md = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    // after the heading and the command line
+    let md = match md.match_indices("\n\n").nth(1) {
+        Some((i, _)) => format!("{}{note}{}", &md[..i + 2], &md[i + 2..]),
+        None => format!("{md}\n{note}"),
+    };
+    run_dir::write_atomic(&path, md.as_bytes())?;
     Ok(())
 }
 

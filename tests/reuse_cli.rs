@@ -1,4 +1,4 @@
-//! End-to-end tests of issue 5 on the built binary: `--reuse N`, `--method off-bpg-se` and
+//! End-to-end tests of rollout reuse and the SE kernel on the built binary: `--reuse N`, `--method off-bpg-se` and
 //! `offbpg bench-pick`.
 
 mod common;

@@ -8,18 +8,8 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use common::{bin, json, run, scratch, stderr};
-
-/// Every file a whole comparison writes besides config.json and runs/.
-const OUTPUTS: [&str; 8] = [
-    "seeds.json",
-    "compare.csv",
-    "compare.md",
-    "stats.json",
-    "learning_curves.svg",
-    "profile.svg",
-    "profile.csv",
-    "curves.csv",
-];
+// Every file a whole comparison writes besides config.json and runs/.
+use experiments::compare::OUTPUTS;
 
 /// A small comparison: 2 methods × 3 seeds of pendulum, a threshold some runs reach.
 const SWEEP: [&str; 12] = [

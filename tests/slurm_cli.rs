@@ -13,6 +13,8 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{bin, scratch, stderr};
+// Every file a whole comparison writes besides config.json and runs/.
+use experiments::compare::OUTPUTS;
 
 const SWEEP: [&str; 10] = [
     "--env",
@@ -25,17 +27,6 @@ const SWEEP: [&str; 10] = [
     "100",
     "--threshold",
     "300",
-];
-
-const OUTPUTS: [&str; 8] = [
-    "seeds.json",
-    "compare.csv",
-    "compare.md",
-    "stats.json",
-    "learning_curves.svg",
-    "profile.svg",
-    "profile.csv",
-    "curves.csv",
 ];
 
 fn repo() -> PathBuf {

@@ -125,6 +125,14 @@ pub enum LogError {
         /// The episode being stamped.
         episode: u64,
     },
+    /// An earlier log cannot be continued.
+    #[error("cannot continue the log {path}: {reason}")]
+    Resume {
+        /// The earlier log.
+        path: PathBuf,
+        /// Why, naming the record or channel.
+        reason: String,
+    },
 }
 
 /// Which pose list a [`LogError::PoseCount`] is about.

@@ -216,6 +216,131 @@ impl McapLogger {
         })
     }
 
+    /// Continues the log `prev` (a finished log, or one closed by
+    /// [`crate::recover::close_prefix`]) in a new `<path>.partial`: its `config` metadata
+    /// record and its messages are written again, chunk by chunk, so that the new file holds the
+    /// same bytes an uninterrupted writer would have written up to there, and the log goes on as
+    /// if it had never stopped. `cfg.start_time_ns` is where the next episode starts (the clock
+    /// the checkpoint recorded); the `config` record of `prev` replaces `cfg.metadata`.
+    ///
+    /// `end_last_chunk`: whether the last chunk of `prev` ended at one of the writer's chunk
+    /// boundaries ([`Self::end_chunk`]); `false` when it was cut short by [`Self::finish`]
+    /// (a run stopped in the middle of an update), so that the messages that follow join it.
+    ///
+    /// `prev` is only read. Its channels must carry the schemas this version writes.
+    pub fn resume(
+        path: impl AsRef<Path>,
+        mut cfg: McapLogConfig,
+        prev: &Path,
+        end_last_chunk: bool,
+    ) -> Result<Self, LogError> {
+        cfg.validate()?;
+        let bad = |reason: String| LogError::Resume {
+            path: prev.to_path_buf(),
+            reason,
+        };
+        // The config record comes first; read it before anything is created.
+        let mut meta = None;
+        let first = crate::recover::read_log(prev, |item| {
+            if let crate::recover::Item::Metadata(m) = item {
+                if m.name == crate::CONFIG_METADATA && meta.is_none() {
+                    meta = Some(m.metadata);
+                }
+            }
+            Ok(())
+        })?;
+        let Some(meta) = meta else {
+            return Err(bad("it has no config metadata record".into()));
+        };
+        cfg.metadata = meta;
+        let mut logger = Self::create(path, cfg)?;
+        let schemas: Vec<(String, String, String, Vec<u8>)> = logger
+            .sink
+            .channel_schemas()
+            .map(|(_, s, enc)| {
+                (
+                    enc.to_string(),
+                    s.name.clone(),
+                    s.encoding.clone(),
+                    s.data.to_vec(),
+                )
+            })
+            .collect();
+        let topics = crate::sink::TOPICS;
+        let mut seen_config = false;
+        let mut ended = true;
+        let sink = &mut logger.sink;
+        let (mut episodes, mut with_steps) = (0u64, 0u64);
+        let end = crate::recover::read_log(prev, |item| {
+            use crate::recover::Item;
+            match item {
+                Item::Metadata(m) => {
+                    if m.name == crate::CONFIG_METADATA && !seen_config {
+                        seen_config = true;
+                    } else {
+                        sink.write_metadata(&m.name, &m.metadata)?;
+                    }
+                }
+                Item::Message {
+                    channel,
+                    log_time,
+                    data,
+                } => {
+                    let i = topics
+                        .iter()
+                        .position(|t| *t == channel.topic)
+                        .ok_or_else(|| bad(format!("it has a channel {:?}", channel.topic)))?;
+                    let (enc, name, sch_enc, sch) = &schemas[i];
+                    let same = channel.message_encoding == *enc
+                        && channel
+                            .schema
+                            .as_ref()
+                            .is_some_and(|(n, e, d)| n == name && e == sch_enc && d == sch);
+                    if !same {
+                        return Err(bad(format!(
+                            "its channel {} does not carry the schema {name} this version writes",
+                            channel.topic
+                        )));
+                    }
+                    episodes += u64::from(channel.topic == crate::TOPIC_EPISODE);
+                    with_steps += u64::from(channel.topic == crate::TOPIC_SCENE);
+                    sink.write_raw(i, log_time, data);
+                    ended = false;
+                }
+                Item::ChunkEnd { last } => {
+                    if !last || end_last_chunk {
+                        sink.end_chunk()?;
+                        ended = true;
+                    }
+                }
+            }
+            Ok(())
+        })?;
+        if end.data_len != first.data_len {
+            return Err(bad("it changed while it was read".into()));
+        }
+        if logger.sink.last_ns() > logger.cursor_ns {
+            return Err(bad(format!(
+                "its last message is stamped {} ns, after {} ns where the run continues",
+                logger.sink.last_ns(),
+                logger.cursor_ns
+            )));
+        }
+        if ended {
+            // Everything is written up to the end of a chunk: the bytes must be those of `prev`.
+            let written = logger.sink.written_len()?;
+            if written != end.data_len {
+                return Err(bad(format!(
+                    "written again it has {written} bytes before its summary, not {}",
+                    end.data_len
+                )));
+            }
+        }
+        logger.episodes = episodes;
+        logger.episodes_with_steps = with_steps;
+        Ok(logger)
+    }
+
     /// Serves this log's topics live on `addr` (Foxglove WebSocket protocol) until the returned
     /// server is stopped or dropped. What is written to the file does not change.
     pub fn serve_live(&self, addr: std::net::SocketAddr) -> Result<crate::LiveServer, LogError> {

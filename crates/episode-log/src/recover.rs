@@ -102,6 +102,154 @@ pub fn close_prefix(src: &Path, len: u64, dest: &Path) -> Result<u64, LogError> 
     Ok(len + tail.len() as u64)
 }
 
+/// What [`read_log`] hands its visitor, in file order.
+pub(crate) enum Item<'a> {
+    /// A metadata record.
+    Metadata(mcap::records::Metadata),
+    /// A message on channel `channel`.
+    Message {
+        /// The channel the message is on.
+        channel: &'a LogChannel,
+        /// Its log time.
+        log_time: u64,
+        /// Its encoded payload.
+        data: &'a [u8],
+    },
+    /// The end of a chunk; `last` for the file's last chunk.
+    ChunkEnd {
+        /// No chunk follows.
+        last: bool,
+    },
+}
+
+/// A channel of a log being read, with its schema.
+pub(crate) struct LogChannel {
+    /// The topic.
+    pub topic: String,
+    /// The message encoding.
+    pub message_encoding: String,
+    /// Schema name, encoding and data (`None`: no schema).
+    pub schema: Option<(String, String, Vec<u8>)>,
+}
+
+/// How a log read by [`read_log`] ended.
+pub(crate) struct LogEnd {
+    /// Offset of its `DataEnd` record: the length of everything before the summary.
+    pub data_len: u64,
+}
+
+/// Reads the MCAP file `path` record by record (one chunk in memory at a time) up to its
+/// `DataEnd` record, handing metadata, messages (with their channel) and chunk ends to `visit`
+/// in file order.
+pub(crate) fn read_log(
+    path: &Path,
+    mut visit: impl FnMut(Item<'_>) -> Result<(), LogError>,
+) -> Result<LogEnd, LogError> {
+    use mcap::records::Record;
+    use std::collections::HashMap;
+    let bad = |reason: String| invalid(path, reason);
+    let file = fs::File::open(path).map_err(io("open", path))?;
+    let size = file.metadata().map_err(io("stat", path))?.len();
+    let mut r = std::io::BufReader::with_capacity(1 << 20, file);
+    let mut magic = [0u8; 8];
+    r.read_exact(&mut magic).map_err(io("read", path))?;
+    if &magic != MAGIC {
+        return Err(bad("it does not start with the MCAP magic".into()));
+    }
+    let mut schemas: HashMap<u16, (String, String, Vec<u8>)> = HashMap::new();
+    let mut channels: HashMap<u16, LogChannel> = HashMap::new();
+    // A chunk's end is reported when the next record shows whether another chunk follows.
+    let mut chunk_open = false;
+    let mut pos = 8u64;
+    let mut body = Vec::new();
+    loop {
+        let mut head = [0u8; 9];
+        r.read_exact(&mut head).map_err(|e| {
+            bad(format!(
+                "it ends at byte {pos} without a DataEnd record ({e})"
+            ))
+        })?;
+        let op = head[0];
+        let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+        if len > size.saturating_sub(pos + 9) {
+            return Err(bad(format!("the record at byte {pos} claims {len} bytes")));
+        }
+        body.resize(len as usize, 0);
+        r.read_exact(&mut body).map_err(io("read", path))?;
+        let record = mcap::parse_record(op, &body)
+            .map_err(|e| bad(format!("the record at byte {pos} is malformed: {e}")))?;
+        if chunk_open
+            && matches!(
+                record,
+                Record::Chunk { .. } | Record::DataEnd(_) | Record::Footer(_) | Record::Metadata(_)
+            )
+        {
+            chunk_open = false;
+            let last = matches!(record, Record::DataEnd(_) | Record::Footer(_));
+            visit(Item::ChunkEnd { last })?;
+        }
+        let mut inner = |rec: Record<'_>| -> Result<(), LogError> {
+            match rec {
+                Record::Schema { header, data } => {
+                    schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
+                }
+                Record::Channel(c) => {
+                    let schema = match c.schema_id {
+                        0 => None,
+                        id => Some(schemas.get(&id).cloned().ok_or_else(|| {
+                            bad(format!("channel {} refers to unknown schema {id}", c.topic))
+                        })?),
+                    };
+                    channels.insert(
+                        c.id,
+                        LogChannel {
+                            topic: c.topic,
+                            message_encoding: c.message_encoding,
+                            schema,
+                        },
+                    );
+                }
+                Record::Message { header, data } => {
+                    let channel = channels.get(&header.channel_id).ok_or_else(|| {
+                        bad(format!(
+                            "a message is on unknown channel {}",
+                            header.channel_id
+                        ))
+                    })?;
+                    visit(Item::Message {
+                        channel,
+                        log_time: header.log_time,
+                        data: &data,
+                    })?;
+                }
+                Record::Metadata(m) => visit(Item::Metadata(m))?,
+                _ => {}
+            }
+            Ok(())
+        };
+        match record {
+            Record::Chunk { header, data } => {
+                let records = mcap::read::ChunkReader::new(header, &data)
+                    .map_err(|e| bad(format!("the chunk at byte {pos} is unreadable: {e}")))?;
+                for rec in records {
+                    let rec = rec
+                        .map_err(|e| bad(format!("the chunk at byte {pos} is unreadable: {e}")))?;
+                    inner(rec)?;
+                }
+                chunk_open = true;
+            }
+            Record::DataEnd(_) => return Ok(LogEnd { data_len: pos }),
+            Record::Footer(_) => {
+                return Err(bad(format!(
+                    "it has a footer at byte {pos} but no DataEnd record"
+                )))
+            }
+            other => inner(other)?,
+        }
+        pos += 9 + len;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

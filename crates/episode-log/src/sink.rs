@@ -19,7 +19,9 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use foxglove::messages::{FrameTransforms, JointStates, Log, SceneUpdate};
-use foxglove::{Channel, Context, Encode, McapWriteOptions, McapWriterHandle};
+use foxglove::{
+    Context, Encode, McapWriteOptions, McapWriterHandle, PartialMetadata, RawChannel, Schema,
+};
 
 use crate::error::LogError;
 use crate::messages::{Episode, Iteration, Step};
@@ -36,54 +38,82 @@ pub fn partial_path(path: &Path) -> Option<PathBuf> {
     Some(path.with_file_name(partial))
 }
 
-/// A typed channel and how many messages went to it.
-pub(crate) struct Counted<T: Encode> {
-    channel: Channel<T>,
+/// The topics of a log, in the order of [`Channels`] (and of [`SinkStats::messages`]).
+pub(crate) const TOPICS: [&str; 7] = [
+    TOPIC_TRANSFORMS,
+    TOPIC_SCENE,
+    TOPIC_JOINTS,
+    TOPIC_STEP,
+    TOPIC_EPISODE,
+    TOPIC_ITERATION,
+    TOPIC_LOG,
+];
+
+/// One channel: the SDK's raw channel (typed messages are encoded by [`Sink::write`], so that a
+/// message replayed from an earlier file and a new one go to the same channel, with the same
+/// sequence numbers), its schema, and how many messages went to it.
+pub(crate) struct Counted {
+    channel: Arc<RawChannel>,
+    schema: Schema,
+    encoding: String,
     count: u64,
 }
 
-impl<T: Encode> Counted<T> {
-    fn new(ctx: &Arc<Context>, topic: &str) -> Self {
-        Self {
-            channel: ctx.channel_builder(topic).build::<T>(),
-            count: 0,
-        }
-    }
+fn counted<T: Encode>(ctx: &Arc<Context>, topic: &str) -> Result<Counted, foxglove::FoxgloveError> {
+    let schema = T::get_schema().ok_or_else(|| {
+        foxglove::FoxgloveError::ValueError(format!("no schema for the messages of {topic}"))
+    })?;
+    let encoding = T::get_message_encoding();
+    let channel = ctx
+        .channel_builder(topic)
+        .message_encoding(encoding.clone())
+        .schema(schema.clone())
+        .build_raw()?;
+    Ok(Counted {
+        channel,
+        schema,
+        encoding,
+        count: 0,
+    })
 }
 
-/// The channels of a log, one per topic.
-pub(crate) struct Channels {
-    transforms: Counted<FrameTransforms>,
-    scene: Counted<SceneUpdate>,
-    joints: Counted<JointStates>,
-    step: Counted<Step>,
-    episode: Counted<Episode>,
-    iteration: Counted<Iteration>,
-    log: Counted<Log>,
+/// The channels of a log, one per topic, in the order of [`TOPICS`].
+pub(crate) struct Channels(Vec<Counted>);
+
+impl Channels {
+    fn new(ctx: &Arc<Context>) -> Result<Self, foxglove::FoxgloveError> {
+        Ok(Channels(vec![
+            counted::<FrameTransforms>(ctx, TOPIC_TRANSFORMS)?,
+            counted::<SceneUpdate>(ctx, TOPIC_SCENE)?,
+            counted::<JointStates>(ctx, TOPIC_JOINTS)?,
+            counted::<Step>(ctx, TOPIC_STEP)?,
+            counted::<Episode>(ctx, TOPIC_EPISODE)?,
+            counted::<Iteration>(ctx, TOPIC_ITERATION)?,
+            counted::<Log>(ctx, TOPIC_LOG)?,
+        ]))
+    }
 }
 
 /// Messages that can be written, each to its own topic.
 pub(crate) trait Message: Encode + Sized {
-    #[doc(hidden)]
-    fn counted(ch: &mut Channels) -> &mut Counted<Self>;
+    /// Index of the message's topic in [`TOPICS`].
+    const TOPIC: usize;
 }
 
 macro_rules! message {
-    ($t:ty, $field:ident) => {
+    ($t:ty, $i:expr) => {
         impl Message for $t {
-            fn counted(ch: &mut Channels) -> &mut Counted<Self> {
-                &mut ch.$field
-            }
+            const TOPIC: usize = $i;
         }
     };
 }
-message!(FrameTransforms, transforms);
-message!(SceneUpdate, scene);
-message!(JointStates, joints);
-message!(Step, step);
-message!(Episode, episode);
-message!(Iteration, iteration);
-message!(Log, log);
+message!(FrameTransforms, 0);
+message!(SceneUpdate, 1);
+message!(JointStates, 2);
+message!(Step, 3);
+message!(Episode, 4);
+message!(Iteration, 5);
+message!(Log, 6);
 
 /// What [`Sink::finish`] wrote.
 #[derive(Clone, Debug, PartialEq)]
@@ -110,6 +140,8 @@ pub struct Sink {
     partial: PathBuf,
     path: PathBuf,
     ch: Channels,
+    /// Encoding buffer, reused for every message.
+    buf: Vec<u8>,
     /// Latest time stamped so far.
     last_ns: u64,
     first_ns: Option<u64>,
@@ -171,14 +203,12 @@ impl Sink {
             drop(writer);
             return Err(fail(e));
         }
-        let ch = Channels {
-            transforms: Counted::new(&ctx, TOPIC_TRANSFORMS),
-            scene: Counted::new(&ctx, TOPIC_SCENE),
-            joints: Counted::new(&ctx, TOPIC_JOINTS),
-            step: Counted::new(&ctx, TOPIC_STEP),
-            episode: Counted::new(&ctx, TOPIC_EPISODE),
-            iteration: Counted::new(&ctx, TOPIC_ITERATION),
-            log: Counted::new(&ctx, TOPIC_LOG),
+        let ch = match Channels::new(&ctx) {
+            Ok(ch) => ch,
+            Err(e) => {
+                drop(writer);
+                return Err(fail(e));
+            }
         };
         Ok(Self {
             ctx,
@@ -189,6 +219,7 @@ impl Sink {
             partial,
             path,
             ch,
+            buf: Vec::new(),
             last_ns: start_ns,
             first_ns: None,
         })
@@ -257,6 +288,18 @@ impl Sink {
         Ok(len)
     }
 
+    /// Bytes handed to the OS so far (call after [`Self::end_chunk`] for a record boundary).
+    pub fn written_len(&self) -> Result<u64, LogError> {
+        self.sync_file
+            .metadata()
+            .map(|m| m.len())
+            .map_err(|source| LogError::Io {
+                action: "stat",
+                path: self.partial.clone(),
+                source,
+            })
+    }
+
     /// The files now live in folder `dir` (the folder they were in was renamed): the final
     /// rename, and any removal, use the new paths.
     pub fn relocate(&mut self, dir: &Path) {
@@ -275,11 +318,32 @@ impl Sink {
     /// Writes `msg` on its topic, stamped `ns` (log and publish time), to the file and to any
     /// live client subscribed to the topic.
     pub(crate) fn write<T: Message>(&mut self, ns: u64, msg: &T) {
-        let c = T::counted(&mut self.ch);
-        c.channel.log_with_time(msg, ns);
+        let mut buf = std::mem::take(&mut self.buf);
+        buf.clear();
+        // Encoding into a Vec cannot fail (it grows as needed).
+        if msg.encode(&mut buf).is_ok() {
+            self.write_raw(T::TOPIC, ns, &buf);
+        }
+        self.buf = buf;
+    }
+
+    /// Writes an encoded message on topic `TOPICS[topic]`, stamped `ns`.
+    pub(crate) fn write_raw(&mut self, topic: usize, ns: u64, data: &[u8]) {
+        let c = &mut self.ch.0[topic];
+        c.channel
+            .log_with_meta(data, PartialMetadata::with_log_time(ns));
         c.count += 1;
         self.first_ns.get_or_insert(ns);
         self.last_ns = self.last_ns.max(ns);
+    }
+
+    /// The topic index, schema and message encoding of every channel (see [`TOPICS`]).
+    pub(crate) fn channel_schemas(&self) -> impl Iterator<Item = (usize, &Schema, &str)> {
+        self.ch
+            .0
+            .iter()
+            .enumerate()
+            .map(|(i, c)| (i, &c.schema, c.encoding.as_str()))
     }
 
     /// Writes an MCAP metadata record.
@@ -343,19 +407,11 @@ impl Sink {
                 return Err(e);
             }
         };
-        let c = &self.ch;
-        let messages = [
-            (TOPIC_TRANSFORMS, c.transforms.count),
-            (TOPIC_SCENE, c.scene.count),
-            (TOPIC_JOINTS, c.joints.count),
-            (TOPIC_STEP, c.step.count),
-            (TOPIC_EPISODE, c.episode.count),
-            (TOPIC_ITERATION, c.iteration.count),
-            (TOPIC_LOG, c.log.count),
-        ]
-        .into_iter()
-        .map(|(t, n)| (t.to_string(), n))
-        .collect();
+        let messages = TOPICS
+            .iter()
+            .zip(&self.ch.0)
+            .map(|(t, c)| (t.to_string(), c.count))
+            .collect();
         Ok(SinkStats {
             bytes,
             messages,

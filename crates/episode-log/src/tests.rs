@@ -1005,3 +1005,123 @@ fn live_server_leaves_the_file_unchanged() {
     let err = live::parse_addr("--live", "localhost").unwrap_err();
     assert!(err.to_string().contains("--live = localhost"), "{err}");
 }
+
+/// Episodes `range` of [`write_log`]'s pattern (with joints), the chunk ended after every
+/// iteration summary (as the trainer does at every update).
+fn log_episodes(log: &mut McapLogger, range: std::ops::Range<u64>, len: usize) {
+    let mut scene = two_body_scene();
+    scene.joints = vec!["hinge".into()];
+    for e in range {
+        log.begin_episode(e, &scene, Some(&poses(e, 0))).unwrap();
+        for t in 0..len {
+            let obs = [t as f64, e as f64, 0.25];
+            log.step(&StepRecord {
+                t,
+                observation: &obs,
+                action: &[0.5, -0.5],
+                reward: -0.1 * t as f64,
+                poses: &poses(e, t + 1),
+                joint_positions: &[0.1 * t as f64],
+                joint_velocities: &[e as f64],
+                joint_efforts: &[-0.5],
+            })
+            .unwrap();
+        }
+        if e % 5 == 3 {
+            log.warn(&format!("episode {e} diverged")).unwrap();
+        }
+        log.end_episode(&summary(e, len)).unwrap();
+        if e % 2 == 1 {
+            log.log_iteration(&IterationSummary {
+                iteration: e / 2,
+                rollouts: e + 1,
+                eval_return: Some(-1.0),
+                grad_norm: 1.0,
+                bq_variance: None,
+            })
+            .unwrap();
+            log.end_chunk().unwrap();
+        }
+    }
+}
+
+#[test]
+fn a_log_continued_after_a_crash_or_a_stop_is_byte_identical_to_an_uninterrupted_one() {
+    let dir = TempDir::new("resume");
+    let (n, len) = (12u64, 6usize);
+    let full = dir.path().join("full.mcap");
+    let mut log = McapLogger::create(&full, config(1)).unwrap();
+    log_episodes(&mut log, 0..n, len);
+    log.finish().unwrap();
+    let expect = std::fs::read(&full).unwrap();
+
+    // A crash: the file as it was at a sync point (after episode 5's update), closed there.
+    let path = dir.path().join("crash.mcap");
+    let mut log = McapLogger::create(&path, config(1)).unwrap();
+    log_episodes(&mut log, 0..6, len);
+    let mark = log.sync_point().unwrap();
+    let clock = log.next_episode_ns();
+    log_episodes(&mut log, 6..9, len); // lost with the crash
+    let killed = dir.path().join("killed.partial");
+    std::fs::copy(log.partial_path(), &killed).unwrap();
+    drop(log);
+    let prev = dir.path().join("prev.mcap");
+    recover::close_prefix(&killed, mark, &prev).unwrap();
+    let mut cfg = config(1);
+    cfg.start_time_ns = clock;
+    cfg.metadata.clear(); // the config record comes from the earlier log
+    let mut log = McapLogger::resume(&path, cfg, &prev, true).unwrap();
+    log_episodes(&mut log, 6..n, len);
+    let stats = log.finish().unwrap();
+    assert_eq!(stats.episodes, n);
+    assert_eq!(stats.messages[TOPIC_EPISODE], n);
+    assert!(std::fs::read(&path).unwrap() == expect, "crash + resume");
+
+    // A stop in the middle of an update (episode 8 of the pair 8, 9): the log is finished with
+    // its summary; the episodes that follow join its last chunk.
+    for (stop, whole) in [(9u64, false), (8, true)] {
+        let path = dir.path().join(format!("stop-{stop}.mcap"));
+        let mut log = McapLogger::create(&path, config(1)).unwrap();
+        log_episodes(&mut log, 0..stop, len);
+        let clock = log.next_episode_ns();
+        log.finish().unwrap();
+        let prev = dir.path().join(format!("stop-{stop}-prev.mcap"));
+        std::fs::rename(&path, &prev).unwrap();
+        let mut cfg = config(1);
+        cfg.start_time_ns = clock;
+        let mut log = McapLogger::resume(&path, cfg, &prev, whole).unwrap();
+        log_episodes(&mut log, stop..n, len);
+        log.finish().unwrap();
+        assert!(std::fs::read(&path).unwrap() == expect, "stop at {stop}");
+    }
+}
+
+#[test]
+fn a_log_that_cannot_be_continued_is_refused_naming_why() {
+    let dir = TempDir::new("resume-bad");
+    let prev = dir.path().join("prev.mcap");
+    let mut log = McapLogger::create(&prev, config(1)).unwrap();
+    log_episodes(&mut log, 0..4, 3);
+    let clock = log.next_episode_ns();
+    let mark = log.sync_point().unwrap();
+    log.finish().unwrap();
+    let path = dir.path().join("next.mcap");
+    // a clock before the log's end
+    let mut cfg = config(1);
+    cfg.start_time_ns = clock - 2 * GAP;
+    let e = McapLogger::resume(&path, cfg, &prev, true).unwrap_err();
+    assert!(e.to_string().contains("prev.mcap"), "{e}");
+    assert!(e.to_string().contains("where the run continues"), "{e}");
+    // not an MCAP file
+    let junk = dir.path().join("junk.mcap");
+    std::fs::write(&junk, b"not an mcap file at all").unwrap();
+    let e = McapLogger::resume(&path, config(1), &junk, true).unwrap_err();
+    assert!(e.to_string().contains("junk.mcap"), "{e}");
+    // truncated in the middle of a record
+    let bytes = std::fs::read(&prev).unwrap();
+    std::fs::write(&junk, &bytes[..mark as usize - 5]).unwrap();
+    let e = McapLogger::resume(&path, config(1), &junk, true).unwrap_err();
+    assert!(e.to_string().contains("junk.mcap"), "{e}");
+    assert!(format!("{e:?}").contains("claims"), "{e:?}");
+    assert!(!path.exists());
+}

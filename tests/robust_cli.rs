@@ -72,26 +72,16 @@ struct EpisodeRecord {
     episode_return: f64,
 }
 
-/// (episode, return bits) of every `/rl/episode` message across the log segments of `dir`,
-/// in segment order.
+/// (episode, return bits) of every `/rl/episode` message of the run's log.
 fn logged_episodes(dir: &Path) -> Vec<(u64, u64)> {
-    let mut segments = vec![dir.join("episodes.mcap")];
-    for k in 1.. {
-        let p = dir.join(format!("episodes-resume-{k}.mcap"));
-        if !p.exists() {
-            break;
-        }
-        segments.push(p);
-    }
+    let p = dir.join("episodes.mcap");
+    let bytes = std::fs::read(&p).unwrap();
     let mut out = Vec::new();
-    for s in segments {
-        let bytes = std::fs::read(&s).unwrap();
-        for m in mcap::MessageStream::new(&bytes).unwrap() {
-            let m = m.unwrap_or_else(|e| panic!("{}: {e}", s.display()));
-            if m.channel.topic == "/rl/episode" {
-                let v = <EpisodeRecord as prost::Message>::decode(&m.data[..]).unwrap();
-                out.push((v.episode, v.episode_return.to_bits()));
-            }
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        if m.channel.topic == "/rl/episode" {
+            let v = <EpisodeRecord as prost::Message>::decode(&m.data[..]).unwrap();
+            out.push((v.episode, v.episode_return.to_bits()));
         }
     }
     out
@@ -150,14 +140,23 @@ fn assert_same_run(full: &Path, cut: &Path) {
         std::fs::read(full.join("curve.csv")).unwrap(),
         std::fs::read(cut.join("curve.csv")).unwrap()
     );
-    // every episode is in the log exactly once, with the uninterrupted run's return
+    // every episode is in the log exactly once, with the uninterrupted run's return, and the
+    // one log is byte for byte the uninterrupted run's
     assert_eq!(logged_episodes(full), logged_episodes(cut));
     assert!(
-        files(cut)
-            .iter()
-            .all(|f| !f.ends_with(".partial") && !f.ends_with(".part")),
-        "{:?}",
-        files(cut)
+        std::fs::read(full.join("episodes.mcap")).unwrap()
+            == std::fs::read(cut.join("episodes.mcap")).unwrap(),
+        "the resumed run's log differs from the uninterrupted one"
+    );
+    assert_eq!(
+        files(cut),
+        [
+            "checkpoint.json",
+            "config.json",
+            "curve.csv",
+            "episodes.mcap",
+            "summary.json"
+        ]
     );
 }
 
@@ -249,6 +248,82 @@ fn signals_and_sigkill_at_random_points_then_resume_match_an_uninterrupted_run()
     std::fs::remove_dir_all(&full).unwrap();
 }
 
+/// Per topic, every message's (log time, payload) in file order.
+fn messages_by_topic(path: &Path) -> std::collections::BTreeMap<String, Vec<(u64, Vec<u8>)>> {
+    let bytes = std::fs::read(path).unwrap();
+    let mut out: std::collections::BTreeMap<String, Vec<(u64, Vec<u8>)>> = Default::default();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        out.entry(m.channel.topic.clone())
+            .or_default()
+            .push((m.log_time, m.data.to_vec()));
+    }
+    out
+}
+
+/// Four interrupts (SIGINT, SIGKILL, SIGTERM, SIGINT at random moments, the first during the
+/// fresh run and the others during resumed ones, with changing thread counts), each followed by
+/// `--resume`: the folder ends with one `episodes.mcap`, byte-identical to the log of the
+/// uninterrupted run, and with the same messages and log times on every channel.
+#[test]
+fn many_interrupts_and_resumes_leave_one_log_identical_to_an_uninterrupted_run() {
+    let args = |out: &Path| {
+        let mut a = reacher_args(out, "900");
+        let k = a.iter().position(|x| x == "--log-every").unwrap();
+        a[k + 1] = "3".into();
+        a
+    };
+    let full = scratch("many-full");
+    let o = bin().args(args(&full)).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cut = scratch("many-cut");
+    let mut child = spawn(&args(&cut));
+    let mut interrupts = 0;
+    for (k, sig) in ["INT", "KILL", "TERM", "INT"].into_iter().enumerate() {
+        wait_for(&cut.join("checkpoint.json"));
+        wait_for(&cut.join("episodes.mcap.partial"));
+        std::thread::sleep(Duration::from_millis(100 + random_ms(400)));
+        signal(&child, sig);
+        let status = child.wait().unwrap();
+        if status.success() {
+            break; // the run ended before the signal arrived
+        }
+        interrupts += 1;
+        assert!(
+            !cut.join("episodes.previous.mcap").exists() || sig == "KILL",
+            "{sig}: {:?}",
+            files(&cut)
+        );
+        let threads = ["2", "1", "3", "1"][k];
+        child = spawn(
+            &[
+                "--quiet",
+                "train",
+                "--resume",
+                cut.to_str().unwrap(),
+                "--threads",
+                threads,
+            ]
+            .map(String::from),
+        );
+    }
+    assert!(child.wait().unwrap().success());
+    assert!(interrupts >= 1, "no interrupt reached the run");
+    eprintln!("{interrupts} interrupts, each resumed");
+    assert_same_run(&full, &cut);
+    let (a, b) = (
+        messages_by_topic(&full.join("episodes.mcap")),
+        messages_by_topic(&cut.join("episodes.mcap")),
+    );
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (topic, msgs) in &a {
+        assert_eq!(msgs.len(), b[topic].len(), "{topic}");
+        assert!(msgs == &b[topic], "{topic}: messages or log times differ");
+    }
+    std::fs::remove_dir_all(&full).unwrap();
+    std::fs::remove_dir_all(&cut).unwrap();
+}
+
 fn pendulum(out: &Path, extra: &[&str]) -> Vec<String> {
     let mut v = with_out(
         &[
@@ -276,8 +351,8 @@ fn force_replaces_the_old_result_only_after_the_new_run_checkpointed() {
     let o = bin().args(pendulum(&out, &[])).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     std::fs::write(
-        out.join("episodes-resume-1.mcap"),
-        "a stale segment of the old run",
+        out.join("episodes.previous.mcap"),
+        "a stale log of the old run",
     )
     .unwrap();
     let old = files(&out);

@@ -146,7 +146,7 @@ fn tiny_run_writes_five_files_and_a_readable_mcap_then_refuses_to_overwrite() {
     let o = run(&["train", "--resume", out.to_str().unwrap()]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("checkpoint.json"), "{}", stderr(&o));
-    assert!(!out.join("episodes-resume-1.mcap").exists());
+    assert!(!out.join("episodes.previous.mcap").exists());
     // and so is a corrupt config
     std::fs::write(out.join("config.json"), "[]").unwrap();
     let o = run(&["train", "--resume", out.to_str().unwrap()]);
@@ -202,7 +202,7 @@ fn sigint_then_resume_matches_an_uninterrupted_run() {
             "2",
         ]);
         assert!(o.status.success(), "{}", stderr(&o));
-        assert!(cut.join("episodes-resume-1.mcap").is_file());
+        assert!(!cut.join("episodes.previous.mcap").exists());
     } else {
         // the run finished before the signal arrived: nothing to resume, still comparable
         assert!(status.success(), "{status:?}");
@@ -221,6 +221,12 @@ fn sigint_then_resume_matches_an_uninterrupted_run() {
     assert_eq!(
         std::fs::read(full.join("curve.csv")).unwrap(),
         std::fs::read(cut.join("curve.csv")).unwrap()
+    );
+    // one log, byte-identical to the uninterrupted run's (the resumed part used 2 threads)
+    assert!(
+        std::fs::read(full.join("episodes.mcap")).unwrap()
+            == std::fs::read(cut.join("episodes.mcap")).unwrap(),
+        "the resumed run's log differs from the uninterrupted one"
     );
     std::fs::remove_dir_all(&full).unwrap();
     std::fs::remove_dir_all(&cut).unwrap();

@@ -76,8 +76,9 @@ pub struct TrainArgs {
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Continue the interrupted run in DIR (its config.json and checkpoint.json); only
-    /// --threads may be given with it. The episode log continues, on the same clock, in
-    /// DIR/episodes-resume-<k>.mcap; curve, summary and checkpoint are rewritten.
+    /// --threads may be given with it. The episode log continues in DIR/episodes.mcap, which
+    /// ends byte-identical to the log of the run never interrupted; curve, summary and
+    /// checkpoint are rewritten.
     #[arg(help_heading = heading::OUTPUT)]
     #[arg(long, value_name = "DIR", conflicts_with_all = [
         "env", "method", "exploration", "features", "policy", "samples", "budget", "seed", "out", "model", "force",

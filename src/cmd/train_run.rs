@@ -4,7 +4,8 @@
 //! - The folder is locked for the whole run ([`train::run_lock`]); a second process is refused.
 //! - After every update the episode log is synced and `checkpoint.json` rewritten atomically,
 //!   recording the log's valid length ([`train::durable`]). A run killed at any moment resumes
-//!   from that checkpoint; the resumed run first closes the log there.
+//!   from that checkpoint; the resumed run first closes the log there, then continues it in the
+//!   same `episodes.mcap` (one log per run, as if it had never stopped).
 //! - SIGINT, SIGTERM and SIGHUP stop at the next episode boundary ([`crate::signals`]).
 //! - `--force` on a folder with results builds the new run beside it and swaps it in after the
 //!   first update (or at the end, if that comes first).
@@ -48,13 +49,14 @@ struct Progress<'a> {
     dir: PathBuf,
     /// The `--force` swap still to do: (staging folder, final folder).
     swap: Option<(PathBuf, PathBuf)>,
-    segment: String,
     model: Option<ModelStamp>,
+    /// The earlier log a resumed run continues, removed by the first checkpoint.
+    previous: bool,
     /// The last checkpoint written to disk.
     last: Option<Checkpoint>,
     warnings: usize,
     saved_at: Instant,
-    /// The iteration the run (or this segment) started at.
+    /// The iteration the run (or this resumed part of it) started at.
     first_iteration: usize,
 }
 
@@ -64,11 +66,14 @@ impl Progress<'_> {
         let bytes = self.log.sync_point()?;
         ckpt.state.log_clock_ns = self.log.now_ns();
         ckpt.log = Some(LogMark {
-            segment: self.segment.clone(),
+            segment: EPISODES.into(),
             bytes: Some(bytes),
         });
         ckpt.model = self.model.clone();
         run_dir::write_json(&self.dir.join(CHECKPOINT), &ckpt)?;
+        if std::mem::take(&mut self.previous) {
+            durable::drop_previous(&self.dir)?;
+        }
         self.last = Some(ckpt);
         self.saved_at = Instant::now();
         Ok(())
@@ -139,14 +144,6 @@ impl Observer for Progress<'_> {
     }
 }
 
-/// The next free name for a resumed segment of the episode log.
-fn segment_name(dir: &Path) -> String {
-    (1..)
-        .map(|k| format!("episodes-resume-{k}.mcap"))
-        .find(|n| !dir.join(n).exists())
-        .expect("some segment name is free")
-}
-
 fn stamp(config: &TrainConfig) -> anyhow::Result<Option<ModelStamp>> {
     config
         .model
@@ -165,7 +162,6 @@ struct Start {
     dir: PathBuf,
     /// Where it writes until then (a staging folder for `--force`).
     write_dir: PathBuf,
-    segment: String,
 }
 
 /// `--resume DIR`: everything is checked before anything is written.
@@ -197,7 +193,6 @@ fn resume(dir: &Path, args: &TrainArgs, ui: &Ui) -> anyhow::Result<Option<Start>
             ckpt: None,
             dir: dir.to_path_buf(),
             write_dir: dir.to_path_buf(),
-            segment: EPISODES.into(),
         }));
     }
     let ckpt: Checkpoint = run_dir::read_json(&dir.join(CHECKPOINT), "checkpoint")?;
@@ -229,7 +224,6 @@ fn resume(dir: &Path, args: &TrainArgs, ui: &Ui) -> anyhow::Result<Option<Start>
         ckpt: Some(ckpt),
         dir: dir.to_path_buf(),
         write_dir: dir.to_path_buf(),
-        segment: String::new(), // chosen once the log is recovered
     }))
 }
 
@@ -277,7 +271,6 @@ pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
                     ckpt: None,
                     dir,
                     write_dir,
-                    segment: EPISODES.into(),
                 },
                 lock,
             )
@@ -288,7 +281,6 @@ pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         ckpt,
         dir,
         write_dir,
-        mut segment,
     } = start;
     let threads = args.threads.unwrap_or(if args.resume.is_some() {
         default_threads()
@@ -304,12 +296,21 @@ pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         config.reward_timing,
         &config.tip_site,
     )?;
+    let mut previous = None;
     let mut trainer = match ckpt {
         Some(c) => {
             let t = Trainer::from_checkpoint(c.clone(), &task, threads)?;
-            // Everything is checked: close the log where the checkpoint left it.
-            durable::recover_log(&dir, &c)?;
-            segment = segment_name(&dir);
+            // Everything is checked: close the log where the checkpoint left it, and set it
+            // aside for the new log to continue.
+            let c = durable::recover_log(&dir, &c)?;
+            previous = durable::set_aside(&dir, &c)?;
+            if previous.is_none() && c.state.rollouts > 0 {
+                eprintln!(
+                    "warning: {} is missing: the log of the resumed run starts at rollout {}",
+                    dir.join(EPISODES).display(),
+                    c.state.rollouts
+                );
+            }
             t
         }
         None => {
@@ -334,7 +335,7 @@ pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         stop,
         write_dir.clone(),
         swap.clone(),
-        &segment,
+        previous,
         model,
         live,
     );
@@ -352,7 +353,7 @@ pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     }
 }
 
-/// Run the trainer with a log segment in `dir`, checkpointing after every update, and write
+/// Run the trainer with its log in `dir`, checkpointing after every update, and write
 /// the final files. On error, the log is closed at the last checkpoint.
 #[allow(clippy::too_many_arguments)]
 fn train_in(
@@ -362,19 +363,40 @@ fn train_in(
     stop: &std::sync::atomic::AtomicBool,
     dir: PathBuf,
     swap: Option<(PathBuf, PathBuf)>,
-    segment: &str,
+    previous: Option<(Checkpoint, PathBuf, bool)>,
     model: Option<ModelStamp>,
     live: Option<std::net::SocketAddr>,
 ) -> anyhow::Result<(RunEnd, episode_log::McapLogStats)> {
     let config = trainer.config().clone();
     let start_ns = trainer.state().log_clock_ns;
-    let mut log = LogObserver::create(
-        &dir.join(segment),
-        &config,
-        task.scene(),
-        task_dt(task),
-        start_ns,
-    )?;
+    let path = dir.join(EPISODES);
+    let (mut log, last) = match &previous {
+        Some((ckpt, prev, whole)) => {
+            let log = LogObserver::resume(
+                &path,
+                &config,
+                task.scene(),
+                task_dt(task),
+                start_ns,
+                prev,
+                *whole,
+            );
+            match log {
+                Ok(log) => (log, Some(ckpt.clone())),
+                Err(e) => {
+                    // Leave the folder as the checkpoint on disk describes it.
+                    if let Err(r) = durable::recover_log(&dir, ckpt) {
+                        eprintln!("warning: {r:#}");
+                    }
+                    return Err(e.into());
+                }
+            }
+        }
+        None => (
+            LogObserver::create(&path, &config, task.scene(), task_dt(task), start_ns)?,
+            None,
+        ),
+    };
     let server = match live {
         Some(addr) => {
             let server = log.serve_live(addr)?;
@@ -393,17 +415,30 @@ fn train_in(
         log: &mut log,
         dir,
         swap,
-        segment: segment.to_string(),
         model,
-        last: None,
+        previous: previous.is_some(),
+        last,
         warnings: 0,
         saved_at: Instant::now(),
         first_iteration: trainer.state().iteration,
     };
-    // The first checkpoint: a run killed from here on can be resumed.
-    let result = obs
-        .save(trainer.checkpoint())
-        .and_then(|()| trainer.run(&mut obs, stop));
+    // The first checkpoint: a run killed from here on can be resumed. A resumed run already
+    // has one, naming the log it continues, until its first update.
+    let first = if obs.previous {
+        Ok(())
+    } else {
+        obs.save(trainer.checkpoint())
+    };
+    let result = first
+        .and_then(|()| trainer.run(&mut obs, stop))
+        .and_then(|end| {
+            // A resumed run stopped before its first update: checkpoint the continued log before
+            // finishing it, so that the earlier log can go.
+            if obs.previous {
+                obs.save(trainer.checkpoint())?;
+            }
+            Ok(end)
+        });
     bar.finish_and_clear();
     if let Some(server) = server {
         server.stop();
@@ -437,7 +472,7 @@ fn train_in(
     };
     let mut ckpt = trainer.checkpoint();
     ckpt.log = Some(LogMark {
-        segment: segment.to_string(),
+        segment: EPISODES.into(),
         bytes: None,
     });
     ckpt.model = last.and_then(|c| c.model);

@@ -1,6 +1,6 @@
 //! Crash-safe run folders: what a checkpoint records about the episode log, how a resumed run
-//! closes the log of a run that died, and how `--force` replaces an old result only once the
-//! new run has something to show.
+//! closes the log of a run that died and continues it, and how `--force` replaces an old result
+//! only once the new run has something to show.
 //!
 //! # The log and the checkpoint
 //! After every update the episode log ends its current MCAP chunk and syncs its `.partial`
@@ -9,7 +9,17 @@
 //! Ctrl-C, a full disk), the last checkpoint and the first [`LogMark::bytes`] bytes of the log
 //! belong together. [`recover_log`] cuts the log there and closes it as a valid MCAP: the
 //! episodes logged after the checkpoint are dropped, and the resumed run, which continues from
-//! that checkpoint, logs them again. Every episode thus appears once across the segments.
+//! that checkpoint, logs them again.
+//!
+//! # One log per run
+//! A resumed run does not start a second file: [`set_aside`] moves the closed log to
+//! [`PREVIOUS`] (hard link, checkpoint naming it, unlink: a crash at any point leaves the one
+//! the checkpoint names), and the new `episodes.mcap.partial` starts with the whole earlier log
+//! written again ([`episode_log::McapLogger::resume`]), chunk by chunk, so that it holds the bytes
+//! an uninterrupted run would have written. [`PREVIOUS`] is removed by the first checkpoint of
+//! the resumed run, which names the new file; until then the checkpoint names [`PREVIOUS`] and
+//! a crash resumes from it again. After any number of interrupts the folder holds one
+//! `episodes.mcap`, byte-identical to the log of the same run never interrupted.
 //!
 //! # Replacing a result
 //! With `--force`, a run into a folder that holds results is built in a sibling folder
@@ -24,7 +34,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::error::TrainError;
-use crate::run_dir::EPISODES;
+use crate::run_dir::{self, CHECKPOINT, EPISODES};
 use crate::trainer::Checkpoint;
 use episode_log::{partial_path, recover};
 
@@ -32,21 +42,19 @@ use episode_log::{partial_path, recover};
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LogMark {
-    /// File name of the segment being written, in the run folder (`episodes.mcap`,
-    /// `episodes-resume-<k>.mcap`).
+    /// File name of the log in the run folder: `episodes.mcap`, or [`PREVIOUS`] while a
+    /// resumed run has not yet checkpointed its continuation.
     pub segment: String,
     /// Length of the segment's synced `.partial` prefix; `None` once the segment is finished.
     pub bytes: Option<u64>,
 }
 
-/// Whether `name` is a log segment's file name (and nothing else: no folder part).
+/// Where a resumed run keeps the log it continues until its first checkpoint.
+pub const PREVIOUS: &str = "episodes.previous.mcap";
+
+/// Whether `name` is the file name of a run's log (and nothing else: no folder part).
 pub fn is_segment_name(name: &str) -> bool {
-    if name == EPISODES {
-        return true;
-    }
-    name.strip_prefix("episodes-resume-")
-        .and_then(|r| r.strip_suffix(".mcap"))
-        .is_some_and(|k| !k.is_empty() && k.bytes().all(|b| b.is_ascii_digit()))
+    name == EPISODES || name == PREVIOUS
 }
 
 /// Sync the folder holding `path`, so that a rename into it survives a power cut.
@@ -60,20 +68,40 @@ pub fn sync_parent(path: &Path) -> Result<(), TrainError> {
         .map_err(|e| TrainError::io("sync folder", dir, e))
 }
 
-/// Close the log segment the checkpoint of run folder `dir` refers to at the checkpoint's
-/// length (see the [module docs](self)), then remove every other unfinished log and temporary
-/// file of the folder: they hold only episodes after the checkpoint. Returns the closed
-/// segment, if one needed closing.
-pub fn recover_log(dir: &Path, ckpt: &Checkpoint) -> Result<Option<PathBuf>, TrainError> {
-    let mut closed = None;
+/// Bring run folder `dir` to the state its checkpoint `ckpt` describes (see the
+/// [module docs](self)): close the log at the checkpoint's length, remove a log the checkpoint
+/// does not name, every unfinished log and every temporary file (they hold only episodes after
+/// the checkpoint), and move a log set aside by a resume that never checkpointed back to
+/// `episodes.mcap`. Returns the checkpoint as it now stands on disk, naming `episodes.mcap`.
+pub fn recover_log(dir: &Path, ckpt: &Checkpoint) -> Result<Checkpoint, TrainError> {
+    let mut ckpt = ckpt.clone();
     if let Some(mark) = &ckpt.log {
         if !is_segment_name(&mark.segment) {
             return Err(TrainError::Corrupt {
-                path: dir.join(crate::run_dir::CHECKPOINT),
+                path: dir.join(CHECKPOINT),
                 what: "checkpoint",
-                reason: format!("log segment {:?} is not a log file name", mark.segment),
+                reason: format!(
+                    "log {:?} is not {EPISODES} or {PREVIOUS} (a log split into episodes-resume-<k>.mcap files by an earlier version cannot be continued)",
+                    mark.segment
+                ),
             });
         }
+    }
+    let named = ckpt.log.as_ref().map(|m| m.segment.clone());
+    let (episodes, previous) = (dir.join(EPISODES), dir.join(PREVIOUS));
+    let remove = |p: &Path| -> Result<(), TrainError> {
+        match fs::remove_file(p) {
+            Ok(()) => Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+            Err(e) => Err(TrainError::io("remove", p, e)),
+        }
+    };
+    if named.as_deref() == Some(PREVIOUS) {
+        // A resume died before its first checkpoint: what it wrote is after the checkpoint.
+        remove(&episodes)?;
+        remove_leftovers(dir)?;
+    } else {
+        remove(&previous)?;
     }
     if let Some(LogMark {
         segment,
@@ -93,10 +121,65 @@ pub fn recover_log(dir: &Path, ckpt: &Checkpoint) -> Result<Option<PathBuf>, Tra
             path: dest.clone(),
             source,
         })?;
-        closed = Some(dest);
     }
     remove_leftovers(dir)?;
-    Ok(closed)
+    if named.as_deref() == Some(PREVIOUS) {
+        ckpt = move_log(dir, &ckpt, EPISODES)?;
+    }
+    Ok(ckpt)
+}
+
+/// Move the log of `ckpt` to file name `to` so that a crash at any point leaves the file the
+/// checkpoint on disk names: hard link, checkpoint rewritten, old name unlinked, folder synced.
+/// Returns the new checkpoint.
+fn move_log(dir: &Path, ckpt: &Checkpoint, to: &str) -> Result<Checkpoint, TrainError> {
+    let mut ckpt = ckpt.clone();
+    let Some(mark) = ckpt.log.as_mut() else {
+        return Ok(ckpt);
+    };
+    let (from, dest) = (dir.join(&mark.segment), dir.join(to));
+    if from == dest {
+        return Ok(ckpt);
+    }
+    match fs::remove_file(&dest) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(TrainError::io("remove", &dest, e)),
+    }
+    fs::hard_link(&from, &dest).map_err(|e| TrainError::io("link", &dest, e))?;
+    sync_parent(&dest)?;
+    mark.segment = to.to_string();
+    run_dir::write_json(&dir.join(CHECKPOINT), &ckpt)?;
+    fs::remove_file(&from).map_err(|e| TrainError::io("remove", &from, e))?;
+    sync_parent(&from)?;
+    Ok(ckpt)
+}
+
+/// Set the log of a recovered run folder aside as [`PREVIOUS`] for a resumed run to continue
+/// (see the [module docs](self)). Returns the checkpoint now on disk, the log to continue, and
+/// whether its last chunk ended at an update (it did not if the run stopped in the middle of
+/// one: the episodes that follow then join that chunk, as they would have without the stop).
+/// `None` if the folder has no log (it was deleted): the resumed run starts a new one.
+pub fn set_aside(
+    dir: &Path,
+    ckpt: &Checkpoint,
+) -> Result<Option<(Checkpoint, PathBuf, bool)>, TrainError> {
+    if ckpt.log.is_none() || !dir.join(EPISODES).is_file() {
+        return Ok(None);
+    }
+    let ckpt = move_log(dir, ckpt, PREVIOUS)?;
+    let whole = ckpt.state.pending.is_empty();
+    Ok(Some((ckpt, dir.join(PREVIOUS), whole)))
+}
+
+/// The first checkpoint of a resumed run names the new log: the one set aside is done with.
+pub fn drop_previous(dir: &Path) -> Result<(), TrainError> {
+    let p = dir.join(PREVIOUS);
+    match fs::remove_file(&p) {
+        Ok(()) => sync_parent(&p),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(TrainError::io("remove", &p, e)),
+    }
 }
 
 /// Remove unfinished logs (`*.mcap.partial`) and temporary files (`.*.part`) from `dir`.
@@ -185,9 +268,10 @@ mod tests {
     #[test]
     fn segment_names_are_plain_file_names() {
         assert!(is_segment_name("episodes.mcap"));
-        assert!(is_segment_name("episodes-resume-12.mcap"));
+        assert!(is_segment_name(PREVIOUS));
         for bad in [
             "../episodes.mcap",
+            "episodes-resume-12.mcap",
             "episodes-resume-.mcap",
             "x.mcap",
             "episodes-resume-1/.mcap",

@@ -604,6 +604,9 @@ impl<'t> Trainer<'t> {
         for (i, r) in results {
             match r {
                 None => interrupted = true,
+                // Episodes after one the stop skipped are run again on resume, so that the log
+                // holds every batch in plan order, as an uninterrupted run writes it.
+                Some(_) if interrupted => {}
                 Some(Err(e)) => {
                     if first_err.is_none() {
                         first_err = Some(e);

@@ -44,9 +44,9 @@ pub mod tasks;
 pub use env::{Divergence, Env, EnvSpec, StepOutcome};
 pub use error::{Result, SimError};
 pub use features::{FeatureKind, FeatureMap};
-pub use mj::{init, library_version, BodyPose, Data, GeomInfo, GeomKind, Model};
+pub use mj::{init, library_version, BodyPose, Data, GeomInfo, GeomKind, Model, ScalarJoint};
 pub use rollout::{
     episode_rng, from_row_major, row_major, run_episode, thread_pool, Controller, EpisodeJob,
-    EpisodeRecord, Noise, Runner, Start, Threads,
+    EpisodeRecord, JointTrace, Noise, Runner, Start, Threads,
 };
 pub use tasks::{RewardTiming, Task, TaskEnv, TaskKind};

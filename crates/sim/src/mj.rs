@@ -458,6 +458,37 @@ impl Model {
             .map(|b| self.id2name(ObjType::Body, b))
             .collect()
     }
+
+    /// The hinge and slide joints (one coordinate each; free and ball joints are left out), in
+    /// joint-id order: name from the MJCF (`joint<j>` if unnamed), qpos and dof address.
+    pub fn scalar_joints(&self) -> Vec<ScalarJoint> {
+        (0..self.njnt())
+            .filter(|&j| matches!(self.jnt_type(j), sys::mjJNT_HINGE | sys::mjJNT_SLIDE))
+            .map(|j| {
+                let name = self.id2name(ObjType::Joint, j);
+                ScalarJoint {
+                    name: if name.is_empty() {
+                        format!("joint{j}")
+                    } else {
+                        name
+                    },
+                    qpos: self.jnt_qposadr(j),
+                    dof: self.jnt_dofadr(j),
+                }
+            })
+            .collect()
+    }
+}
+
+/// A hinge or slide joint: one position coordinate and one degree of freedom.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ScalarJoint {
+    /// Name in the MJCF (`joint<j>` if unnamed).
+    pub name: String,
+    /// Index of its coordinate in `qpos`.
+    pub qpos: usize,
+    /// Index of its degree of freedom in `qvel` and `qfrc_*`.
+    pub dof: usize,
 }
 
 fn path_cstring(path: &Path) -> Option<CString> {
@@ -703,6 +734,11 @@ impl Data {
     /// Generalised velocities.
     pub fn qvel(&self) -> &[f64] {
         self.slice(self.raw().qvel, self.model.nv())
+    }
+    /// Actuator forces in generalised coordinates (`qfrc_actuator`, one per dof) of the last
+    /// forward pass.
+    pub fn qfrc_actuator(&self) -> &[f64] {
+        self.slice(self.raw().qfrc_actuator, self.model.nv())
     }
     /// Generalised velocities, writable.
     pub fn qvel_mut(&mut self) -> &mut [f64] {

@@ -151,6 +151,23 @@ pub struct EpisodeRecord {
     pub diverged: Option<Divergence>,
     /// World poses of every body for s_0 … s_T ((T+1) × nbody), when recording was asked for.
     pub poses: Option<Vec<Vec<BodyPose>>>,
+    /// With `poses`: the hinge and slide joints ([`crate::Model::scalar_joints`]) after each
+    /// step, T × njoint row-major each: positions (qpos), velocities (qvel) and efforts
+    /// (`qfrc_actuator`, the actuator force or torque on the joint during the step).
+    pub joints: Option<JointTrace>,
+}
+
+/// Joint states after each step of an episode (see [`EpisodeRecord::joints`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct JointTrace {
+    /// Joint names, in the order of every row.
+    pub names: Vec<String>,
+    /// Positions, T × njoint.
+    pub positions: Vec<f64>,
+    /// Velocities, T × njoint.
+    pub velocities: Vec<f64>,
+    /// Efforts, T × njoint.
+    pub efforts: Vec<f64>,
 }
 
 fn rows(data: Vec<f64>, ncols: usize) -> DMatrix<f64> {
@@ -262,6 +279,17 @@ pub fn run_episode(
     let mut rewards = Vec::with_capacity(horizon);
     let mut poses = record_poses.then(|| Vec::with_capacity(horizon + 1));
     let mut pose_buf = Vec::new();
+    let scalar = if record_poses {
+        env.data().model().scalar_joints()
+    } else {
+        Vec::new()
+    };
+    let mut joints = record_poses.then(|| JointTrace {
+        names: scalar.iter().map(|j| j.name.clone()).collect(),
+        positions: Vec::with_capacity(horizon * scalar.len()),
+        velocities: Vec::with_capacity(horizon * scalar.len()),
+        efforts: Vec::with_capacity(horizon * scalar.len()),
+    });
 
     let mut phi = vec![0.0; feat_dim];
     let mut a = vec![0.0; act_dim];
@@ -303,6 +331,15 @@ pub fn run_episode(
             env.body_poses(&mut pose_buf)?;
             p.push(pose_buf.clone());
         }
+        if let Some(j) = joints.as_mut() {
+            let d = env.data();
+            let (q, v, f) = (d.qpos(), d.qvel(), d.qfrc_actuator());
+            for s in &scalar {
+                j.positions.push(q[s.qpos]);
+                j.velocities.push(v[s.dof]);
+                j.efforts.push(f[s.dof]);
+            }
+        }
         if out.done() {
             terminated = out.terminated;
             truncated = out.truncated;
@@ -331,6 +368,7 @@ pub fn run_episode(
         truncated,
         diverged,
         poses,
+        joints,
     })
 }
 

@@ -21,6 +21,7 @@ pub struct LogObserver {
     scene: Scene,
     path: std::path::PathBuf,
     bodies: usize,
+    joints: usize,
 }
 
 fn log_err(path: &Path, source: LogError) -> TrainError {
@@ -28,6 +29,43 @@ fn log_err(path: &Path, source: LogError) -> TrainError {
         path: path.to_path_buf(),
         source,
     }
+}
+
+/// The log's settings for `config`: the resolved configuration as the `config` metadata record,
+/// without `threads` (results do not depend on it, and the log is the same for any count).
+fn log_config(
+    path: &Path,
+    config: &TrainConfig,
+    dt: f64,
+    start_ns: u64,
+) -> Result<McapLogConfig, TrainError> {
+    let mut cfg = McapLogConfig::new((dt * 1e9).round().max(1.0) as u64);
+    cfg.log_every = config.log_every as u64;
+    cfg.start_time_ns = start_ns;
+    let mut meta = BTreeMap::new();
+    if let Ok(serde_json::Value::Object(map)) = serde_json::to_value(config) {
+        for (k, v) in map {
+            if k == "threads" {
+                continue;
+            }
+            let s = match v {
+                serde_json::Value::String(s) => s,
+                other => other.to_string(),
+            };
+            meta.insert(k, s);
+        }
+    }
+    let mut json = serde_json::to_value(config).map_err(|source| TrainError::Json {
+        path: path.to_path_buf(),
+        what: "configuration",
+        source,
+    })?;
+    if let Some(map) = json.as_object_mut() {
+        map.remove("threads");
+    }
+    meta.insert("config_json".into(), json.to_string());
+    cfg.metadata = meta;
+    Ok(cfg)
 }
 
 impl LogObserver {
@@ -40,36 +78,39 @@ impl LogObserver {
         dt: f64,
         start_ns: u64,
     ) -> Result<Self, TrainError> {
-        let mut cfg = McapLogConfig::new((dt * 1e9).round().max(1.0) as u64);
-        cfg.log_every = config.log_every as u64;
-        cfg.start_time_ns = start_ns;
-        let mut meta = BTreeMap::new();
-        if let Ok(serde_json::Value::Object(map)) = serde_json::to_value(config) {
-            for (k, v) in map {
-                let s = match v {
-                    serde_json::Value::String(s) => s,
-                    other => other.to_string(),
-                };
-                meta.insert(k, s);
-            }
-        }
-        meta.insert(
-            "config_json".into(),
-            serde_json::to_string(config).map_err(|source| TrainError::Json {
-                path: path.to_path_buf(),
-                what: "configuration",
-                source,
-            })?,
-        );
-        cfg.metadata = meta;
+        let cfg = log_config(path, config, dt, start_ns)?;
         let logger = McapLogger::create(path, cfg).map_err(|e| log_err(path, e))?;
+        Ok(Self::with(logger, scene, path))
+    }
+
+    /// Continue the log `prev` of the run being resumed in a new log at `path` (see
+    /// [`McapLogger::resume`]): the new file starts with everything `prev` holds, and
+    /// `start_ns` is where the checkpoint's clock stood.
+    pub fn resume(
+        path: &Path,
+        config: &TrainConfig,
+        scene: Scene,
+        dt: f64,
+        start_ns: u64,
+        prev: &Path,
+        end_last_chunk: bool,
+    ) -> Result<Self, TrainError> {
+        let cfg = log_config(path, config, dt, start_ns)?;
+        let logger =
+            McapLogger::resume(path, cfg, prev, end_last_chunk).map_err(|e| log_err(prev, e))?;
+        Ok(Self::with(logger, scene, path))
+    }
+
+    fn with(logger: McapLogger, scene: Scene, path: &Path) -> Self {
         let bodies = scene.bodies.len();
-        Ok(LogObserver {
+        let joints = scene.joints.len();
+        LogObserver {
             logger,
             scene,
             path: path.to_path_buf(),
             bodies,
-        })
+            joints,
+        }
     }
 
     /// Serves the log's topics live on `addr` while training (see `episode_log::live`).
@@ -138,6 +179,18 @@ impl Observer for LogObserver {
         if logged {
             if let Some(t) = trace {
                 let a = t.actions.len() / ep.length.max(1);
+                let nj = self.joints;
+                let has_joints = nj > 0
+                    && [&t.joint_positions, &t.joint_velocities, &t.joint_efforts]
+                        .iter()
+                        .all(|v| v.len() == ep.length * nj);
+                let row = |s: usize| {
+                    if has_joints {
+                        s * nj..(s + 1) * nj
+                    } else {
+                        0..0
+                    }
+                };
                 for s in 0..ep.length {
                     let poses = &t.poses[s * self.bodies..(s + 1) * self.bodies];
                     self.logger
@@ -147,9 +200,9 @@ impl Observer for LogObserver {
                             action: &t.actions[s * a..(s + 1) * a],
                             reward: t.rewards[s],
                             poses,
-                            joint_positions: &[],
-                            joint_velocities: &[],
-                            joint_efforts: &[],
+                            joint_positions: &t.joint_positions[row(s)],
+                            joint_velocities: &t.joint_velocities[row(s)],
+                            joint_efforts: &t.joint_efforts[row(s)],
                         })
                         .map_err(|e| log_err(&path, e))?;
                 }

@@ -77,7 +77,7 @@ impl SimTask {
         Scene {
             bodies,
             geoms,
-            joints: Vec::new(),
+            joints: model.scalar_joints().into_iter().map(|j| j.name).collect(),
         }
     }
 
@@ -201,6 +201,21 @@ impl Task for SimTask {
                             .flat_map(|row| row.iter().copied())
                             .collect()
                     })
+                    .unwrap_or_default(),
+                joint_positions: rec
+                    .joints
+                    .as_ref()
+                    .map(|j| j.positions.clone())
+                    .unwrap_or_default(),
+                joint_velocities: rec
+                    .joints
+                    .as_ref()
+                    .map(|j| j.velocities.clone())
+                    .unwrap_or_default(),
+                joint_efforts: rec
+                    .joints
+                    .as_ref()
+                    .map(|j| j.efforts.clone())
                     .unwrap_or_default(),
                 dt: self.dt(),
             })

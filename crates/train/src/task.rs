@@ -59,6 +59,14 @@ pub struct StepTrace {
     pub reset_poses: Vec<Pose>,
     /// Body poses after each step, row-major (step × body).
     pub poses: Vec<Pose>,
+    /// Joint positions after each step, row-major (step × joint of the log scene's
+    /// `joints`);
+    /// empty if the task has none.
+    pub joint_positions: Vec<f64>,
+    /// Joint velocities after each step, row-major.
+    pub joint_velocities: Vec<f64>,
+    /// Joint efforts (actuator force or torque) during each step, row-major.
+    pub joint_efforts: Vec<f64>,
     /// Simulated seconds per step.
     pub dt: f64,
 }

@@ -32,42 +32,9 @@
 use nalgebra::{Cholesky, DMatrix, DVector};
 
 use crate::kernel::check_positive;
-use crate::posterior::GpPosterior;
+use crate::posterior::{backward_cols, forward_cols, GpPosterior};
 use crate::sampler::VarianceObjective;
 use crate::{GaussianMeasure, GpError, SquaredExponential};
-
-/// L⁻¹ b in place, column-oriented (L lower triangular, column-major): reads L one contiguous
-/// column at a time, which is what keeps a pick at M = 1000 memory-bound rather than
-/// cache-miss-bound.
-fn forward_cols(l: &DMatrix<f64>, b: &mut [f64]) {
-    let m = l.nrows();
-    let data = l.as_slice();
-    for k in 0..m {
-        let col = &data[k * m..(k + 1) * m];
-        let bk = b[k] / col[k];
-        b[k] = bk;
-        if bk != 0.0 {
-            for (bi, lik) in b[k + 1..].iter_mut().zip(&col[k + 1..]) {
-                *bi -= lik * bk;
-            }
-        }
-    }
-}
-
-/// L⁻ᵀ b in place (column i of L below the diagonal is contiguous).
-fn backward_cols(l: &DMatrix<f64>, b: &mut [f64]) {
-    let m = l.nrows();
-    let data = l.as_slice();
-    for i in (0..m).rev() {
-        let col = &data[i * m..(i + 1) * m];
-        let s: f64 = col[i + 1..]
-            .iter()
-            .zip(&b[i + 1..])
-            .map(|(a, x)| a * x)
-            .sum();
-        b[i] = (b[i] - s) / col[i];
-    }
-}
 
 /// BQ of η(m) = ∫ f dN(m, S) and of its gradient, with an SE kernel over the parameters.
 #[derive(Debug, Clone)]

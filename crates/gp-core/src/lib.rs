@@ -23,6 +23,8 @@
 //! - [`quadrature`]: [`Quadrature`] ([`SeQuadrature`], [`BpgModel1`], [`BpgModel2`]).
 //! - [`hyper`]: amplitude and noise, fixed or by maximum marginal likelihood ([`HyperSpec`]).
 //! - [`sampler`]: [`VarianceObjective`], [`SamplerConfig`] → [`ActiveSampler`], [`Pick`].
+//! - [`whitened`]: [`WhitenedModel1`], BPG Model 1 of parameter-space exploration on whitened
+//!   scores, O(M n + M²) per sampler evaluation.
 //! - [`gradient_bq`]: BQ of the policy gradient ∇_m ∫ f dN(m, S) with an SE kernel over
 //!   controller parameters and its GIBO-style trace acquisition ([`GradientBq`], [`fit_se`]).
 //!
@@ -43,6 +45,7 @@ pub mod measure;
 pub mod posterior;
 pub mod quadrature;
 pub mod sampler;
+pub mod whitened;
 
 pub use error::GpError;
 pub use fisher::{FisherPoint, LinearFisher, ParameterSpaceScore, QuadraticFisher, ScoreMap};
@@ -53,3 +56,4 @@ pub use measure::GaussianMeasure;
 pub use posterior::{GpPosterior, JitterPolicy};
 pub use quadrature::{BpgModel1, BpgModel2, Quadrature, SeQuadrature};
 pub use sampler::{ActiveSampler, Pick, SamplerConfig, VarianceObjective};
+pub use whitened::WhitenedModel1;

@@ -42,6 +42,11 @@ pub struct SamplerConfig {
     pub min_step: f64,
     /// Armijo sufficient-decrease constant (default 1e-4).
     pub armijo: f64,
+    /// Stop a start once an accepted step gains less than this fraction of the variance
+    /// reduction reached so far, (V₀ − V_before_step) < tol · (V₀ − V_after_step) with V₀ the
+    /// variance without the candidate (default 0: run until `min_step` or `max_iterations`).
+    #[serde(default)]
+    pub tolerance: f64,
 }
 
 impl Default for SamplerConfig {
@@ -53,6 +58,7 @@ impl Default for SamplerConfig {
             initial_step: 0.5,
             min_step: 1e-6,
             armijo: 1e-4,
+            tolerance: 0.0,
         }
     }
 }
@@ -73,6 +79,13 @@ impl SamplerConfig {
             ("min_step", self.min_step),
         ] {
             crate::kernel::check_positive(name, v)?;
+        }
+        if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
+            return Err(GpError::InvalidParameter {
+                name: "tolerance",
+                value: self.tolerance,
+                reason: "must be finite and >= 0",
+            });
         }
         if !(self.armijo > 0.0 && self.armijo < 1.0) {
             return Err(GpError::InvalidParameter {
@@ -142,6 +155,8 @@ impl ActiveSampler {
         let mut x = vec![0.0; d];
         let mut gx = vec![0.0; d];
         let mut trial_xi = vec![0.0; d];
+        let mut g_new = vec![0.0; d];
+        let v0 = obj.variance();
         for _ in 0..self.cfg.starts {
             let mut xi: Vec<f64> = measure
                 .sample(rng)
@@ -161,6 +176,7 @@ impl ActiveSampler {
                     break;
                 }
                 let mut accepted = false;
+                let mut gain = 0.0;
                 while step >= self.cfg.min_step {
                     for j in 0..d {
                         trial_xi[j] = (xi[j] - step * g[j] / gn).clamp(-r, r);
@@ -172,20 +188,20 @@ impl ActiveSampler {
                         break;
                     }
                     to_x(&trial_xi, &mut x);
-                    let mut g_new = vec![0.0; d];
                     let f_new = obj.variance_after_grad(&x, &mut g_new);
                     evals += 1;
                     if f_new.is_finite() && f_new <= f - self.cfg.armijo * decrease {
+                        gain = f - f_new;
                         xi.copy_from_slice(&trial_xi);
                         f = f_new;
-                        gx = g_new;
+                        std::mem::swap(&mut gx, &mut g_new);
                         accepted = true;
                         step = (step * 2.0).min(2.0 * r);
                         break;
                     }
                     step *= 0.5;
                 }
-                if !accepted {
+                if !accepted || gain < self.cfg.tolerance * (v0 - f) {
                     break;
                 }
             }

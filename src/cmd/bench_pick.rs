@@ -41,6 +41,10 @@ pub struct BenchPickArgs {
     /// Maximum descent steps per start.
     #[arg(long, default_value_t = 50)]
     steps: usize,
+    /// Stop a start once a step gains less than this fraction of the variance reduction reached
+    /// (0: run every start to its step limit).
+    #[arg(long, default_value_t = 0.0, value_name = "TOL")]
+    tolerance: f64,
     /// Seed of the designs and of the picks' starts.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -58,6 +62,12 @@ pub fn run(args: BenchPickArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         );
     }
     train::bounds::check_dim(args.dim)?;
+    if !(args.tolerance.is_finite() && args.tolerance >= 0.0) {
+        bail!(
+            "invalid value for --tolerance: {} (must be finite and >= 0)",
+            args.tolerance
+        );
+    }
     if let Some(m) = args.sizes.iter().find(|&&m| m > 5000) {
         bail!("invalid value for --sizes: {m} (must be at most 5000: the design is O(M²) memory)");
     }
@@ -102,6 +112,7 @@ pub fn run(args: BenchPickArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         rounds: args.rounds,
         starts: args.starts,
         steps: args.steps,
+        tolerance: args.tolerance,
         seed: args.seed,
     };
     let bar = ui.bar(
@@ -127,16 +138,17 @@ pub fn run(args: BenchPickArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
             args.steps,
             args.repeats
         ));
-        ui.result("| method | M | pick (ms) | evaluations | pick / rollout |");
-        ui.result("|---|---:|---:|---:|---:|");
+        ui.result("| method | M | pick (ms) | evaluations | pick / rollout | variance reduction |");
+        ui.result("|---|---:|---:|---:|---:|---:|");
         for r in &report.picks {
             ui.result(&format!(
-                "| {} | {} | {:.3} | {:.0} | {:.3} |",
+                "| {} | {} | {:.3} | {:.0} | {:.3} | {:.4e} |",
                 r.method,
                 r.m,
                 r.pick_seconds * 1e3,
                 r.evaluations,
-                r.ratio_to_rollout
+                r.ratio_to_rollout,
+                r.reduction
             ));
         }
     }

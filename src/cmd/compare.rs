@@ -154,6 +154,13 @@ pub struct CompareArgs {
     /// Active sampler trust region, standard deviations per coordinate [default: pendulum 2, reacher 1].
     #[arg(long, help_heading = "Methods")]
     pub trust_region: Option<f64>,
+    /// Active sampler: random starts per pick [default: 8].
+    #[arg(long, value_name = "N", help_heading = "Methods")]
+    pub sampler_starts: Option<usize>,
+    /// Active sampler: stop a start once a step gains less than this fraction of the variance
+    /// reduction reached [default: 0].
+    #[arg(long, value_name = "TOL", help_heading = "Methods")]
+    pub sampler_tolerance: Option<f64>,
     /// Past rollouts kept in the BQ design by off-bpg, bpg and off-bpg-se (parameter
     /// exploration) [default: off-bpg-se 100, others 0]; the other methods ignore it.
     #[arg(long, value_name = "N", help_heading = "Methods")]
@@ -286,6 +293,12 @@ fn build_configs(args: &CompareArgs, env: &str) -> anyhow::Result<Vec<TrainConfi
             }
             if let Some(v) = args.trust_region {
                 c.trust_region = v;
+            }
+            if let Some(v) = args.sampler_starts {
+                c.sampler_starts = v;
+            }
+            if let Some(v) = args.sampler_tolerance {
+                c.sampler_tolerance = v;
             }
             let spec = registry::spec(m);
             if let Some(v) = args.reuse {

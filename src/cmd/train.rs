@@ -85,7 +85,7 @@ pub struct TrainArgs {
         "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "shared_starts", "eval_episodes",
         "screen_episodes", "screen_z", "screen_gap",
         "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
-        "sampler_starts", "sampler_steps", "ars_directions", "ars_top", "ars_step", "ars_noise",
+        "sampler_starts", "sampler_steps", "sampler_tolerance", "ars_directions", "ars_top", "ars_step", "ars_noise",
         "reuse", "reward_timing", "tip_site",
     ])]
     pub resume: Option<PathBuf>,
@@ -184,6 +184,12 @@ pub struct TrainArgs {
     #[arg(help_heading = heading::SAMPLER)]
     #[arg(long)]
     pub sampler_steps: Option<usize>,
+    /// Active sampler: stop a start once a step gains less than this fraction of the variance
+    /// reduction reached [default: 0, every start runs to its step limit; 1e-3 with
+    /// --sampler-starts 2 makes a pick at d = 100 cost about one reacher rollout].
+    #[arg(help_heading = heading::SAMPLER)]
+    #[arg(long, value_name = "TOL")]
+    pub sampler_tolerance: Option<f64>,
     /// ARS: directions per update (2 rollouts each) [default: per task].
     #[arg(help_heading = heading::ARS)]
     #[arg(long)]
@@ -278,6 +284,9 @@ impl TrainArgs {
         }
         if let Some(v) = self.sampler_steps {
             c.sampler_steps = v;
+        }
+        if let Some(v) = self.sampler_tolerance {
+            c.sampler_tolerance = v;
         }
         if let Some(v) = self.ars_directions {
             c.ars_directions = v;

@@ -9,7 +9,12 @@
 //!
 //! - `off-bpg-se`: gp-core's [`GradientBq`] (SE kernel, ℓ = 1, noise ratio 0.1, trace weights s²)
 //!   with trust region 3 (its default).
-//! - `off-bpg`: BPG Model 1 (quadratic Fisher kernel on ε = (w − m)/s) with trust region 2.
+//! - `off-bpg`: BPG Model 1 (quadratic Fisher kernel on ε = (w − m)/s) with trust region 2, on
+//!   gp-core's [`WhitenedModel1`] (what `offbpg train` picks with in parameter exploration).
+//!
+//! `tolerance` is the sampler's relative stopping rule ([`SamplerConfig::tolerance`]); each row
+//! reports the mean relative variance reduction its picks reached, so that cheaper settings can
+//! be judged on what they give up.
 //!
 //! The rollout is one full episode of `rollout_env` under sim's hand-tuned reference controller
 //! (reacher: 50 steps, 100 physics steps; pendulum: 1000 steps, 2000 physics steps),
@@ -19,8 +24,8 @@
 use std::time::Instant;
 
 use gp_core::{
-    ActiveSampler, GaussianMeasure, GradientBq, ParameterSpaceScore, QuadraticFisher, Quadrature,
-    SamplerConfig, SquaredExponential, VarianceObjective,
+    ActiveSampler, GaussianMeasure, GradientBq, SamplerConfig, SquaredExponential,
+    VarianceObjective, WhitenedModel1,
 };
 use nalgebra::DVector;
 use serde::Serialize;
@@ -70,6 +75,8 @@ pub struct PickBench {
     pub rounds: usize,
     pub starts: usize,
     pub steps: usize,
+    /// The sampler's relative stopping tolerance ([`SamplerConfig::tolerance`]).
+    pub tolerance: f64,
     pub seed: u64,
     /// The task whose rollout the picks are compared with.
     pub rollout_env: sim::TaskKind,
@@ -86,6 +93,8 @@ pub struct PickRow {
     pub evaluations: f64,
     /// pick_seconds / rollout_seconds.
     pub ratio_to_rollout: f64,
+    /// Mean relative variance reduction of the pick, (V_before − V(x)) / V_before.
+    pub reduction: f64,
 }
 
 /// Everything measured.
@@ -118,32 +127,41 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-/// Median seconds and mean evaluations of `repeats` picks on `obj`.
+/// Median seconds, mean evaluations and mean relative variance reduction of `repeats` picks
+/// on `obj`.
 fn time_picks<T: VarianceObjective>(
     obj: &T,
     sampler: &ActiveSampler,
     measure: &GaussianMeasure,
     repeats: usize,
     seed: u64,
-) -> Result<(f64, f64), ExperimentError> {
+) -> Result<(f64, f64, f64), ExperimentError> {
     let mut times = Vec::with_capacity(repeats);
     let mut evals = 0usize;
+    let mut reduction = 0.0;
     for r in 0..repeats {
         let mut rng = stream(seed, Purpose::Pick, 1_000_000 + r as u64);
         let t = Instant::now();
         let pick = sampler.pick(obj, measure, &mut rng).map_err(gp)?;
         times.push(t.elapsed().as_secs_f64());
         evals += pick.evaluations;
-        std::hint::black_box(pick.variance);
+        reduction += (pick.variance_before - pick.variance) / pick.variance_before;
     }
-    Ok((median(times), evals as f64 / repeats as f64))
+    let r = repeats as f64;
+    Ok((median(times), evals as f64 / r, reduction / r))
 }
 
-fn sampler(starts: usize, steps: usize, trust: f64) -> Result<ActiveSampler, ExperimentError> {
+fn sampler(
+    starts: usize,
+    steps: usize,
+    trust: f64,
+    tolerance: f64,
+) -> Result<ActiveSampler, ExperimentError> {
     SamplerConfig {
         starts,
         max_iterations: steps,
         trust_radius: trust,
+        tolerance,
         ..SamplerConfig::default()
     }
     .build()
@@ -184,8 +202,13 @@ pub fn rollout_cost(
 impl PickBench {
     /// Run the measurements; `progress` is called after each (method, M).
     pub fn run(&self, progress: &mut dyn FnMut(&PickRow)) -> Result<PickReport, ExperimentError> {
-        let se_sampler = sampler(self.starts, self.steps, DEFAULT_TRUST_REGION)?;
-        let bpg_sampler = sampler(self.starts, self.steps, 2.0)?;
+        let se_sampler = sampler(
+            self.starts,
+            self.steps,
+            DEFAULT_TRUST_REGION,
+            self.tolerance,
+        )?;
+        let bpg_sampler = sampler(self.starts, self.steps, 2.0, self.tolerance)?;
         let (rollout_seconds, rollout_env_steps) =
             rollout_cost(self.rollout_env, self.episodes, self.rounds, self.seed)?;
         let d = self.dim;
@@ -198,7 +221,7 @@ impl PickBench {
             let mut rng = stream(self.seed, Purpose::Explore, m as u64);
             let points: Vec<DVector<f64>> = (0..m).map(|_| measure.sample(&mut rng)).collect();
             for &method in &self.methods {
-                let (secs, evals) = match method {
+                let (secs, evals, reduction) = match method {
                     PickMethod::OffBpgSe => {
                         let kernel = SquaredExponential::isotropic(d, 1.0, 1.0).map_err(gp)?;
                         let omega = DVector::from_element(d, s * s);
@@ -210,12 +233,8 @@ impl PickBench {
                         time_picks(&bq, &se_sampler, &measure, self.repeats, self.seed)?
                     }
                     PickMethod::OffBpg => {
-                        let score =
-                            ParameterSpaceScore::new(DVector::from_element(d, 1.0)).map_err(gp)?;
                         let noise = BqModel::One.noise(1e-2, 2 * d);
-                        let mut q =
-                            Quadrature::new(QuadraticFisher::new(score, 1.0).map_err(gp)?, noise)
-                                .map_err(gp)?;
+                        let mut q = WhitenedModel1::new(d, noise).map_err(gp)?;
                         for p in &points {
                             let eps: Vec<f64> = p.iter().map(|w| w / s).collect();
                             q.push(&eps).map_err(gp)?;
@@ -229,6 +248,7 @@ impl PickBench {
                     pick_seconds: secs,
                     evaluations: evals,
                     ratio_to_rollout: secs / rollout_seconds,
+                    reduction,
                 };
                 progress(&row);
                 rows.push(row);

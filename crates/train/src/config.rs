@@ -93,6 +93,10 @@ pub struct TrainConfig {
     /// Active sampler: random starts and descent steps per pick.
     pub sampler_starts: usize,
     pub sampler_steps: usize,
+    /// Active sampler: stop a start once a step gains less than this fraction of the variance
+    /// reduction reached (0: every start runs to its step limit).
+    #[serde(default)]
+    pub sampler_tolerance: f64,
     /// ARS: directions per iteration, how many best are kept, step size, perturbation scale.
     pub ars_directions: usize,
     pub ars_top: usize,

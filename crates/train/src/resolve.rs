@@ -46,6 +46,7 @@ impl TrainConfig {
             trust_region: d.trust_region,
             sampler_starts: 8,
             sampler_steps: 50,
+            sampler_tolerance: 0.0,
             ars_directions: d.ars_directions,
             ars_top: d.ars_top,
             ars_step: d.ars_step,
@@ -121,6 +122,13 @@ impl TrainConfig {
         pos_f("--ars-step", self.ars_step)?;
         pos_f("--ars-noise", self.ars_noise)?;
         pos_f("--fisher-damping", self.fisher_damping)?;
+        if !(self.sampler_tolerance.is_finite() && (0.0..1.0).contains(&self.sampler_tolerance)) {
+            return Err(TrainError::invalid(
+                "--sampler-tolerance",
+                self.sampler_tolerance,
+                "must be a finite number in [0, 1)",
+            ));
+        }
         if !(self.screen_z.is_finite() && self.screen_z >= 0.0) {
             return Err(TrainError::invalid(
                 "--screen-z",

@@ -19,7 +19,7 @@
 
 use gp_core::{
     ActiveSampler, GaussianMeasure, LinearFisher, ParameterSpaceScore, QuadraticFisher, Quadrature,
-    SamplerConfig, ScoreMap, VarianceObjective,
+    SamplerConfig, ScoreMap, VarianceObjective, WhitenedModel1,
 };
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -43,6 +43,8 @@ pub struct SamplerSettings {
     pub trust_region: f64,
     pub starts: usize,
     pub steps: usize,
+    /// Relative stopping tolerance of a start (gp-core's `SamplerConfig::tolerance`).
+    pub tolerance: f64,
 }
 
 /// What the action-space active plan remembers of the last batch.
@@ -124,10 +126,9 @@ impl Bpg {
     ) -> Result<Vec<Planned>, TrainError> {
         let p = ctx.policy;
         let n = p.n_weights();
-        // The kernel in ε coordinates does not depend on s: pick with s = 1.
-        let score = ParameterSpaceScore::new(DVector::from_element(n, 1.0)).map_err(gp)?;
+        let noise = self.model.noise(self.noise_rel, 2 * n);
         let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
-        let picks = self.pick_all(score, 2 * n, ctx.count, s, &mut rng)?;
+        let picks = pick_parameter_sequence(self.model, noise, n, &[], ctx.count, s, &mut rng)?;
         Ok(active_parameter_plan(p, picks))
     }
 
@@ -282,10 +283,59 @@ pub(super) fn build_sampler(s: SamplerSettings) -> Result<ActiveSampler, TrainEr
         starts: s.starts,
         max_iterations: s.steps,
         trust_radius: s.trust_region,
+        tolerance: s.tolerance,
         ..SamplerConfig::default()
     }
     .build()
     .map_err(gp)
+}
+
+/// [`pick_sequence`] for parameter-space exploration over `n` weights, in ε coordinates (the
+/// kernel on whitened scores does not depend on s, so s = 1). Model 1 runs on gp-core's
+/// [`WhitenedModel1`] (the same variance as the generic quadrature, O(M n + M²) per sampler
+/// evaluation); Model 2 on the generic quadrature.
+pub(super) fn pick_parameter_sequence(
+    model: BqModel,
+    noise: f64,
+    n: usize,
+    design: &[Vec<f64>],
+    count: usize,
+    settings: SamplerSettings,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Result<Vec<Vec<f64>>, TrainError> {
+    match model {
+        BqModel::One => {
+            let sampler = build_sampler(settings)?;
+            let measure = GaussianMeasure::standard(n).map_err(gp)?;
+            let mut q = WhitenedModel1::new(n, noise).map_err(gp)?;
+            run_picks(&mut q, design, &sampler, &measure, count, rng)
+        }
+        BqModel::Two => {
+            let score = ParameterSpaceScore::new(DVector::from_element(n, 1.0)).map_err(gp)?;
+            pick_sequence(model, noise, score, design, count, settings, rng)
+        }
+    }
+}
+
+/// Add `design` to `q`, then pick `count` points one after another, adding each.
+fn run_picks<Q: VarianceObjective>(
+    q: &mut Q,
+    design: &[Vec<f64>],
+    sampler: &ActiveSampler,
+    measure: &GaussianMeasure,
+    count: usize,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Result<Vec<Vec<f64>>, TrainError> {
+    for x in design {
+        q.add_point(x).map_err(gp)?;
+    }
+    let mut out = Vec::with_capacity(count);
+    for _ in 0..count {
+        let pick = sampler.pick(q, measure, rng).map_err(gp)?;
+        q.add_point(pick.x.as_slice()).map_err(gp)?;
+        out.push(pick.x.iter().copied().collect());
+    }
+    Ok(out)
 }
 
 /// Pick `count` points one after another with the BQ `model` (GP noise variance `noise`) on
@@ -301,35 +351,16 @@ pub(super) fn pick_sequence<S: ScoreMap + Clone>(
 ) -> Result<Vec<Vec<f64>>, TrainError> {
     let sampler = build_sampler(settings)?;
     let measure = GaussianMeasure::standard(score.input_dim()).map_err(gp)?;
-    fn run<Q: VarianceObjective>(
-        q: &mut Q,
-        design: &[Vec<f64>],
-        sampler: &ActiveSampler,
-        measure: &GaussianMeasure,
-        count: usize,
-        rng: &mut rand_chacha::ChaCha8Rng,
-    ) -> Result<Vec<Vec<f64>>, TrainError> {
-        for x in design {
-            q.add_point(x).map_err(gp)?;
-        }
-        let mut out = Vec::with_capacity(count);
-        for _ in 0..count {
-            let pick = sampler.pick(q, measure, rng).map_err(gp)?;
-            q.add_point(pick.x.as_slice()).map_err(gp)?;
-            out.push(pick.x.iter().copied().collect());
-        }
-        Ok(out)
-    }
     match model {
         BqModel::One => {
             let mut q = Quadrature::new(QuadraticFisher::new(score, 1.0).map_err(gp)?, noise)
                 .map_err(gp)?;
-            run(&mut q, design, &sampler, &measure, count, rng)
+            run_picks(&mut q, design, &sampler, &measure, count, rng)
         }
         BqModel::Two => {
             let mut q = Quadrature::new(LinearFisher::new(score, 1.0, 1.0).map_err(gp)?, noise)
                 .map_err(gp)?;
-            run(&mut q, design, &sampler, &measure, count, rng)
+            run_picks(&mut q, design, &sampler, &measure, count, rng)
         }
     }
 }

@@ -47,6 +47,7 @@ fn sampler(c: &TrainConfig) -> bpg::SamplerSettings {
         trust_region: c.trust_region,
         starts: c.sampler_starts,
         steps: c.sampler_steps,
+        tolerance: c.sampler_tolerance,
     }
 }
 

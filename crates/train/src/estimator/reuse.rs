@@ -19,16 +19,14 @@
 //!
 //! The memory is the estimator's checkpointed state: a resumed run selects the same points.
 
-use gp_core::ParameterSpaceScore;
-use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
-use super::bpg::{pick_sequence, SamplerSettings};
+use super::bpg::{pick_parameter_sequence, SamplerSettings};
 use super::bq::{self, BqModel};
 use super::ScoreBatch;
 use super::{
-    active_parameter_plan, combine, finite, gp, passive_plan, save_checked, state_error,
-    wrong_kind, Estimate, Estimator, EstimatorState, Needs, Outcome, PlanCtx, Planned, StateDims,
+    active_parameter_plan, combine, finite, passive_plan, save_checked, state_error, wrong_kind,
+    Estimate, Estimator, EstimatorState, Needs, Outcome, PlanCtx, Planned, StateDims,
 };
 use crate::error::TrainError;
 use crate::seeds::{stream, Purpose};
@@ -205,12 +203,10 @@ impl ReuseBpg {
     ) -> Result<Vec<Planned>, TrainError> {
         let p = ctx.policy;
         let n = p.n_weights();
-        // In ε coordinates the kernel does not depend on s: s = 1.
-        let score = ParameterSpaceScore::new(DVector::from_element(n, 1.0)).map_err(gp)?;
         let noise = self.model.noise(self.noise_rel, 2 * n);
         let design: Vec<Vec<f64>> = self.reused(p).into_iter().map(|(e, _)| e).collect();
         let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
-        let picks = pick_sequence(self.model, noise, score, &design, ctx.count, s, &mut rng)?;
+        let picks = pick_parameter_sequence(self.model, noise, n, &design, ctx.count, s, &mut rng)?;
         Ok(active_parameter_plan(p, picks))
     }
 }

@@ -101,6 +101,7 @@ impl SeSettings {
                 trust_region: c.trust_region,
                 starts: c.sampler_starts,
                 steps: c.sampler_steps,
+                tolerance: c.sampler_tolerance,
             },
             reuse: c.reuse,
             lengthscale: LENGTHSCALE_FACTOR * c.init_std,

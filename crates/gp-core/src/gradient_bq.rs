@@ -56,6 +56,10 @@ pub struct GradientBq {
     ljt: DMatrix<f64>,
     /// Kernel means z(w_i).
     z: Vec<f64>,
+    /// The design inputs, row-major M × d (one contiguous row per point, for the sampler).
+    xs: Vec<f64>,
+    /// 1/ℓ².
+    inv_l2: Vec<f64>,
     /// tr_ω of the current gradient covariance.
     trace: f64,
 }
@@ -101,6 +105,11 @@ impl GradientBq {
                 reason: "at least one weight must be > 0",
             });
         }
+        let inv_l2: Vec<f64> = kernel
+            .lengthscales()
+            .iter()
+            .map(|l| 1.0 / (l * l))
+            .collect();
         let amp = crate::Kernel::amplitude(&kernel);
         let mut b1 = Vec::with_capacity(d);
         let mut b2 = Vec::with_capacity(d);
@@ -125,6 +134,8 @@ impl GradientBq {
             jt: DMatrix::zeros(0, d),
             ljt: DMatrix::zeros(0, d),
             z: Vec::new(),
+            xs: Vec::new(),
+            inv_l2,
             trace,
         })
     }
@@ -227,6 +238,7 @@ impl GradientBq {
             self.trace -= self.trace_weights[j] * row[j] * row[j];
         }
         self.z.push(z);
+        self.xs.extend_from_slice(x);
         Ok(app.jitter)
     }
 
@@ -301,20 +313,26 @@ impl GradientBq {
         let d = self.dim();
         let mut c = vec![0.0; d];
         self.grad_mean_into(x, &mut c);
-        let kern = self.gp.kernel();
+        let amp = crate::Kernel::amplitude(self.gp.kernel());
         let kx = DVector::from_iterator(
             self.len(),
-            self.gp
-                .inputs()
-                .iter()
-                .map(|xi| kern.eval(xi.as_slice(), x)),
+            self.xs.chunks_exact(d.max(1)).map(|xi| {
+                let q: f64 = xi
+                    .iter()
+                    .zip(x)
+                    .zip(&self.inv_l2)
+                    .map(|((a, b), il)| (a - b) * (a - b) * il)
+                    .sum();
+                amp * (-0.5 * q).exp()
+            }),
         );
         let mut a = kx.clone();
         forward_cols(self.gp.factor(), a.as_mut_slice());
-        for j in 0..d {
-            c[j] -= a.dot(&self.ljt.column(j));
-        }
-        let v = crate::Kernel::amplitude(self.gp.kernel()) + self.gp.noise_var() - a.dot(&a);
+        // c −= (L⁻¹Jᵀ)ᵀ a.
+        let mut cv = DVector::from_vec(c);
+        cv.gemv_tr(-1.0, &self.ljt, &a, 1.0);
+        let c: Vec<f64> = cv.data.into();
+        let v = amp + self.gp.noise_var() - a.dot(&a);
         (c, v, a, kx)
     }
 
@@ -359,34 +377,37 @@ impl GradientBq {
         };
         // ρ = L⁻ᵀ(−(2/v) L⁻¹Jᵀ (ω ⊙ c) + (2|c|²/v²) a).
         let wc: Vec<f64> = (0..d).map(|j| w[j] * c[j]).collect();
-        let m = self.len();
-        let mut rho = vec![0.0; m];
-        for i in 0..m {
-            let mut s = 0.0;
-            for j in 0..d {
-                s += self.ljt[(i, j)] * wc[j];
-            }
-            rho[i] = -2.0 / v * s + 2.0 * c2 / (v * v) * a[i];
-        }
+        // ρ = −(2/v) L⁻¹Jᵀ (ω ⊙ c) + (2|c|²/v²) a, then L⁻ᵀ ρ.
+        let mut rho_v = a.clone();
+        rho_v.gemv(
+            -2.0 / v,
+            &self.ljt,
+            &DVector::from_column_slice(&wc),
+            2.0 * c2 / (v * v),
+        );
+        let mut rho: Vec<f64> = rho_v.data.into();
         backward_cols(self.gp.factor(), &mut rho);
         // ∇R = (2/v) Σ_j ω_j c_j ∇h_j + Σ_i ρ_i ∇k(x_i, x);  ∇V = −∇R.
         let z = self.kernel_mean(x);
         let mu = self.measure.mean();
         let e: Vec<f64> = (0..d).map(|j| (x[j] - mu[j]) / self.b1[j]).collect();
         let wce: f64 = (0..d).map(|j| wc[j] * e[j]).sum();
-        let ls = self.gp.kernel().lengthscales();
         for l in 0..d {
             grad[l] = -(2.0 / v) * z * (wc[l] / self.b1[l] - e[l] * wce);
         }
-        for (i, xi) in self.gp.inputs().iter().enumerate() {
-            if rho[i] == 0.0 {
+        // ∂k(x_i, x)/∂x_l = −k (x_l − x_il)/ℓ_l²: Σ_i ρ_i k_i (x_l − x_il)/ℓ_l².
+        let mut acc = vec![0.0; d];
+        for (i, xi) in self.xs.chunks_exact(d.max(1)).enumerate() {
+            let rk = rho[i] * kx[i];
+            if rk == 0.0 {
                 continue;
             }
-            let k = kx[i];
-            for l in 0..d {
-                // ∂k(x_i, x)/∂x_l = −k (x_l − x_il)/ℓ_l²
-                grad[l] += rho[i] * k * (x[l] - xi[l]) / (ls[l] * ls[l]);
+            for ((al, xl), xil) in acc.iter_mut().zip(x).zip(xi) {
+                *al += rk * (xl - xil);
             }
+        }
+        for l in 0..d {
+            grad[l] += acc[l] * self.inv_l2[l];
         }
         value
     }

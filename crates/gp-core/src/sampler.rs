@@ -7,6 +7,12 @@
 //! backtracking (Armijo) step length that doubles after a success and halves after a failure,
 //! so no learning rate has to be tuned. Several starts are drawn from the measure (injected RNG);
 //! the best end point wins.
+//!
+//! For high-dimensional candidates (d ≳ 50) two options make a pick far cheaper for the same
+//! objective and trust region: an L-BFGS direction ([`SamplerConfig::memory`]), which converges
+//! in tens of evaluations where the normalised steps crawl, and a relative stopping tolerance
+//! ([`SamplerConfig::tolerance`]). With 2 starts, memory 8 and tolerance 1e-3 the picks reach
+//! within 1 % of the variance reduction of the default 8 starts × 50 steps (tests/fast_pick.rs).
 
 use nalgebra::DVector;
 use rand::Rng;
@@ -47,6 +53,14 @@ pub struct SamplerConfig {
     /// variance without the candidate (default 0: run until `min_step` or `max_iterations`).
     #[serde(default)]
     pub tolerance: f64,
+    /// Curvature pairs of the limited-memory BFGS direction (0, the default: normalised
+    /// steepest descent with a doubling/halving step, as the seed's Algorithm 1). With m > 0
+    /// each step goes along −H∇V (two-loop recursion over the last m pairs, coordinates on the
+    /// boundary that the direction pushes outward held fixed), projected onto the trust region
+    /// with Armijo backtracking from the full quasi-Newton step; the objective and the trust
+    /// region are the same, only the descent converges in fewer evaluations.
+    #[serde(default)]
+    pub memory: usize,
 }
 
 impl Default for SamplerConfig {
@@ -59,6 +73,7 @@ impl Default for SamplerConfig {
             min_step: 1e-6,
             armijo: 1e-4,
             tolerance: 0.0,
+            memory: 0,
         }
     }
 }
@@ -167,6 +182,14 @@ impl ActiveSampler {
             to_x(&xi, &mut x);
             let mut f = obj.variance_after_grad(&x, &mut gx);
             evals += 1;
+            if self.cfg.memory > 0 {
+                let (f_end, n) = self.quasi_newton(obj, measure, &mut xi, f, &gx, v0);
+                evals += n;
+                if best.as_ref().is_none_or(|(_, bf)| f_end < *bf) {
+                    best = Some((xi.clone(), f_end));
+                }
+                continue;
+            }
             let mut step = self.cfg.initial_step;
             for _ in 0..self.cfg.max_iterations {
                 // Gradient in ξ: σ ⊙ ∇_x V.
@@ -224,6 +247,118 @@ impl ActiveSampler {
         })
     }
 
+    /// One start of the limited-memory quasi-Newton descent from `xi` (standardised, inside the
+    /// box) with V = `f` and ∇_x V = `gx` there; leaves the end point in `xi` and returns its V
+    /// and the evaluations spent.
+    fn quasi_newton<T: VarianceObjective + ?Sized>(
+        &self,
+        obj: &T,
+        measure: &GaussianMeasure,
+        xi: &mut [f64],
+        mut f: f64,
+        gx: &[f64],
+        v0: f64,
+    ) -> (f64, usize) {
+        let d = xi.len();
+        let r = self.cfg.trust_radius;
+        let mu = measure.mean();
+        let sd = measure.std();
+        let mem = self.cfg.memory;
+        let mut evals = 0usize;
+        let mut g: Vec<f64> = (0..d).map(|j| sd[j] * gx[j]).collect();
+        let mut pairs: std::collections::VecDeque<(Vec<f64>, Vec<f64>, f64)> =
+            std::collections::VecDeque::with_capacity(mem);
+        let mut p = vec![0.0; d];
+        let mut trial = vec![0.0; d];
+        let mut x = vec![0.0; d];
+        let mut gx_new = vec![0.0; d];
+        let mut alpha = vec![0.0; mem];
+        for _ in 0..self.cfg.max_iterations {
+            // p = −H g by the two-loop recursion, H0 = γ I with γ = sᵀy/yᵀy of the last pair.
+            p.iter_mut().zip(&g).for_each(|(pj, gj)| *pj = -gj);
+            for (k, (sv, yv, rho)) in pairs.iter().enumerate().rev() {
+                let a = rho * dot(sv, &p);
+                alpha[k] = a;
+                p.iter_mut().zip(yv).for_each(|(pj, yj)| *pj -= a * yj);
+            }
+            let gamma = match pairs.back() {
+                Some((sv, yv, _)) => dot(sv, yv) / dot(yv, yv),
+                None => {
+                    let gn = dot(&g, &g).sqrt();
+                    if !(gn.is_finite() && gn > 0.0) {
+                        break;
+                    }
+                    self.cfg.initial_step / gn
+                }
+            };
+            p.iter_mut().for_each(|pj| *pj *= gamma);
+            for (k, (sv, yv, rho)) in pairs.iter().enumerate() {
+                let b = rho * dot(yv, &p);
+                p.iter_mut()
+                    .zip(sv)
+                    .for_each(|(pj, sj)| *pj += (alpha[k] - b) * sj);
+            }
+            // Hold the coordinates on the boundary that p pushes outward.
+            for j in 0..d {
+                if (xi[j] >= r && p[j] > 0.0) || (xi[j] <= -r && p[j] < 0.0) {
+                    p[j] = 0.0;
+                }
+            }
+            let slope = dot(&g, &p);
+            if slope.is_nan() || slope >= 0.0 {
+                if pairs.is_empty() {
+                    break;
+                }
+                // Not a descent direction: forget the curvature and restart from −g.
+                pairs.clear();
+                continue;
+            }
+            let mut t = 1.0;
+            let pn = dot(&p, &p).sqrt();
+            let mut accepted = None;
+            while t * pn >= self.cfg.min_step {
+                for j in 0..d {
+                    trial[j] = (xi[j] + t * p[j]).clamp(-r, r);
+                }
+                let decrease: f64 = (0..d).map(|j| g[j] * (xi[j] - trial[j])).sum();
+                if decrease <= 0.0 {
+                    break;
+                }
+                for j in 0..d {
+                    x[j] = mu[j] + sd[j] * trial[j];
+                }
+                let f_new = obj.variance_after_grad(&x, &mut gx_new);
+                evals += 1;
+                if f_new.is_finite() && f_new <= f - self.cfg.armijo * decrease {
+                    accepted = Some(f_new);
+                    break;
+                }
+                t *= 0.5;
+            }
+            let Some(f_new) = accepted else {
+                break;
+            };
+            let sv: Vec<f64> = (0..d).map(|j| trial[j] - xi[j]).collect();
+            let g_new: Vec<f64> = (0..d).map(|j| sd[j] * gx_new[j]).collect();
+            let yv: Vec<f64> = (0..d).map(|j| g_new[j] - g[j]).collect();
+            let sy = dot(&sv, &yv);
+            if sy > 1e-12 * dot(&sv, &sv).sqrt() * dot(&yv, &yv).sqrt() {
+                if pairs.len() == mem {
+                    pairs.pop_front();
+                }
+                pairs.push_back((sv, yv, 1.0 / sy));
+            }
+            let gain = f - f_new;
+            xi.copy_from_slice(&trial);
+            f = f_new;
+            g = g_new;
+            if gain < self.cfg.tolerance * (v0 - f) {
+                break;
+            }
+        }
+        (f, evals)
+    }
+
     /// Build a design of `m` points by repeated picks, adding each chosen point to `obj`.
     pub fn design<T, R>(
         &self,
@@ -244,4 +379,8 @@ impl ActiveSampler {
         }
         Ok(picks)
     }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }

@@ -45,6 +45,9 @@ pub struct BenchPickArgs {
     /// (0: run every start to its step limit).
     #[arg(long, default_value_t = 0.0, value_name = "TOL")]
     tolerance: f64,
+    /// Quasi-Newton (L-BFGS) memory of each start's descent (0: normalised steepest descent).
+    #[arg(long, default_value_t = 0, value_name = "PAIRS")]
+    memory: usize,
     /// Seed of the designs and of the picks' starts.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -113,6 +116,7 @@ pub fn run(args: BenchPickArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         starts: args.starts,
         steps: args.steps,
         tolerance: args.tolerance,
+        memory: args.memory,
         seed: args.seed,
     };
     let bar = ui.bar(
@@ -129,13 +133,15 @@ pub fn run(args: BenchPickArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         ui.result(&serde_json::to_string_pretty(&report)?);
     } else {
         ui.result(&format!(
-            "one {} rollout ({} steps): {:.3} ms; picks in d = {} ({} starts, ≤ {} steps, median of {})",
+            "one {} rollout ({} steps): {:.3} ms; picks in d = {} ({} starts, ≤ {} steps, tolerance {}, memory {}, median of {})",
             report.rollout_env,
             report.rollout_env_steps,
             report.rollout_seconds * 1e3,
             d,
             args.starts,
             args.steps,
+            args.tolerance,
+            args.memory,
             args.repeats
         ));
         ui.result("| method | M | pick (ms) | evaluations | pick / rollout | variance reduction |");

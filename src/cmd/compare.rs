@@ -161,6 +161,9 @@ pub struct CompareArgs {
     /// reduction reached [default: 0].
     #[arg(long, value_name = "TOL", help_heading = "Methods")]
     pub sampler_tolerance: Option<f64>,
+    /// Active sampler: L-BFGS memory of each start's descent [default: 0, steepest descent].
+    #[arg(long, value_name = "PAIRS", help_heading = "Methods")]
+    pub sampler_memory: Option<usize>,
     /// Past rollouts kept in the BQ design by off-bpg, bpg and off-bpg-se (parameter
     /// exploration) [default: off-bpg-se 100, others 0]; the other methods ignore it.
     #[arg(long, value_name = "N", help_heading = "Methods")]
@@ -299,6 +302,9 @@ fn build_configs(args: &CompareArgs, env: &str) -> anyhow::Result<Vec<TrainConfi
             }
             if let Some(v) = args.sampler_tolerance {
                 c.sampler_tolerance = v;
+            }
+            if let Some(v) = args.sampler_memory {
+                c.sampler_memory = v;
             }
             let spec = registry::spec(m);
             if let Some(v) = args.reuse {

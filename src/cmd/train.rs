@@ -85,7 +85,7 @@ pub struct TrainArgs {
         "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "shared_starts", "eval_episodes",
         "screen_episodes", "screen_z", "screen_gap",
         "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
-        "sampler_starts", "sampler_steps", "sampler_tolerance", "ars_directions", "ars_top", "ars_step", "ars_noise",
+        "sampler_starts", "sampler_steps", "sampler_tolerance", "sampler_memory", "ars_directions", "ars_top", "ars_step", "ars_noise",
         "reuse", "reward_timing", "tip_site",
     ])]
     pub resume: Option<PathBuf>,
@@ -190,6 +190,11 @@ pub struct TrainArgs {
     #[arg(help_heading = heading::SAMPLER)]
     #[arg(long, value_name = "TOL")]
     pub sampler_tolerance: Option<f64>,
+    /// Active sampler: L-BFGS memory of each start's descent [default: 0, normalised steepest
+    /// descent].
+    #[arg(help_heading = heading::SAMPLER)]
+    #[arg(long, value_name = "PAIRS")]
+    pub sampler_memory: Option<usize>,
     /// ARS: directions per update (2 rollouts each) [default: per task].
     #[arg(help_heading = heading::ARS)]
     #[arg(long)]
@@ -287,6 +292,9 @@ impl TrainArgs {
         }
         if let Some(v) = self.sampler_tolerance {
             c.sampler_tolerance = v;
+        }
+        if let Some(v) = self.sampler_memory {
+            c.sampler_memory = v;
         }
         if let Some(v) = self.ars_directions {
             c.ars_directions = v;

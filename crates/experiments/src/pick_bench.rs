@@ -12,7 +12,8 @@
 //! - `off-bpg`: BPG Model 1 (quadratic Fisher kernel on ε = (w − m)/s) with trust region 2, on
 //!   gp-core's [`WhitenedModel1`] (what `offbpg train` picks with in parameter exploration).
 //!
-//! `tolerance` is the sampler's relative stopping rule ([`SamplerConfig::tolerance`]); each row
+//! `tolerance` is the sampler's relative stopping rule ([`SamplerConfig::tolerance`]) and
+//! `memory` its quasi-Newton memory ([`SamplerConfig::memory`]); each row
 //! reports the mean relative variance reduction its picks reached, so that cheaper settings can
 //! be judged on what they give up.
 //!
@@ -77,6 +78,8 @@ pub struct PickBench {
     pub steps: usize,
     /// The sampler's relative stopping tolerance ([`SamplerConfig::tolerance`]).
     pub tolerance: f64,
+    /// Quasi-Newton memory of the descent ([`SamplerConfig::memory`]; 0: steepest descent).
+    pub memory: usize,
     pub seed: u64,
     /// The task whose rollout the picks are compared with.
     pub rollout_env: sim::TaskKind,
@@ -156,12 +159,14 @@ fn sampler(
     steps: usize,
     trust: f64,
     tolerance: f64,
+    memory: usize,
 ) -> Result<ActiveSampler, ExperimentError> {
     SamplerConfig {
         starts,
         max_iterations: steps,
         trust_radius: trust,
         tolerance,
+        memory,
         ..SamplerConfig::default()
     }
     .build()
@@ -207,8 +212,9 @@ impl PickBench {
             self.steps,
             DEFAULT_TRUST_REGION,
             self.tolerance,
+            self.memory,
         )?;
-        let bpg_sampler = sampler(self.starts, self.steps, 2.0, self.tolerance)?;
+        let bpg_sampler = sampler(self.starts, self.steps, 2.0, self.tolerance, self.memory)?;
         let (rollout_seconds, rollout_env_steps) =
             rollout_cost(self.rollout_env, self.episodes, self.rounds, self.seed)?;
         let d = self.dim;

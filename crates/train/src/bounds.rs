@@ -12,6 +12,7 @@
 //! | `--eval-episodes` | 10 000 | per evaluation |
 //! | `--sampler-starts` | 1000 | per pick |
 //! | `--sampler-steps` | 100 000 | per start |
+//! | `--sampler-memory` | 100 | two d-vectors per pair |
 //! | `--seeds` (compare) | 1000 | one run each |
 //! | `--dim` (bench-pick) | 1000 | d × d matrices per design point |
 //! | `--kl` | 100 | nats per natural step |
@@ -37,6 +38,8 @@ pub const MAX_EVAL_EPISODES: usize = 10_000;
 pub const MAX_SAMPLER_STARTS: usize = 1000;
 /// Most descent steps of the active sampler per start.
 pub const MAX_SAMPLER_STEPS: usize = 100_000;
+/// Largest `--sampler-memory` (L-BFGS pairs; each holds two d-vectors).
+pub const MAX_SAMPLER_MEMORY: usize = 100;
 /// Most seeds per method in `compare`.
 pub const MAX_SEEDS: usize = 1000;
 /// Largest parameter dimension of `bench-pick`.
@@ -117,6 +120,7 @@ pub fn check_config(c: &TrainConfig) -> Result<(), TrainError> {
     at_most_u("--eval-episodes", c.eval_episodes, MAX_EVAL_EPISODES)?;
     at_most_u("--sampler-starts", c.sampler_starts, MAX_SAMPLER_STARTS)?;
     at_most_u("--sampler-steps", c.sampler_steps, MAX_SAMPLER_STEPS)?;
+    at_most_u("--sampler-memory", c.sampler_memory, MAX_SAMPLER_MEMORY)?;
     at_most_f("--kl", c.kl, MAX_KL)?;
     at_most_f("--init-std", c.init_std, MAX_SCALE)?;
     at_most_f("--min-std", c.min_std, MAX_SCALE)?;

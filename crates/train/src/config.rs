@@ -97,6 +97,9 @@ pub struct TrainConfig {
     /// reduction reached (0: every start runs to its step limit).
     #[serde(default)]
     pub sampler_tolerance: f64,
+    /// Active sampler: L-BFGS memory of each start's descent (0: normalised steepest descent).
+    #[serde(default)]
+    pub sampler_memory: usize,
     /// ARS: directions per iteration, how many best are kept, step size, perturbation scale.
     pub ars_directions: usize,
     pub ars_top: usize,

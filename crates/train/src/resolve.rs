@@ -47,6 +47,7 @@ impl TrainConfig {
             sampler_starts: 8,
             sampler_steps: 50,
             sampler_tolerance: 0.0,
+            sampler_memory: 0,
             ars_directions: d.ars_directions,
             ars_top: d.ars_top,
             ars_step: d.ars_step,

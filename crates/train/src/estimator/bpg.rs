@@ -45,6 +45,8 @@ pub struct SamplerSettings {
     pub steps: usize,
     /// Relative stopping tolerance of a start (gp-core's `SamplerConfig::tolerance`).
     pub tolerance: f64,
+    /// L-BFGS memory of each start (gp-core's `SamplerConfig::memory`; 0: steepest descent).
+    pub memory: usize,
 }
 
 /// What the action-space active plan remembers of the last batch.
@@ -284,6 +286,7 @@ pub(super) fn build_sampler(s: SamplerSettings) -> Result<ActiveSampler, TrainEr
         max_iterations: s.steps,
         trust_radius: s.trust_region,
         tolerance: s.tolerance,
+        memory: s.memory,
         ..SamplerConfig::default()
     }
     .build()

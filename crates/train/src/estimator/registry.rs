@@ -48,6 +48,7 @@ fn sampler(c: &TrainConfig) -> bpg::SamplerSettings {
         starts: c.sampler_starts,
         steps: c.sampler_steps,
         tolerance: c.sampler_tolerance,
+        memory: c.sampler_memory,
     }
 }
 

@@ -102,6 +102,7 @@ impl SeSettings {
                 starts: c.sampler_starts,
                 steps: c.sampler_steps,
                 tolerance: c.sampler_tolerance,
+                memory: c.sampler_memory,
             },
             reuse: c.reuse,
             lengthscale: LENGTHSCALE_FACTOR * c.init_std,

@@ -68,9 +68,10 @@ pub fn take_last_warning() -> Option<String> {
 /// Size of the buffers that receive MuJoCo's error messages (its own are 1000 bytes).
 const MSG_LEN: usize = 1000;
 
-/// A buffer for the guard's message.
-fn msg_buf() -> Vec<u8> {
-    vec![0u8; MSG_LEN]
+/// A buffer for the guard's message (on the stack: engine calls run every physics step, and a
+/// heap buffer per call cost more than a small model's `mj_kinematics`).
+fn msg_buf() -> [u8; MSG_LEN] {
+    [0u8; MSG_LEN]
 }
 
 /// Turns a guard result code into `Ok` or [`SimError::Engine`] with the message.
@@ -402,6 +403,38 @@ impl Model {
     /// `body_mocapid[b]`: index of body `b` among the mocap bodies, if it is one.
     pub fn body_mocapid(&self, b: usize) -> Option<usize> {
         usize::try_from(self.arr(self.raw().body_mocapid, self.nbody(), 1)[b]).ok()
+    }
+    /// `body_quat[b]`: body frame orientation in its parent frame (w, x, y, z).
+    pub fn body_quat(&self, b: usize) -> [f64; 4] {
+        let a = self.arr(self.raw().body_quat, self.nbody(), 4);
+        [a[4 * b], a[4 * b + 1], a[4 * b + 2], a[4 * b + 3]]
+    }
+    /// `body_jntadr[b]`: id of body `b`'s first joint (meaningful when it has joints).
+    pub fn body_jntadr(&self, b: usize) -> usize {
+        self.arr(self.raw().body_jntadr, self.nbody(), 1)[b].max(0) as usize
+    }
+    /// `jnt_pos[j]`: joint anchor in its body's frame.
+    pub fn jnt_pos(&self, j: usize) -> [f64; 3] {
+        let a = self.arr(self.raw().jnt_pos, self.njnt(), 3);
+        [a[3 * j], a[3 * j + 1], a[3 * j + 2]]
+    }
+    /// `jnt_axis[j]`: joint axis in its body's frame (unit length).
+    pub fn jnt_axis(&self, j: usize) -> [f64; 3] {
+        let a = self.arr(self.raw().jnt_axis, self.njnt(), 3);
+        [a[3 * j], a[3 * j + 1], a[3 * j + 2]]
+    }
+    /// `site_bodyid[s]`: the body site `s` is attached to.
+    pub fn site_bodyid(&self, s: usize) -> usize {
+        self.arr(self.raw().site_bodyid, self.nsite(), 1)[s] as usize
+    }
+    /// `site_pos[s]`: site position in its body's frame.
+    pub fn site_pos(&self, s: usize) -> [f64; 3] {
+        let a = self.arr(self.raw().site_pos, self.nsite(), 3);
+        [a[3 * s], a[3 * s + 1], a[3 * s + 2]]
+    }
+    /// `qpos0`: the reference configuration (joint angles are measured from it).
+    pub fn qpos0(&self) -> &[f64] {
+        self.arr(self.raw().qpos0, self.nq(), 1)
     }
     /// `body_jntnum[b]`: number of joints of body `b`.
     pub fn body_jntnum(&self, b: usize) -> usize {

@@ -445,6 +445,7 @@ impl Task {
             qpos0,
             goal: [0.0; 3],
             joint_q: Vec::new(),
+            tip: [0.0; 3],
         };
         env.reset(0)?;
         Ok(env)
@@ -539,6 +540,8 @@ pub struct TaskEnv {
     goal: [f64; 3],
     /// Scratch: the actuated joints' angles.
     joint_q: Vec<f64>,
+    /// Reach tasks: the tip position at the current state (see [`TaskEnv::update_tip`]).
+    tip: [f64; 3],
 }
 
 impl TaskEnv {
@@ -591,25 +594,37 @@ impl TaskEnv {
         Ok(())
     }
 
+    /// Reach tasks: the tip position at the current state into `self.tip`, on the solver's
+    /// chain when it has one (the tip alone, not every body, geom and site of
+    /// `mj_kinematics`), else from MuJoCo's kinematics.
+    fn update_tip(&mut self) -> Result<()> {
+        let kin = self.kin.as_mut().expect("reach environments own a solver");
+        if kin.own_chain() {
+            self.tip = kin.tip_of(self.data.qpos())?;
+        } else if let Layout::Reach(r) = &self.task.layout {
+            let s = 3 * r.tip_site;
+            self.fresh_kinematics()?;
+            let x = &self.data.site_xpos()[s..s + 3];
+            self.tip = [x[0], x[1], x[2]];
+        }
+        Ok(())
+    }
+
     fn write_obs(&mut self) -> Result<()> {
         if let Layout::Reach(r) = &self.task.layout {
             let n = r.n();
-            let s = 3 * r.tip_site;
-            let tip = {
-                let x = &self.data.site_xpos()[s..s + 3];
-                [x[0], x[1], x[2]]
-            };
+            let tip = self.tip;
             self.joint_q.clear();
             self.joint_q
                 .extend(r.joints.iter().map(|j| self.data.qpos()[j.qadr]));
             let kin = self.kin.as_mut().expect("reach environments own a solver");
-            let ik = kin.solve(self.data.qpos(), &self.joint_q, self.goal)?;
+            let (q_star, _, _) = kin.track(self.data.qpos(), &self.joint_q, self.goal)?;
             let (q, v) = (self.data.qpos(), self.data.qvel());
             let o = &mut self.obs;
             for (k, j) in r.joints.iter().enumerate() {
                 o[k] = q[j.qadr];
                 o[n + k] = v[j.dadr];
-                o[2 * n + 6 + k] = ik.q[k] - q[j.qadr];
+                o[2 * n + 6 + k] = q_star[k] - q[j.qadr];
             }
             for a in 0..3 {
                 o[2 * n + a] = self.goal[a];
@@ -661,8 +676,9 @@ impl TaskEnv {
         d
     }
 
-    fn site_distance(&self, site: usize) -> f64 {
-        let x = &self.data.site_xpos()[3 * site..3 * site + 3];
+    /// ‖tip − goal‖ at the last [`TaskEnv::update_tip`].
+    fn site_distance(&self) -> f64 {
+        let x = self.tip;
         ((x[0] - self.goal[0]).powi(2)
             + (x[1] - self.goal[1]).powi(2)
             + (x[2] - self.goal[2]).powi(2))
@@ -713,6 +729,8 @@ impl Env for TaskEnv {
                 let kin = self.kin.as_mut().expect("reach environments own a solver");
                 let aim = r.random_angles(&mut rng);
                 self.goal = kin.tip_at(&self.qpos0, &aim)?;
+                // A new episode solves its IK afresh (nothing carries over between episodes).
+                kin.forget();
                 let q = self.data.qpos_mut();
                 for j in &r.joints {
                     q[j.qadr] = j.clamp(q[j.qadr] + rng.random_range(-0.1..0.1));
@@ -728,11 +746,15 @@ impl Env for TaskEnv {
             }
         }
         self.kin_fresh = false;
-        self.fresh_kinematics()?;
+        if let Layout::Reach(_) = &self.task.layout {
+            self.update_tip()?;
+        } else {
+            self.fresh_kinematics()?;
+        }
         self.write_obs()?;
         self.last_distance = match &self.task.layout {
             Layout::Reacher(r) => self.tip_distance(r.tip, r.target),
-            Layout::Reach(r) => self.site_distance(r.tip_site),
+            Layout::Reach(_) => self.site_distance(),
             Layout::Pendulum(_) => 0.0,
         };
         self.t = 0;
@@ -771,11 +793,7 @@ impl Env for TaskEnv {
                 self.fresh_kinematics()?;
                 Some(self.tip_distance(tip, target))
             }
-            (Layout::Reach(r), RewardTiming::Pre) => {
-                let site = r.tip_site;
-                self.fresh_kinematics()?;
-                Some(self.site_distance(site))
-            }
+            (Layout::Reach(_), RewardTiming::Pre) => Some(self.site_distance()),
             _ => None,
         };
 
@@ -806,13 +824,12 @@ impl Env for TaskEnv {
                 let d = self.valid_distance(d, diverged.is_some());
                 -d - ctrl_cost
             }
-            Layout::Reach(r) => {
-                let site = r.tip_site;
-                self.fresh_kinematics()?;
+            Layout::Reach(_) => {
+                self.update_tip()?;
                 self.write_obs()?;
                 let d = match pre_distance {
                     Some(d) => d,
-                    None => self.site_distance(site),
+                    None => self.site_distance(),
                 };
                 let d = self.valid_distance(d, diverged.is_some());
                 -d - REACH_CTRL_COST * ctrl_cost

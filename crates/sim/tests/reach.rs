@@ -324,3 +324,114 @@ fn reach_model_checks_name_the_missing_piece() {
     let e = Task::builtin(TaskKind::Reach).unwrap_err().to_string();
     assert!(e.contains("--model"), "{e}");
 }
+
+/// Joint-space distance.
+fn dist(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+#[test]
+fn tracked_ik_is_the_nearest_solution_to_a_moving_and_to_a_resting_arm() {
+    let t = arm7();
+    let layout = t.reach_layout().unwrap().clone();
+    let servo = IkOptions::servo();
+    let mut tracked = Kinematics::new(t.model(), layout.clone(), servo).unwrap();
+    let mut cold = Kinematics::new(t.model(), layout.clone(), servo).unwrap();
+    assert!(tracked.own_chain());
+    let actions = sim::bench::random_actions(&t, 10, 3);
+    let mut env = t.make_env().unwrap();
+    let (mut near_tracked, mut near_cold, mut solved, mut steps) = (0.0, 0.0, 0, 0);
+    for e in 0..10 {
+        env.reset(e).unwrap();
+        // The same history as the environment's solver: a fresh solve at the reset state.
+        tracked.forget();
+        let (_, goal) = env.reach_points().unwrap().unwrap();
+        let q = env.data().qpos().to_vec();
+        tracked.track(&q, &q, goal).unwrap();
+        for s in 0..100 {
+            let a = &actions[(e as usize * 100 + s) * 7..][..7];
+            env.step(a).unwrap();
+            let (_, goal) = env.reach_points().unwrap().unwrap();
+            let q = env.data().qpos().to_vec();
+            let (q_star, err, _) = tracked.track(&q, &q, goal).unwrap();
+            let q_star = q_star.to_vec();
+            // What the environment observes is the same tracked solution.
+            let o = env.observation();
+            for k in 0..7 {
+                assert!((o[20 + k] - (q_star[k] - q[k])).abs() < 1e-12);
+            }
+            let c = cold.solve(&q, &q, goal).unwrap();
+            near_tracked += dist(&q_star, &q);
+            near_cold += dist(&c.q, &q);
+            solved += usize::from(err <= servo.tolerance);
+            steps += 1;
+        }
+    }
+    // Random torques swing the arm far from its target; the tracked solution still holds the
+    // tolerance and is nearer to the arm than a fresh solve from the current angles.
+    assert!(
+        solved >= steps * 98 / 100,
+        "{solved} of {steps} within 1 mm"
+    );
+    assert!(
+        near_tracked < near_cold,
+        "tracked {near_tracked} vs fresh {near_cold}"
+    );
+
+    // A resting arm: tracking slides the solution along the solution set towards the arm. The
+    // component of q − q* along the set (the null space of the tip Jacobian, which vanishes at
+    // the nearest solution) shrinks, and the solution ends nearer than the fresh solve it
+    // started from.
+    let model = t.model().clone();
+    let mut data = sim::Data::new(&model).unwrap();
+    let mut jac = vec![0.0; 3 * model.nv()];
+    let mut along = |q: &[f64], q_star: &[f64]| {
+        data.qpos_mut().copy_from_slice(q_star);
+        data.kinematics_com().unwrap();
+        data.jac_site(layout.tip_site, &mut jac).unwrap();
+        let j = DMatrix::from_row_slice(3, 7, &jac);
+        let jp = j.clone().pseudo_inverse(1e-12).unwrap();
+        let null = DMatrix::identity(7, 7) - &jp * &j;
+        let v = nalgebra::DVector::from_iterator(7, q.iter().zip(q_star).map(|(a, b)| a - b));
+        (&null * &v).norm()
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let (mut along_first, mut along_last, mut d_first, mut d_last) = (0.0, 0.0, 0.0, 0.0);
+    for case in 0..20 {
+        let target = cold
+            .tip_at(&[0.0; 7], &layout.random_angles(&mut rng))
+            .unwrap();
+        let q: Vec<f64> = layout.random_angles(&mut rng);
+        tracked.forget();
+        let (first, e0, _) = tracked.track(&q, &q, target).unwrap();
+        let first = first.to_vec();
+        let mut q_star = first.clone();
+        let mut err = e0;
+        for _ in 0..200 {
+            let (s, e, _) = tracked.track(&q, &q, target).unwrap();
+            q_star = s.to_vec();
+            err = e;
+        }
+        if e0 > servo.tolerance {
+            continue;
+        }
+        assert!(err <= servo.tolerance, "case {case}: error {err}");
+        assert!(dist(&q_star, &q) <= dist(&first, &q) + 1e-12, "case {case}");
+        along_first += along(&q, &first);
+        along_last += along(&q, &q_star);
+        d_first += dist(&first, &q);
+        d_last += dist(&q_star, &q);
+    }
+    eprintln!(
+        "resting arm: along the solution set {along_first:.3} -> {along_last:.3}, distance {d_first:.3} -> {d_last:.3} (sums)"
+    );
+    assert!(
+        along_last < 0.25 * along_first,
+        "{along_first} -> {along_last}"
+    );
+    assert!(d_last < d_first, "{d_first} -> {d_last}");
+}

@@ -543,8 +543,16 @@ impl McapLogger {
         let msg = messages::Step {
             episode,
             t: record.t as u64,
-            observation: record.observation.iter().map(|&x| x as f32).collect(),
-            action: record.action.iter().map(|&x| x as f32).collect(),
+            observation: record
+                .observation
+                .iter()
+                .map(|&x| messages::grid(x, messages::VALUE_RESOLUTION) as f32)
+                .collect(),
+            action: record
+                .action
+                .iter()
+                .map(|&x| messages::grid(x, messages::VALUE_RESOLUTION) as f32)
+                .collect(),
             reward: record.reward,
         };
         self.sink.write(ns, &msg);

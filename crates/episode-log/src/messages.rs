@@ -18,9 +18,10 @@ pub struct Step {
     pub episode: u64,
     /// Step index within the episode.
     pub t: u64,
-    /// The observation the action was chosen on (single precision: a log for viewing).
+    /// The observation the action was chosen on, on the display grid ([`VALUE_RESOLUTION`]) in
+    /// single precision: a log for viewing.
     pub observation: Vec<f32>,
-    /// The action applied (single precision).
+    /// The action applied, likewise.
     pub action: Vec<f32>,
     /// The reward received.
     pub reward: f64,
@@ -122,15 +123,34 @@ pub(crate) fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
     ]
 }
 
-/// Rounds to the nearest `f32` (kept as `f64` on the wire): 7 significant digits, far below
-/// what a 3D view shows, and the zeroed low mantissa bits compress away.
-fn view(x: f64) -> f64 {
-    x as f32 as f64
+/// Display resolution of positions (m), angles and quaternion components: 2⁻²⁰ ≈ 9.5e-7.
+pub const POSE_RESOLUTION: f64 = 1.0 / (1u64 << 20) as f64;
+/// Display resolution of joint velocities and efforts, observations and actions:
+/// 2⁻¹⁴ ≈ 6.1e-5 (in their own units).
+pub const VALUE_RESOLUTION: f64 = 1.0 / (1u64 << 14) as f64;
+
+/// `x` rounded to the nearest multiple of `res` (a power of two, so the result is exact and its
+/// low mantissa bits are zero: zstd compresses them away). Non-finite values stay as they are.
+pub fn grid(x: f64, res: f64) -> f64 {
+    if x.is_finite() {
+        (x / res).round() * res
+    } else {
+        x
+    }
 }
 
-/// `root` → each body frame whose pose changed since `last` (all frames when `last` is `None`),
-/// skipping the root itself; `last` is updated. Foxglove keeps a frame's latest transform, so an
-/// unchanged pose need not be sent again. Poses are rounded with [`view`].
+/// A pose on the display grid ([`POSE_RESOLUTION`]).
+pub(crate) fn grid_pose(p: &Pose) -> Pose {
+    Pose {
+        pos: p.pos.map(|x| grid(x, POSE_RESOLUTION)),
+        quat: p.quat.map(|x| grid(x, POSE_RESOLUTION)),
+    }
+}
+
+/// `root` → each body frame whose pose on the display grid ([`grid_pose`]) changed since `last`
+/// (all frames when `last` is `None`), skipping the root itself; `last` is updated. Foxglove
+/// keeps a frame's latest transform, so a pose that did not move by a grid step is not sent
+/// again.
 pub(crate) fn frame_transforms(
     ns: u64,
     root: &str,
@@ -142,22 +162,24 @@ pub(crate) fn frame_transforms(
     last.resize(frames.len(), None);
     let mut transforms = Vec::with_capacity(frames.len());
     for ((name, p), prev) in frames.iter().zip(poses).zip(last.iter_mut()) {
-        if name.as_str() == root || prev.as_ref() == Some(p) {
+        let p = grid_pose(p);
+        if name.as_str() == root || prev.as_ref() == Some(&p) {
             continue;
         }
-        *prev = Some(*p);
+        *prev = Some(p);
         transforms.push(FrameTransform {
             timestamp: Some(ts),
             parent_frame_id: root.to_string(),
             child_frame_id: name.clone(),
-            translation: Some(vec3(p.pos.map(view))),
-            rotation: Some(quat(p.quat.map(view))),
+            translation: Some(vec3(p.pos)),
+            rotation: Some(quat(p.quat)),
         });
     }
     FrameTransforms { transforms }
 }
 
-/// Joint names with positions, velocities and efforts (`/sim/joints`).
+/// Joint names with positions ([`POSE_RESOLUTION`]), velocities and efforts
+/// ([`VALUE_RESOLUTION`]) (`/sim/joints`).
 pub(crate) fn joint_states(
     ns: u64,
     names: &[String],
@@ -170,10 +192,10 @@ pub(crate) fn joint_states(
         .enumerate()
         .map(|(i, name)| JointState {
             name: name.clone(),
-            position: position.get(i).map(|&x| view(x)),
-            velocity: velocity.get(i).map(|&x| view(x)),
+            position: position.get(i).map(|&x| grid(x, POSE_RESOLUTION)),
+            velocity: velocity.get(i).map(|&x| grid(x, VALUE_RESOLUTION)),
             acceleration: None,
-            effort: effort.get(i).map(|&x| view(x)),
+            effort: effort.get(i).map(|&x| grid(x, VALUE_RESOLUTION)),
         })
         .collect();
     JointStates {

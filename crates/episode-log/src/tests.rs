@@ -460,10 +460,13 @@ fn quaternions_are_reordered_to_xyzw() {
             r["z"].as_f64(),
             r["w"].as_f64()
         ],
-        [q[1], q[2], q[3], q[0]].map(|v| Some(v as f32 as f64)),
-        "reordered, rounded to single precision"
+        [q[1], q[2], q[3], q[0]].map(|v| Some(messages::grid(v, messages::POSE_RESOLUTION))),
+        "reordered, on the display grid"
     );
-    assert_eq!(arm["translation"]["z"].as_f64(), Some(0.01f32 as f64));
+    assert_eq!(
+        arm["translation"]["z"].as_f64(),
+        Some(messages::grid(0.01, messages::POSE_RESOLUTION))
+    );
     // The reset message carries every body but the root.
     let reset = msgs.iter().find(|m| m.topic == TOPIC_TRANSFORMS).unwrap();
     assert_eq!(reset.json["transforms"].as_array().unwrap().len(), 2);
@@ -1124,4 +1127,226 @@ fn a_log_that_cannot_be_continued_is_refused_naming_why() {
     assert!(e.to_string().contains("junk.mcap"), "{e}");
     assert!(format!("{e:?}").contains("claims"), "{e:?}");
     assert!(!path.exists());
+}
+
+#[test]
+fn the_display_grid_rounds_to_the_nearest_step_and_keeps_non_finite_values() {
+    use messages::{grid, POSE_RESOLUTION as R};
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for _ in 0..10_000 {
+        let x: f64 = rng.random_range(-20.0..20.0);
+        let g = grid(x, R);
+        assert!((g - x).abs() <= R / 2.0, "{x} -> {g}");
+        assert_eq!((g / R).fract(), 0.0, "{g} is a multiple of the step");
+        // at most 20 fractional bits: the low mantissa bits are zero
+        assert_eq!(g.to_bits() & 0xff, 0, "{g}");
+    }
+    assert!(grid(f64::NAN, R).is_nan());
+    assert_eq!(grid(f64::INFINITY, R), f64::INFINITY);
+}
+
+/// Size experiments on a real log (not a test: `OFFBPG_MCAP=path cargo test -p episode-log
+/// size_experiment -- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn size_experiment() {
+    use foxglove::messages as fm;
+    use foxglove::{Decode, Encode};
+    let Ok(src) = std::env::var("OFFBPG_MCAP") else {
+        return;
+    };
+    let src = PathBuf::from(src);
+    let mut per_topic: BTreeMap<String, u64> = BTreeMap::new();
+    recover::read_log(&src, |item| {
+        if let recover::Item::Message { channel, data, .. } = item {
+            *per_topic.entry(channel.topic.clone()).or_default() += data.len() as u64;
+        }
+        Ok(())
+    })
+    .unwrap();
+    eprintln!("uncompressed payload bytes per topic: {per_topic:?}");
+    let q = |x: f64, res: f64| (x / res).round() * res;
+    let only_topic = std::env::var("ONLY").unwrap_or_default();
+    let noflush = std::env::var("NOFLUSH").is_ok();
+    let qq: f64 = std::env::var("QUANT")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1.0 / 1048576.0);
+    let oq: f64 = std::env::var("OBSQ")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1.0 / 16384.0);
+    for (level, quant, relative, obsq) in [(0u32, qq, true, oq)] {
+        let mut world: BTreeMap<String, ([f64; 3], [f64; 4])> = BTreeMap::new();
+        let mut sent: BTreeMap<String, ([f64; 3], [f64; 4])> = BTreeMap::new();
+        let out = std::env::temp_dir().join("offbpg-size-exp.mcap");
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(level)
+            .compression_threads(0)
+            .create(std::io::BufWriter::new(
+                std::fs::File::create(&out).unwrap(),
+            ))
+            .unwrap();
+        let mut ids: BTreeMap<String, u16> = BTreeMap::new();
+        let mut seq = 0u32;
+        recover::read_log(&src, |item| {
+            match item {
+                recover::Item::Message {
+                    channel,
+                    log_time,
+                    data,
+                } => {
+                    if !only_topic.is_empty()
+                        && channel.topic != only_topic
+                        && channel.topic != TOPIC_SCENE
+                        && channel.topic != TOPIC_TRANSFORMS
+                    {
+                        return Ok(());
+                    }
+                    let id = match ids.get(&channel.topic) {
+                        Some(&id) => id,
+                        None => {
+                            let (n, e, d) = channel.schema.clone().unwrap();
+                            let s = w.add_schema(&n, &e, &d).unwrap();
+                            let id = w
+                                .add_channel(
+                                    s,
+                                    &channel.topic,
+                                    &channel.message_encoding,
+                                    &BTreeMap::new(),
+                                )
+                                .unwrap();
+                            ids.insert(channel.topic.clone(), id);
+                            id
+                        }
+                    };
+                    let mut buf = Vec::new();
+                    let data: &[u8] = if quant > 0.0 && channel.topic == TOPIC_TRANSFORMS {
+                        let mut m = fm::FrameTransforms::decode(data).unwrap();
+                        for t in &m.transforms {
+                            let v = t.translation.as_ref().unwrap();
+                            let r = t.rotation.as_ref().unwrap();
+                            world.insert(
+                                t.child_frame_id.clone(),
+                                ([v.x, v.y, v.z], [r.w, r.x, r.y, r.z]),
+                            );
+                        }
+                        if relative {
+                            let parent = |c: &str| match c {
+                                "body1" => "body0",
+                                "fingertip" => "body1",
+                                _ => "world",
+                            };
+                            let mut keep = Vec::new();
+                            for mut t in m.transforms.clone() {
+                                let p = parent(&t.child_frame_id);
+                                let (cp, cq) = world[&t.child_frame_id];
+                                let (pp, pq) = world
+                                    .get(p)
+                                    .copied()
+                                    .unwrap_or(([0.0; 3], [1.0, 0.0, 0.0, 0.0]));
+                                let inv = [pq[0], -pq[1], -pq[2], -pq[3]];
+                                let d = [cp[0] - pp[0], cp[1] - pp[1], cp[2] - pp[2]];
+                                let rp = messages::rotate(inv, d);
+                                let mul = |a: [f64; 4], b: [f64; 4]| {
+                                    [
+                                        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+                                        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+                                        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+                                        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+                                    ]
+                                };
+                                let rq = mul(inv, cq);
+                                let rp = rp.map(|x| q(x, quant));
+                                let rq = rq.map(|x| q(x, quant));
+                                if sent.get(&t.child_frame_id) == Some(&(rp, rq)) {
+                                    continue;
+                                }
+                                sent.insert(t.child_frame_id.clone(), (rp, rq));
+                                t.parent_frame_id = p.to_string();
+                                t.translation = Some(fm::Vector3 {
+                                    x: rp[0],
+                                    y: rp[1],
+                                    z: rp[2],
+                                });
+                                t.rotation = Some(fm::Quaternion {
+                                    x: rq[1],
+                                    y: rq[2],
+                                    z: rq[3],
+                                    w: rq[0],
+                                });
+                                keep.push(t);
+                            }
+                            m.transforms = keep;
+                        }
+                        for t in &mut m.transforms {
+                            if let Some(v) = t.translation.as_mut() {
+                                v.x = q(v.x, quant);
+                                v.y = q(v.y, quant);
+                                v.z = q(v.z, quant);
+                            }
+                            if let Some(r) = t.rotation.as_mut() {
+                                r.x = q(r.x, quant);
+                                r.y = q(r.y, quant);
+                                r.z = q(r.z, quant);
+                                r.w = q(r.w, quant);
+                            }
+                        }
+                        m.encode(&mut buf).unwrap();
+                        &buf
+                    } else if quant > 0.0 && channel.topic == TOPIC_JOINTS {
+                        let mut m = fm::JointStates::decode(data).unwrap();
+                        for j in &mut m.joints {
+                            j.position = j.position.map(|x| q(x, quant));
+                            j.velocity = j.velocity.map(|x| q(x, quant * 64.0));
+                            j.effort = j.effort.map(|x| q(x, quant * 64.0));
+                        }
+                        m.encode(&mut buf).unwrap();
+                        &buf
+                    } else if obsq > 0.0 && channel.topic == TOPIC_STEP {
+                        let mut m = <pb::Step as prost::Message>::decode(data).unwrap();
+                        for x in m.observation.iter_mut().chain(m.action.iter_mut()) {
+                            *x = q(*x as f64, obsq) as f32;
+                        }
+                        m.reward = q(m.reward, obsq);
+                        buf = prost::Message::encode_to_vec(&m);
+                        &buf
+                    } else {
+                        data
+                    };
+                    if channel.topic == TOPIC_SCENE {
+                        sent.clear();
+                        world.clear();
+                    }
+                    seq += 1;
+                    w.write_to_known_channel(
+                        &mcap::records::MessageHeader {
+                            channel_id: id,
+                            sequence: seq,
+                            log_time,
+                            publish_time: log_time,
+                        },
+                        data,
+                    )
+                    .unwrap();
+                }
+                recover::Item::ChunkEnd { .. } => {
+                    if !noflush {
+                        w.flush().unwrap();
+                    }
+                }
+                recover::Item::Metadata(m) => w.write_metadata(&m).unwrap(),
+            }
+            Ok(())
+        })
+        .unwrap();
+        w.finish().unwrap();
+        drop(w);
+        let n = std::fs::metadata(&out).unwrap().len();
+        eprintln!(
+            "level {level} quant {quant:e} relative {relative} obs {obsq:e}: {n} bytes = {:.2} MiB",
+            n as f64 / 1048576.0
+        );
+    }
 }

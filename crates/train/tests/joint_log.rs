@@ -1,7 +1,7 @@
 //! `/sim/joints` carries the simulator's joint states: for every task, the names are the MJCF's
 //! hinge and slide joints, and every logged step's positions, velocities and efforts are those
 //! of an independent replay of the episode's actions on a fresh environment (qpos, qvel,
-//! qfrc_actuator), to the log's display precision (f32).
+//! qfrc_actuator), on the log's display grid.
 
 use foxglove::messages::JointStates;
 use foxglove::Decode;
@@ -12,9 +12,7 @@ use train::task::{ActionNoise, EpisodeSpec, NoiseSeq, Task};
 use train::trainer::{EpisodeInfo, Observer};
 use train::{Method, TrainConfig};
 
-fn f32_round(x: f64) -> f64 {
-    x as f32 as f64
-}
+use episode_log::messages::{grid, POSE_RESOLUTION, VALUE_RESOLUTION};
 
 #[test]
 fn logged_joint_states_are_the_simulators_for_every_task() {
@@ -113,7 +111,12 @@ fn logged_joint_states_are_the_simulators_for_every_task() {
                     js.velocity.unwrap(),
                     js.effort.unwrap(),
                 ];
-                assert_eq!(got, want.map(f32_round), "{env} step {t} joint {}", js.name);
+                let want = [
+                    grid(want[0], POSE_RESOLUTION),
+                    grid(want[1], VALUE_RESOLUTION),
+                    grid(want[2], VALUE_RESOLUTION),
+                ];
+                assert_eq!(got, want, "{env} step {t} joint {}", js.name);
             }
         }
     }

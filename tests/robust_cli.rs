@@ -731,8 +731,16 @@ fn a_relative_model_is_stored_absolute_and_an_edited_model_is_refused_on_resume(
 fn out_of_range_flags_are_refused_up_front_naming_the_flag() {
     let out = scratch("bounds");
     let o = out.to_str().unwrap();
-    let cases: [(&[&str], &str); 8] = [
+    let cases: [(&[&str], &str); 10] = [
         (&["train", "--threads", "100000", "--out", o], "--threads"),
+        (
+            &["train", "--log-max-mib", "0", "--out", o],
+            "--log-max-mib",
+        ),
+        (
+            &["train", "--log-max-mib", "99999999", "--out", o],
+            "--log-max-mib",
+        ),
         (
             &["train", "--samples", "1000000000", "--out", o],
             "--samples",

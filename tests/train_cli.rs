@@ -303,3 +303,58 @@ fn train_help_groups_its_flags_under_headings() {
         assert!(listed, "{flag} is not under {heading}\n{help}");
     }
 }
+
+/// `--log-max-mib 1` on a run whose log would be about three times larger: the file stays
+/// near 1 MiB, every episode's summary is in it, `/log` says when the steps thinned out, and
+/// `--help` lists the flag under Output.
+#[test]
+fn log_max_mib_keeps_the_log_near_its_cap() {
+    let out = scratch("cap");
+    let o = run(&[
+        "--quiet",
+        "train",
+        "--env",
+        "reacher",
+        "--method",
+        "mc",
+        "--budget",
+        "300",
+        "--keep-going",
+        "--eval-episodes",
+        "2",
+        "--log-every",
+        "1",
+        "--log-max-mib",
+        "1",
+        "--threads",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let bytes = std::fs::read(out.join("episodes.mcap")).unwrap();
+    let mib = bytes.len() as f64 / 1048576.0;
+    assert!(mib > 0.5 && mib < 1.15, "{mib:.3} MiB");
+    let (mut episodes, mut notices) = (0, Vec::new());
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        match m.channel.topic.as_str() {
+            "/rl/episode" => episodes += 1,
+            "/log" => {
+                let text = String::from_utf8_lossy(&m.data).into_owned();
+                if text.contains("MiB cap") {
+                    notices.push(text);
+                }
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(episodes, 300, "every summary kept");
+    assert!(!notices.is_empty(), "no notice on /log");
+    let help = run(&["train", "--help"]);
+    let text = String::from_utf8_lossy(&help.stdout).into_owned();
+    let output = text.find("Output:").expect("an Output heading");
+    let flag = text.find("--log-max-mib").expect("the flag in --help");
+    assert!(flag > output, "--log-max-mib is under Output");
+    std::fs::remove_dir_all(&out).unwrap();
+}

@@ -82,7 +82,7 @@ pub struct TrainArgs {
     #[arg(help_heading = heading::OUTPUT)]
     #[arg(long, value_name = "DIR", conflicts_with_all = [
         "env", "method", "exploration", "features", "policy", "samples", "budget", "seed", "out", "model", "force",
-        "log_every", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "shared_starts", "eval_episodes",
+        "log_every", "log_max_mib", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "shared_starts", "eval_episodes",
         "screen_episodes", "screen_z", "screen_gap",
         "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
         "sampler_starts", "sampler_steps", "sampler_tolerance", "sampler_memory", "ars_directions", "ars_top", "ars_step", "ars_noise",
@@ -102,6 +102,12 @@ pub struct TrainArgs {
     #[arg(help_heading = heading::OUTPUT)]
     #[arg(long, default_value_t = 10, value_name = "K")]
     pub log_every: usize,
+    /// Keep the episode log near N MiB: past 1/2, 3/4, 7/8, ... of N the steps of half as
+    /// many episodes are logged (K doubles), with a notice on /log; every episode's summary
+    /// is kept [default: no cap].
+    #[arg(help_heading = heading::OUTPUT)]
+    #[arg(long, value_name = "N")]
+    pub log_max_mib: Option<u64>,
     /// Policy update: natural (fixed-KL natural-gradient step), natural-bq (KL sized by the
     /// BQ posterior: δ q/(q + e), e the expected squared error of g) or plain (θ += α g).
     #[arg(help_heading = heading::UPDATE)]
@@ -309,6 +315,7 @@ impl TrainArgs {
             c.ars_noise = v;
         }
         c.log_every = self.log_every;
+        c.log_max_mib = self.log_max_mib;
         if let Some(v) = self.reuse {
             c.reuse = v;
         }

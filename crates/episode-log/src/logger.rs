@@ -97,6 +97,11 @@ pub struct McapLogConfig {
     pub metadata: BTreeMap<String, String>,
     /// zstd chunk compression (on by default).
     pub compress: bool,
+    /// Soft cap on the file size: each time the file passes 1/2, 3/4, 7/8, ... of it, the
+    /// steps of half as many episodes are logged from then on (`log_every` doubles), and a
+    /// notice goes to `/log`. Episode summaries are always logged (they alone may pass the
+    /// cap). `None`: no cap.
+    pub max_bytes: Option<u64>,
 }
 
 impl McapLogConfig {
@@ -111,6 +116,7 @@ impl McapLogConfig {
             plane_extent_m: 10.0,
             metadata: BTreeMap::new(),
             compress: true,
+            max_bytes: None,
         }
     }
 
@@ -140,6 +146,13 @@ impl McapLogConfig {
                 field: "log_every",
                 value: "0".into(),
                 reason: "must be >= 1",
+            });
+        }
+        if self.max_bytes == Some(0) {
+            return Err(LogError::InvalidConfig {
+                field: "max_bytes",
+                value: "0".into(),
+                reason: "must be > 0",
             });
         }
         if !(self.plane_extent_m.is_finite() && self.plane_extent_m > 0.0) {
@@ -192,6 +205,18 @@ pub struct McapLogger {
     last_episode: Option<u64>,
     episodes: u64,
     episodes_with_steps: u64,
+    /// Steps are logged for episodes that are multiples of `log_every · stride`.
+    stride: u64,
+    /// Fractions of `max_bytes` passed so far (the next threshold is `1 − 2^−(passed+1)`).
+    passed: u32,
+}
+
+/// The most times the stride doubles (then every 2⁴⁰-th episode: practically none).
+const MAX_DOUBLINGS: u32 = 40;
+
+/// The `k`-th size threshold of a cap: `cap · (1 − 2^−(k+1))`.
+fn threshold(cap: u64, k: u32) -> u64 {
+    cap - (cap >> (k + 1).min(63))
 }
 
 impl McapLogger {
@@ -213,7 +238,32 @@ impl McapLogger {
             last_episode: None,
             episodes: 0,
             episodes_with_steps: 0,
+            stride: 1,
+            passed: 0,
         })
+    }
+
+    /// Thresholds of `max_bytes` the file has passed since the last check; doubles the stride
+    /// for each. Checked after every episode summary, on the bytes written when it was
+    /// written, so a log continued by [`Self::resume`] passes them at the same episodes.
+    fn passed_thresholds(&mut self) -> Result<u32, LogError> {
+        let Some(cap) = self.cfg.max_bytes else {
+            return Ok(0);
+        };
+        let written = self.sink.written_len()?;
+        let mut n = 0;
+        while self.passed < MAX_DOUBLINGS && written >= threshold(cap, self.passed) {
+            self.passed += 1;
+            self.stride *= 2;
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// The `log_every` in force (the configured one, doubled each time the file passed a
+    /// threshold of [`McapLogConfig::max_bytes`]).
+    pub fn effective_log_every(&self) -> u64 {
+        self.cfg.log_every.saturating_mul(self.stride)
     }
 
     /// Continues the log `prev` (a finished log, or one closed by
@@ -271,6 +321,7 @@ impl McapLogger {
         let mut ended = true;
         let sink = &mut logger.sink;
         let (mut episodes, mut with_steps) = (0u64, 0u64);
+        let (cap, mut passed, mut stride) = (logger.cfg.max_bytes, 0u32, 1u64);
         let end = crate::recover::read_log(prev, |item| {
             use crate::recover::Item;
             match item {
@@ -306,6 +357,16 @@ impl McapLogger {
                     with_steps += u64::from(channel.topic == crate::TOPIC_SCENE);
                     sink.write_raw(i, log_time, data);
                     ended = false;
+                    if channel.topic == crate::TOPIC_EPISODE {
+                        // The cap's check, as end_episode made it (its notice is replayed).
+                        if let Some(cap) = cap {
+                            let written = sink.written_len()?;
+                            while passed < MAX_DOUBLINGS && written >= threshold(cap, passed) {
+                                passed += 1;
+                                stride *= 2;
+                            }
+                        }
+                    }
                 }
                 Item::ChunkEnd { last } => {
                     if !last || end_last_chunk {
@@ -338,6 +399,8 @@ impl McapLogger {
         }
         logger.episodes = episodes;
         logger.episodes_with_steps = with_steps;
+        logger.passed = passed;
+        logger.stride = stride;
         Ok(logger)
     }
 
@@ -378,10 +441,11 @@ impl McapLogger {
         &self.cfg
     }
 
-    /// Whether the steps of `episode` are logged (`episode % log_every == 0`). The trainer may
+    /// Whether the steps of `episode` are logged (`episode % log_every == 0`, with `log_every`
+    /// as [`Self::effective_log_every`]). The trainer may
     /// skip converting the steps of other episodes: [`Self::step`] ignores them anyway.
     pub fn logs_steps(&self, episode: u64) -> bool {
-        episode.is_multiple_of(self.cfg.log_every)
+        episode.is_multiple_of(self.effective_log_every())
     }
 
     /// Latest time stamped so far (simulated ns).
@@ -611,6 +675,17 @@ impl McapLogger {
         self.cursor_ns = next;
         self.episodes += 1;
         self.episodes_with_steps += u64::from(logged);
+        if self.passed_thresholds()? > 0 {
+            let cap = self.cfg.max_bytes.unwrap_or(0);
+            let text = format!(
+                "the log passed {:.2} MiB of its {:.2} MiB cap: steps of every {}-th episode from episode {} on (summaries of all)",
+                threshold(cap, self.passed - 1) as f64 / 1048576.0,
+                cap as f64 / 1048576.0,
+                self.effective_log_every(),
+                episode + 1
+            );
+            self.log(LogLevel::Info, &text)?;
+        }
         Ok(())
     }
 

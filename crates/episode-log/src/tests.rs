@@ -1350,3 +1350,88 @@ fn size_experiment() {
         );
     }
 }
+
+#[test]
+fn a_capped_log_stays_near_its_cap_keeps_every_summary_and_says_so() {
+    let dir = TempDir::new("cap");
+    let (n, len) = (400u64, 20usize);
+    let write = |name: &str, cap: Option<u64>, upto: u64| {
+        let path = dir.path().join(name);
+        let mut cfg = config(1);
+        cfg.max_bytes = cap;
+        let mut log = McapLogger::create(&path, cfg).unwrap();
+        log_episodes(&mut log, 0..upto, len);
+        (path, log)
+    };
+    let (free, log) = write("free.mcap", None, n);
+    log.finish().unwrap();
+    let free_len = std::fs::metadata(&free).unwrap().len();
+    let cap = free_len / 4;
+    // what is always logged: summaries, iterations, warnings (and the file's indexes)
+    let bare = dir.path().join("bare.mcap");
+    let mut cfg = config(1);
+    cfg.log_every = u64::MAX;
+    let mut log = McapLogger::create(&bare, cfg).unwrap();
+    log_episodes(&mut log, 0..n, len);
+    log.finish().unwrap();
+    let bare_len = std::fs::metadata(&bare).unwrap().len();
+    let (capped, log) = write("capped.mcap", Some(cap), n);
+    assert!(
+        log.effective_log_every() >= 4,
+        "{}",
+        log.effective_log_every()
+    );
+    log.finish().unwrap();
+    let bytes = std::fs::read(&capped).unwrap();
+    let got = bytes.len() as u64;
+    assert!(
+        got > cap / 2 && got <= cap + bare_len,
+        "{got} bytes for a cap of {cap} (uncapped {free_len}, summaries alone {bare_len})"
+    );
+    let msgs = read_messages(&bytes);
+    let episodes: Vec<u64> = msgs
+        .iter()
+        .filter(|m| m.topic == TOPIC_EPISODE)
+        .map(|m| m.json["episode"].as_u64().unwrap())
+        .collect();
+    assert_eq!(episodes, (0..n).collect::<Vec<_>>(), "every summary kept");
+    let notices: Vec<&str> = msgs
+        .iter()
+        .filter(|m| m.topic == TOPIC_LOG)
+        .map(|m| m.json["message"].as_str().unwrap())
+        .filter(|t| t.contains("MiB cap"))
+        .collect();
+    assert!(notices.len() >= 2, "{notices:?}");
+    assert!(notices[0].contains("every 2-th episode"), "{}", notices[0]);
+    // steps thin out: episodes with steps late in the log are multiples of a larger K
+    let stepped: Vec<u64> = msgs
+        .iter()
+        .filter(|m| m.topic == TOPIC_STEP && m.json["t"].as_u64() == Some(0))
+        .map(|m| m.json["episode"].as_u64().unwrap())
+        .collect();
+    assert!(stepped.len() < n as usize / 2, "{}", stepped.len());
+    assert!(
+        stepped.iter().rev().take(3).all(|e| e % 4 == 0),
+        "{stepped:?}"
+    );
+
+    // continued after a crash, the capped log is the same, thresholds and notices included
+    let (cut, mut log) = write("cut.mcap", Some(cap), 250);
+    let mark = log.sync_point().unwrap();
+    let clock = log.next_episode_ns();
+    let killed = dir.path().join("cut.killed");
+    std::fs::copy(log.partial_path(), &killed).unwrap();
+    drop(log);
+    let prev = dir.path().join("cut.prev.mcap");
+    recover::close_prefix(&killed, mark, &prev).unwrap();
+    let mut cfg = config(1);
+    cfg.max_bytes = Some(cap);
+    cfg.start_time_ns = clock;
+    let mut log = McapLogger::resume(&cut, cfg, &prev, true).unwrap();
+    log_episodes(&mut log, 250..n, len);
+    log.finish().unwrap();
+    assert!(
+        std::fs::read(&cut).unwrap() == bytes,
+        "resumed capped log differs"
+    );
+}

@@ -20,6 +20,7 @@
 //! | `--trust-region` | 100 | standard deviations |
 //! | `--bq-noise` | 10⁶ | relative to the kernel's scale |
 //! | `--threshold` | ±10¹² | |
+//! | `--log-max-mib` | 1 048 576 (1 TiB) | bytes must fit in u64 |
 
 use crate::config::TrainConfig;
 use crate::error::TrainError;
@@ -54,6 +55,8 @@ pub const MAX_TRUST_REGION: f64 = 100.0;
 pub const MAX_BQ_NOISE: f64 = 1e6;
 /// Largest threshold magnitude.
 pub const MAX_THRESHOLD: f64 = 1e12;
+/// Largest log cap (MiB).
+pub const MAX_LOG_MIB: u64 = 1 << 20;
 
 fn at_most_u(flag: &'static str, v: usize, max: usize) -> Result<(), TrainError> {
     if v > max {
@@ -131,6 +134,9 @@ pub fn check_config(c: &TrainConfig) -> Result<(), TrainError> {
     at_most_f("--trust-region", c.trust_region, MAX_TRUST_REGION)?;
     at_most_f("--bq-noise", c.bq_noise, MAX_BQ_NOISE)?;
     at_most_f("--threshold", c.threshold, MAX_THRESHOLD)?;
+    if let Some(m) = c.log_max_mib {
+        at_most_u("--log-max-mib", m as usize, MAX_LOG_MIB as usize)?;
+    }
     Ok(())
 }
 
@@ -158,5 +164,11 @@ mod tests {
         assert!(check_seeds(usize::MAX, 0).is_err());
         assert!(check_seeds(2, u64::MAX).is_err());
         assert!(check_dim(100_000).is_err());
+        let mut c = TrainConfig::defaults("reacher", Method::OffBpg).unwrap();
+        c.log_max_mib = Some(MAX_LOG_MIB + 1);
+        assert!(check_config(&c)
+            .unwrap_err()
+            .to_string()
+            .contains("--log-max-mib"));
     }
 }

@@ -109,6 +109,9 @@ pub struct TrainConfig {
     pub fisher_damping: f64,
     /// Log the steps of every K-th learning episode to MCAP (episode summaries always).
     pub log_every: usize,
+    /// Soft cap on the MCAP log (MiB): past 1/2, 3/4, 7/8, ... of it, `log_every` doubles.
+    #[serde(default)]
+    pub log_max_mib: Option<u64>,
     /// Past rollouts kept in the BQ design (`--reuse N`; off-bpg, bpg, off-bpg-se in parameter
     /// exploration; 0 = none).
     #[serde(default)]

@@ -41,6 +41,7 @@ fn log_config(
 ) -> Result<McapLogConfig, TrainError> {
     let mut cfg = McapLogConfig::new((dt * 1e9).round().max(1.0) as u64);
     cfg.log_every = config.log_every as u64;
+    cfg.max_bytes = config.log_max_mib.map(|m| m.saturating_mul(1 << 20));
     cfg.start_time_ns = start_ns;
     let mut meta = BTreeMap::new();
     if let Ok(serde_json::Value::Object(map)) = serde_json::to_value(config) {

@@ -54,6 +54,7 @@ impl TrainConfig {
             ars_noise: d.ars_noise,
             fisher_damping: 1e-3,
             log_every: 10,
+            log_max_mib: None,
             reuse: 0,
         };
         if registry::spec(method).normalises_features {
@@ -111,6 +112,13 @@ impl TrainConfig {
         pos_u("--eval-episodes", self.eval_episodes)?;
         pos_u("--eval-every", self.eval_every)?;
         pos_u("--log-every", self.log_every)?;
+        if self.log_max_mib == Some(0) {
+            return Err(TrainError::invalid(
+                "--log-max-mib",
+                0,
+                "must be at least 1",
+            ));
+        }
         pos_u("--sampler-starts", self.sampler_starts)?;
         pos_u("--ars-directions", self.ars_directions)?;
         pos_u("--ars-top", self.ars_top)?;

@@ -42,6 +42,8 @@ enum Command {
     Compare(Box<cmd::compare::CompareCmd>),
     /// Mean return of one fixed controller over many start states, with its standard error.
     Evaluate(cmd::evaluate::EvaluateArgs),
+    /// Serve a finished run's log over the Foxglove WebSocket, with play, pause, seek and speed.
+    Replay(cmd::replay::ReplayArgs),
 }
 
 fn main() -> ExitCode {
@@ -54,6 +56,7 @@ fn main() -> ExitCode {
         Command::Train(a) => cmd::train::run(*a, &ui),
         Command::Compare(a) => cmd::compare::run(*a, &ui),
         Command::Evaluate(a) => cmd::evaluate::run(a, &ui),
+        Command::Replay(a) => cmd::replay::run(a, &ui),
     };
     match result {
         Ok(code) => code,

@@ -5,10 +5,11 @@ pub mod bench;
 pub mod bench_pick;
 pub mod compare;
 pub mod evaluate;
+pub mod replay;
 pub mod train;
 pub mod train_run;
 
-/// The headings `train --help` groups its flags under.
+/// The headings `train --help` (and `replay --help`) group their flags under.
 pub mod heading {
     pub const TASK: &str = "Task";
     pub const METHOD: &str = "Method";
@@ -16,4 +17,6 @@ pub mod heading {
     pub const SAMPLER: &str = "Active sampler";
     pub const ARS: &str = "ARS";
     pub const OUTPUT: &str = "Output";
+    pub const LIVE: &str = "Live view";
+    pub const PLAYBACK: &str = "Playback";
 }

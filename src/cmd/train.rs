@@ -95,7 +95,8 @@ pub struct TrainArgs {
     pub force: bool,
     /// Also serve the log's topics live over the Foxglove WebSocket protocol on ADDR while
     /// training (Foxglove/Lichtblick: Open connection → ws://ADDR). Slow clients lose messages;
-    /// training never waits for them.
+    /// training never waits for them; the messages dropped are counted at the end.
+    #[arg(help_heading = heading::LIVE)]
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = episode_log::live::DEFAULT_ADDR)]
     pub live: Option<String>,
     /// Log the steps and body poses of every K-th episode (summaries of all episodes).

@@ -441,7 +441,16 @@ fn train_in(
         });
     bar.finish_and_clear();
     if let Some(server) = server {
-        server.stop();
+        let live = server.stop();
+        let line = format!(
+            "live: {} messages handed to the server, {} dropped (the server fell behind)",
+            live.relayed, live.dropped
+        );
+        if live.dropped > 0 {
+            eprintln!("warning: {line}");
+        } else {
+            ui.result(&line);
+        }
     }
     let (dir, swap, last, warnings) = (obs.dir, obs.swap, obs.last, obs.warnings);
     if warnings > MAX_PRINTED_WARNINGS {

@@ -133,6 +133,22 @@ pub enum LogError {
         /// Why, naming the record or channel.
         reason: String,
     },
+    /// The WebSocket server (`train --live`, `replay`) could not start on an address.
+    #[error("cannot serve the Foxglove WebSocket on {addr}{}", serve_hint(source))]
+    Serve {
+        /// The address asked for.
+        addr: std::net::SocketAddr,
+        /// The SDK's error.
+        source: foxglove::FoxgloveError,
+    },
+    /// A log to replay is missing or is not a readable MCAP file.
+    #[error("cannot replay {path}: {reason}")]
+    Replay {
+        /// The folder or file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
 }
 
 /// Which pose list a [`LogError::PoseCount`] is about.
@@ -150,5 +166,15 @@ impl std::fmt::Display for StepLabel {
             StepLabel::Reset => write!(f, "reset"),
             StepLabel::Step(t) => write!(f, "{t}"),
         }
+    }
+}
+
+/// Names the usual cause of a failed bind (the cause itself is the error's source).
+fn serve_hint(e: &foxglove::FoxgloveError) -> &'static str {
+    match e {
+        foxglove::FoxgloveError::Bind(io) if io.kind() == std::io::ErrorKind::AddrInUse => {
+            " (the port is in use: stop the other server or pick another port)"
+        }
+        _ => "",
     }
 }

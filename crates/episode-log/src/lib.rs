@@ -43,6 +43,7 @@
 //! - [`scene`]: the bodies and geoms drawn, and their validation;
 //! - [`messages`]: the payloads (the `foxglove` SDK's protobuf types, and ours derived with it);
 //! - [`live`]: the same topics served over the Foxglove WebSocket protocol while training;
+//! - [`replay`]: a finished log served over the same protocol, with playback control;
 //! - [`error`]: the crate's one error type, [`LogError`].
 
 pub mod error;
@@ -50,13 +51,15 @@ pub mod live;
 pub mod logger;
 pub mod messages;
 pub mod recover;
+pub mod replay;
 pub mod scene;
 pub mod sink;
 #[cfg(test)]
 mod tests;
 
 pub use error::{LogError, StepLabel};
-pub use live::LiveServer;
+pub use live::{LiveServer, LiveStats};
+pub use replay::{ReplayLog, ReplayOptions, ReplayServer};
 pub use logger::{
     EpisodeSummary, IterationSummary, LogLevel, McapLogConfig, McapLogStats, McapLogger, StepRecord,
 };

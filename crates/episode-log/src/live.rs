@@ -1,19 +1,47 @@
 //! Serving a log's topics live over the Foxglove WebSocket protocol while it is written.
 //!
-//! The server is the `foxglove` SDK's, attached to the log's own context: every message written
-//! to the file is also offered to the connected clients that subscribed to its topic. With no
-//! client connected nothing is encoded twice. The SDK keeps a bounded queue per client (1024
-//! messages): a client that cannot keep up loses messages instead of slowing the writer down.
+//! The server is the `foxglove` SDK's, on a context of its own, fed by a relay:
+//!
+//! ```text
+//! trainer ── log context ─┬─ MCAP file
+//!                         └─ tap ──(bounded queue)── relay thread ── server context ── clients
+//! ```
+//!
+//! The tap is a sink of the log's context. For a topic no client subscribed to it returns at
+//! once (one atomic load), so with no client connected training does no extra work. For a
+//! subscribed topic it copies the encoded message into a bounded queue without waiting: when
+//! the queue is full the message is dropped and counted, so a slow client or a busy server
+//! never blocks training. The relay thread hands the queued messages, with their sim-time
+//! stamps, to the SDK's server.
+//!
+//! The SDK keeps a second bounded queue per client ([`DEFAULT_BACKLOG`] messages here): when a
+//! client's socket stalls, the server drops the oldest messages queued for it. Those drops are
+//! not visible through the SDK's API (0.30), so [`LiveStats::dropped`] counts the messages the
+//! trainer could not hand to the server; a client that reads too slowly for the server may
+//! lose more.
 
+use std::collections::HashMap;
 use std::net::SocketAddr;
-use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
 
-use foxglove::{Context, WebSocketServerHandle};
+use foxglove::{
+    ChannelBuilder, ChannelId, Context, FoxgloveError, Metadata, PartialMetadata, RawChannel,
+    Sink, SinkId, WebSocketServerHandle,
+};
 
 use crate::error::LogError;
 
-/// Default address of `--live`.
+/// Default address of `--live` and `replay`.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
+
+/// Messages the relay queue holds before the trainer starts dropping them.
+pub const RELAY_QUEUE: usize = 4096;
+
+/// Messages the SDK's server queues per client before dropping the oldest.
+pub const DEFAULT_BACKLOG: usize = 4096;
 
 /// Parses `host:port`, naming the flag in the error.
 pub fn parse_addr(flag: &'static str, addr: &str) -> Result<SocketAddr, LogError> {
@@ -24,27 +52,203 @@ pub fn parse_addr(flag: &'static str, addr: &str) -> Result<SocketAddr, LogError
     })
 }
 
-/// A running WebSocket server; stopped on [`LiveServer::stop`] or drop.
+/// Starts the SDK's WebSocket server on `addr` for the channels of `ctx`; `configure` adds
+/// capabilities or a listener.
+pub(crate) fn start_server(
+    ctx: &Arc<Context>,
+    addr: SocketAddr,
+    name: &str,
+    configure: impl FnOnce(foxglove::WebSocketServer) -> foxglove::WebSocketServer,
+) -> Result<WebSocketServerHandle, LogError> {
+    let server = ctx
+        .websocket_server()
+        .name(name)
+        .bind(addr.ip().to_string(), addr.port())
+        .message_backlog_size(DEFAULT_BACKLOG);
+    configure(server)
+        .start_blocking()
+        .map_err(|source| LogError::Serve { addr, source })
+}
+
+/// How long [`stop_server`] waits for the server's tasks (a client whose socket is stalled
+/// never takes the final close frame: it is then left to the process's exit).
+pub const STOP_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Stops the SDK's server, waiting at most [`STOP_WAIT`] for its tasks to end.
+pub(crate) fn stop_server(handle: WebSocketServerHandle) {
+    let shutdown = handle.stop();
+    let (tx, rx) = sync_channel::<()>(1);
+    let waiter = std::thread::Builder::new()
+        .name("offbpg-ws-stop".into())
+        .spawn(move || {
+            shutdown.wait_blocking();
+            let _ = tx.send(());
+        });
+    if waiter.is_ok() {
+        let _ = rx.recv_timeout(STOP_WAIT);
+    }
+}
+
+/// What the live server relayed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LiveStats {
+    /// Messages handed to the server (for topics a client subscribed to).
+    pub relayed: u64,
+    /// Messages dropped because the relay queue was full (the server fell behind). The SDK's
+    /// own per-client drops are not included: see the [module docs](self).
+    pub dropped: u64,
+}
+
+/// One message on its way to the server.
+struct Queued {
+    channel: Arc<RawChannel>,
+    data: Vec<u8>,
+    log_time: u64,
+}
+
+/// The sink on the log's context that copies subscribed topics into the relay queue.
+struct Tap {
+    id: SinkId,
+    server_ctx: Arc<Context>,
+    /// The server's channel for each of the log's channels.
+    mirrors: Mutex<HashMap<ChannelId, Arc<RawChannel>>>,
+    /// Taken (closing the queue) when the server stops.
+    queue: Mutex<Option<SyncSender<Queued>>>,
+    relayed: AtomicU64,
+    dropped: AtomicU64,
+}
+
+impl Tap {
+    fn mirror(&self, channel: &RawChannel) -> Option<Arc<RawChannel>> {
+        let mut mirrors = self.mirrors.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(m) = mirrors.get(&channel.id()) {
+            return Some(m.clone());
+        }
+        let built = ChannelBuilder::new(channel.topic())
+            .message_encoding(channel.message_encoding())
+            .schema(channel.schema().cloned())
+            .context(&self.server_ctx)
+            .build_raw()
+            .ok()?;
+        mirrors.insert(channel.id(), built.clone());
+        Some(built)
+    }
+}
+
+impl Sink for Tap {
+    fn id(&self) -> SinkId {
+        self.id
+    }
+
+    fn log(
+        &self,
+        channel: &RawChannel,
+        msg: &[u8],
+        metadata: &Metadata,
+    ) -> Result<(), FoxgloveError> {
+        let Some(mirror) = self
+            .mirrors
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(&channel.id())
+            .cloned()
+        else {
+            return Ok(());
+        };
+        // No client subscribed to this topic: nothing to do.
+        if !mirror.has_sinks() {
+            return Ok(());
+        }
+        let queued = Queued {
+            channel: mirror,
+            data: msg.to_vec(),
+            log_time: metadata.log_time,
+        };
+        let sent = match &*self.queue.lock().unwrap_or_else(|p| p.into_inner()) {
+            Some(q) => match q.try_send(queued) {
+                Ok(()) => true,
+                Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => false,
+            },
+            None => false,
+        };
+        let counter = if sent { &self.relayed } else { &self.dropped };
+        counter.fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    }
+
+    fn add_channels(&self, channels: &[&Arc<RawChannel>]) -> Option<Vec<ChannelId>> {
+        // Mirror every channel up front, so that clients see all topics advertised at once.
+        for c in channels {
+            let _ = self.mirror(c);
+        }
+        None
+    }
+}
+
+fn relay(rx: Receiver<Queued>) {
+    while let Ok(q) = rx.recv() {
+        q.channel.log_with_meta(
+            &q.data,
+            PartialMetadata {
+                log_time: Some(q.log_time),
+            },
+        );
+    }
+}
+
+/// A running live server; stopped on [`LiveServer::stop`] or drop.
 pub struct LiveServer {
     handle: Option<WebSocketServerHandle>,
+    log_ctx: Arc<Context>,
+    tap: Arc<Tap>,
+    relay: Option<JoinHandle<()>>,
     addr: SocketAddr,
 }
 
 impl LiveServer {
-    /// Starts a server on `addr` for the channels of `ctx`.
+    /// Starts a server on `addr` serving the channels of the log context `ctx`.
     pub fn start(ctx: &Arc<Context>, addr: SocketAddr, name: &str) -> Result<Self, LogError> {
-        let handle = ctx
-            .websocket_server()
-            .name(name)
-            .bind(addr.ip().to_string(), addr.port())
-            .start_blocking()
-            .map_err(|source| LogError::Foxglove {
+        let server_ctx = Context::new();
+        let (tx, rx) = sync_channel(RELAY_QUEUE);
+        let tap = Arc::new(Tap {
+            id: SinkId::next(),
+            server_ctx: server_ctx.clone(),
+            mirrors: Mutex::new(HashMap::new()),
+            queue: Mutex::new(Some(tx)),
+            relayed: AtomicU64::new(0),
+            dropped: AtomicU64::new(0),
+        });
+        // Registering the tap mirrors the log's channels on the server's context.
+        ctx.add_sink(tap.clone());
+        let handle = match start_server(&server_ctx, addr, name, |s| s) {
+            Ok(h) => h,
+            Err(e) => {
+                ctx.remove_sink(tap.id);
+                return Err(e);
+            }
+        };
+        let relay = std::thread::Builder::new()
+            .name("offbpg-live-relay".into())
+            .spawn(move || relay(rx))
+            .map_err(|source| LogError::Io {
+                action: "start the live relay for",
                 path: addr.to_string().into(),
                 source,
-            })?;
+            });
+        let relay = match relay {
+            Ok(r) => r,
+            Err(e) => {
+                ctx.remove_sink(tap.id);
+                stop_server(handle);
+                return Err(e);
+            }
+        };
         let addr = SocketAddr::new(addr.ip(), handle.port());
         Ok(Self {
             handle: Some(handle),
+            log_ctx: ctx.clone(),
+            tap,
+            relay: Some(relay),
             addr,
         })
     }
@@ -59,18 +263,39 @@ impl LiveServer {
         self.handle.as_ref().map_or(0, |h| h.client_count())
     }
 
-    /// Stops the server and waits for it to shut down.
-    pub fn stop(mut self) {
+    /// Messages relayed and dropped so far.
+    pub fn stats(&self) -> LiveStats {
+        LiveStats {
+            relayed: self.tap.relayed.load(Ordering::Relaxed),
+            dropped: self.tap.dropped.load(Ordering::Relaxed),
+        }
+    }
+
+    /// Stops the server (after relaying what is queued) and returns what it relayed.
+    pub fn stop(mut self) -> LiveStats {
+        self.shutdown();
+        self.stats()
+    }
+
+    fn shutdown(&mut self) {
+        self.log_ctx.remove_sink(self.tap.id);
+        // Closing the queue lets the relay finish what is queued and return.
+        self.tap
+            .queue
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .take();
+        if let Some(relay) = self.relay.take() {
+            let _ = relay.join();
+        }
         if let Some(h) = self.handle.take() {
-            h.stop().wait_blocking();
+            stop_server(h);
         }
     }
 }
 
 impl Drop for LiveServer {
     fn drop(&mut self) {
-        if let Some(h) = self.handle.take() {
-            h.stop().wait_blocking();
-        }
+        self.shutdown();
     }
 }

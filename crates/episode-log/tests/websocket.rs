@@ -1,0 +1,486 @@
+//! The live and replay servers seen by a real WebSocket client speaking the Foxglove protocol
+//! (subprotocol `foxglove.sdk.v1`, messages parsed with the SDK's own protocol types).
+
+use std::collections::{BTreeMap, HashMap};
+use std::net::{SocketAddr, TcpStream};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use episode_log::replay::LoggedMessage;
+use episode_log::{
+    EpisodeSummary, Geom, GeomKind, McapLogConfig, McapLogger, Pose, ReplayLog, ReplayOptions,
+    ReplayServer, Scene, StepRecord, TOPIC_EPISODE, TOPIC_TRANSFORMS,
+};
+use foxglove::ws_protocol::client::{PlaybackCommand, PlaybackControlRequest, Subscribe, Subscription};
+use foxglove::ws_protocol::server::{PlaybackState, ServerMessage};
+use foxglove::ws_protocol::{BinaryMessage, JsonMessage};
+use foxglove::websocket::PlaybackStatus;
+use tungstenite::client::IntoClientRequest;
+use tungstenite::{Message, WebSocket};
+
+const DT: u64 = 20_000_000;
+
+struct TempDir(PathBuf);
+impl TempDir {
+    fn new(name: &str) -> Self {
+        let d = std::env::temp_dir().join(format!("offbpg-ws-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        Self(d)
+    }
+}
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn scene() -> Scene {
+    Scene {
+        joints: vec!["hinge".into()],
+        bodies: vec!["world".into(), "arm".into()],
+        geoms: vec![Geom {
+            name: "tip".into(),
+            body: 1,
+            kind: GeomKind::Sphere,
+            size: [0.01, 0.0, 0.0],
+            pos: [0.1, 0.0, 0.0],
+            quat: [1.0, 0.0, 0.0, 0.0],
+            rgba: [0.9, 0.2, 0.2, 1.0],
+        }],
+    }
+}
+
+fn poses(e: u64, t: usize) -> Vec<Pose> {
+    let a = 0.05 * t as f64 + e as f64;
+    vec![
+        Pose {
+            pos: [0.0; 3],
+            quat: [1.0, 0.0, 0.0, 0.0],
+        },
+        Pose {
+            pos: [0.0, 0.0, 0.01],
+            quat: [(a / 2.0).cos(), 0.0, 0.0, (a / 2.0).sin()],
+        },
+    ]
+}
+
+/// Logs episodes `range` of `len` steps into `log`.
+fn log_episodes(log: &mut McapLogger, range: std::ops::Range<u64>, len: usize) {
+    let scene = scene();
+    for e in range {
+        log.begin_episode(e, &scene, Some(&poses(e, 0))).unwrap();
+        for t in 0..len {
+            let p = poses(e, t + 1);
+            log.step(&StepRecord {
+                t,
+                observation: &[t as f64, 1.0],
+                action: &[0.5],
+                reward: -(t as f64),
+                poses: &p,
+                joint_positions: &[0.1 * t as f64],
+                joint_velocities: &[0.2],
+                joint_efforts: &[0.3],
+            })
+            .unwrap();
+        }
+        log.end_episode(&EpisodeSummary {
+            episode: e,
+            iteration: e / 2,
+            ret: -(e as f64),
+            length: len,
+            terminated: false,
+            truncated: true,
+            diverged: false,
+            active_pick: false,
+        })
+        .unwrap();
+    }
+}
+
+fn write_log(path: &Path, episodes: u64, len: usize) {
+    let mut cfg = McapLogConfig::new(DT);
+    cfg.metadata = BTreeMap::from([("env".to_string(), "test".to_string())]);
+    let mut log = McapLogger::create(path, cfg).unwrap();
+    log_episodes(&mut log, 0..episodes, len);
+    log.finish().unwrap();
+}
+
+/// A Foxglove protocol client over a blocking socket.
+struct Client {
+    ws: WebSocket<TcpStream>,
+    /// topic -> channel id
+    channels: HashMap<String, u64>,
+    /// subscription id -> topic
+    subs: HashMap<u32, String>,
+    capabilities: Option<Vec<String>>,
+    range: Option<(u64, u64)>,
+}
+
+/// What the server sent, in the order received.
+#[derive(Debug)]
+enum Got {
+    Data { topic: String, log_time: u64, data: Vec<u8> },
+    State(PlaybackState),
+    Time,
+}
+
+impl Client {
+    fn connect(addr: SocketAddr) -> Self {
+        let mut req = format!("ws://{addr}").into_client_request().unwrap();
+        req.headers_mut()
+            .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+        let stream = TcpStream::connect(addr).unwrap();
+        stream
+            .set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
+        let (ws, resp) = tungstenite::client(req, stream).unwrap();
+        assert_eq!(
+            resp.headers()["sec-websocket-protocol"].to_str().unwrap(),
+            "foxglove.sdk.v1"
+        );
+        let mut c = Client {
+            ws,
+            channels: HashMap::new(),
+            subs: HashMap::new(),
+            capabilities: None,
+            range: None,
+        };
+        // serverInfo, then the advertisement of every channel.
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while c.channels.len() < 2 || c.capabilities.is_none() {
+            assert!(Instant::now() < deadline, "no serverInfo/advertise");
+            c.next();
+        }
+        c
+    }
+
+    /// Reads one frame (None on timeout) and records what it says.
+    fn next(&mut self) -> Option<Got> {
+        let msg = match self.ws.read() {
+            Ok(m) if std::env::var("WS_DEBUG").is_ok() => {
+                eprintln!("frame: {:?}", &m.to_string().chars().take(300).collect::<String>());
+                m
+            }
+            Ok(m) => m,
+            Err(tungstenite::Error::Io(e))
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                return None
+            }
+            Err(e) => panic!("websocket: {e}"),
+        };
+        match msg {
+            Message::Text(t) => match ServerMessage::parse_json(t.as_str()).unwrap() {
+                ServerMessage::ServerInfo(info) => {
+                    let v = serde_json::to_value(&info).unwrap();
+                    self.capabilities = Some(
+                        v["capabilities"]
+                            .as_array()
+                            .unwrap()
+                            .iter()
+                            .map(|c| c.as_str().unwrap().to_string())
+                            .collect(),
+                    );
+                    if let (Some(s), Some(e)) = (v.get("dataStartTime"), v.get("dataEndTime")) {
+                        let ns = |x: &serde_json::Value| {
+                            x["sec"].as_u64().unwrap() * 1_000_000_000 + x["nsec"].as_u64().unwrap()
+                        };
+                        self.range = Some((ns(s), ns(e)));
+                    }
+                    None
+                }
+                ServerMessage::Advertise(a) => {
+                    for ch in a.channels {
+                        self.channels.insert(ch.topic.to_string(), ch.id);
+                    }
+                    None
+                }
+                _ => None,
+            },
+            Message::Binary(b) => match ServerMessage::parse_binary(&b).unwrap() {
+                ServerMessage::MessageData(m) => Some(Got::Data {
+                    topic: self.subs[&m.subscription_id].clone(),
+                    log_time: m.log_time,
+                    data: m.data.to_vec(),
+                }),
+                ServerMessage::PlaybackState(s) => Some(Got::State(s)),
+                ServerMessage::Time(_) => Some(Got::Time),
+                _ => None,
+            },
+            _ => None,
+        }
+    }
+
+    fn subscribe(&mut self, topics: &[&str]) {
+        let subs: Vec<Subscription> = topics
+            .iter()
+            .enumerate()
+            .map(|(i, t)| {
+                self.subs.insert(i as u32 + 1, t.to_string());
+                Subscription {
+                    id: i as u32 + 1,
+                    channel_id: self.channels[*t],
+                }
+            })
+            .collect();
+        let text = Subscribe::new(subs).to_string();
+        self.ws.send(Message::text(text)).unwrap();
+    }
+
+    fn control(&mut self, command: PlaybackCommand, speed: f32, seek: Option<u64>) {
+        let req = PlaybackControlRequest {
+            playback_command: command,
+            playback_speed: speed,
+            seek_time: seek,
+            request_id: format!("req-{seek:?}"),
+        };
+        self.ws.send(Message::binary(req.to_bytes())).unwrap();
+    }
+
+    /// Collects data messages until none came for a second.
+    fn until_quiet(&mut self) -> Vec<(String, u64, Vec<u8>)> {
+        let mut out = Vec::new();
+        let mut last = Instant::now();
+        while last.elapsed() < Duration::from_secs(1) {
+            if let Some(Got::Data {
+                topic,
+                log_time,
+                data,
+            }) = self.next()
+            {
+                out.push((topic, log_time, data));
+                last = Instant::now();
+            }
+        }
+        out
+    }
+
+    /// Collects data messages until `n` arrived (or 20 s passed); returns them and the
+    /// playback states seen.
+    fn collect(&mut self, n: usize) -> (Vec<(String, u64, Vec<u8>)>, Vec<PlaybackState>) {
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let (mut data, mut states) = (Vec::new(), Vec::new());
+        while data.len() < n && Instant::now() < deadline {
+            match self.next() {
+                Some(Got::Data {
+                    topic,
+                    log_time,
+                    data: d,
+                }) => data.push((topic, log_time, d)),
+                Some(Got::State(s)) => states.push(s),
+                _ => {}
+            }
+        }
+        (data, states)
+    }
+}
+
+fn expected(log: &ReplayLog, from: u64, topics: &[&str]) -> Vec<(String, u64, Vec<u8>)> {
+    let names: HashMap<u16, String> = {
+        // The file's channel ids, via its messages' topics.
+        let f = mcap::read::Summary::read(&std::fs::read(log.path()).unwrap())
+            .unwrap()
+            .unwrap();
+        f.channels
+            .iter()
+            .map(|(id, c)| (*id, c.topic.clone()))
+            .collect()
+    };
+    log.messages_from(from)
+        .unwrap()
+        .into_iter()
+        .filter(|m: &LoggedMessage| topics.contains(&names[&m.channel].as_str()))
+        .map(|m| (names[&m.channel].clone(), m.log_time, m.data))
+        .collect()
+}
+
+#[test]
+fn replay_serves_the_log_in_order_and_seeks() {
+    let dir = TempDir::new("replay");
+    let path = dir.0.join("episodes.mcap");
+    write_log(&path, 6, 10);
+    let log = ReplayLog::open_dir(&dir.0).unwrap();
+    let (start, end) = log.time_range();
+    assert!(end > start);
+    let topics = [TOPIC_EPISODE, TOPIC_TRANSFORMS];
+    // Seek to the middle of episode 3: its reset and first steps are skipped.
+    let episode_len = 10 * DT + 200_000_000;
+    let seek = start + 3 * episode_len + 4 * DT + 1;
+    let after_seek = expected(&log, seek, &topics);
+    let from_start = expected(&log, start, &topics);
+    assert!(after_seek.len() > 10 && after_seek.len() < from_start.len());
+    assert!(after_seek.iter().all(|(_, t, _)| *t >= seek));
+
+    let server = ReplayServer::start(
+        log,
+        "127.0.0.1:0".parse().unwrap(),
+        ReplayOptions {
+            speed: 1.0,
+            paused: true,
+        },
+    )
+    .unwrap();
+    let mut c = Client::connect(server.addr());
+    let caps = c.capabilities.clone().unwrap();
+    assert!(caps.iter().any(|x| x == "playbackControl"), "{caps:?}");
+    assert!(caps.iter().any(|x| x == "time"), "{caps:?}");
+    assert_eq!(c.range, Some((start, end)));
+    c.subscribe(&topics);
+    // Paused: nothing arrives.
+    let (idle, _) = c.collect(1);
+    assert!(idle.is_empty(), "paused replay sent {idle:?}");
+
+    // Seek and play fast: exactly the file's messages from the seek time on, bytes and stamps.
+    c.control(PlaybackCommand::Play, 200.0, Some(seek));
+    let (got, states) = c.collect(after_seek.len());
+    assert_eq!(got, after_seek);
+    let first = &states[0];
+    assert_eq!(first.status, PlaybackStatus::Playing);
+    assert!(first.did_seek);
+    assert_eq!(first.current_time, seek);
+    assert_eq!(first.playback_speed, 200.0);
+    assert_eq!(first.request_id.as_deref(), Some(format!("req-{:?}", Some(seek)).as_str()));
+    // The end is announced.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut ended = states.iter().any(|s| s.status == PlaybackStatus::Ended);
+    while !ended && Instant::now() < deadline {
+        if let Some(Got::State(s)) = c.next() {
+            ended = s.status == PlaybackStatus::Ended;
+        }
+    }
+    assert!(ended, "no Ended playback state");
+
+    // Seek back to the start: the whole log again.
+    c.control(PlaybackCommand::Play, 500.0, Some(start));
+    let (again, _) = c.collect(from_start.len());
+    assert_eq!(again, from_start);
+    server.stop().unwrap();
+}
+
+#[test]
+fn replay_pauses_and_resumes_where_it_was() {
+    let dir = TempDir::new("pause");
+    write_log(&dir.0.join("episodes.mcap"), 4, 10);
+    let log = ReplayLog::open_dir(&dir.0).unwrap();
+    let (start, _) = log.time_range();
+    let all = expected(&log, start, &[TOPIC_EPISODE]);
+    assert_eq!(all.len(), 4);
+    let server = ReplayServer::start(
+        log,
+        "127.0.0.1:0".parse().unwrap(),
+        ReplayOptions {
+            speed: 1.0,
+            paused: true,
+        },
+    )
+    .unwrap();
+    let mut c = Client::connect(server.addr());
+    c.subscribe(&[TOPIC_EPISODE]);
+    // At 1x the first episode summary is 0.2 s of sim time in; then pause after it.
+    c.control(PlaybackCommand::Play, 1.0, None);
+    let (first, _) = c.collect(1);
+    assert_eq!(first, all[..1]);
+    c.control(PlaybackCommand::Pause, 1.0, None);
+    let (paused, states) = c.collect(1);
+    // A message already due when pause arrived may still come; nothing beyond it.
+    assert!(paused.len() <= 1, "{paused:?}");
+    assert!(states.iter().any(|s| s.status == PlaybackStatus::Paused));
+    let resumed_from = 1 + paused.len();
+    c.control(PlaybackCommand::Play, 100.0, None);
+    let (rest, _) = c.collect(all.len() - resumed_from);
+    assert_eq!(rest, all[resumed_from..]);
+    server.stop().unwrap();
+}
+
+#[test]
+fn replay_errors_name_the_folder_and_file() {
+    let dir = TempDir::new("errors");
+    let missing = dir.0.join("nope");
+    let e = ReplayLog::open_dir(&missing).err().unwrap().to_string();
+    assert!(e.contains("nope") && e.contains("no such folder"), "{e}");
+    let e = ReplayLog::open_dir(&dir.0).err().unwrap().to_string();
+    assert!(e.contains("no episodes.mcap"), "{e}");
+    std::fs::write(dir.0.join("episodes.mcap.partial"), b"x").unwrap();
+    let e = ReplayLog::open_dir(&dir.0).err().unwrap().to_string();
+    assert!(e.contains("--resume"), "{e}");
+    std::fs::write(dir.0.join("episodes.mcap"), b"not an mcap file").unwrap();
+    let e = ReplayLog::open_dir(&dir.0).err().unwrap().to_string();
+    assert!(e.contains("episodes.mcap") && e.contains("not a readable MCAP"), "{e}");
+    // A port in use.
+    write_log(&dir.0.join("episodes.mcap"), 1, 2);
+    let held = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = held.local_addr().unwrap();
+    let log = ReplayLog::open_dir(&dir.0).unwrap();
+    let e = ReplayServer::start(log, addr, ReplayOptions::default())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains(&addr.to_string()) && e.contains("in use"), "{e}");
+}
+
+#[test]
+fn live_serves_what_is_logged_while_it_is_written() {
+    let dir = TempDir::new("live");
+    let mut cfg = McapLogConfig::new(DT);
+    cfg.metadata = BTreeMap::from([("env".to_string(), "test".to_string())]);
+    let path = dir.0.join("episodes.mcap");
+    let mut log = McapLogger::create(&path, cfg).unwrap();
+    let server = log.serve_live("127.0.0.1:0".parse().unwrap()).unwrap();
+    let mut c = Client::connect(server.addr());
+    c.subscribe(&[TOPIC_EPISODE, TOPIC_TRANSFORMS]);
+    // The subscription reaches the server asynchronously: log until the first message arrives.
+    let mut e = 0;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut got = Vec::new();
+    while got.is_empty() {
+        assert!(Instant::now() < deadline, "nothing served live");
+        log_episodes(&mut log, e..e + 1, 5);
+        e += 1;
+        let (g, _) = c.collect(1);
+        got = g;
+    }
+    // From the first message on, everything logged on those topics arrives, in order.
+    log_episodes(&mut log, e..e + 3, 5);
+    got.extend(c.until_quiet());
+    let stats = server.stop();
+    log.finish().unwrap();
+    assert_eq!(stats.dropped, 0);
+    let file = ReplayLog::open(&path).unwrap();
+    let in_file = expected(&file, 0, &[TOPIC_EPISODE, TOPIC_TRANSFORMS]);
+    // At least the last three episodes: 1 reset + 5 steps of transforms and 1 summary each.
+    assert!(got.len() >= 3 * 7, "{} messages", got.len());
+    assert_eq!(got[..], in_file[in_file.len() - got.len()..]);
+    assert_eq!(stats.relayed, got.len() as u64);
+}
+
+#[test]
+fn live_with_a_client_that_never_reads_does_not_block_and_counts() {
+    let dir = TempDir::new("stalled");
+    let path = dir.0.join("episodes.mcap");
+    let mut log = McapLogger::create(&path, McapLogConfig::new(DT)).unwrap();
+    let server = log.serve_live("127.0.0.1:0".parse().unwrap()).unwrap();
+    let mut c = Client::connect(server.addr());
+    c.subscribe(&[TOPIC_TRANSFORMS]);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut e = 0;
+    while server.stats().relayed == 0 {
+        assert!(Instant::now() < deadline, "subscription never arrived");
+        log_episodes(&mut log, e..e + 1, 1);
+        e += 1;
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let before = server.stats();
+    // The client stops reading: 400 episodes of 50 steps = 20 400 transforms, more than the
+    // relay queue, the server's queue and the socket's buffers together hold.
+    log_episodes(&mut log, e..e + 2000, 50);
+    // Stopping does not hang on the stalled socket either.
+    let after = server.stop();
+    log.finish().unwrap();
+    let offered = (after.relayed + after.dropped) - (before.relayed + before.dropped);
+    assert_eq!(offered, 2000 * 51, "every transform message is relayed or counted as dropped");
+    drop(c);
+}

@@ -35,7 +35,12 @@ pub struct ReplayArgs {
 }
 
 pub fn run(args: ReplayArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
-    let addr = episode_log::live::parse_addr("ADDR", &args.addr)?;
+    let Ok(addr) = args.addr.parse::<std::net::SocketAddr>() else {
+        anyhow::bail!(
+            "ADDR {:?} is not an IP address and port such as 127.0.0.1:8765",
+            args.addr
+        );
+    };
     if !(args.speed.is_finite() && args.speed > 0.0) {
         anyhow::bail!("--speed must be a positive number, got {}", args.speed);
     }

@@ -262,7 +262,15 @@ impl Client {
     /// Collects data messages until `n` arrived (or 20 s passed); returns them and the
     /// playback states seen.
     fn collect(&mut self, n: usize) -> (Vec<(String, u64, Vec<u8>)>, Vec<PlaybackState>) {
-        let deadline = Instant::now() + Duration::from_secs(20);
+        self.collect_for(n, Duration::from_secs(20))
+    }
+
+    fn collect_for(
+        &mut self,
+        n: usize,
+        wait: Duration,
+    ) -> (Vec<(String, u64, Vec<u8>)>, Vec<PlaybackState>) {
+        let deadline = Instant::now() + wait;
         let (mut data, mut states) = (Vec::new(), Vec::new());
         while data.len() < n && Instant::now() < deadline {
             match self.next() {
@@ -434,13 +442,13 @@ fn live_serves_what_is_logged_while_it_is_written() {
     c.subscribe(&[TOPIC_EPISODE, TOPIC_TRANSFORMS]);
     // The subscription reaches the server asynchronously: log until the first message arrives.
     let mut e = 0;
-    let deadline = Instant::now() + Duration::from_secs(10);
+    let deadline = Instant::now() + Duration::from_secs(20);
     let mut got = Vec::new();
     while got.is_empty() {
         assert!(Instant::now() < deadline, "nothing served live");
         log_episodes(&mut log, e..e + 1, 5);
         e += 1;
-        let (g, _) = c.collect(1);
+        let (g, _) = c.collect_for(1, Duration::from_millis(300));
         got = g;
     }
     // From the first message on, everything logged on those topics arrives, in order.

@@ -78,7 +78,9 @@ fn mjcf_joints(model: &str) -> BTreeSet<String> {
 /// Checks a Foxglove message path such as `/sim/joints.joints[:]{name=="joint0"}.position`
 /// against the schemas; returns the names used in `{name==...}` filters.
 fn check_path(path: &str, chans: &BTreeMap<String, Schema>) -> Vec<String> {
-    let (topic, fields) = path.split_once('.').unwrap_or_else(|| panic!("{path}: no field"));
+    let (topic, fields) = path
+        .split_once('.')
+        .unwrap_or_else(|| panic!("{path}: no field"));
     let schema = chans
         .get(topic)
         .unwrap_or_else(|| panic!("{path}: topic {topic} is not a channel of the log"));
@@ -111,7 +113,10 @@ fn check_path(path: &str, chans: &BTreeMap<String, Schema>) -> Vec<String> {
             filters.push(value.trim_matches('"').to_string());
         }
     }
-    assert!(ty.is_empty(), "{path}: ends on a message, not a plottable field");
+    assert!(
+        ty.is_empty(),
+        "{path}: ends on a message, not a plottable field"
+    );
     filters
 }
 
@@ -172,7 +177,10 @@ fn check_layout(env: &str, joints_model: &str) {
     ids.sort();
     let mut configured: Vec<String> = panels.keys().cloned().collect();
     configured.sort();
-    assert_eq!(ids, configured, "{env}: panels in the tree = panels configured");
+    assert_eq!(
+        ids, configured,
+        "{env}: panels in the tree = panels configured"
+    );
 
     let three_d: Vec<&Value> = panels
         .iter()
@@ -182,7 +190,10 @@ fn check_layout(env: &str, joints_model: &str) {
     assert_eq!(three_d.len(), 1, "{env}: one 3D panel");
     assert_eq!(three_d[0]["followTf"], "world");
     for (topic, cfg) in three_d[0]["topics"].as_object().unwrap() {
-        assert!(chans.contains_key(topic), "{env}: 3D topic {topic} not in the log");
+        assert!(
+            chans.contains_key(topic),
+            "{env}: 3D topic {topic} not in the log"
+        );
         assert_eq!(cfg["visible"], true);
     }
 
@@ -192,7 +203,10 @@ fn check_layout(env: &str, joints_model: &str) {
         for path in p["paths"].as_array().unwrap() {
             let value = path["value"].as_str().unwrap();
             for name in check_path(value, &chans) {
-                assert!(joints.contains(&name), "{env}: {value}: no joint {name} in the MJCF");
+                assert!(
+                    joints.contains(&name),
+                    "{env}: {value}: no joint {name} in the MJCF"
+                );
                 joint_filters.insert(name);
             }
             plotted.insert(value.split('{').next().unwrap().to_string());

@@ -12,12 +12,19 @@ fn replay_refuses_bad_input_with_clear_errors() {
     let o = common::run(&["replay", dir.to_str().unwrap()]);
     assert!(!o.status.success());
     let e = common::stderr(&o);
-    assert!(e.contains(dir.to_str().unwrap()) && e.contains("no such folder"), "{e}");
+    assert!(
+        e.contains(dir.to_str().unwrap()) && e.contains("no such folder"),
+        "{e}"
+    );
 
     std::fs::create_dir_all(&dir).unwrap();
     let o = common::run(&["replay", dir.to_str().unwrap()]);
     assert!(!o.status.success());
-    assert!(common::stderr(&o).contains("no episodes.mcap"), "{}", common::stderr(&o));
+    assert!(
+        common::stderr(&o).contains("no episodes.mcap"),
+        "{}",
+        common::stderr(&o)
+    );
 
     let o = common::run(&["replay", dir.to_str().unwrap(), "localhost:99999"]);
     assert!(!o.status.success());
@@ -26,7 +33,11 @@ fn replay_refuses_bad_input_with_clear_errors() {
 
     let o = common::run(&["replay", dir.to_str().unwrap(), "--speed", "0"]);
     assert!(!o.status.success());
-    assert!(common::stderr(&o).contains("--speed"), "{}", common::stderr(&o));
+    assert!(
+        common::stderr(&o).contains("--speed"),
+        "{}",
+        common::stderr(&o)
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -34,8 +45,16 @@ fn replay_refuses_bad_input_with_clear_errors() {
 fn replay_serves_a_trained_run_and_names_a_port_in_use() {
     let dir = common::scratch("offbpg-replay", "served");
     let o = common::run(&[
-        "train", "--env", "pendulum", "--budget", "5", "--log-every", "1", "--out",
-        dir.to_str().unwrap(), "-q",
+        "train",
+        "--env",
+        "pendulum",
+        "--budget",
+        "5",
+        "--log-every",
+        "1",
+        "--out",
+        dir.to_str().unwrap(),
+        "-q",
     ]);
     assert!(o.status.success(), "{}", common::stderr(&o));
     // A port in use.
@@ -57,7 +76,10 @@ fn replay_serves_a_trained_run_and_names_a_port_in_use() {
     let mut line = String::new();
     let mut out = BufReader::new(child.stdout.take().unwrap());
     out.read_line(&mut line).unwrap();
-    assert!(line.contains("episodes.mcap") && line.contains("ws://127.0.0.1:"), "{line}");
+    assert!(
+        line.contains("episodes.mcap") && line.contains("ws://127.0.0.1:"),
+        "{line}"
+    );
     let port = line.split("ws://127.0.0.1:").nth(1).unwrap();
     let port: u16 = port.split(' ').next().unwrap().parse().unwrap();
     assert!(std::net::TcpStream::connect(("127.0.0.1", port)).is_ok());

@@ -59,11 +59,11 @@ mod tests;
 
 pub use error::{LogError, StepLabel};
 pub use live::{LiveServer, LiveStats};
-pub use replay::{ReplayLog, ReplayOptions, ReplayServer};
 pub use logger::{
     EpisodeSummary, IterationSummary, LogLevel, McapLogConfig, McapLogStats, McapLogger, StepRecord,
 };
 pub use messages::foxglove_quat;
+pub use replay::{ReplayLog, ReplayOptions, ReplayServer};
 pub use scene::{Geom, GeomKind, Pose, Scene};
 pub use sink::partial_path;
 

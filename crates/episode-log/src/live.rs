@@ -28,8 +28,8 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
 use foxglove::{
-    ChannelBuilder, ChannelId, Context, FoxgloveError, Metadata, PartialMetadata, RawChannel,
-    Sink, SinkId, WebSocketServerHandle,
+    ChannelBuilder, ChannelId, Context, FoxgloveError, Metadata, PartialMetadata, RawChannel, Sink,
+    SinkId, WebSocketServerHandle,
 };
 
 use crate::error::LogError;

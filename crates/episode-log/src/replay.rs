@@ -29,7 +29,9 @@ use foxglove::websocket::{
     Capability, PlaybackCommand, PlaybackControlRequest, PlaybackState, PlaybackStatus,
     ServerListener,
 };
-use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServerHandle};
+use foxglove::{
+    ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServerHandle,
+};
 use mcap::read::Summary;
 use mcap::records::ChunkIndex;
 
@@ -80,7 +82,10 @@ impl ReplayLog {
             return Err(bad(dir, "no such folder"));
         }
         if !dir.is_dir() {
-            return Err(bad(dir, "not a folder (give the run's folder, e.g. logs/reacher-bpg-0)"));
+            return Err(bad(
+                dir,
+                "not a folder (give the run's folder, e.g. logs/reacher-bpg-0)",
+            ));
         }
         let path = dir.join(EPISODES_FILE);
         if !path.is_file() {
@@ -112,7 +117,11 @@ impl ReplayLog {
             return Err(bad(path, "the MCAP file has messages but no chunk index"));
         }
         chunks.sort_by_key(|c| (c.message_start_time, c.chunk_start_offset));
-        let start_ns = chunks.iter().map(|c| c.message_start_time).min().unwrap_or(0);
+        let start_ns = chunks
+            .iter()
+            .map(|c| c.message_start_time)
+            .min()
+            .unwrap_or(0);
         let end_ns = chunks.iter().map(|c| c.message_end_time).max().unwrap_or(0);
         let messages = summary.stats.as_ref().map_or(0, |s| s.message_count);
         Ok(Self {
@@ -203,7 +212,8 @@ impl Cursor {
         while self.buffer.is_empty() && self.next_chunk < log.chunks.len() {
             let msgs = log.chunk(self.next_chunk)?;
             self.next_chunk += 1;
-            self.buffer.extend(msgs.into_iter().filter(|m| m.log_time >= t));
+            self.buffer
+                .extend(msgs.into_iter().filter(|m| m.log_time >= t));
         }
         Ok(())
     }
@@ -337,7 +347,11 @@ impl ReplayServer {
         for id in ids {
             let c = &log.summary.channels[&id];
             let schema = c.schema.as_ref().map(|s| {
-                Schema::new(s.name.clone(), s.encoding.clone(), s.data.clone().into_owned())
+                Schema::new(
+                    s.name.clone(),
+                    s.encoding.clone(),
+                    s.data.clone().into_owned(),
+                )
             });
             let raw = ChannelBuilder::new(c.topic.clone())
                 .message_encoding(c.message_encoding.clone())
@@ -519,7 +533,11 @@ fn play(
     }
 }
 
-fn wait<'a>(shared: &'a Shared, c: MutexGuard<'a, Control>, d: Duration) -> MutexGuard<'a, Control> {
+fn wait<'a>(
+    shared: &'a Shared,
+    c: MutexGuard<'a, Control>,
+    d: Duration,
+) -> MutexGuard<'a, Control> {
     match shared.wake.wait_timeout(c, d) {
         Ok((g, _)) => g,
         Err(p) => p.into_inner().0,

@@ -11,14 +11,19 @@ use episode_log::{
     EpisodeSummary, Geom, GeomKind, McapLogConfig, McapLogger, Pose, ReplayLog, ReplayOptions,
     ReplayServer, Scene, StepRecord, TOPIC_EPISODE, TOPIC_TRANSFORMS,
 };
-use foxglove::ws_protocol::client::{PlaybackCommand, PlaybackControlRequest, Subscribe, Subscription};
+use foxglove::websocket::PlaybackStatus;
+use foxglove::ws_protocol::client::{
+    PlaybackCommand, PlaybackControlRequest, Subscribe, Subscription,
+};
 use foxglove::ws_protocol::server::{PlaybackState, ServerMessage};
 use foxglove::ws_protocol::{BinaryMessage, JsonMessage};
-use foxglove::websocket::PlaybackStatus;
 use tungstenite::client::IntoClientRequest;
 use tungstenite::{Message, WebSocket};
 
 const DT: u64 = 20_000_000;
+
+/// A data message as received: topic, log time, payload.
+type Data = (String, u64, Vec<u8>);
 
 struct TempDir(PathBuf);
 impl TempDir {
@@ -120,7 +125,11 @@ struct Client {
 /// What the server sent, in the order received.
 #[derive(Debug)]
 enum Got {
-    Data { topic: String, log_time: u64, data: Vec<u8> },
+    Data {
+        topic: String,
+        log_time: u64,
+        data: Vec<u8>,
+    },
     State(PlaybackState),
     Time,
 }
@@ -159,7 +168,10 @@ impl Client {
     fn next(&mut self) -> Option<Got> {
         let msg = match self.ws.read() {
             Ok(m) if std::env::var("WS_DEBUG").is_ok() => {
-                eprintln!("frame: {:?}", &m.to_string().chars().take(300).collect::<String>());
+                eprintln!(
+                    "frame: {:?}",
+                    &m.to_string().chars().take(300).collect::<String>()
+                );
                 m
             }
             Ok(m) => m,
@@ -242,7 +254,7 @@ impl Client {
     }
 
     /// Collects data messages until none came for a second.
-    fn until_quiet(&mut self) -> Vec<(String, u64, Vec<u8>)> {
+    fn until_quiet(&mut self) -> Vec<Data> {
         let mut out = Vec::new();
         let mut last = Instant::now();
         while last.elapsed() < Duration::from_secs(1) {
@@ -261,15 +273,11 @@ impl Client {
 
     /// Collects data messages until `n` arrived (or 20 s passed); returns them and the
     /// playback states seen.
-    fn collect(&mut self, n: usize) -> (Vec<(String, u64, Vec<u8>)>, Vec<PlaybackState>) {
+    fn collect(&mut self, n: usize) -> (Vec<Data>, Vec<PlaybackState>) {
         self.collect_for(n, Duration::from_secs(20))
     }
 
-    fn collect_for(
-        &mut self,
-        n: usize,
-        wait: Duration,
-    ) -> (Vec<(String, u64, Vec<u8>)>, Vec<PlaybackState>) {
+    fn collect_for(&mut self, n: usize, wait: Duration) -> (Vec<Data>, Vec<PlaybackState>) {
         let deadline = Instant::now() + wait;
         let (mut data, mut states) = (Vec::new(), Vec::new());
         while data.len() < n && Instant::now() < deadline {
@@ -287,7 +295,7 @@ impl Client {
     }
 }
 
-fn expected(log: &ReplayLog, from: u64, topics: &[&str]) -> Vec<(String, u64, Vec<u8>)> {
+fn expected(log: &ReplayLog, from: u64, topics: &[&str]) -> Vec<Data> {
     let names: HashMap<u16, String> = {
         // The file's channel ids, via its messages' topics.
         let f = mcap::read::Summary::read(&std::fs::read(log.path()).unwrap())
@@ -351,7 +359,10 @@ fn replay_serves_the_log_in_order_and_seeks() {
     assert!(first.did_seek);
     assert_eq!(first.current_time, seek);
     assert_eq!(first.playback_speed, 200.0);
-    assert_eq!(first.request_id.as_deref(), Some(format!("req-{:?}", Some(seek)).as_str()));
+    assert_eq!(
+        first.request_id.as_deref(),
+        Some(format!("req-{:?}", Some(seek)).as_str())
+    );
     // The end is announced.
     let deadline = Instant::now() + Duration::from_secs(10);
     let mut ended = states.iter().any(|s| s.status == PlaybackStatus::Ended);
@@ -417,7 +428,10 @@ fn replay_errors_name_the_folder_and_file() {
     assert!(e.contains("--resume"), "{e}");
     std::fs::write(dir.0.join("episodes.mcap"), b"not an mcap file").unwrap();
     let e = ReplayLog::open_dir(&dir.0).err().unwrap().to_string();
-    assert!(e.contains("episodes.mcap") && e.contains("not a readable MCAP"), "{e}");
+    assert!(
+        e.contains("episodes.mcap") && e.contains("not a readable MCAP"),
+        "{e}"
+    );
     // A port in use.
     write_log(&dir.0.join("episodes.mcap"), 1, 2);
     let held = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
@@ -482,13 +496,17 @@ fn live_with_a_client_that_never_reads_does_not_block_and_counts() {
         std::thread::sleep(Duration::from_millis(5));
     }
     let before = server.stats();
-    // The client stops reading: 400 episodes of 50 steps = 20 400 transforms, more than the
+    // The client stops reading: 2000 episodes of 50 steps = 102 000 transforms, more than the
     // relay queue, the server's queue and the socket's buffers together hold.
     log_episodes(&mut log, e..e + 2000, 50);
     // Stopping does not hang on the stalled socket either.
     let after = server.stop();
     log.finish().unwrap();
     let offered = (after.relayed + after.dropped) - (before.relayed + before.dropped);
-    assert_eq!(offered, 2000 * 51, "every transform message is relayed or counted as dropped");
+    assert_eq!(
+        offered,
+        2000 * 51,
+        "every transform message is relayed or counted as dropped"
+    );
     drop(c);
 }

@@ -259,8 +259,11 @@ mod tests {
                 err_pred += e;
                 fraction += q / (q + e);
             }
-            let (err_pred, err_true, fraction) =
-                (err_pred / reps as f64, err_true / reps as f64, fraction / reps as f64);
+            let (err_pred, err_true, fraction) = (
+                err_pred / reps as f64,
+                err_true / reps as f64,
+                fraction / reps as f64,
+            );
             let ratio = err_pred / err_true;
             // Calibrated within a factor of 2 at the batch sizes the trainer uses; at M = 128
             // the fixed noise ratio (1e-2 of the prior scale) is below the rollout noise and

@@ -129,7 +129,7 @@ pub fn reference_controller(kind: TaskKind) -> DMatrix<f64> {
 /// lift, upper-arm roll, elbow flex, forearm roll, wrist flex, wrist roll): a pattern set by
 /// hand (large joints get large gains), then the best of a 5 × 5 search over one scale for all
 /// kp and one for all kd, scored on start seeds 5000..5200
-/// (`cargo run --release -p sim --example arm7_reference -- --grid`). Mean return −16.47 ± 0.26
+/// (`cargo run --release -p sim --example arm7_reference -- --grid`). Mean return −16.19 ± 0.26
 /// over start seeds 0..1000, against −89.2 for doing nothing.
 pub const ARM7_KP: [f64; 7] = [4.0, 4.0, 2.0, 2.0, 1.0, 1.0, 0.5];
 /// Damping gains of the arm7 servo, on q̇/10.

@@ -52,8 +52,8 @@ pub struct TaskSpec {
 /// arm7's threshold: it closes the same fraction of the gap between doing nothing and the
 /// hand-tuned reference controller as the reacher's −6.0 does on the reacher it was set on
 /// (zero −11.875, reference −4.204, over start seeds 0..1000, pre-step reward): 0.766. On arm7
-/// (zero −89.216, reference −16.469 over seeds 0..1000) that is −33.5.
-pub const ARM7_THRESHOLD: f64 = -33.5;
+/// (zero −89.216, reference −16.190 over seeds 0..1000) that is −33.3.
+pub const ARM7_THRESHOLD: f64 = -33.3;
 
 /// The defaults of the reach tasks (untuned: the reacher's rates) with `threshold`.
 const fn reach_defaults(threshold: f64) -> EnvDefaults {

@@ -42,6 +42,8 @@ enum Command {
     Compare(Box<cmd::compare::CompareCmd>),
     /// Mean return of one fixed controller over many start states, with its standard error.
     Evaluate(cmd::evaluate::EvaluateArgs),
+    /// Draw a logged episode's scene (front and top views, SVG) from its episodes.mcap.
+    RenderScene(cmd::render_scene::RenderSceneArgs),
 }
 
 fn main() -> ExitCode {
@@ -54,6 +56,7 @@ fn main() -> ExitCode {
         Command::Train(a) => cmd::train::run(*a, &ui),
         Command::Compare(a) => cmd::compare::run(*a, &ui),
         Command::Evaluate(a) => cmd::evaluate::run(a, &ui),
+        Command::RenderScene(a) => cmd::render_scene::run(a, &ui),
     };
     match result {
         Ok(code) => code,

@@ -5,6 +5,7 @@ pub mod bench;
 pub mod bench_pick;
 pub mod compare;
 pub mod evaluate;
+pub mod render_scene;
 pub mod train;
 pub mod train_run;
 

@@ -11,7 +11,10 @@
 //! A sphere primitive (an ellipsoid in general) projects to the ellipse of its projected shape
 //! matrix; a cylinder (its axis is the primitive's z, as in Foxglove) to the convex hull of its
 //! two end discs; a cube to the hull of its eight corners. Primitives are painted far to near
-//! (painter's order on their centres). Thin slabs (the log's drawing of planes) are drawn but do
+//! (painter's order on their centres, to the micrometre; at equal depth cubes, spheres, then
+//! cylinders, so that a capsule's cylinder covers the inner halves of its end spheres). Painting
+//! by centres is exact for the separate links of an arm and approximate where solids
+//! interpenetrate. Thin slabs (the log's drawing of planes) are drawn but do
 //! not set the picture's extent.
 
 use std::f64::consts::PI;
@@ -512,7 +515,17 @@ fn render(snap: &Snapshot, title: &str, view_px: f64) -> String {
                 .iter()
                 .map(|s| (dot(v.toward, s.pose.p), s, outline(v, s)))
                 .collect();
-            o.sort_by(|a, b| a.0.total_cmp(&b.0));
+            // Far to near; at equal depth (a capsule's cylinder and caps) boxes, then spheres,
+            // then cylinders, so a cylinder covers the inner halves of its caps.
+            let rank = |s: &Solid| match s.kind {
+                Kind::Cube => 0,
+                Kind::Sphere => 1,
+                Kind::Cylinder => 2,
+            };
+            o.sort_by(|a, b| {
+                let (da, db) = ((a.0 * 1e6).round(), (b.0 * 1e6).round());
+                da.total_cmp(&db).then(rank(a.1).cmp(&rank(b.1)))
+            });
             o
         })
         .collect();

@@ -44,6 +44,8 @@ enum Command {
     Evaluate(cmd::evaluate::EvaluateArgs),
     /// Serve a finished run's log over the Foxglove WebSocket, with play, pause, seek and speed.
     Replay(cmd::replay::ReplayArgs),
+    /// Draw a logged episode's scene (front and top views, SVG) from its episodes.mcap.
+    RenderScene(cmd::render_scene::RenderSceneArgs),
 }
 
 fn main() -> ExitCode {
@@ -57,6 +59,7 @@ fn main() -> ExitCode {
         Command::Compare(a) => cmd::compare::run(*a, &ui),
         Command::Evaluate(a) => cmd::evaluate::run(a, &ui),
         Command::Replay(a) => cmd::replay::run(a, &ui),
+        Command::RenderScene(a) => cmd::render_scene::run(a, &ui),
     };
     match result {
         Ok(code) => code,

@@ -6,6 +6,7 @@ pub mod bench_pick;
 pub mod compare;
 pub mod evaluate;
 pub mod replay;
+pub mod render_scene;
 pub mod train;
 pub mod train_run;
 

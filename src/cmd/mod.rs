@@ -5,8 +5,8 @@ pub mod bench;
 pub mod bench_pick;
 pub mod compare;
 pub mod evaluate;
-pub mod replay;
 pub mod render_scene;
+pub mod replay;
 pub mod train;
 pub mod train_run;
 

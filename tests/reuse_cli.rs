@@ -220,6 +220,8 @@ fn bench_pick_reports_every_size_and_rejects_bad_flags() {
         assert!(p["pick_seconds"].as_f64().unwrap() > 0.0);
         assert!(p["evaluations"].as_f64().unwrap() >= 1.0);
         assert!(p["ratio_to_rollout"].as_f64().unwrap() > 0.0);
+        let r = p["reduction"].as_f64().unwrap();
+        assert!(r > 0.0 && r <= 1.0, "variance reduction {r}");
     }
     let methods: Vec<&str> = picks
         .iter()
@@ -231,6 +233,7 @@ fn bench_pick_reports_every_size_and_rejects_bad_flags() {
         &["bench-pick", "--dim", "0"],
         &["bench-pick", "--methods", "sgd"],
         &["bench-pick", "--repeats", "0"],
+        &["bench-pick", "--tolerance", "nan"],
     ] {
         let o = run(bad);
         assert!(!o.status.success(), "{bad:?} was accepted");

@@ -33,12 +33,14 @@ fn tiny(out: &Path) -> Vec<String> {
 
 #[test]
 fn bad_flags_fail_and_write_nothing() {
-    let cases: [(&[&str], &str); 5] = [
+    let cases: [(&[&str], &str); 7] = [
         (&["--env", "cartpole"], "cartpole"),
         (&["--samples", "0"], "--samples"),
         (&["--method", "sgd"], "sgd"),
         (&["--kl=-1"], "--kl"),
         (&["--exploration", "joint"], "--exploration"),
+        (&["--sampler-tolerance=-0.1"], "--sampler-tolerance"),
+        (&["--sampler-memory", "1000"], "--sampler-memory"),
     ];
     for (i, (flags, needle)) in cases.iter().enumerate() {
         let out = scratch(&format!("bad{i}"));

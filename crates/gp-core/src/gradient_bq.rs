@@ -457,6 +457,12 @@ pub struct SeHyperSpec {
     pub sweeps: usize,
     /// Golden-section steps per coordinate.
     pub golden_steps: usize,
+    /// One length-scale shared by every input dimension (isotropic kernel; the prior then acts
+    /// once, around the mean log centre) instead of one per dimension (ARD). At d ≈ 100 a sweep
+    /// costs two one-dimensional searches instead of d + 1, for data that cannot pin d
+    /// length-scales anyway.
+    #[serde(default)]
+    pub shared: bool,
 }
 
 impl Default for SeHyperSpec {
@@ -468,6 +474,7 @@ impl Default for SeHyperSpec {
             bracket: 2.0,
             sweeps: 2,
             golden_steps: 10,
+            shared: false,
         }
     }
 }
@@ -650,9 +657,23 @@ pub fn fit_se(
     if m == 0 || y.iter().all(|v| *v == 0.0) {
         return Err(GpError::DegenerateTargets { count: m });
     }
-    let dist: Vec<DMatrix<f64>> = (0..d)
-        .map(|j| DMatrix::from_fn(m, m, |a, b| (inputs[a][j] - inputs[b][j]).powi(2)))
+    // Length-scale groups: one per dimension (ARD), or a single shared one.
+    let groups: Vec<Vec<usize>> = if spec.shared {
+        vec![(0..d).collect()]
+    } else {
+        (0..d).map(|j| vec![j]).collect()
+    };
+    let dist: Vec<DMatrix<f64>> = groups
+        .iter()
+        .map(|g| {
+            DMatrix::from_fn(m, m, |a, b| {
+                g.iter()
+                    .map(|&j| (inputs[a][j] - inputs[b][j]).powi(2))
+                    .sum()
+            })
+        })
         .collect();
+    let ng = groups.len();
     let mut prof = Profile { dist, y, evals: 0 };
     let (llo, lhi) = (
         spec.lengthscale_bounds.0.ln(),
@@ -662,24 +683,27 @@ pub fn fit_se(
         spec.noise_ratio_bounds.0.ln(),
         spec.noise_ratio_bounds.1.ln(),
     );
-    let centre: Vec<f64> = prior_center.iter().map(|l| l.ln()).collect();
+    let mean_log = |v: &DVector<f64>, g: &[usize]| -> f64 {
+        g.iter().map(|&j| v[j].ln()).sum::<f64>() / g.len() as f64
+    };
+    let centre: Vec<f64> = groups.iter().map(|g| mean_log(prior_center, g)).collect();
     let tau2 = spec.prior_log_std * spec.prior_log_std;
     let prior = |t: &[f64]| -> f64 {
         if tau2.is_finite() {
-            -0.5 * (0..d).map(|j| (t[j] - centre[j]).powi(2)).sum::<f64>() / tau2
+            -0.5 * (0..ng).map(|j| (t[j] - centre[j]).powi(2)).sum::<f64>() / tau2
         } else {
             0.0
         }
     };
-    let mut t: Vec<f64> = start_lengthscales
+    let mut t: Vec<f64> = groups
         .iter()
-        .map(|l| l.ln().clamp(llo, lhi))
+        .map(|g| mean_log(start_lengthscales, g).clamp(llo, lhi))
         .collect();
     let mut r = start_noise_ratio.ln().clamp(rlo, rhi);
     let s_full = prof.scaled_sum(&t, None);
     let mut best = prof.eval(&s_full, r.exp()).0 + prior(&t);
     for _ in 0..spec.sweeps {
-        for j in 0..d {
+        for j in 0..ng {
             let rest = prof.scaled_sum(&t, Some(j));
             let dj = prof.dist[j].clone();
             let lo = (t[j] - spec.bracket).max(llo);
@@ -715,7 +739,11 @@ pub fn fit_se(
     }
     Ok(SeFit {
         amplitude: a,
-        lengthscales: DVector::from_iterator(d, t.iter().map(|v| v.exp())),
+        lengthscales: if spec.shared {
+            DVector::from_element(d, t[0].exp())
+        } else {
+            DVector::from_iterator(d, t.iter().map(|v| v.exp()))
+        },
         noise_var: lam * a,
         log_marginal_likelihood: lml,
         evaluations: prof.evals,
@@ -964,6 +992,51 @@ mod tests {
             assert!(q.weighted_trace() < before);
             assert!((q.weighted_trace() - pick.variance).abs() < 1e-10);
         }
+    }
+
+    #[test]
+    fn shared_fit_finds_the_isotropic_scale_with_a_fraction_of_the_evaluations() {
+        // y = sin(|x|·a) in 12 dimensions, every direction alike: one shared ℓ fits it.
+        let d = 12;
+        let mut rng = StdRng::seed_from_u64(4);
+        let meas = GaussianMeasure::standard(d).unwrap();
+        let xs: Vec<DVector<f64>> = (0..50).map(|_| meas.sample(&mut rng)).collect();
+        let y = DVector::from_iterator(50, xs.iter().map(|x| (0.6 * x.sum()).sin()));
+        let start = DVector::from_element(d, 1.0);
+        let ard = SeHyperSpec::default();
+        let shared = SeHyperSpec {
+            shared: true,
+            ..Default::default()
+        };
+        let fa = fit_se(&xs, &y, &start, 0.1, &start, &ard).unwrap();
+        let fs = fit_se(&xs, &y, &start, 0.1, &start, &shared).unwrap();
+        let l0 = fs.lengthscales[0];
+        assert!(
+            fs.lengthscales.iter().all(|l| *l == l0),
+            "{}",
+            fs.lengthscales
+        );
+        assert!(
+            fs.evaluations * 4 < fa.evaluations,
+            "{} vs {}",
+            fs.evaluations,
+            fa.evaluations
+        );
+        // Its likelihood is the GP's and better than the start's.
+        let k = SquaredExponential::new(fs.amplitude, fs.lengthscales.clone()).unwrap();
+        let gp = GpPosterior::with_points(k, fs.noise_var, &xs).unwrap();
+        let lml = gp.log_marginal_likelihood(&y).unwrap();
+        assert!((lml - fs.log_marginal_likelihood).abs() < 1e-8);
+        let gp0 = GpPosterior::with_points(
+            SquaredExponential::new(1.0, start.clone()).unwrap(),
+            0.1,
+            &xs,
+        )
+        .unwrap();
+        assert!(gp0.log_marginal_likelihood(&y).unwrap() < lml);
+        // The signal moves along the diagonal at rate 0.6√d per unit: ℓ well above the
+        // 0.01 floor and below the 100 ceiling.
+        assert!(l0 > 0.3 && l0 < 30.0, "{l0}");
     }
 
     #[test]

@@ -157,6 +157,21 @@ pub fn run(args: BenchPickArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
                 r.reduction
             ));
         }
+        if !report.se_fits.is_empty() {
+            ui.result("off-bpg-se's length-scale fit (best of the repeats):");
+            ui.result("| M | length-scales | fit (ms) | likelihood evaluations | fit / rollout |");
+            ui.result("|---:|---|---:|---:|---:|");
+            for f in &report.se_fits {
+                ui.result(&format!(
+                    "| {} | {} | {:.2} | {} | {:.1} |",
+                    f.m,
+                    if f.shared { "shared" } else { "ARD" },
+                    f.fit_seconds * 1e3,
+                    f.evaluations,
+                    f.ratio_to_rollout
+                ));
+            }
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -164,6 +164,9 @@ pub struct CompareArgs {
     /// Active sampler: L-BFGS memory of each start's descent [default: 0, steepest descent].
     #[arg(long, value_name = "PAIRS", help_heading = "Methods")]
     pub sampler_memory: Option<usize>,
+    /// off-bpg-se: one SE length-scale shared by every weight instead of one per weight (ARD).
+    #[arg(long, help_heading = "Methods")]
+    pub shared_lengthscale: bool,
     /// Past rollouts kept in the BQ design by off-bpg, bpg and off-bpg-se (parameter
     /// exploration) [default: off-bpg-se 100, others 0]; the other methods ignore it.
     #[arg(long, value_name = "N", help_heading = "Methods")]
@@ -305,6 +308,9 @@ fn build_configs(args: &CompareArgs, env: &str) -> anyhow::Result<Vec<TrainConfi
             }
             if let Some(v) = args.sampler_memory {
                 c.sampler_memory = v;
+            }
+            if args.shared_lengthscale {
+                c.shared_lengthscale = true;
             }
             let spec = registry::spec(m);
             if let Some(v) = args.reuse {

@@ -85,7 +85,7 @@ pub struct TrainArgs {
         "log_every", "log_max_mib", "update", "kl", "step_size", "init_std", "min_std", "fixed_std", "shared_starts", "eval_episodes",
         "screen_episodes", "screen_z", "screen_gap",
         "eval_every", "threshold", "keep_going", "bq_model", "bq_noise", "trust_region",
-        "sampler_starts", "sampler_steps", "sampler_tolerance", "sampler_memory", "ars_directions", "ars_top", "ars_step", "ars_noise",
+        "sampler_starts", "sampler_steps", "sampler_tolerance", "sampler_memory", "shared_lengthscale", "ars_directions", "ars_top", "ars_step", "ars_noise",
         "reuse", "reward_timing", "tip_site",
     ])]
     pub resume: Option<PathBuf>,
@@ -202,6 +202,11 @@ pub struct TrainArgs {
     #[arg(help_heading = heading::SAMPLER)]
     #[arg(long, value_name = "PAIRS")]
     pub sampler_memory: Option<usize>,
+    /// off-bpg-se: fit one SE length-scale shared by every weight instead of one per weight
+    /// (ARD); at d ≈ 100 the fit then costs two one-dimensional searches instead of d + 1.
+    #[arg(help_heading = heading::METHOD)]
+    #[arg(long)]
+    pub shared_lengthscale: bool,
     /// ARS: directions per update (2 rollouts each) [default: per task].
     #[arg(help_heading = heading::ARS)]
     #[arg(long)]
@@ -302,6 +307,9 @@ impl TrainArgs {
         }
         if let Some(v) = self.sampler_memory {
             c.sampler_memory = v;
+        }
+        if self.shared_lengthscale {
+            c.shared_lengthscale = true;
         }
         if let Some(v) = self.ars_directions {
             c.ars_directions = v;

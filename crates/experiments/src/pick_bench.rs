@@ -25,7 +25,7 @@
 use std::time::Instant;
 
 use gp_core::{
-    ActiveSampler, GaussianMeasure, GradientBq, SamplerConfig, SquaredExponential,
+    fit_se, ActiveSampler, GaussianMeasure, GradientBq, SamplerConfig, SquaredExponential,
     VarianceObjective, WhitenedModel1,
 };
 use nalgebra::DVector;
@@ -114,6 +114,57 @@ pub struct PickReport {
     /// Its length in environment steps.
     pub rollout_env_steps: usize,
     pub picks: Vec<PickRow>,
+    /// off-bpg-se's hyperparameter fit on each design, ARD and shared (when off-bpg-se is
+    /// measured).
+    pub se_fits: Vec<FitRow>,
+}
+
+/// One fit of off-bpg-se's length-scales and noise ratio (its settings in `train`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FitRow {
+    pub m: usize,
+    /// One length-scale shared by every weight (else one per weight, ARD).
+    pub shared: bool,
+    /// Seconds of one fit (best of `repeats`).
+    pub fit_seconds: f64,
+    /// Likelihood evaluations of the fit.
+    pub evaluations: usize,
+    /// fit_seconds / rollout_seconds.
+    pub ratio_to_rollout: f64,
+}
+
+/// Time off-bpg-se's fit on `points`, with smooth standardised targets.
+fn time_fit(
+    points: &[DVector<f64>],
+    s: f64,
+    shared: bool,
+    repeats: usize,
+) -> Result<(f64, usize), ExperimentError> {
+    let d = points[0].len();
+    let raw: Vec<f64> = points
+        .iter()
+        .map(|p| (p.iter().sum::<f64>() / (d as f64).sqrt()).sin())
+        .collect();
+    let y = DVector::from_vec(train::stats::standardise(&raw));
+    let l0 = DVector::from_element(d, train::estimator::se::LENGTHSCALE_FACTOR * s);
+    let spec = train::estimator::se::hyper_spec(shared);
+    let mut best = f64::INFINITY;
+    let mut evals = 0;
+    for _ in 0..repeats.max(1) {
+        let t = Instant::now();
+        let fit = fit_se(
+            points,
+            &y,
+            &l0,
+            train::estimator::se::INITIAL_NOISE_RATIO,
+            &l0,
+            &spec,
+        )
+        .map_err(gp)?;
+        best = best.min(t.elapsed().as_secs_f64());
+        evals = fit.evaluations;
+    }
+    Ok((best, evals))
 }
 
 fn sim_err(e: sim::SimError) -> ExperimentError {
@@ -223,6 +274,7 @@ impl PickBench {
             GaussianMeasure::new(DVector::zeros(d), DVector::from_element(d, s)).map_err(gp)?;
         let standard = GaussianMeasure::standard(d).map_err(gp)?;
         let mut rows = Vec::new();
+        let mut fits = Vec::new();
         for &m in &self.sizes {
             let mut rng = stream(self.seed, Purpose::Explore, m as u64);
             let points: Vec<DVector<f64>> = (0..m).map(|_| measure.sample(&mut rng)).collect();
@@ -259,6 +311,18 @@ impl PickBench {
                 progress(&row);
                 rows.push(row);
             }
+            if self.methods.contains(&PickMethod::OffBpgSe) {
+                for shared in [false, true] {
+                    let (secs, evaluations) = time_fit(&points, s, shared, self.repeats)?;
+                    fits.push(FitRow {
+                        m,
+                        shared,
+                        fit_seconds: secs,
+                        evaluations,
+                        ratio_to_rollout: secs / rollout_seconds,
+                    });
+                }
+            }
         }
         Ok(PickReport {
             dim: d,
@@ -269,6 +333,7 @@ impl PickBench {
             rollout_seconds,
             rollout_env_steps,
             picks: rows,
+            se_fits: fits,
         })
     }
 }

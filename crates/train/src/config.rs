@@ -100,6 +100,9 @@ pub struct TrainConfig {
     /// Active sampler: L-BFGS memory of each start's descent (0: normalised steepest descent).
     #[serde(default)]
     pub sampler_memory: usize,
+    /// off-bpg-se: one SE length-scale shared by every weight instead of one per weight (ARD).
+    #[serde(default)]
+    pub shared_lengthscale: bool,
     /// ARS: directions per iteration, how many best are kept, step size, perturbation scale.
     pub ars_directions: usize,
     pub ars_top: usize,

@@ -48,6 +48,7 @@ impl TrainConfig {
             sampler_steps: 50,
             sampler_tolerance: 0.0,
             sampler_memory: 0,
+            shared_lengthscale: false,
             ars_directions: d.ars_directions,
             ars_top: d.ars_top,
             ars_step: d.ars_step,

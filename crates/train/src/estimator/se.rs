@@ -66,9 +66,11 @@ pub fn apply_defaults(c: &mut TrainConfig) {
     c.trust_region = DEFAULT_TRUST_REGION;
 }
 
-/// The length-scale search of `off-bpg-se`.
-pub fn hyper_spec() -> SeHyperSpec {
+/// The length-scale search of `off-bpg-se`: one length-scale per weight (ARD), or one shared
+/// by all (`shared`, `--shared-lengthscale`).
+pub fn hyper_spec(shared: bool) -> SeHyperSpec {
     SeHyperSpec {
+        shared,
         lengthscale_bounds: (1e-2, 1e2),
         noise_ratio_bounds: (1e-3, 10.0),
         prior_log_std: 1.0,
@@ -91,6 +93,8 @@ pub struct SeSettings {
     pub track_std: bool,
     /// Follow the gradient in log s too (otherwise s stays fixed, as in GIBO).
     pub learn_std: bool,
+    /// One length-scale shared by every weight instead of one per weight.
+    pub shared_lengthscale: bool,
 }
 
 impl SeSettings {
@@ -108,6 +112,7 @@ impl SeSettings {
             lengthscale: LENGTHSCALE_FACTOR * c.init_std,
             track_std: TRACK_STD,
             learn_std: true,
+            shared_lengthscale: c.shared_lengthscale,
         }
     }
 }
@@ -303,7 +308,7 @@ impl Estimator for OffBpgSe {
             &self.lengthscales(n),
             self.noise_ratio(),
             &centre,
-            &hyper_spec(),
+            &hyper_spec(self.settings.shared_lengthscale),
         ) {
             Ok(f) => Some(f),
             // All returns equal: no direction, keep the hyperparameters.

@@ -299,3 +299,89 @@ impl Drop for LiveServer {
         self.shutdown();
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A sink that takes everything (stands for a subscribed client).
+    struct Taker(SinkId);
+    impl Sink for Taker {
+        fn id(&self) -> SinkId {
+            self.0
+        }
+        fn log(&self, _: &RawChannel, _: &[u8], _: &Metadata) -> Result<(), FoxgloveError> {
+            Ok(())
+        }
+        fn auto_subscribe(&self) -> bool {
+            false
+        }
+    }
+
+    fn tap(capacity: usize) -> (Arc<Tap>, Receiver<Queued>, Arc<Context>) {
+        let server_ctx = Context::new();
+        let (tx, rx) = sync_channel(capacity);
+        let tap = Arc::new(Tap {
+            id: SinkId::next(),
+            server_ctx: server_ctx.clone(),
+            mirrors: Mutex::new(HashMap::new()),
+            queue: Mutex::new(Some(tx)),
+            relayed: AtomicU64::new(0),
+            dropped: AtomicU64::new(0),
+        });
+        (tap, rx, server_ctx)
+    }
+
+    #[test]
+    fn a_full_relay_queue_drops_and_counts_and_unwatched_topics_cost_nothing() {
+        let log_ctx = Context::new();
+        let watched = ChannelBuilder::new("/watched")
+            .message_encoding("raw")
+            .context(&log_ctx)
+            .build_raw()
+            .unwrap();
+        let unwatched = ChannelBuilder::new("/unwatched")
+            .message_encoding("raw")
+            .context(&log_ctx)
+            .build_raw()
+            .unwrap();
+        let (tap, rx, server_ctx) = tap(3);
+        log_ctx.add_sink(tap.clone());
+        let mirrors = tap.mirrors.lock().unwrap().clone();
+        assert_eq!(mirrors.len(), 2, "every log channel is mirrored");
+        // Nobody subscribed: nothing is queued or counted.
+        for i in 0..5u8 {
+            watched.log_with_meta(
+                &[i],
+                PartialMetadata {
+                    log_time: Some(i.into()),
+                },
+            );
+        }
+        assert_eq!(
+            (
+                tap.relayed.load(Ordering::Relaxed),
+                tap.dropped.load(Ordering::Relaxed)
+            ),
+            (0, 0)
+        );
+        // A subscriber on the server side of /watched only.
+        let taker = Arc::new(Taker(SinkId::next()));
+        server_ctx.add_sink(taker.clone());
+        server_ctx.subscribe_channels(taker.0, &[mirrors[&watched.id()].id()]);
+        for i in 0..10u8 {
+            watched.log_with_meta(
+                &[i],
+                PartialMetadata {
+                    log_time: Some(100 + u64::from(i)),
+                },
+            );
+            unwatched.log(&[i]);
+        }
+        // The queue holds 3 (nobody drains it here): 3 relayed, 7 dropped, none for /unwatched.
+        assert_eq!(tap.relayed.load(Ordering::Relaxed), 3);
+        assert_eq!(tap.dropped.load(Ordering::Relaxed), 7);
+        let queued: Vec<(Vec<u8>, u64)> = rx.try_iter().map(|q| (q.data, q.log_time)).collect();
+        assert_eq!(queued, [(vec![0], 100), (vec![1], 101), (vec![2], 102)]);
+    }
+}

@@ -1,7 +1,8 @@
 //! The Foxglove layouts in `foxglove/` are valid layout JSON, and every topic and message path
 //! they reference exists in a real log of their task: the topic is a channel of the file and
 //! each field of the path is a field of the channel's protobuf schema (read from the
-//! FileDescriptorSet stored in the file); joint filters name joints of the task's MJCF.
+//! FileDescriptorSet stored in the file); joint filters name joints the log's `/sim/joints`
+//! carries, which are joints of the task's MJCF.
 
 mod common;
 
@@ -61,6 +62,20 @@ fn channels(path: &Path) -> BTreeMap<String, Schema> {
             )
         })
         .collect()
+}
+
+/// Joint names in the first `/sim/joints` message of a log.
+fn logged_joint_names(path: &Path) -> BTreeSet<String> {
+    let bytes = std::fs::read(path).unwrap();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == "/sim/joints" {
+            let js =
+                <foxglove::messages::JointStates as foxglove::Decode>::decode(&m.data[..]).unwrap();
+            return js.joints.into_iter().map(|j| j.name).collect();
+        }
+    }
+    panic!("{}: no /sim/joints message", path.display());
 }
 
 /// Joint names declared in an MJCF file.
@@ -154,22 +169,15 @@ fn check_layout(env: &str, joints_model: &str) {
         "-q",
     ]);
     assert!(o.status.success(), "{}", common::stderr(&o));
-    let mut chans = channels(&out.join("episodes.mcap"));
+    let log = out.join("episodes.mcap");
+    let chans = channels(&log);
+    let logged_joints = logged_joint_names(&log);
     let _ = std::fs::remove_dir_all(&out);
-    // Joint states come from the foxglove SDK's own schema; a log written before the trainer
-    // supplies joint states has no /sim/joints channel, so its schema is taken from the SDK.
-    if !chans.contains_key("/sim/joints") {
-        let s = <foxglove::messages::JointStates as foxglove::Encode>::get_schema().unwrap();
-        let set = FileDescriptorSet::decode(&s.data[..]).unwrap();
-        chans.insert(
-            "/sim/joints".into(),
-            Schema {
-                root: format!(".{}", s.name),
-                types: load_types(&set),
-            },
-        );
-    }
     let joints = mjcf_joints(joints_model);
+    assert!(
+        logged_joints.is_subset(&joints) && !logged_joints.is_empty(),
+        "{env}: /sim/joints names {logged_joints:?} vs the MJCF's {joints:?}"
+    );
 
     let panels = layout["configById"].as_object().unwrap();
     let mut ids = Vec::new();

@@ -1,7 +1,7 @@
 // Reads a training log with the TypeScript MCAP library Foxglove and Lichtblick use
 // (@mcap/core, zstd through @mcap/support), decodes every message of every channel with the
-// protobuf FileDescriptorSet stored as its schema, and checks counts, stamps and a transform
-// that the reacher's MJCF fixes.
+// protobuf FileDescriptorSet stored as its schema, and checks counts, stamps, joint names and
+// a transform that the reacher's MJCF fixes.
 import { test } from "node:test";
 import assert from "node:assert/strict";
 import { execFileSync } from "node:child_process";
@@ -59,7 +59,7 @@ test("a reacher training log reads and decodes with @mcap/core", async (t) => {
     decoders.set(id, { topic: channel.topic, type });
   }
   const topics = [...decoders.values()].map((d) => d.topic).sort();
-  for (const topic of ["/rl/episode", "/rl/step", "/sim/scene", "/sim/transforms", "/train/iteration"]) {
+  for (const topic of ["/rl/episode", "/rl/step", "/sim/joints", "/sim/scene", "/sim/transforms", "/train/iteration"]) {
     assert.ok(topics.includes(topic), `no ${topic} in ${topics}`);
   }
 
@@ -86,6 +86,13 @@ test("a reacher training log reads and decodes with @mcap/core", async (t) => {
   assert.equal(counts.get("/train/iteration"), summary.iterations);
   // One transform message per step plus one at each reset.
   assert.equal(counts.get("/sim/transforms"), summary.env_steps + summary.rollouts);
+
+  // Joint states: one per step, the MJCF's joints by name.
+  assert.equal(counts.get("/sim/joints"), summary.env_steps);
+  for (const { obj } of byTopic.get("/sim/joints")) {
+    assert.deepEqual(obj.joints.map((j) => j.name), ["joint0", "joint1", "target_x", "target_y"]);
+    assert.ok(obj.joints.every((j) => Number.isFinite(j.position) && Number.isFinite(j.velocity)));
+  }
 
   // Episodes: indices 0.., lengths summing to the steps, finite returns.
   const episodes = byTopic.get("/rl/episode").map((e) => e.obj);

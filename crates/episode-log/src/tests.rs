@@ -1167,16 +1167,23 @@ fn size_experiment() {
     eprintln!("uncompressed payload bytes per topic: {per_topic:?}");
     let q = |x: f64, res: f64| (x / res).round() * res;
     let only_topic = std::env::var("ONLY").unwrap_or_default();
+    // Settings: LEVEL (zstd, 0 = default), QUANT (grid of poses and joint positions; joint
+    // velocities and efforts get 64 × QUANT), OBSQ (grid of observations and actions),
+    // PARENTS ("child=parent,..." to send transforms relative to the parent body), NOFLUSH
+    // (chunks by size only), ONLY (keep only this topic besides scene and transforms).
+    let env_f = |k: &str| std::env::var(k).ok().and_then(|s| s.parse::<f64>().ok());
     let noflush = std::env::var("NOFLUSH").is_ok();
-    let qq: f64 = std::env::var("QUANT")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(1.0 / 1048576.0);
-    let oq: f64 = std::env::var("OBSQ")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(1.0 / 16384.0);
-    for (level, quant, relative, obsq) in [(0u32, qq, true, oq)] {
+    let level = env_f("LEVEL").unwrap_or(0.0) as u32;
+    let quant = env_f("QUANT").unwrap_or(0.0);
+    let obsq = env_f("OBSQ").unwrap_or(0.0);
+    let parents: BTreeMap<String, String> = std::env::var("PARENTS")
+        .unwrap_or_default()
+        .split(',')
+        .filter_map(|kv| kv.split_once('='))
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+    let relative = !parents.is_empty();
+    {
         let mut world: BTreeMap<String, ([f64; 3], [f64; 4])> = BTreeMap::new();
         let mut sent: BTreeMap<String, ([f64; 3], [f64; 4])> = BTreeMap::new();
         let out = std::env::temp_dir().join("offbpg-size-exp.mcap");
@@ -1233,11 +1240,8 @@ fn size_experiment() {
                             );
                         }
                         if relative {
-                            let parent = |c: &str| match c {
-                                "body1" => "body0",
-                                "fingertip" => "body1",
-                                _ => "world",
-                            };
+                            let parent =
+                                |c: &str| parents.get(c).map_or(ROOT_FRAME, |p| p.as_str());
                             let mut keep = Vec::new();
                             for mut t in m.transforms.clone() {
                                 let p = parent(&t.child_frame_id);

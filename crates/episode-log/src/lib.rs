@@ -36,6 +36,14 @@
 //! [`McapLogger::finish`] succeeded (summary, indexes and footer written, data flushed and synced).
 //! A logger dropped without `finish` (an error, a panic) removes its `.partial` file, unless a
 //! [`McapLogger::sync_point`] was taken: then [`recover::close_prefix`] closes it at that point.
+//! [`McapLogger::resume`] continues such a closed (or a finished) log in a new file that starts
+//! with the same bytes, so that a run interrupted any number of times ends with the one log an
+//! uninterrupted run writes.
+//!
+//! # Size
+//! Values for viewing are rounded to a display grid ([`messages::POSE_RESOLUTION`],
+//! [`messages::VALUE_RESOLUTION`]); [`McapLogConfig::max_bytes`] thins out the logged steps
+//! as the file grows.
 //!
 //! # Modules
 //! - [`sink`]: the file's lifecycle (`.partial`, schemas and channels, finish and rename);

@@ -230,7 +230,8 @@ fn a_logged_arm7_episode_has_every_geom_and_the_target_and_renders() {
     check("pedestal", [0.0, 0.0, -0.4], [0.0, 0.0, -0.12], 0.07);
 
     // The target: a sphere in its own frame, placed at the reset on the episode's goal (the
-    // observation's target entries, single precision).
+    // observation's target entries). The log rounds observations to a 2^-14 grid and poses to
+    // a 2^-20 grid, so they agree to half an observation step.
     let t = entity("target");
     assert!(close(v3(&t.spheres[0].size), [0.04; 3], 1e-9));
     let tf = reset
@@ -239,7 +240,11 @@ fn a_logged_arm7_episode_has_every_geom_and_the_target_and_renders() {
         .find(|t| t.child_frame_id == "target")
         .expect("a transform for the target");
     let goal = [obs[14] as f64, obs[15] as f64, obs[16] as f64];
-    assert!(close(v3(&tf.translation), goal, 1e-6), "{tf:?} vs {goal:?}");
+    let half_step = 0.5 * 2f64.powi(-14) + 0.5 * 2f64.powi(-20);
+    assert!(
+        close(v3(&tf.translation), goal, half_step),
+        "{tf:?} vs {goal:?}"
+    );
     // Every moving body has a transform at the reset.
     for b in &bodies[1..] {
         assert!(

@@ -107,6 +107,10 @@ pub struct CompareArgs {
     /// posterior's signal-to-noise ratio).
     #[arg(long, help_heading = "Methods")]
     pub update: Option<String>,
+    /// How the gradient methods learn the std: score (from the estimate) or path (the mean
+    /// steps' path length) [default: per task and method].
+    #[arg(long, value_name = "score|path", help_heading = "Methods")]
+    pub std_rule: Option<String>,
     /// Reacher reward: distance after the physics step (post, Gymnasium Reacher-v5) or before
     /// it (pre, the v2/v4 convention of published SAC/TD3 curves).
     #[arg(
@@ -253,6 +257,9 @@ fn build_configs(args: &CompareArgs, env: &str) -> anyhow::Result<Vec<TrainConfi
             }
             if let Some(u) = &args.update {
                 c.update = u.parse()?;
+            }
+            if let Some(r) = &args.std_rule {
+                c.std_rule = r.parse()?;
             }
             if let Some(v) = args.budget {
                 c.budget = v;

@@ -134,6 +134,12 @@ pub struct TrainArgs {
     #[arg(help_heading = heading::UPDATE)]
     #[arg(long)]
     pub fixed_std: bool,
+    /// How the std is learned: score (from the estimate's std components, with the mean) or
+    /// path (the whole step to the mean, the std by the mean steps' path length, as CMA-ES's
+    /// step-size control) [default: per task and method].
+    #[arg(help_heading = heading::UPDATE)]
+    #[arg(long, value_name = "score|path")]
+    pub std_rule: Option<String>,
     /// All episodes of a batch start from the same start state (common random numbers).
     #[arg(help_heading = heading::METHOD)]
     #[arg(long)]
@@ -271,6 +277,9 @@ impl TrainArgs {
         }
         c.min_std = self.min_std;
         c.adapt_std = !self.fixed_std;
+        if let Some(r) = &self.std_rule {
+            c.std_rule = r.parse()?;
+        }
         c.shared_starts = self.shared_starts;
         if let Some(v) = self.eval_episodes {
             c.eval_episodes = v;

@@ -252,6 +252,9 @@ pub fn validate(ckpt: &Checkpoint, task: &dyn Task) -> Result<(), String> {
     c.validate_numbers()
         .map_err(|e| format!("its configuration: {e}"))?;
     check_policy(&s.policy, c, task)?;
+    if !s.std_path.is_empty() {
+        len_is("std_path", &s.std_path, s.policy.mean.len())?;
+    }
     for (what, v) in [
         ("iteration", s.iteration as u64),
         ("rollouts", s.rollouts as u64),

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-pub use crate::vocab::{Exploration, Method, UpdateRule};
+pub use crate::vocab::{Exploration, Method, StdRule, UpdateRule};
 
 fn default_tip_site() -> String {
     sim::tasks::DEFAULT_TIP_SITE.to_string()
@@ -61,6 +61,10 @@ pub struct TrainConfig {
     /// Learn the exploration std too (false: only the mean moves; the whole KL budget of a
     /// natural step goes to it).
     pub adapt_std: bool,
+    /// How the std is learned when it is (`adapt_std`): from the estimate's std components
+    /// (`score`) or by the mean steps' path length (`path`). Absent in older configs: `score`.
+    #[serde(default)]
+    pub std_rule: StdRule,
     /// Held-out evaluation episodes of the full set, on which the threshold is judged.
     pub eval_episodes: usize,
     /// Screen: an evaluation runs the first `screen_episodes` held-out starts, then doubles

@@ -46,4 +46,4 @@ pub use error::TrainError;
 pub use trainer::{
     Checkpoint, CurvePoint, IterationReport, Observer, RunEnd, Summary, TrainState, Trainer,
 };
-pub use vocab::{Exploration, Method, UpdateRule};
+pub use vocab::{Exploration, Method, StdRule, UpdateRule};

@@ -33,6 +33,7 @@ impl TrainConfig {
             init_std: d.init_std,
             min_std: 1e-3,
             adapt_std: true,
+            std_rule: crate::vocab::StdRule::Score,
             shared_starts: false,
             eval_episodes: d.eval_episodes,
             screen_episodes: d.screen_episodes,

@@ -82,6 +82,10 @@ pub struct TrainState {
     /// Learning rollouts at the last evaluation that went past the screen's first stage.
     #[serde(default)]
     pub last_deep_eval: Option<usize>,
+    /// The path of the path-length std rule (`--std-rule path`; empty otherwise and in older
+    /// checkpoints).
+    #[serde(default)]
+    pub std_path: Vec<f64>,
 }
 
 /// Facts about one learning episode, for observers.
@@ -236,6 +240,7 @@ impl<'t> Trainer<'t> {
                 finished: false,
                 wall_seconds: 0.0,
                 last_deep_eval: None,
+                std_path: Vec::new(),
             },
             config,
             task,
@@ -672,6 +677,9 @@ impl<'t> Trainer<'t> {
             self.config.kl,
             self.config.min_std,
             self.config.adapt_std,
+            self.config.std_rule,
+            &mut self.state.std_path,
+            self.config.init_std,
         );
         if let Some(norm) = self.state.policy.normaliser.as_mut() {
             for o in &outcomes {

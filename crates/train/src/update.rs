@@ -9,9 +9,12 @@
 //!   expected squared error of g in the same metric ([`Estimate::error_sq`]): a trust region
 //!   sized by the Bayesian-quadrature uncertainty, which the fixed-KL step ignores.
 //!
+//! How the std moves is a second choice ([`StdRule`]): with the mean in the same step (`score`),
+//! or by the mean steps' path length (`path`, [`path_std_step`]).
+//!
 //! Every std is kept at or above its floor after the step.
 
-use crate::config::UpdateRule;
+use crate::config::{StdRule, UpdateRule};
 use crate::estimator::Estimate;
 use policy::PolicyState;
 
@@ -52,7 +55,39 @@ pub fn mean_only(est: &Estimate, n: usize) -> Estimate {
     e
 }
 
-/// Apply an estimate to the policy; returns the step taken.
+/// Rate c of the path-length std rule: the weight of the newest step in the path, and the
+/// log-std change per unit of (‖p‖² − 1)/2. With c = 0.3 a path of steps that keep their
+/// direction widens the std by up to e^0.7 per update and one that reverses every step narrows
+/// it by e^−0.12 per update; uncorrelated steps leave it unchanged on average.
+pub const PATH_RATE: f64 = 0.3;
+
+/// The path-length std rule (cumulative step-size adaptation) for the mean step `dm` taken at
+/// stds `std`: p ← (1 − c) p + √(c(2 − c)) v with v = (dm ⊘ s)/‖dm ⊘ s‖, then the change of every
+/// log s, c (‖p‖² − 1)/2. Under unit steps of independent random directions E‖p‖² = 1 once the
+/// path has filled, so the rule has no drift without a signal; an empty `path` starts at zero
+/// and `path` is resized to the mean's length. A zero step leaves path and std alone (0 returned).
+pub fn path_std_step(path: &mut Vec<f64>, dm: &[f64], std: &[f64]) -> f64 {
+    let c = PATH_RATE;
+    path.resize(dm.len(), 0.0);
+    let z: Vec<f64> = dm.iter().zip(std).map(|(d, s)| d / s).collect();
+    let norm = z.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if !(norm.is_finite() && norm > 0.0) {
+        return 0.0;
+    }
+    let gain = (c * (2.0 - c)).sqrt() / norm;
+    for (p, v) in path.iter_mut().zip(&z) {
+        *p = (1.0 - c) * *p + gain * v;
+    }
+    let sq: f64 = path.iter().map(|v| v * v).sum();
+    0.5 * c * (sq - 1.0)
+}
+
+/// Apply an estimate to the policy; returns the step taken (mean and log-std components).
+/// `path` is the path-length rule's state (untouched by the other rules), which also keeps
+/// every std at or below `max_std` (the initial std): where the return is flat, as when every
+/// action saturates, steps keep their direction and the path alone would widen the search
+/// without bound.
+#[allow(clippy::too_many_arguments)]
 pub fn apply(
     policy: &mut PolicyState,
     rule: UpdateRule,
@@ -61,12 +96,24 @@ pub fn apply(
     kl: f64,
     min_std: f64,
     adapt_std: bool,
+    std_rule: StdRule,
+    path: &mut Vec<f64>,
+    max_std: f64,
 ) -> Vec<f64> {
-    let d = if adapt_std || est.direct {
+    let n = policy.n_weights();
+    let path_rule = adapt_std && std_rule == StdRule::Path && !est.direct && n > 0;
+    let mut d = if (adapt_std && !path_rule) || est.direct {
         step(rule, est, step_size, kl)
     } else {
-        step(rule, &mean_only(est, policy.n_weights()), step_size, kl)
+        step(rule, &mean_only(est, n), step_size, kl)
     };
+    if path_rule && d.len() > n {
+        let dlog = path_std_step(path, &d[..n], &policy.std());
+        let cap = max_std.ln();
+        for (v, ls) in d.iter_mut().skip(n).zip(&policy.log_std) {
+            *v = dlog.min(cap - ls);
+        }
+    }
     policy.step(&d, min_std);
     d
 }
@@ -154,5 +201,113 @@ mod tests {
         // no posterior (mc): the fixed-KL step
         est.error_sq = None;
         assert_eq!(step(UpdateRule::NaturalBq, &est, 1.0, 0.1), fixed);
+    }
+
+    #[test]
+    fn path_rule_widens_on_steady_steps_narrows_on_reversals_and_has_no_drift_on_noise() {
+        let s = vec![0.5, 2.0, 1.0];
+        let c = PATH_RATE;
+        // The same whitened direction every time: ‖p‖² → (2 − c)/c.
+        let mut path = Vec::new();
+        let mut last = 0.0;
+        for _ in 0..200 {
+            last = path_std_step(&mut path, &[0.05, 0.2, 0.1], &s);
+        }
+        assert!(
+            (last - 0.5 * c * ((2.0 - c) / c - 1.0)).abs() < 1e-9,
+            "{last}"
+        );
+        // Reversing every step: ‖p‖² → c/(2 − c).
+        let mut path = Vec::new();
+        for k in 0..200 {
+            let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+            last = path_std_step(&mut path, &[sign * 0.05, 0.0, 0.0], &s);
+        }
+        assert!(
+            (last - 0.5 * c * (c / (2.0 - c) - 1.0)).abs() < 1e-9,
+            "{last}"
+        );
+        // The whitening: steps of equal size in std units but different raw sizes count equally.
+        let mut a = Vec::new();
+        let mut b = Vec::new();
+        let da = path_std_step(&mut a, &[0.5, 0.0, 0.0], &s);
+        let db = path_std_step(&mut b, &[0.0, 2.0, 0.0], &s);
+        assert!((da - db).abs() < 1e-12);
+        // A zero step changes nothing.
+        let before = a.clone();
+        assert_eq!(path_std_step(&mut a, &[0.0; 3], &s), 0.0);
+        assert_eq!(a, before);
+        // Independent random directions: the mean change over a long run is near zero (well
+        // inside 0.01), while steady steps give +0.7 and reversals -0.12.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut path = Vec::new();
+        let (mut sum, mut n) = (0.0, 0);
+        for k in 0..20_000 {
+            let dm: Vec<f64> = (0..10).map(|_| rng.random::<f64>() - 0.5).collect();
+            let d = path_std_step(&mut path, &dm, &[1.0; 10]);
+            if k >= 100 {
+                sum += d;
+                n += 1;
+            }
+        }
+        let mean = sum / n as f64;
+        assert!(mean.abs() < 0.01, "{mean}");
+    }
+
+    #[test]
+    fn path_rule_moves_every_std_alike_and_gives_the_whole_kl_to_the_mean() {
+        let mut p = PolicyState::parameter(1, 3, 0.4);
+        let op = FisherOp::parameter(&p.std());
+        let g = vec![1.0, -2.0, 0.5, 0.3, 0.1, -0.2];
+        let est = Estimate {
+            natural: Some(op.solve(&g)),
+            gradient: g,
+            bq_variance: None,
+            error_sq: None,
+            direct: false,
+        };
+        let mut path = Vec::new();
+        let d = apply(
+            &mut p,
+            UpdateRule::Natural,
+            &est,
+            1.0,
+            0.1,
+            1e-3,
+            true,
+            StdRule::Path,
+            &mut path,
+            1.0,
+        );
+        assert_eq!(path.len(), 3);
+        // ½ Δmᵀ diag(1/s²) Δm = δ: the std took none of the KL budget.
+        let s = 0.4f64;
+        let kl: f64 = 0.5 * d[..3].iter().map(|v| v * v / (s * s)).sum::<f64>();
+        assert!((kl - 0.1).abs() < 1e-12, "{kl}");
+        // First step: ‖p‖² = c(2 − c), every log s moves by c(c(2 − c) − 1)/2.
+        let want = 0.5 * PATH_RATE * (PATH_RATE * (2.0 - PATH_RATE) - 1.0);
+        for v in &d[3..] {
+            assert!((v - want).abs() < 1e-12, "{v} vs {want}");
+        }
+        for ls in &p.log_std {
+            assert!((ls - (0.4f64.ln() + want)).abs() < 1e-12);
+        }
+        // With the score rule the path is left alone.
+        let mut q = PolicyState::parameter(1, 3, 0.4);
+        let mut untouched = Vec::new();
+        apply(
+            &mut q,
+            UpdateRule::Natural,
+            &est,
+            1.0,
+            0.1,
+            1e-3,
+            true,
+            StdRule::Score,
+            &mut untouched,
+            1.0,
+        );
+        assert!(untouched.is_empty());
     }
 }

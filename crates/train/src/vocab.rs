@@ -97,6 +97,47 @@ impl UpdateRule {
     }
 }
 
+/// How the exploration std is learned (`--std-rule`; parameter exploration).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StdRule {
+    /// From the estimate's own std components (the scores' ε² − 1 terms), in the same step as
+    /// the mean.
+    #[default]
+    Score,
+    /// Cumulative step-size adaptation (CMA-ES's path length control): the whole step goes to
+    /// the mean, and every log s moves by [`crate::update::PATH_RATE`] · (‖p‖² − 1)/2, where p
+    /// is an exponentially weighted sum of the unit whitened mean steps Δm/s. Successive steps
+    /// that agree (‖p‖ > 1) widen the search; steps that cancel (‖p‖ < 1) narrow it. It needs
+    /// no information about the std in the returns, which Off-BPG's picks do not carry: at
+    /// |ε_j| = 1, the corners of its 1σ trust region, every ε_j² − 1 is zero.
+    Path,
+}
+
+impl StdRule {
+    pub fn name(self) -> &'static str {
+        match self {
+            StdRule::Score => "score",
+            StdRule::Path => "path",
+        }
+    }
+}
+
+impl FromStr for StdRule {
+    type Err = TrainError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "score" => Ok(StdRule::Score),
+            "path" => Ok(StdRule::Path),
+            _ => Err(TrainError::invalid(
+                "--std-rule",
+                s,
+                "expected score or path",
+            )),
+        }
+    }
+}
+
 impl FromStr for UpdateRule {
     type Err = TrainError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {

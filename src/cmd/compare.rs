@@ -111,6 +111,10 @@ pub struct CompareArgs {
     /// steps' path length) [default: per task and method].
     #[arg(long, value_name = "score|path", help_heading = "Methods")]
     pub std_rule: Option<String>,
+    /// Off-BPG: keep the signs of each active pick and draw its magnitudes |ε_j| from |N(0, 1)|
+    /// (the other methods ignore it).
+    #[arg(long, help_heading = "Methods")]
+    pub random_radii: bool,
     /// Reacher reward: distance after the physics step (post, Gymnasium Reacher-v5) or before
     /// it (pre, the v2/v4 convention of published SAC/TD3 curves).
     #[arg(
@@ -260,6 +264,9 @@ fn build_configs(args: &CompareArgs, env: &str) -> anyhow::Result<Vec<TrainConfi
             }
             if let Some(r) = &args.std_rule {
                 c.std_rule = r.parse()?;
+            }
+            if args.random_radii && m == Method::OffBpg {
+                c.random_radii = true;
             }
             if let Some(v) = args.budget {
                 c.budget = v;

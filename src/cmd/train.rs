@@ -140,6 +140,11 @@ pub struct TrainArgs {
     #[arg(help_heading = heading::UPDATE)]
     #[arg(long, value_name = "score|path")]
     pub std_rule: Option<String>,
+    /// Off-BPG: keep the signs of each active pick and draw its magnitudes |ε_j| from |N(0, 1)|
+    /// (the corners of a 1σ trust region carry no information about the stds).
+    #[arg(help_heading = heading::SAMPLER)]
+    #[arg(long)]
+    pub random_radii: bool,
     /// All episodes of a batch start from the same start state (common random numbers).
     #[arg(help_heading = heading::METHOD)]
     #[arg(long)]
@@ -279,6 +284,9 @@ impl TrainArgs {
         c.adapt_std = !self.fixed_std;
         if let Some(r) = &self.std_rule {
             c.std_rule = r.parse()?;
+        }
+        if self.random_radii {
+            c.random_radii = true;
         }
         c.shared_starts = self.shared_starts;
         if let Some(v) = self.eval_episodes {

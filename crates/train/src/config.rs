@@ -94,6 +94,10 @@ pub struct TrainConfig {
     pub bq_noise: f64,
     /// Active sampler: trust region half-width in standard deviations, per coordinate.
     pub trust_region: f64,
+    /// Off-BPG (parameter exploration, without reuse): keep the signs of each pick and draw its
+    /// magnitudes |ε_j| from |N(0, 1)|. Absent in older configs: false.
+    #[serde(default)]
+    pub random_radii: bool,
     /// Active sampler: random starts and descent steps per pick.
     pub sampler_starts: usize,
     pub sampler_steps: usize,

@@ -45,6 +45,7 @@ impl TrainConfig {
             bq_model: 1,
             bq_noise: 1e-2,
             trust_region: d.trust_region,
+            random_radii: false,
             sampler_starts: 8,
             sampler_steps: 50,
             sampler_tolerance: 0.0,
@@ -130,6 +131,17 @@ impl TrainConfig {
         pos_f("--min-std", self.min_std)?;
         pos_f("--bq-noise", self.bq_noise)?;
         pos_f("--trust-region", self.trust_region)?;
+        if self.random_radii
+            && (self.method != Method::OffBpg
+                || self.exploration != Exploration::Parameter
+                || self.reuse > 0)
+        {
+            return Err(TrainError::invalid(
+                "--random-radii",
+                self.method.name(),
+                "only off-bpg in parameter exploration without --reuse has random radii",
+            ));
+        }
         pos_f("--ars-step", self.ars_step)?;
         pos_f("--ars-noise", self.ars_noise)?;
         pos_f("--fisher-damping", self.fisher_damping)?;

@@ -49,6 +49,16 @@ pub struct SamplerSettings {
     pub memory: usize,
 }
 
+/// Replace every |ε_j| of the picks by |z| with z ~ N(0, 1), keeping the signs (a zero keeps
+/// the sign +).
+pub fn random_radii(picks: &mut [Vec<f64>], rng: &mut rand_chacha::ChaCha8Rng) {
+    use rand_distr::{Distribution, StandardNormal};
+    for e in picks.iter_mut().flat_map(|p| p.iter_mut()) {
+        let z: f64 = StandardNormal.sample(rng);
+        *e = if *e < 0.0 { -z.abs() } else { z.abs() };
+    }
+}
+
 /// What the action-space active plan remembers of the last batch.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct LastBatch {
@@ -81,6 +91,7 @@ pub struct Bpg {
     noise_rel: f64,
     active: Option<SamplerSettings>,
     last: LastBatch,
+    random_radii: bool,
 }
 
 impl Bpg {
@@ -92,6 +103,7 @@ impl Bpg {
             noise_rel,
             active: None,
             last: LastBatch::default(),
+            random_radii: false,
         }
     }
 
@@ -106,6 +118,17 @@ impl Bpg {
             active: Some(sampler),
             ..Bpg::passive(exploration, model, noise_rel)
         }
+    }
+
+    /// Off-BPG with random radii (`--random-radii`): each pick keeps the signs the sampler
+    /// chose and takes its magnitudes |ε_j| from |N(0, 1)|, drawn from the iteration's pick
+    /// stream after the picks. The picks of a 1σ trust region sit at its corners, where every
+    /// ε_j² − 1 is zero, so their scores say nothing about the stds; with the magnitudes of
+    /// Gaussian draws they do, and each coordinate keeps its N(0, 1) marginal. The quadrature is
+    /// valid for any design, so the estimate stays the posterior mean of the gradient.
+    pub fn with_random_radii(mut self, on: bool) -> Self {
+        self.random_radii = on;
+        self
     }
 
     /// Pick `count` points one after another on a growing design.
@@ -130,7 +153,11 @@ impl Bpg {
         let n = p.n_weights();
         let noise = self.model.noise(self.noise_rel, 2 * n);
         let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
-        let picks = pick_parameter_sequence(self.model, noise, n, &[], ctx.count, s, &mut rng)?;
+        let mut picks =
+            pick_parameter_sequence(self.model, noise, n, &[], ctx.count, s, &mut rng)?;
+        if self.random_radii {
+            random_radii(&mut picks, &mut rng);
+        }
         Ok(active_parameter_plan(p, picks))
     }
 
@@ -420,5 +447,43 @@ impl Estimator for Bpg {
         last.check(dims).map_err(|r| state_error(self.name(), r))?;
         self.last = last;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn random_radii_keep_the_signs_and_give_gaussian_magnitudes() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let corners: Vec<Vec<f64>> = (0..4000)
+            .map(|i| {
+                (0..5)
+                    .map(|j| if (i + j) % 3 == 0 { -1.0 } else { 1.0 })
+                    .collect()
+            })
+            .collect();
+        let mut picks = corners.clone();
+        random_radii(&mut picks, &mut rng);
+        let mut sq = 0.0;
+        let mut abs = 0.0;
+        for (p, c) in picks.iter().zip(&corners) {
+            for (e, s) in p.iter().zip(c) {
+                assert_eq!(e.signum(), s.signum());
+                sq += e * e;
+                abs += e.abs();
+            }
+        }
+        let n = 20_000.0;
+        // E ε² = 1 (standard error 0.01) and E|ε| = √(2/π) (standard error 0.004): the std
+        // score ε² − 1 is no longer zero at every pick, as it is at the 1σ corners.
+        assert!((sq / n - 1.0).abs() < 0.05, "{}", sq / n);
+        assert!((abs / n - (2.0 / std::f64::consts::PI).sqrt()).abs() < 0.02);
+        // Deterministic from the stream.
+        let mut again = corners;
+        random_radii(&mut again, &mut rand_chacha::ChaCha8Rng::seed_from_u64(3));
+        assert_eq!(again, picks);
     }
 }

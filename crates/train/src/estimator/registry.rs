@@ -64,12 +64,10 @@ fn build_bq(c: &TrainConfig, active: bool) -> Box<dyn Estimator> {
         ));
     }
     if active {
-        Box::new(bpg::Bpg::active(
-            c.exploration,
-            model,
-            c.bq_noise,
-            sampler(c),
-        ))
+        Box::new(
+            bpg::Bpg::active(c.exploration, model, c.bq_noise, sampler(c))
+                .with_random_radii(c.random_radii),
+        )
     } else {
         Box::new(bpg::Bpg::passive(c.exploration, model, c.bq_noise))
     }

@@ -153,8 +153,7 @@ impl Bpg {
         let n = p.n_weights();
         let noise = self.model.noise(self.noise_rel, 2 * n);
         let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
-        let mut picks =
-            pick_parameter_sequence(self.model, noise, n, &[], ctx.count, s, &mut rng)?;
+        let mut picks = pick_parameter_sequence(self.model, noise, n, &[], ctx.count, s, &mut rng)?;
         if self.random_radii {
             random_radii(&mut picks, &mut rng);
         }

@@ -119,6 +119,24 @@ struct Tap {
 }
 
 impl Tap {
+    /// A tap with a relay queue of `capacity` messages, its receiving end and the server's
+    /// context it mirrors the log's channels on.
+    fn new(capacity: usize) -> (Arc<Tap>, Receiver<Queued>, Arc<Context>) {
+        let server_ctx = Context::new();
+        let (tx, rx) = sync_channel(capacity);
+        let tap = Arc::new(Tap {
+            id: SinkId::next(),
+            server_ctx: server_ctx.clone(),
+            mirrors: Mutex::new(HashMap::new()),
+            queue: Mutex::new(Some(tx)),
+            relayed: AtomicU64::new(0),
+            dropped: AtomicU64::new(0),
+        });
+        (tap, rx, server_ctx)
+    }
+}
+
+impl Tap {
     fn mirror(&self, channel: &RawChannel) -> Option<Arc<RawChannel>> {
         let mut mirrors = self.mirrors.lock().unwrap_or_else(|p| p.into_inner());
         if let Some(m) = mirrors.get(&channel.id()) {
@@ -208,16 +226,7 @@ pub struct LiveServer {
 impl LiveServer {
     /// Starts a server on `addr` serving the channels of the log context `ctx`.
     pub fn start(ctx: &Arc<Context>, addr: SocketAddr, name: &str) -> Result<Self, LogError> {
-        let server_ctx = Context::new();
-        let (tx, rx) = sync_channel(RELAY_QUEUE);
-        let tap = Arc::new(Tap {
-            id: SinkId::next(),
-            server_ctx: server_ctx.clone(),
-            mirrors: Mutex::new(HashMap::new()),
-            queue: Mutex::new(Some(tx)),
-            relayed: AtomicU64::new(0),
-            dropped: AtomicU64::new(0),
-        });
+        let (tap, rx, server_ctx) = Tap::new(RELAY_QUEUE);
         // Registering the tap mirrors the log's channels on the server's context.
         ctx.add_sink(tap.clone());
         let handle = match start_server(&server_ctx, addr, name, |s| s) {
@@ -318,20 +327,6 @@ mod tests {
         }
     }
 
-    fn tap(capacity: usize) -> (Arc<Tap>, Receiver<Queued>, Arc<Context>) {
-        let server_ctx = Context::new();
-        let (tx, rx) = sync_channel(capacity);
-        let tap = Arc::new(Tap {
-            id: SinkId::next(),
-            server_ctx: server_ctx.clone(),
-            mirrors: Mutex::new(HashMap::new()),
-            queue: Mutex::new(Some(tx)),
-            relayed: AtomicU64::new(0),
-            dropped: AtomicU64::new(0),
-        });
-        (tap, rx, server_ctx)
-    }
-
     #[test]
     fn a_full_relay_queue_drops_and_counts_and_unwatched_topics_cost_nothing() {
         let log_ctx = Context::new();
@@ -345,7 +340,7 @@ mod tests {
             .context(&log_ctx)
             .build_raw()
             .unwrap();
-        let (tap, rx, server_ctx) = tap(3);
+        let (tap, rx, server_ctx) = Tap::new(3);
         log_ctx.add_sink(tap.clone());
         let mirrors = tap.mirrors.lock().unwrap().clone();
         assert_eq!(mirrors.len(), 2, "every log channel is mirrored");

@@ -27,7 +27,8 @@ const SWEEP: [&str; 12] = [
     "2000",
 ];
 
-fn compare(extra: &[&str], out: &Path) -> std::process::Output {
+/// The arguments of a quiet `compare` of the test sweep with `extra` flags, written to `out`.
+fn compare_args(extra: &[&str], out: &Path) -> Vec<String> {
     let mut a: Vec<String> = ["--quiet", "compare"]
         .iter()
         .map(|s| s.to_string())
@@ -35,7 +36,11 @@ fn compare(extra: &[&str], out: &Path) -> std::process::Output {
     a.extend(SWEEP.iter().map(|s| s.to_string()));
     a.extend(extra.iter().map(|s| s.to_string()));
     a.extend(["--out".to_string(), out.display().to_string()]);
-    bin().args(&a).output().unwrap()
+    a
+}
+
+fn compare(extra: &[&str], out: &Path) -> std::process::Output {
+    bin().args(compare_args(extra, out)).output().unwrap()
 }
 
 fn merge(parts: &[&PathBuf], out: &Path) -> std::process::Output {
@@ -74,13 +79,7 @@ fn assert_same_outputs(a: &Path, b: &Path) {
 /// Starts a shard, waits until its first run has finished, sends SIGTERM (what Slurm sends
 /// before a time limit) and returns the exit status.
 fn terminate_after_first_run(extra: &[&str], out: &Path) -> std::process::ExitStatus {
-    let mut a: Vec<String> = ["--quiet", "compare"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-    a.extend(SWEEP.iter().map(|s| s.to_string()));
-    a.extend(extra.iter().map(|s| s.to_string()));
-    a.extend(["--out".to_string(), out.display().to_string()]);
+    let a = compare_args(extra, out);
     let mut child = bin()
         .args(&a)
         .stdout(Stdio::null())

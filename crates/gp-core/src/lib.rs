@@ -23,6 +23,8 @@
 //! - [`quadrature`]: [`Quadrature`] ([`SeQuadrature`], [`BpgModel1`], [`BpgModel2`]).
 //! - [`hyper`]: amplitude and noise, fixed or by maximum marginal likelihood ([`HyperSpec`]).
 //! - [`sampler`]: [`VarianceObjective`], [`SamplerConfig`] → [`ActiveSampler`], [`Pick`].
+//! - [`three_level`]: [`ThreeLevelSampler`], discrete picks in {−a, 0, a}^d whose std scores
+//!   vary from coordinate to coordinate (the box's corners make them all equal).
 //! - [`whitened`]: [`WhitenedModel1`], BPG Model 1 of parameter-space exploration on whitened
 //!   scores, O(M n + M²) per sampler evaluation.
 //! - [`gradient_bq`]: BQ of the policy gradient ∇_m ∫ f dN(m, S) with an SE kernel over
@@ -45,6 +47,7 @@ pub mod measure;
 pub mod posterior;
 pub mod quadrature;
 pub mod sampler;
+pub mod three_level;
 pub mod whitened;
 
 pub use error::GpError;
@@ -56,4 +59,5 @@ pub use measure::GaussianMeasure;
 pub use posterior::{GpPosterior, JitterPolicy};
 pub use quadrature::{BpgModel1, BpgModel2, Quadrature, SeQuadrature};
 pub use sampler::{ActiveSampler, Pick, SamplerConfig, VarianceObjective};
+pub use three_level::ThreeLevelSampler;
 pub use whitened::WhitenedModel1;

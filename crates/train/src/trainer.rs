@@ -434,11 +434,13 @@ impl<'t> Trainer<'t> {
 
     fn spec(&self, plan: &Planned, episode: u64) -> EpisodeSpec {
         let p = &self.state.policy;
-        // shared starts: every episode of a batch starts from the batch's first episode's state
+        // shared starts: every episode of a batch starts from the batch's first episode's
+        // state; paired starts: each episode of a mirrored pair from its pair's first's
+        let batch_first = self.state.rollouts as u64;
         let start = if self.config.run.shared_starts {
-            self.state.rollouts as u64
+            batch_first
         } else {
-            episode
+            plan.start_of.map_or(episode, |k| batch_first + k as u64)
         };
         EpisodeSpec {
             start_seed: stream_seed(self.config.run.seed, Purpose::Start, start),

@@ -139,3 +139,90 @@ fn a_checkpoint_of_another_shape_is_refused() {
         .to_string();
     assert!(err.contains("checkpoint"), "{err}");
 }
+
+/// [`PointMass`] that records the start seed and the weights of every learning episode.
+struct Recorder {
+    inner: PointMass,
+    seen: std::sync::Mutex<Vec<(u64, Vec<f64>)>>,
+}
+
+impl Task for Recorder {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn action_dim(&self) -> usize {
+        self.inner.action_dim()
+    }
+    fn feature_dim(&self) -> usize {
+        self.inner.feature_dim()
+    }
+    fn horizon(&self) -> usize {
+        self.inner.horizon()
+    }
+    fn dt(&self) -> f64 {
+        self.inner.dt()
+    }
+    fn bias_feature(&self) -> Option<usize> {
+        self.inner.bias_feature()
+    }
+    fn run(
+        &self,
+        spec: &train::task::EpisodeSpec,
+    ) -> Result<train::task::Episode, train::TrainError> {
+        self.seen
+            .lock()
+            .unwrap()
+            .push((spec.start_seed, spec.weights.clone()));
+        self.inner.run(spec)
+    }
+}
+
+/// The start seeds and weights of the first learning batch of `c` (6 episodes), in plan
+/// order.
+fn first_batch(c: TrainConfig) -> Vec<(u64, Vec<f64>)> {
+    let mut c = c;
+    c.set("budget", 6).unwrap();
+    c.set("threads", 1).unwrap();
+    let task = Recorder {
+        inner: PointMass::default(),
+        seen: Default::default(),
+    };
+    run_full(c, &task);
+    let seen = task.seen.into_inner().unwrap();
+    // the first evaluation runs the initial mean (all weights zero); the batch does not
+    let batch: Vec<_> = seen
+        .into_iter()
+        .filter(|(_, w)| w.iter().any(|x| *x != 0.0))
+        .take(6)
+        .collect();
+    assert_eq!(batch.len(), 6);
+    batch
+}
+
+#[test]
+fn paired_starts_run_each_mirrored_pair_from_its_own_start() {
+    for m in [Method::OffBpg, Method::Bpg, Method::Mc] {
+        let mut c = config(m, Exploration::Parameter, 1);
+        c.set("paired_starts", true).unwrap();
+        let b = first_batch(c.clone());
+        for k in 0..3 {
+            let ((s0, w0), (s1, w1)) = (&b[2 * k], &b[2 * k + 1]);
+            assert_eq!(s0, s1, "{m}: pair {k} shares its start");
+            // the initial mean is zero, so a mirrored pair has opposite weights
+            assert!(w0.iter().zip(w1).all(|(a, b)| a == &-b), "{m}: pair {k}");
+        }
+        assert!(
+            b[0].0 != b[2].0 && b[2].0 != b[4].0,
+            "{m}: pairs on different starts"
+        );
+        // with --shared-starts as well, every pair starts from the batch's one start
+        c.set("shared_starts", true).unwrap();
+        let b = first_batch(c);
+        assert!(b.iter().all(|(s, _)| *s == b[0].0), "{m}");
+        // and without either, every episode has its own
+        let b = first_batch(config(m, Exploration::Parameter, 1));
+        let mut seeds: Vec<u64> = b.iter().map(|(s, _)| *s).collect();
+        seeds.dedup();
+        assert_eq!(seeds.len(), 6, "{m}");
+    }
+}

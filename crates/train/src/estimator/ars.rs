@@ -156,6 +156,7 @@ impl Estimator for Ars {
                     weights,
                     noise: None,
                     active: false,
+                    start_of: None,
                 });
             }
         }

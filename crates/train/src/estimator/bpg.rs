@@ -24,11 +24,11 @@ use serde::{Deserialize, Serialize};
 use super::bq::{self, BqModel, BqSettings};
 use super::method::MethodConfig;
 use super::reuse::{ReuseBpg, ReuseSettings};
-use super::sampler::{pick_parameter_sequence, pick_sequence, SamplerSettings};
+use super::sampler::{pick_parameter_sequence, pick_sequence, PickShape, SamplerSettings};
 use super::{
-    active_parameter_plan, batch_returns, combine, passive_plan, save_checked, score_batch,
-    state_error, wrong_kind, BatchSettings, Estimate, Estimator, EstimatorState, Needs, Outcome,
-    PlanCtx, Planned, StateDims,
+    active_parameter_plan, batch_returns, combine, pair_up, passive_plan, save_checked,
+    score_batch, state_error, wrong_kind, BatchSettings, Estimate, Estimator, EstimatorState,
+    Needs, Outcome, PlanCtx, Planned, StateDims,
 };
 use crate::defaults::EnvDefaults;
 use crate::error::TrainError;
@@ -78,7 +78,17 @@ impl MethodConfig for OffBpgSettings {
         self.update.validate()?;
         self.bq.validate()?;
         self.reuse.validate(self.batch.exploration)?;
+        no_pairs_with_reuse(&self.batch, &self.reuse)?;
         self.sampler.validate()?;
+        if self.sampler.pick_shape == PickShape::ThreeLevel
+            && self.batch.exploration != Exploration::Parameter
+        {
+            return Err(TrainError::invalid(
+                "--pick-shape",
+                "three-level",
+                "three-level picks are controllers: they need parameter exploration",
+            ));
+        }
         if self.random_radii
             && (self.batch.exploration != Exploration::Parameter || self.reuse.reuse > 0)
         {
@@ -86,6 +96,13 @@ impl MethodConfig for OffBpgSettings {
                 "--random-radii",
                 "off-bpg",
                 "random radii need parameter exploration without --reuse",
+            ));
+        }
+        if self.random_radii && self.sampler.pick_shape == PickShape::ThreeLevel {
+            return Err(TrainError::invalid(
+                "--random-radii",
+                "with --pick-shape three-level",
+                "both give the picks varied magnitudes: use one or the other",
             ));
         }
         Ok(())
@@ -102,7 +119,8 @@ impl MethodConfig for OffBpgSettings {
         }
         Box::new(
             Bpg::active(self.batch.exploration, model, noise, self.sampler)
-                .with_random_radii(self.random_radii),
+                .with_random_radii(self.random_radii)
+                .with_pairs(self.batch.paired_starts),
         )
     }
 }
@@ -131,15 +149,30 @@ impl MethodConfig for BpgSettings {
         self.batch.validate()?;
         self.update.validate()?;
         self.bq.validate()?;
-        self.reuse.validate(self.batch.exploration)
+        self.reuse.validate(self.batch.exploration)?;
+        no_pairs_with_reuse(&self.batch, &self.reuse)
     }
     fn build(&self) -> Box<dyn Estimator> {
         let (model, noise) = (self.bq.model(), self.bq.bq_noise);
         if self.reuse.reuse > 0 {
             return Box::new(ReuseBpg::new(model, noise, None, self.reuse.reuse));
         }
-        Box::new(Bpg::passive(self.batch.exploration, model, noise))
+        Box::new(
+            Bpg::passive(self.batch.exploration, model, noise).with_pairs(self.batch.paired_starts),
+        )
     }
+}
+
+/// `--paired-starts` plans the current batch only; the reuse window's plan is its own.
+fn no_pairs_with_reuse(batch: &BatchSettings, reuse: &ReuseSettings) -> Result<(), TrainError> {
+    if batch.paired_starts && reuse.reuse > 0 {
+        return Err(TrainError::invalid(
+            "--paired-starts",
+            "with --reuse",
+            "paired starts plan one batch at a time: use one or the other",
+        ));
+    }
+    Ok(())
 }
 
 /// The defaults of `off-bpg` on a task.
@@ -207,6 +240,7 @@ pub struct Bpg {
     active: Option<SamplerSettings>,
     last: LastBatch,
     random_radii: bool,
+    paired: bool,
 }
 
 impl Bpg {
@@ -219,6 +253,7 @@ impl Bpg {
             active: None,
             last: LastBatch::default(),
             random_radii: false,
+            paired: false,
         }
     }
 
@@ -246,6 +281,16 @@ impl Bpg {
         self
     }
 
+    /// Mirrored pairs on common starts (`--paired-starts`, parameter exploration): passive
+    /// BPG mirrors every other draw, Off-BPG follows each pick with its mirror in the design.
+    /// The set of whitened scores is then closed under ε → −ε, so the quadrature weights of a
+    /// pair are equal and the mean block of the estimate sees each pair only through the
+    /// difference of its two returns: what the common start adds to both cancels.
+    pub fn with_pairs(mut self, on: bool) -> Self {
+        self.paired = on;
+        self
+    }
+
     /// Pick `count` points one after another on a growing design.
     fn pick_all<S: ScoreMap + Clone>(
         &self,
@@ -268,11 +313,25 @@ impl Bpg {
         let n = p.n_weights();
         let noise = self.model.noise(self.noise_rel, 2 * n);
         let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
-        let mut picks = pick_parameter_sequence(self.model, noise, n, &[], ctx.count, s, &mut rng)?;
+        let mut picks = pick_parameter_sequence(
+            self.model,
+            noise,
+            n,
+            &[],
+            ctx.count,
+            s,
+            self.paired,
+            &mut rng,
+        )?;
         if self.random_radii {
             random_radii(&mut picks, &mut rng);
         }
-        Ok(active_parameter_plan(p, picks))
+        let mut plan = active_parameter_plan(p, picks);
+        if self.paired {
+            // random radii redraw the pair's second magnitudes: mirror the first again
+            pair_up(p, &mut plan);
+        }
+        Ok(plan)
     }
 
     fn active_action_plan(
@@ -303,6 +362,7 @@ impl Bpg {
                         fallback: stream_seed(ctx.seed, Purpose::Explore, ep),
                     }),
                     active: true,
+                    start_of: None,
                 }
             })
             .collect())
@@ -440,6 +500,11 @@ impl Estimator for Bpg {
 
     fn plan(&mut self, ctx: &PlanCtx<'_>) -> Result<Vec<Planned>, TrainError> {
         match (self.active, self.exploration) {
+            (None, Exploration::Parameter) if self.paired => {
+                let mut plan = passive_plan(ctx);
+                pair_up(ctx.policy, &mut plan);
+                Ok(plan)
+            }
             (None, _) => Ok(passive_plan(ctx)),
             (Some(s), Exploration::Parameter) => self.active_parameter_plan(ctx, s),
             (Some(s), Exploration::Action) => self.active_action_plan(ctx, s),

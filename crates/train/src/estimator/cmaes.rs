@@ -384,6 +384,7 @@ impl Estimator for CmaEs {
                     weights,
                     noise: None,
                     active: false,
+                    start_of: None,
                 }
             })
             .collect())

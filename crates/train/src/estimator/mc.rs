@@ -13,8 +13,8 @@ use serde::{Deserialize, Serialize};
 
 use super::method::MethodConfig;
 use super::{
-    active_parameter_plan, batch_returns, combine, passive_plan, score_batch, BatchSettings,
-    Estimate, Estimator, Needs, Outcome, PlanCtx, Planned,
+    active_parameter_plan, batch_returns, combine, mark_pairs, pair_up, passive_plan, score_batch,
+    BatchSettings, Estimate, Estimator, Needs, Outcome, PlanCtx, Planned,
 };
 use crate::defaults::EnvDefaults;
 use crate::error::TrainError;
@@ -132,6 +132,7 @@ impl MethodConfig for McSettings {
         Box::new(MonteCarlo {
             exploration: self.batch.exploration,
             design: self.design,
+            paired: self.batch.paired_starts,
         })
     }
 }
@@ -141,6 +142,9 @@ impl MethodConfig for McSettings {
 pub struct MonteCarlo {
     exploration: Exploration,
     design: McDesign,
+    /// `--paired-starts`: mirrored pairs, each on a start of its own (the random design
+    /// mirrors every other draw; the mirrored-orthogonal design is made of pairs already).
+    paired: bool,
 }
 
 impl MonteCarlo {
@@ -148,6 +152,7 @@ impl MonteCarlo {
         MonteCarlo {
             exploration,
             design: McDesign::Random,
+            paired: false,
         }
     }
 }
@@ -165,14 +170,24 @@ impl Estimator for MonteCarlo {
     }
 
     fn plan(&mut self, ctx: &PlanCtx<'_>) -> Result<Vec<Planned>, TrainError> {
-        if self.design == McDesign::Random || self.exploration != Exploration::Parameter {
+        if self.exploration != Exploration::Parameter {
             return Ok(passive_plan(ctx));
+        }
+        if self.design == McDesign::Random {
+            let mut plan = passive_plan(ctx);
+            if self.paired {
+                pair_up(ctx.policy, &mut plan);
+            }
+            return Ok(plan);
         }
         let mut rng = stream(ctx.seed, Purpose::Explore, ctx.first_episode);
         let eps = mirrored_orthogonal(ctx.policy.n_weights(), ctx.count, &mut rng);
         let mut plan = active_parameter_plan(ctx.policy, eps);
         // drawn by a fixed rule, not chosen by a sampler
         plan.iter_mut().for_each(|p| p.active = false);
+        if self.paired {
+            mark_pairs(&mut plan);
+        }
         Ok(plan)
     }
 

@@ -46,6 +46,10 @@ pub struct BatchSettings {
     /// Controller class of the batch's controllers (`--policy`: linear, tanh-servo,
     /// gain-schedule:K, mlp:H); classes other than linear need parameter exploration.
     pub policy: ControllerClass,
+    /// Run the batch as mirrored pairs ε, −ε, each pair from one start state of its own
+    /// (absent in configs written before it existed: off).
+    #[serde(default)]
+    pub paired_starts: bool,
 }
 
 impl BatchSettings {
@@ -55,6 +59,7 @@ impl BatchSettings {
             samples,
             exploration: Exploration::Parameter,
             policy: d.policy,
+            paired_starts: false,
         }
     }
 
@@ -73,6 +78,13 @@ impl BatchSettings {
                 "--policy",
                 self.policy,
                 "controller classes other than linear need parameter exploration",
+            ));
+        }
+        if self.paired_starts && self.exploration != Exploration::Parameter {
+            return Err(TrainError::invalid(
+                "--paired-starts",
+                self.exploration.name(),
+                "mirrored pairs are pairs of controllers: they need parameter exploration",
             ));
         }
         Ok(())
@@ -108,6 +120,13 @@ pub struct BatchArgs {
     /// linear) [default: linear].
     #[arg(long, value_name = "CLASS")]
     pub policy: Option<ControllerClass>,
+    /// Run each batch as mirrored pairs ε, −ε, both of a pair from one start state and each
+    /// pair from its own: the start's effect on the return cancels out of the gradient's mean
+    /// block, without tying the batch to one start as --shared-starts does (with it, every
+    /// pair starts from the batch's one start; off-bpg, bpg, mc; parameter exploration,
+    /// without --reuse).
+    #[arg(long)]
+    pub paired_starts: bool,
 }
 
 /// One planned episode.
@@ -122,6 +141,10 @@ pub struct Planned {
     pub noise: Option<NoiseSeq>,
     /// Chosen by the active sampler rather than drawn from the policy.
     pub active: bool,
+    /// Start from the start state of the batch's episode with this index (the first of a
+    /// mirrored pair); None: the episode's own start.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_of: Option<usize>,
 }
 
 /// What the estimators keep of one episode (also stored for an interrupted batch).
@@ -337,6 +360,7 @@ pub(crate) fn passive_plan(ctx: &PlanCtx<'_>) -> Vec<Planned> {
                         weights,
                         noise: None,
                         active: false,
+                        start_of: None,
                     }
                 }
                 Exploration::Action => Planned {
@@ -348,6 +372,7 @@ pub(crate) fn passive_plan(ctx: &PlanCtx<'_>) -> Vec<Planned> {
                         ep,
                     ))),
                     active: false,
+                    start_of: None,
                 },
             }
         })
@@ -374,8 +399,33 @@ pub(crate) fn active_parameter_plan(p: &PolicyState, picks: Vec<Vec<f64>>) -> Ve
             eps,
             noise: None,
             active: true,
+            start_of: None,
         })
         .collect()
+}
+
+/// Make `plan` a batch of mirrored pairs on common starts (`--paired-starts`): the second
+/// episode of each pair runs −ε of the first, and both start from the first's start state. An
+/// odd batch ends with an unpaired episode on its own start. Draws of a passive plan at the
+/// second places are replaced (their stream is still read, so the first places are the draws
+/// an unpaired batch makes).
+pub(crate) fn pair_up(p: &PolicyState, plan: &mut [Planned]) {
+    let std = p.std();
+    for i in (1..plan.len()).step_by(2) {
+        let eps: Vec<f64> = plan[i - 1].eps.iter().map(|e| -e).collect();
+        plan[i].weights = parameter_weights(p, &eps, &std);
+        plan[i].eps = eps;
+    }
+    mark_pairs(plan);
+}
+
+/// Mark the places 2k and 2k + 1 of `plan` as a pair on the start of place 2k (a plan already
+/// made of mirrored pairs).
+pub(crate) fn mark_pairs(plan: &mut [Planned]) {
+    let whole = plan.len() - plan.len() % 2;
+    for (i, planned) in plan.iter_mut().enumerate().take(whole) {
+        planned.start_of = Some(i - i % 2);
+    }
 }
 
 /// A gp-core error as the crate's error.
@@ -549,6 +599,132 @@ mod tests {
             config(Method::Ars, 0),
             config(Method::OffBpgSe, 5),
         ]
+    }
+
+    /// A paired-starts config of `method` with BQ model `bq` (where it has one).
+    fn paired(method: Method, bq: u8) -> TrainConfig {
+        let mut c = config(method, 0);
+        c.set("paired_starts", true).unwrap();
+        c.set_if_applies("bq_model", bq);
+        c.validate().unwrap();
+        c
+    }
+
+    #[test]
+    fn paired_starts_cancel_what_a_pair_shares_from_the_mean_block() {
+        // The start state adds the same amount to both returns of a pair. With mirrored
+        // pairs the quadrature weights of a pair are equal, so the mean block sees only the
+        // pair's difference: adding any offset per pair leaves its direction unchanged (the
+        // standardisation of the returns rescales it). Without pairs it does not.
+        let offsets = [3.0, -2.0, 0.5, 1.7, -0.9, 2.2];
+        let mean_block = |c: &TrainConfig, shift: bool| -> Vec<f64> {
+            let p = policy(c);
+            let mut e = c.method.build();
+            let cx = ctx(&p, 2, 6);
+            let plan = e.plan(&cx).unwrap();
+            let mut out = outcomes(&plan);
+            if shift {
+                for (i, o) in out.iter_mut().enumerate() {
+                    o.ret += offsets[i / 2];
+                }
+            }
+            let g = e.estimate(&cx, &plan, &out).unwrap().gradient;
+            let m = &g[..p.n_weights()];
+            let norm = m.iter().map(|x| x * x).sum::<f64>().sqrt();
+            m.iter().map(|x| x / norm).collect()
+        };
+        let cases = [
+            paired(Method::Bpg, 1),
+            paired(Method::Bpg, 2),
+            paired(Method::OffBpg, 1),
+            paired(Method::OffBpg, 2),
+            paired(Method::Mc, 1),
+        ];
+        for c in &cases {
+            let name = c.method.method();
+            let p = policy(c);
+            let plan = c.method.build().plan(&ctx(&p, 2, 6)).unwrap();
+            for k in 0..3 {
+                let (a, b) = (&plan[2 * k], &plan[2 * k + 1]);
+                assert!(a.eps.iter().zip(&b.eps).all(|(x, y)| x == &-y), "{name:?}");
+                assert_eq!((a.start_of, b.start_of), (Some(2 * k), Some(2 * k)));
+            }
+            let (plain, shifted) = (mean_block(c, false), mean_block(c, true));
+            for (x, y) in plain.iter().zip(&shifted) {
+                assert!(
+                    (x - y).abs() < 1e-9,
+                    "{name:?}: {plain:?} against {shifted:?}"
+                );
+            }
+        }
+        // the same offsets move the unpaired estimate
+        let c = config(Method::Bpg, 0);
+        let (plain, shifted) = (mean_block(&c, false), mean_block(&c, true));
+        let moved = plain
+            .iter()
+            .zip(&shifted)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        assert!(moved > 1e-3, "unpaired: {moved}");
+    }
+
+    #[test]
+    fn three_level_picks_reach_the_plan_with_their_mirrors() {
+        let mut c = paired(Method::OffBpg, 1);
+        c.set("pick_shape", "three-level").unwrap();
+        c.validate().unwrap();
+        let p = policy(&c);
+        let plan = c.method.build().plan(&ctx(&p, 0, 5)).unwrap();
+        let n = p.n_weights();
+        let r = c.leaves()["trust_region"].as_f64().unwrap();
+        let level = r * (n as f64 / n.div_ceil(2) as f64).sqrt();
+        for (i, pl) in plan.iter().enumerate() {
+            assert_eq!(pl.eps.iter().filter(|e| **e != 0.0).count(), n.div_ceil(2));
+            assert!(pl
+                .eps
+                .iter()
+                .all(|e| *e == 0.0 || (e.abs() - level).abs() < 1e-12));
+            if i % 2 == 1 {
+                assert!(pl.eps.iter().zip(&plan[i - 1].eps).all(|(x, y)| x == &-y));
+            }
+        }
+        // an odd batch ends with an unpaired pick on its own start
+        assert_eq!(plan[4].start_of, None);
+        c.set("random_radii", true).unwrap();
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("--random-radii"));
+        let mut c = config(Method::OffBpg, 0);
+        c.set("pick_shape", "three-level").unwrap();
+        c.set("exploration", Exploration::Action).unwrap();
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("--pick-shape"));
+    }
+
+    #[test]
+    fn paired_starts_need_parameter_exploration_and_one_batch() {
+        let mut c = paired(Method::OffBpg, 1);
+        c.set("reuse", 5).unwrap();
+        assert!(c.validate().unwrap_err().to_string().contains("--reuse"));
+        let mut c = paired(Method::Mc, 1);
+        c.set("exploration", Exploration::Action).unwrap();
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("--paired-starts"));
+        let mut c = config(Method::OffBpgSe, 5);
+        c.set("paired_starts", true).unwrap();
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("--paired-starts"));
     }
 
     #[test]

@@ -241,7 +241,8 @@ impl ReuseBpg {
         let noise = self.model.noise(self.noise_rel, 2 * n);
         let design: Vec<Vec<f64>> = self.reused(p).into_iter().map(|(e, _)| e).collect();
         let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
-        let picks = pick_parameter_sequence(self.model, noise, n, &design, ctx.count, s, &mut rng)?;
+        let picks =
+            pick_parameter_sequence(self.model, noise, n, &design, ctx.count, s, false, &mut rng)?;
         Ok(active_parameter_plan(p, picks))
     }
 }

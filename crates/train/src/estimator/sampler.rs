@@ -3,8 +3,8 @@
 //! parameter space (ε coordinates) or along a predicted action-score map.
 
 use gp_core::{
-    ActiveSampler, GaussianMeasure, LinearFisher, ParameterSpaceScore, QuadraticFisher, Quadrature,
-    SamplerConfig, ScoreMap, VarianceObjective, WhitenedModel1,
+    ActiveSampler, GaussianMeasure, LinearFisher, ParameterSpaceScore, Pick, QuadraticFisher,
+    Quadrature, SamplerConfig, ScoreMap, ThreeLevelSampler, VarianceObjective, WhitenedModel1,
 };
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
@@ -32,6 +32,21 @@ pub struct SamplerSettings {
     pub sampler_tolerance: f64,
     /// L-BFGS memory of each start (gp-core's `SamplerConfig::memory`; 0: steepest descent).
     pub sampler_memory: usize,
+    /// Where a pick may lie (absent in configs written before it existed: the box).
+    #[serde(default)]
+    pub pick_shape: PickShape,
+}
+
+/// Where the active sampler looks for a pick.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum PickShape {
+    /// Anywhere in the box |ε_j| ≤ r, by projected descent (the optimum is at its corners).
+    #[default]
+    Box,
+    /// ε ∈ {−a, 0, a}^d with half the coordinates non-zero and |ε|² = d r², by local search
+    /// (parameter exploration): the std scores then differ between coordinates.
+    ThreeLevel,
 }
 
 impl SamplerSettings {
@@ -43,6 +58,7 @@ impl SamplerSettings {
             sampler_steps: 50,
             sampler_tolerance: 0.0,
             sampler_memory: 0,
+            pick_shape: PickShape::Box,
         }
     }
 
@@ -90,6 +106,43 @@ pub struct SamplerArgs {
     /// L-BFGS memory of each start's descent [default: 0, normalised steepest descent].
     #[arg(long, value_name = "PAIRS")]
     pub sampler_memory: Option<usize>,
+    /// Where a pick may lie: box (|ε_j| ≤ r; its corners leave every std score equal) or
+    /// three-level (ε_j ∈ {−a, 0, a}, half of them non-zero, |ε|² = d r², found by local
+    /// search with --sampler-starts starts of at most --sampler-steps passes; off-bpg,
+    /// parameter exploration) [default: box].
+    #[arg(long, value_name = "SHAPE")]
+    pub pick_shape: Option<PickShape>,
+}
+
+/// The sampler of a pick shape over `n` coordinates.
+enum Picker {
+    Box(ActiveSampler),
+    ThreeLevel(ThreeLevelSampler),
+}
+
+impl Picker {
+    fn new(s: SamplerSettings, n: usize) -> Result<Self, TrainError> {
+        Ok(match s.pick_shape {
+            PickShape::Box => Picker::Box(build_sampler(s)?),
+            PickShape::ThreeLevel => Picker::ThreeLevel(
+                ThreeLevelSampler::new(n, s.trust_region, s.sampler_starts, s.sampler_steps)
+                    .map_err(gp)?,
+            ),
+        })
+    }
+
+    fn pick<Q: VarianceObjective>(
+        &self,
+        q: &Q,
+        measure: &GaussianMeasure,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<Pick, TrainError> {
+        match self {
+            Picker::Box(s) => s.pick(q, measure, rng),
+            Picker::ThreeLevel(s) => s.pick(q, rng),
+        }
+        .map_err(gp)
+    }
 }
 
 /// The active sampler for the settings.
@@ -107,7 +160,8 @@ pub(super) fn build_sampler(s: SamplerSettings) -> Result<ActiveSampler, TrainEr
 }
 
 /// [`pick_sequence`] for parameter-space exploration over `n` weights, in ε coordinates (the
-/// kernel on whitened scores does not depend on s, so s = 1). Model 1 runs on gp-core's
+/// kernel on whitened scores does not depend on s, so s = 1). With `mirrored`, each pick is
+/// followed by its mirror −ε, which joins the design before the next pick (`--paired-starts`). Model 1 runs on gp-core's
 /// [`WhitenedModel1`] (the same variance as the generic quadrature, O(M n + M²) per sampler
 /// evaluation); Model 2 on the generic quadrature.
 pub(super) fn pick_parameter_sequence(
@@ -117,39 +171,49 @@ pub(super) fn pick_parameter_sequence(
     design: &[Vec<f64>],
     count: usize,
     settings: SamplerSettings,
+    mirrored: bool,
     rng: &mut rand_chacha::ChaCha8Rng,
 ) -> Result<Vec<Vec<f64>>, TrainError> {
+    let sampler = Picker::new(settings, n)?;
+    let measure = GaussianMeasure::standard(n).map_err(gp)?;
     match model {
         BqModel::One => {
-            let sampler = build_sampler(settings)?;
-            let measure = GaussianMeasure::standard(n).map_err(gp)?;
             let mut q = WhitenedModel1::new(n, noise).map_err(gp)?;
-            run_picks(&mut q, design, &sampler, &measure, count, rng)
+            run_picks(&mut q, design, &sampler, &measure, count, mirrored, rng)
         }
         BqModel::Two => {
             let score = ParameterSpaceScore::new(DVector::from_element(n, 1.0)).map_err(gp)?;
-            pick_sequence(model, noise, score, design, count, settings, rng)
+            let mut q = Quadrature::new(LinearFisher::new(score, 1.0, 1.0).map_err(gp)?, noise)
+                .map_err(gp)?;
+            run_picks(&mut q, design, &sampler, &measure, count, mirrored, rng)
         }
     }
 }
 
-/// Add `design` to `q`, then pick `count` points one after another, adding each.
+/// Add `design` to `q`, then pick `count` points one after another, adding each (and with
+/// `mirrored`, after each pick its mirror, while the count allows).
 fn run_picks<Q: VarianceObjective>(
     q: &mut Q,
     design: &[Vec<f64>],
-    sampler: &ActiveSampler,
+    sampler: &Picker,
     measure: &GaussianMeasure,
     count: usize,
+    mirrored: bool,
     rng: &mut rand_chacha::ChaCha8Rng,
 ) -> Result<Vec<Vec<f64>>, TrainError> {
     for x in design {
         q.add_point(x).map_err(gp)?;
     }
-    let mut out = Vec::with_capacity(count);
-    for _ in 0..count {
-        let pick = sampler.pick(q, measure, rng).map_err(gp)?;
+    let mut out: Vec<Vec<f64>> = Vec::with_capacity(count);
+    while out.len() < count {
+        let pick = sampler.pick(q, measure, rng)?;
         q.add_point(pick.x.as_slice()).map_err(gp)?;
         out.push(pick.x.iter().copied().collect());
+        if mirrored && out.len() < count {
+            let mirror: Vec<f64> = pick.x.iter().map(|e| -e).collect();
+            q.add_point(&mirror).map_err(gp)?;
+            out.push(mirror);
+        }
     }
     Ok(out)
 }
@@ -165,18 +229,18 @@ pub(super) fn pick_sequence<S: ScoreMap + Clone>(
     settings: SamplerSettings,
     rng: &mut rand_chacha::ChaCha8Rng,
 ) -> Result<Vec<Vec<f64>>, TrainError> {
-    let sampler = build_sampler(settings)?;
+    let sampler = Picker::Box(build_sampler(settings)?);
     let measure = GaussianMeasure::standard(score.input_dim()).map_err(gp)?;
     match model {
         BqModel::One => {
             let mut q = Quadrature::new(QuadraticFisher::new(score, 1.0).map_err(gp)?, noise)
                 .map_err(gp)?;
-            run_picks(&mut q, design, &sampler, &measure, count, rng)
+            run_picks(&mut q, design, &sampler, &measure, count, false, rng)
         }
         BqModel::Two => {
             let mut q = Quadrature::new(LinearFisher::new(score, 1.0, 1.0).map_err(gp)?, noise)
                 .map_err(gp)?;
-            run_picks(&mut q, design, &sampler, &measure, count, rng)
+            run_picks(&mut q, design, &sampler, &measure, count, false, rng)
         }
     }
 }

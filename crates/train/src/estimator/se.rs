@@ -103,6 +103,20 @@ impl MethodConfig for SeSettings {
     fn validate(&self) -> Result<(), TrainError> {
         self.batch.validate()?;
         self.batch.parameter_only("off-bpg-se")?;
+        if self.sampler.pick_shape != super::sampler::PickShape::Box {
+            return Err(TrainError::invalid(
+                "--pick-shape",
+                "three-level",
+                "off-bpg-se picks in its box only",
+            ));
+        }
+        if self.batch.paired_starts {
+            return Err(TrainError::invalid(
+                "--paired-starts",
+                "off-bpg-se",
+                "its picks over the reuse window are not made in mirrored pairs",
+            ));
+        }
         self.update.validate()?;
         self.reuse.validate(self.batch.exploration)?;
         self.sampler.validate()
@@ -323,6 +337,7 @@ impl Estimator for OffBpgSe {
                 weights,
                 noise: None,
                 active: true,
+                start_of: None,
             });
         }
         Ok(out)

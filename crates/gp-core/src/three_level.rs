@@ -11,6 +11,14 @@
 //! spreads the signs of the mean block. Each coordinate's second moment over a uniformly drawn
 //! support is k a²/d = r², as at the corners.
 //!
+//! What it does not fix: every pick has the same |ε|², so Σ_j (ε_j² − 1) takes one value over
+//! the whole design and the common mode of the std scores is confounded with the constant
+//! (at the corners every std score is). A quadrature over such a design identifies how the
+//! stds should move against each other, not how they should move together, and at a = √2 each
+//! squared std score is constant too, which Model 1's quadratic kernel needs. On a quadratic
+//! return the estimate of the std block is therefore biased (the train crate's estimator tests
+//! show it); the shape is kept as a measured ablation.
+//!
 //! The search is discrete: from random starts, first-improvement local search over two moves,
 //! flipping the sign of a non-zero coordinate and moving a non-zero coordinate's level (either
 //! sign) to a zero coordinate, until a full pass improves nothing or the sweep limit is

@@ -19,6 +19,17 @@ fn policy() -> PolicyState {
 /// One batch of `m` episodes: the estimate rescaled by the batch's return spread (the
 /// estimators work on standardised returns), so it estimates ∇η itself.
 fn batch_estimate(method: Method, m: usize, seed: u64, noise_rel: f64) -> Vec<f64> {
+    batch_estimate_with(method, m, seed, noise_rel, serde_json::json!({}))
+}
+
+/// [`batch_estimate`] with more flags.
+fn batch_estimate_with(
+    method: Method,
+    m: usize,
+    seed: u64,
+    noise_rel: f64,
+    more: serde_json::Value,
+) -> Vec<f64> {
     let task = Quadratic {
         target: vec![0.0; 3],
         noise: 0.0,
@@ -28,6 +39,7 @@ fn batch_estimate(method: Method, m: usize, seed: u64, noise_rel: f64) -> Vec<f6
     // The GP's noise and the sampler's starts, where the method has them.
     let flags = serde_json::json!({ "bq_noise": noise_rel, "sampler_starts": 4 });
     c.overlay(flags.as_object().unwrap(), false).unwrap();
+    c.overlay(more.as_object().unwrap(), false).unwrap();
     let mut e = c.method.build();
     let ctx = PlanCtx {
         policy: &p,
@@ -158,4 +170,31 @@ fn model_one_matches_gp_core() {
         "{var} vs {}",
         q.variance()
     );
+}
+
+/// Off-BPG's design variants on the quadratic return, 60 picks, d = 3: the box, random radii
+/// and mirrored pairs are exact. Three-level picks are not: every pick has the same |ε|², so
+/// Σ_j (ε_j² − 1) is the same at every design point and the common mode of the std scores is
+/// confounded with the constant (the corners confound every std score), and at a = √2 the
+/// square of each std score is constant as well. Under Model 2 the mean block stays exact and
+/// only the std block is biased.
+#[test]
+fn design_variants_are_exact_on_a_quadratic_return_except_three_level_stds() {
+    let t = truth();
+    let est = |more: serde_json::Value| batch_estimate_with(Method::OffBpg, 60, 3, 1e-9, more);
+    for more in [
+        serde_json::json!({}),
+        serde_json::json!({"random_radii": true}),
+        serde_json::json!({"paired_starts": true}),
+        serde_json::json!({"bq_model": 2}),
+        serde_json::json!({"paired_starts": true, "bq_model": 2}),
+    ] {
+        let e = rel_err(&est(more.clone()), &t);
+        assert!(e < 1e-6, "{more}: relative error {e}");
+    }
+    let three = est(serde_json::json!({"pick_shape": "three-level", "bq_model": 2}));
+    assert!(rel_err(&three[..3], &t[..3]) < 1e-6, "{three:?}");
+    assert!(rel_err(&three[3..], &t[3..]) > 0.5, "{three:?}");
+    let three = est(serde_json::json!({"pick_shape": "three-level"}));
+    assert!(rel_err(&three, &t) > 0.5, "{three:?}");
 }

@@ -109,7 +109,8 @@ pub struct SamplerArgs {
     /// Where a pick may lie: box (|ε_j| ≤ r; its corners leave every std score equal) or
     /// three-level (ε_j ∈ {−a, 0, a}, half of them non-zero, |ε|² = d r², found by local
     /// search with --sampler-starts starts of at most --sampler-steps passes; off-bpg,
-    /// parameter exploration) [default: box].
+    /// parameter exploration; an ablation: the equal lengths leave the stds' common move
+    /// unidentified, and the std step is biased) [default: box].
     #[arg(long, value_name = "SHAPE")]
     pub pick_shape: Option<PickShape>,
 }

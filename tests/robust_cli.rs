@@ -545,6 +545,9 @@ fn resumable(dir: &Path, method: &str, extra: &[&str]) -> (serde_json::Value, se
     config["run"]["budget"] = budget.into();
     ckpt["config"]["run"]["budget"] = budget.into();
     ckpt["state"]["finished"] = false.into();
+    // The log's config record names the old budget: it is not this edited run's log (and is
+    // refused as such). Without it the run resumes with a new log from the checkpoint.
+    std::fs::remove_file(dir.join("episodes.mcap")).unwrap();
     (config, ckpt)
 }
 
@@ -575,9 +578,20 @@ fn corrupt_checkpoints_are_refused_by_name_and_never_panic() {
             Box::new(|c| c["state"]["policy"]["normaliser"]["bias"] = 99.into()),
         ),
         (
+            "ars",
+            &[],
+            Box::new(|c| c["state"]["policy"]["normaliser"]["sum_sq"][0] = (-1.0).into()),
+        ),
+        (
             "mc",
             &[],
             Box::new(|c| c["state"]["rollouts"] = 1_000_000.into()),
+        ),
+        ("mc", &[], Box::new(|c| c["state"]["iteration"] = 0.into())),
+        (
+            "mc",
+            &[],
+            Box::new(|c| c["state"]["eval_episodes"] = 1.into()),
         ),
         (
             "mc",
@@ -688,6 +702,188 @@ fn corrupt_checkpoints_are_refused_by_name_and_never_panic() {
     std::fs::remove_dir_all(&base).unwrap();
 }
 
+/// A run killed (SIGKILL) in the middle, its folder copied aside.
+fn killed_run(out: &Path, seed: &str) -> PathBuf {
+    let mut args = reacher_args(out, "300");
+    args.extend(["--seed".into(), seed.into()]);
+    let mut a = spawn(&args);
+    wait_for(&out.join("checkpoint.json"));
+    std::thread::sleep(Duration::from_millis(150));
+    a.kill().unwrap();
+    a.wait().unwrap();
+    let copy = out.with_extension("copy");
+    let _ = std::fs::remove_dir_all(&copy);
+    copy_dir(out, &copy);
+    copy
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+    }
+}
+
+fn restore(copy: &Path, out: &Path) {
+    let _ = std::fs::remove_dir_all(out);
+    copy_dir(copy, out);
+}
+
+fn edit(path: &Path, f: impl Fn(&mut serde_json::Value)) {
+    let mut v = json(path);
+    f(&mut v);
+    std::fs::write(path, v.to_string()).unwrap();
+}
+
+/// The log a resumed run continues must be its own: another run's log put in its place, or a
+/// seed edited in both files (so that the log's config record disagrees), or a log mark that
+/// does not fit the files, is refused before anything is written. A killed run whose unfinished
+/// log was deleted resumes with a new log from its checkpoint, as one whose finished log was
+/// deleted does (the checkpoint, not the log, holds the run's state).
+#[test]
+fn a_foreign_log_or_a_mark_that_does_not_fit_is_refused_and_a_deleted_log_is_started_again() {
+    let base = scratch("foreign");
+    let (a, b) = (base.join("a"), base.join("b"));
+    let a0 = killed_run(&a, "0");
+    killed_run(&b, "1");
+    let partial = "episodes.mcap.partial";
+    assert!(a.join(partial).exists() && b.join(partial).exists());
+    let refused = |what: &str, want: &[&str]| {
+        let before: Vec<(String, Vec<u8>)> = files(&a)
+            .into_iter()
+            .map(|f| (f.clone(), std::fs::read(a.join(&f)).unwrap()))
+            .collect();
+        let o = resume(&a);
+        assert_eq!(o.status.code(), Some(1), "{what}: {}", stderr(&o));
+        for w in want {
+            assert!(stderr(&o).contains(w), "{what}: {}", stderr(&o));
+        }
+        let after: Vec<(String, Vec<u8>)> = files(&a)
+            .into_iter()
+            .map(|f| (f.clone(), std::fs::read(a.join(&f)).unwrap()))
+            .collect();
+        assert!(
+            before == after,
+            "{what}: the refused resume changed the folder"
+        );
+    };
+    std::fs::copy(b.join(partial), a.join(partial)).unwrap();
+    refused("foreign log", &[partial, "another run", "seed"]);
+
+    restore(&a0, &a);
+    for f in ["config.json", "checkpoint.json"] {
+        edit(&a.join(f), |v| {
+            let run = if f == "config.json" {
+                &mut v["run"]
+            } else {
+                &mut v["config"]["run"]
+            };
+            run["seed"] = 1.into();
+        });
+    }
+    refused(
+        "seed edited in both files",
+        &["another run", "seed 0 in the log"],
+    );
+
+    restore(&a0, &a);
+    edit(&a.join("checkpoint.json"), |v| {
+        v["log"]["bytes"] = serde_json::Value::Null
+    });
+    refused("log.bytes null", &["checkpoint.json", "bytes null"]);
+
+    // the run's own log resumes and ends with every episode once
+    restore(&a0, &a);
+    let o = resume(&a);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let eps: Vec<u64> = logged_episodes(&a).iter().map(|e| e.0).collect();
+    assert_eq!(eps, (0..300).collect::<Vec<_>>());
+
+    // the unfinished log deleted: a new log from the checkpoint's rollout on, with a warning
+    restore(&a0, &a);
+    std::fs::remove_file(a.join(partial)).unwrap();
+    let at = json(&a.join("checkpoint.json"))["state"]["rollouts"]
+        .as_u64()
+        .unwrap();
+    let o = run(&["train", "--resume", a.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("missing"), "{}", stderr(&o));
+    let eps: Vec<u64> = logged_episodes(&a).iter().map(|e| e.0).collect();
+    assert_eq!(eps, (at..300).collect::<Vec<_>>());
+    assert_eq!(json(&a.join("summary.json"))["rollouts"], 300);
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
+/// `evaluate --run` checks the run folder as `--resume` does: a checkpoint `--resume` refuses,
+/// or one written on a model edited since, is refused by name (never a panic).
+#[test]
+fn evaluate_run_refuses_what_resume_refuses() {
+    let base = scratch("eval-run");
+    let dir = base.join("run");
+    type Edit = fn(&mut serde_json::Value);
+    let cases: [(&str, Edit); 3] = [
+        ("ars", |c| {
+            c["state"]["policy"]["normaliser"]["bias"] = 99.into()
+        }),
+        ("mc", |c| {
+            c["state"]["policy"]["mean"] = serde_json::json!([0.5])
+        }),
+        ("mc", |c| c["state"]["iteration"] = 0.into()),
+    ];
+    for (method, f) in cases {
+        let _ = std::fs::remove_dir_all(&dir);
+        let o = bin()
+            .args(pendulum(&dir, &["--method", method]))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        let ok = run(&[
+            "evaluate",
+            "--run",
+            dir.to_str().unwrap(),
+            "--episodes",
+            "2",
+            "--quiet",
+        ]);
+        assert!(ok.status.success(), "{}", stderr(&ok));
+        edit(&dir.join("checkpoint.json"), f);
+        let o = run(&[
+            "evaluate",
+            "--run",
+            dir.to_str().unwrap(),
+            "--episodes",
+            "2",
+            "--quiet",
+        ]);
+        assert_eq!(o.status.code(), Some(1), "{method}: {}", stderr(&o));
+        assert!(stderr(&o).contains("checkpoint.json"), "{}", stderr(&o));
+    }
+    // a model edited since the run
+    let xml = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/models/pendulum.xml"))
+        .unwrap();
+    let model = base.join("mine.xml");
+    std::fs::write(&model, &xml).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    let o = bin()
+        .args(pendulum(&dir, &["--model", model.to_str().unwrap()]))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    std::fs::write(&model, xml.replace("gear=\"100\"", "gear=\"150\"")).unwrap();
+    let o = run(&[
+        "evaluate",
+        "--run",
+        dir.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--quiet",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("changed"), "{}", stderr(&o));
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
 #[test]
 fn a_relative_model_is_stored_absolute_and_an_edited_model_is_refused_on_resume() {
     let dir = scratch("model-edit");
@@ -714,6 +910,8 @@ fn a_relative_model_is_stored_absolute_and_an_edited_model_is_refused_on_resume(
     ckpt["config"]["run"]["budget"] = 15.into();
     ckpt["state"]["finished"] = false.into();
     write_run(&out, &config, &ckpt.to_string());
+    // its log's config record names the old budget (see `resumable`)
+    std::fs::remove_file(out.join("episodes.mcap")).unwrap();
 
     std::fs::write(
         dir.join("mine.xml"),

@@ -18,11 +18,10 @@ use std::path::PathBuf;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use train::run_dir;
 use train::seeds::{stream_seed, Purpose};
 use train::sim_task::SimTask;
 use train::task::{EpisodeSpec, Task};
-use train::{Checkpoint, TrainConfig};
+use train::TrainConfig;
 
 use crate::error::ExperimentError;
 use crate::Progress;
@@ -233,7 +232,9 @@ pub fn run(req: &EvaluateRequest, progress: &dyn Progress) -> Result<Evaluation,
     let (env, task, weights) = match &req.controller {
         Some(Controller::Run(dir)) => {
             let path = dir.join("checkpoint.json");
-            let ckpt: Checkpoint = run_dir::read_json(&path, "checkpoint")?;
+            // Checked as `--resume` checks it: config.json, the model's hash, every length and
+            // counter against the task.
+            let (ckpt, task) = train::run::read_checked(dir)?;
             let c: &TrainConfig = &ckpt.config;
             if let Some(e) = &req.env {
                 if e != &c.task.env {
@@ -244,17 +245,6 @@ pub fn run(req: &EvaluateRequest, progress: &dyn Progress) -> Result<Evaluation,
                     });
                 }
             }
-            c.validate().map_err(|source| ExperimentError::RunConfig {
-                path: path.clone(),
-                source,
-            })?;
-            let task = SimTask::load(
-                &c.task.env,
-                c.task.model.as_deref(),
-                &c.task.features,
-                c.task.reward_timing,
-                &c.task.tip_site,
-            )?;
             let w = ckpt.state.policy.eval_controller();
             let needed = task.action_dim() * task.feature_dim();
             if w.len() != needed {

@@ -128,6 +128,21 @@ fn check_policy(p: &PolicyState, config: &TrainConfig, task: &dyn Task) -> Resul
                     n.count
                 ));
             }
+            if let Some(k) = n.sum_sq.iter().position(|&q| q < 0.0) {
+                return Err(format!(
+                    "policy.normaliser.sum_sq[{k}] is negative ({}), not a sum of squares",
+                    crate::bounds::shown(n.sum_sq[k])
+                ));
+            }
+            // Cauchy–Schwarz: (Σx)² ≤ n Σx² for the n steps summed (with rounding room).
+            if let Some(k) = (0..n.sum.len())
+                .find(|&k| n.sum[k] * n.sum[k] > n.count * n.sum_sq[k] * (1.0 + 1e-9) + 1e-9)
+            {
+                return Err(format!(
+                    "policy.normaliser.sum[{k}]² exceeds count × sum_sq[{k}]: no {} steps have these sums",
+                    crate::bounds::shown(n.count)
+                ));
+            }
             if n.bias != want.bias {
                 return Err(format!(
                     "policy.normaliser.bias is {:?}, the task's constant feature is {:?}",
@@ -215,6 +230,68 @@ fn check_estimator(
         .build()
         .load_state(state.clone(), &dims)
         .map_err(|e| e.to_string())
+}
+
+/// The counters against each other and the curve, as the loop keeps them: every update uses
+/// between one and a batch of rollouts; the curve has the evaluation before the first update,
+/// one every `eval_every` updates and at most one more at the budget's end; each evaluation
+/// runs between the screen's and the full set's episodes; ars's normaliser has counted every
+/// learning step.
+fn check_counters(c: &TrainConfig, s: &crate::checkpoint::TrainState) -> Result<(), String> {
+    let batch = c.batch() as u64;
+    if s.rollouts as u64 > s.iteration as u64 * batch {
+        return Err(format!(
+            "rollouts {} exceed iteration {} × batch {batch} (an update uses at most a batch)",
+            s.rollouts, s.iteration
+        ));
+    }
+    let n = s.curve.len();
+    if n == 0 {
+        if s.iteration > 0 || s.eval_episodes > 0 {
+            return Err("the curve is empty but updates or evaluations were made".into());
+        }
+    } else {
+        let every = c.eval.eval_every.max(1);
+        let base = 1 + s.iteration / every;
+        let extra = !s.iteration.is_multiple_of(every) && s.iteration > 0;
+        if n != base && !(extra && n == base + 1) {
+            return Err(format!(
+                "the curve has {n} evaluations, but {} updates with one every {every} make {base}{}",
+                s.iteration,
+                if extra {
+                    format!(" or {}", base + 1)
+                } else {
+                    String::new()
+                }
+            ));
+        }
+        if s.curve[0].rollouts != 0 {
+            return Err("the curve's first evaluation is not at 0 rollouts".into());
+        }
+        let full = c.eval.eval_episodes as u64;
+        // With a screen of k < full starts, an evaluation runs its first stage at least.
+        let least = match c.eval.screen_episodes as u64 {
+            0 => full,
+            k => k.min(full),
+        };
+        let (lo, hi) = (n as u64 * least, n as u64 * full);
+        if (s.eval_episodes as u64) < lo || s.eval_episodes as u64 > hi {
+            return Err(format!(
+                "eval_episodes {} do not fit {n} evaluations of at most {full} episodes",
+                s.eval_episodes
+            ));
+        }
+    }
+    if let Some(norm) = &s.policy.normaliser {
+        if norm.count != s.env_steps as f64 {
+            return Err(format!(
+                "policy.normaliser.count {} is not env_steps {} (it counts every learning step)",
+                crate::bounds::shown(norm.count),
+                s.env_steps
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Check a checkpoint against the run it claims to continue: its format, the policy's shape,
@@ -305,6 +382,7 @@ pub fn validate(ckpt: &Checkpoint, task: &dyn Task) -> Result<(), String> {
     if s.iteration > 0 && s.curve.is_empty() {
         return Err("the curve is empty after updates".into());
     }
+    check_counters(c, s)?;
     let batch = c.batch();
     let mut prev = None;
     for (k, (i, o)) in s.pending.iter().enumerate() {

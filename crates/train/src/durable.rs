@@ -93,10 +93,13 @@ pub fn recover_log(dir: &Path, ckpt: &Checkpoint) -> Result<Checkpoint, TrainErr
         } else {
             dest.clone()
         };
-        recover::close_prefix(&src, *len, &dest).map_err(|source| TrainError::Log {
-            path: dest.clone(),
-            source,
-        })?;
+        // Neither is there (the log was deleted): the resumed run starts a new log.
+        if src.exists() {
+            recover::close_prefix(&src, *len, &dest).map_err(|source| TrainError::Log {
+                path: dest.clone(),
+                source,
+            })?;
+        }
     }
     remove_leftovers(dir)?;
     if named.as_deref() == Some(PREVIOUS) {

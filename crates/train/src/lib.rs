@@ -31,6 +31,7 @@ pub mod durable;
 pub mod error;
 pub mod estimator;
 pub mod legacy;
+pub mod log_identity;
 pub mod log_observer;
 pub mod resolve;
 pub mod run;

@@ -5,8 +5,10 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use crate::checkpoint::ModelStamp;
 use crate::config::TrainConfig;
 use crate::error::TrainError;
+use crate::log_identity::{CONFIG_JSON_KEY, MODEL_HASH_KEY};
 use episode_log::{
     EpisodeSummary, IterationSummary, LogError, McapLogConfig, McapLogStats, McapLogger, Scene,
     StepRecord,
@@ -36,6 +38,7 @@ fn log_err(path: &Path, source: LogError) -> TrainError {
 fn log_config(
     path: &Path,
     config: &TrainConfig,
+    model: Option<&ModelStamp>,
     dt: f64,
     start_ns: u64,
 ) -> Result<McapLogConfig, TrainError> {
@@ -64,22 +67,28 @@ fn log_config(
     if let Some(run) = json.get_mut("run").and_then(|r| r.as_object_mut()) {
         run.remove("threads");
     }
-    meta.insert("config_json".into(), json.to_string());
+    meta.insert(CONFIG_JSON_KEY.into(), json.to_string());
+    // The model's hash: with the configuration, the run's identity (see crate::log_identity).
+    if let Some(m) = model {
+        meta.insert(MODEL_HASH_KEY.into(), m.fnv1a64.clone());
+    }
     cfg.metadata = meta;
     Ok(cfg)
 }
 
 impl LogObserver {
     /// Create the log at `path` (written as `<path>.partial` until [`LogObserver::finish`]);
-    /// `start_ns` continues the clock of a resumed run.
+    /// `start_ns` continues the clock of a resumed run. `model`: the stamp of a `--model`,
+    /// recorded in the `config` record.
     pub fn create(
         path: &Path,
         config: &TrainConfig,
+        model: Option<&ModelStamp>,
         scene: Scene,
         dt: f64,
         start_ns: u64,
     ) -> Result<Self, TrainError> {
-        let cfg = log_config(path, config, dt, start_ns)?;
+        let cfg = log_config(path, config, model, dt, start_ns)?;
         let logger = McapLogger::create(path, cfg).map_err(|e| log_err(path, e))?;
         Ok(Self::with(logger, scene, path))
     }
@@ -96,7 +105,8 @@ impl LogObserver {
         prev: &Path,
         end_last_chunk: bool,
     ) -> Result<Self, TrainError> {
-        let cfg = log_config(path, config, dt, start_ns)?;
+        // The `config` record of `prev` (checked to be this run's) replaces this one.
+        let cfg = log_config(path, config, None, dt, start_ns)?;
         let logger =
             McapLogger::resume(path, cfg, prev, end_last_chunk).map_err(|e| log_err(prev, e))?;
         Ok(Self::with(logger, scene, path))

@@ -247,14 +247,7 @@ fn read_resumable(
         }
         return Ok(Some((config, None)));
     }
-    let path = dir.join(CHECKPOINT);
-    let ckpt: Checkpoint = run_dir::read_json(&path, "checkpoint")?;
-    checkpoint_check::belongs_to(&ckpt, &config, &path)?;
-    checkpoint_check::check_model(&ckpt, &config).map_err(|reason| TrainError::Corrupt {
-        path: path.clone(),
-        what: "checkpoint of this run",
-        reason,
-    })?;
+    let ckpt = read_checkpoint(dir, &config)?;
     if ckpt.state.finished {
         rep.result(&format!(
             "{} has already finished; nothing to resume",
@@ -262,7 +255,92 @@ fn read_resumable(
         ));
         return Ok(None);
     }
+    check_log(dir, &ckpt)?;
     Ok(Some((config, Some(ckpt))))
+}
+
+/// The checkpoint of the run in `dir` whose `config.json` holds `config`: it must be of this
+/// run and written on the model the configuration names, as it is now.
+fn read_checkpoint(dir: &Path, config: &TrainConfig) -> Result<Checkpoint, TrainError> {
+    let path = dir.join(CHECKPOINT);
+    let ckpt: Checkpoint = run_dir::read_json(&path, "checkpoint")?;
+    checkpoint_check::belongs_to(&ckpt, config, &path)?;
+    checkpoint_check::check_model(&ckpt, config).map_err(|reason| TrainError::Corrupt {
+        path: path.clone(),
+        what: "checkpoint of this run",
+        reason,
+    })?;
+    Ok(ckpt)
+}
+
+/// The checkpoint of the finished (or stopped) run in `dir` and its task, checked as
+/// `--resume` checks them: `config.json`, the checkpoint's fit to it, the model's hash, and
+/// every length and counter against the task ([`checkpoint_check::validate`]). Only reads.
+pub fn read_checked(dir: &Path) -> Result<(Checkpoint, SimTask), TrainError> {
+    if !dir.is_dir() {
+        return Err(TrainError::NotARun {
+            path: dir.to_path_buf(),
+            reason: "no such run folder".into(),
+        });
+    }
+    let config: TrainConfig = run_dir::read_json(&dir.join(CONFIG), "training config")?;
+    config.validate().map_err(|e| TrainError::Corrupt {
+        path: dir.join(CONFIG),
+        what: "training config",
+        reason: e.to_string(),
+    })?;
+    let ckpt = read_checkpoint(dir, &config)?;
+    let task = SimTask::load(
+        &config.task.env,
+        config.task.model.as_deref(),
+        &config.task.features,
+        config.task.reward_timing,
+        &config.task.tip_site,
+    )?;
+    checkpoint_check::validate(&ckpt, &task).map_err(|reason| TrainError::Corrupt {
+        path: dir.join(CHECKPOINT),
+        what: "checkpoint of this run",
+        reason,
+    })?;
+    Ok((ckpt, task))
+}
+
+/// Check, before anything is written, that the log the checkpoint of a run in `dir` continues
+/// is there as the checkpoint's mark describes it and is this run's own
+/// ([`crate::log_identity`]). A log that is missing altogether is not an error: the resumed
+/// run starts a new one from the checkpoint (with a warning), as it does when a finished
+/// `episodes.mcap` was deleted; the checkpoint, not the log, is the run's state.
+fn check_log(dir: &Path, ckpt: &Checkpoint) -> Result<(), TrainError> {
+    let Some(mark) = &ckpt.log else {
+        return Ok(());
+    };
+    if !durable::is_segment_name(&mark.segment) {
+        // recover_log refuses it by name.
+        return Ok(());
+    }
+    let whole = dir.join(&mark.segment);
+    let partial = episode_log::partial_path(&whole).unwrap_or_else(|| whole.clone());
+    let file = match (mark.bytes, partial.is_file(), whole.is_file()) {
+        (_, false, false) => return Ok(()),
+        (None, true, false) => {
+            return Err(TrainError::Corrupt {
+                path: dir.join(CHECKPOINT),
+                what: "checkpoint of this run",
+                reason: format!(
+                    "its log mark says {} was finished (bytes null), but only the unfinished {} is there",
+                    mark.segment,
+                    partial.display()
+                ),
+            })
+        }
+        (Some(_), true, _) => partial,
+        _ => whole,
+    };
+    crate::log_identity::check_log_is_own(&file, ckpt).map_err(|reason| TrainError::Corrupt {
+        path: file,
+        what: "episode log of this run",
+        reason,
+    })
 }
 
 fn stamp(config: &TrainConfig) -> Result<Option<ModelStamp>, TrainError> {
@@ -409,7 +487,14 @@ fn train_in(
             }
         }
         None => (
-            LogObserver::create(&path, &config, task.scene(), task.dt(), start_ns)?,
+            LogObserver::create(
+                &path,
+                &config,
+                model.as_ref(),
+                task.scene(),
+                task.dt(),
+                start_ns,
+            )?,
             None,
         ),
     };

@@ -53,7 +53,50 @@ fn command() -> clap::Command {
     Cli::command().mut_subcommand("train", cmd::train::add_groups)
 }
 
+/// Set in the environment, the binary prints its argument tree instead of running (read by
+/// the test that tries extreme values on every flag, so that a new flag cannot escape it).
+const LIST_ARGS_ENV: &str = "OFFBPG_LIST_ARGS";
+
+/// One line per argument that takes a value, of every subcommand: the subcommand path
+/// (space-separated), a tab, the argument (`--long`, or `<id>` for a positional), a tab,
+/// `required` or `optional`.
+fn list_args(cmd: &clap::Command, path: &mut Vec<String>, out: &mut String) {
+    if !path.is_empty() {
+        for a in cmd.get_arguments() {
+            if !a.get_num_args().is_some_and(|n| n.takes_values()) {
+                continue;
+            }
+            let name = match a.get_long() {
+                Some(l) => format!("--{l}"),
+                None => format!("<{}>", a.get_id()),
+            };
+            out.push_str(&format!(
+                "{}\t{name}\t{}\n",
+                path.join(" "),
+                if a.is_required_set() {
+                    "required"
+                } else {
+                    "optional"
+                },
+            ));
+        }
+    }
+    for s in cmd.get_subcommands().filter(|c| c.get_name() != "help") {
+        path.push(s.get_name().to_string());
+        list_args(s, path, out);
+        path.pop();
+    }
+}
+
 fn main() -> ExitCode {
+    if std::env::var_os(LIST_ARGS_ENV).is_some() {
+        let mut out = String::new();
+        let mut cmd = command();
+        cmd.build();
+        list_args(&cmd, &mut Vec::new(), &mut out);
+        print!("{out}");
+        return ExitCode::SUCCESS;
+    }
     let cli = match Cli::from_arg_matches(&command().get_matches()) {
         Ok(cli) => cli,
         Err(e) => e.exit(),

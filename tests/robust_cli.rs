@@ -971,6 +971,103 @@ fn out_of_range_flags_are_refused_up_front_naming_the_flag() {
         ),
         (&["bench-pick", "--dim", "100000"], "--dim"),
     ];
+    // an arm of 200 joints (side by side: MuJoCo's XML reader limits nesting), and controllers of 10⁵–10⁶ weights: refused before anything is
+    // allocated, naming the flag and the memory
+    let arm = scratch("bounds-arm.xml");
+    let mut xml = String::from("<mujoco><option timestep=\"0.01\"/><worldbody>");
+    for i in 0..200 {
+        xml.push_str(&format!(
+            "<body pos=\"0 {} 0\"><joint name=\"j{i}\" type=\"hinge\" axis=\"0 0 1\"/><geom type=\"capsule\" fromto=\"0 0 0 0.01 0 0\" size=\"0.002\"/>{}</body>",
+            i as f64 * 0.01,
+            if i == 199 { "<site name=\"fingertip\" pos=\"0.01 0 0\"/>" } else { "" }
+        ));
+    }
+    xml.push_str("</worldbody><actuator>");
+    for i in 0..200 {
+        xml.push_str(&format!("<motor joint=\"j{i}\" gear=\"1\"/>"));
+    }
+    xml.push_str("</actuator></mujoco>");
+    std::fs::write(&arm, xml).unwrap();
+    let a = arm.to_str().unwrap();
+    let model_cases: [(&[&str], &[&str]); 6] = [
+        (
+            &["train", "--env", "reach", "--model", a, "--out", o],
+            &["--model", "200 actions", "GiB"],
+        ),
+        (
+            &[
+                "train",
+                "--env",
+                "pendulum",
+                "--policy",
+                "mlp:100000",
+                "--out",
+                o,
+            ],
+            &["--policy", "mlp:100000", "weights"],
+        ),
+        (
+            &[
+                "train",
+                "--env",
+                "pendulum",
+                "--policy",
+                "gain-schedule:1000000",
+                "--out",
+                o,
+            ],
+            &["--policy", "gain-schedule:1000000", "TiB"],
+        ),
+        (
+            &[
+                "compare",
+                "--env",
+                "pendulum",
+                "--methods",
+                "mc",
+                "--seeds",
+                "1",
+                "--bootstrap-reps",
+                "1000000000000",
+                "--out",
+                o,
+            ],
+            &["--bootstrap-reps"],
+        ),
+        (
+            &[
+                "evaluate",
+                "--env",
+                "pendulum",
+                "--weights",
+                "0,0,0,0,0",
+                "--episodes",
+                "1000000000000",
+            ],
+            &["--episodes"],
+        ),
+        (
+            &[
+                "evaluate",
+                "--env",
+                "pendulum",
+                "--weights",
+                "0,0,0,0,0",
+                "--threads",
+                "100000",
+            ],
+            &["--threads"],
+        ),
+    ];
+    for (args, want) in model_cases {
+        let r = run(args);
+        assert_eq!(r.status.code(), Some(1), "{args:?}: {}", stderr(&r));
+        for w in want {
+            assert!(stderr(&r).contains(w), "{args:?}: {}", stderr(&r));
+        }
+        assert!(!out.exists(), "{args:?} wrote {}", out.display());
+    }
+    std::fs::remove_file(&arm).unwrap();
     for (args, flag) in cases {
         let t = Instant::now();
         let r = run(args);

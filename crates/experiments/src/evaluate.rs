@@ -112,13 +112,13 @@ pub fn evaluate(
             "every weight must be finite",
         ));
     }
-    if episodes == 0 {
-        return Err(ExperimentError::invalid(
-            "--episodes",
-            0,
-            "must be at least 1",
-        ));
-    }
+    train::bounds::count(
+        "--episodes",
+        episodes,
+        1,
+        train::bounds::MAX_EVALUATE_EPISODES,
+    )?;
+    train::bounds::check_threads(threads.max(1))?;
     if first.checked_add(episodes as u64).is_none() {
         return Err(ExperimentError::invalid(
             "--first-start",
@@ -215,20 +215,13 @@ pub struct Evaluation {
 /// Check the request, load the controller and its task, then [`evaluate`] it; `progress` counts
 /// episodes.
 pub fn run(req: &EvaluateRequest, progress: &dyn Progress) -> Result<Evaluation, ExperimentError> {
-    if req.threads == 0 {
-        return Err(ExperimentError::invalid(
-            "--threads",
-            0,
-            "must be at least 1",
-        ));
-    }
-    if req.episodes == 0 {
-        return Err(ExperimentError::invalid(
-            "--episodes",
-            0,
-            "must be at least 1",
-        ));
-    }
+    train::bounds::check_threads(req.threads)?;
+    train::bounds::count(
+        "--episodes",
+        req.episodes,
+        1,
+        train::bounds::MAX_EVALUATE_EPISODES,
+    )?;
     let (env, task, weights) = match &req.controller {
         Some(Controller::Run(dir)) => {
             let path = dir.join("checkpoint.json");

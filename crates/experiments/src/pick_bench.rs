@@ -147,6 +147,15 @@ impl PickFlags {
                 });
             }
         }
+        {
+            use train::bounds::*;
+            at_most("--repeats", self.repeats, MAX_BENCH_ROUNDS)?;
+            at_most("--episodes", self.episodes, MAX_BENCH_EPISODES)?;
+            at_most("--rounds", self.rounds, MAX_BENCH_ROUNDS)?;
+            at_most("--starts", self.starts, MAX_SAMPLER_STARTS)?;
+            at_most("--steps", self.steps, MAX_SAMPLER_STEPS)?;
+            at_most("--memory", self.memory, MAX_SAMPLER_MEMORY)?;
+        }
         let mut methods = Vec::new();
         for m in &self.methods {
             let Some(m) = PickMethod::parse(m.trim()) else {

@@ -70,6 +70,7 @@ impl SimBench {
     /// Check every setting, load the model, then time both loops and the rollouts; `progress`
     /// counts 4 units per round.
     pub fn run(&self, progress: &dyn Progress) -> Result<SimBenchReport, ExperimentError> {
+        use train::bounds::{at_most, MAX_BENCH_EPISODES, MAX_BENCH_ROUNDS, MAX_BENCH_STEPS};
         if self.steps == 0 {
             return Err(too_few("--steps", 1, "", 0));
         }
@@ -79,6 +80,9 @@ impl SimBench {
         if self.rounds == 0 {
             return Err(too_few("--rounds", 1, "", 0));
         }
+        at_most("--steps", self.steps, MAX_BENCH_STEPS)?;
+        at_most("--episodes", self.episodes.unwrap_or(2), MAX_BENCH_EPISODES)?;
+        at_most("--rounds", self.rounds, MAX_BENCH_ROUNDS)?;
         let kind = self.env;
         sim::init().map_err(|source| ExperimentError::SimIn {
             context: "checking the MuJoCo library".into(),

@@ -44,6 +44,9 @@ fn fnv1a(label: &str) -> u64 {
     h
 }
 
+/// Most replicates [`Bootstrap::validate`] accepts.
+pub const MAX_REPS: usize = 1_000_000;
+
 impl Bootstrap {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), StatsError> {
@@ -52,6 +55,13 @@ impl Bootstrap {
                 name: "bootstrap replicates",
                 value: "0".into(),
                 reason: "must be at least 1",
+            });
+        }
+        if self.reps > MAX_REPS {
+            return Err(StatsError::Invalid {
+                name: "bootstrap replicates",
+                value: self.reps.to_string(),
+                reason: "must be at most 1 000 000 (one statistic is kept per replicate)",
             });
         }
         if !(self.confidence > 0.0 && self.confidence < 1.0) {

@@ -22,6 +22,20 @@
 //! | `--bq-noise` | 10⁶ | relative to the kernel's scale |
 //! | `--threshold` | ±10¹² | |
 //! | `--log-max-mib` | 1 048 576 (1 TiB) | bytes must fit in u64 |
+//! | the controller's weights (`--policy`, the model's joints × features) | 4096 | the Bayesian methods' Fisher matrices are (2d)² doubles: 512 MiB at the bound |
+//! | `evaluate --episodes` | 10 000 000 | one return kept each |
+//! | `compare --bootstrap-reps` | 1 000 000 | one statistic per replicate and comparison (`rl_stats::bootstrap::MAX_REPS`) |
+//! | `bench --steps` | 10 000 000 | per timing round |
+//! | `bench --episodes`, `bench-pick --episodes` | 100 000 | rollouts per round |
+//! | `bench --rounds`, `bench-pick --rounds`, `bench-pick --repeats` | 1000 | |
+//! | `bench-pick --starts`, `--steps`, `--memory` | as `--sampler-starts`, `--sampler-steps`, `--sampler-memory` | |
+//! | `bandit --runs` | 100 000 | one run each |
+//! | `bandit figures --max-samples`, `bandit evaluate --max-samples` | 1000 | the GP design is O(M²) memory and O(M³) time |
+//! | `bandit improve --samples` | 1000 | each, per gradient estimate |
+//! | `bandit improve --iterations` | 1 000 000 | |
+//! | `bandit --starts` | as `--sampler-starts` | |
+//!
+//! Every bound is checked before anything is allocated, started or written.
 
 use std::fmt::Display;
 
@@ -59,6 +73,22 @@ pub const MAX_BQ_NOISE: f64 = 1e6;
 pub const MAX_THRESHOLD: f64 = 1e12;
 /// Largest log cap (MiB).
 pub const MAX_LOG_MIB: u64 = 1 << 20;
+/// Most controller weights a training run may have.
+pub const MAX_WEIGHTS: usize = 4096;
+/// Most episodes of one `evaluate`.
+pub const MAX_EVALUATE_EPISODES: usize = 10_000_000;
+/// Most environment steps per timing round of `bench`.
+pub const MAX_BENCH_STEPS: usize = 10_000_000;
+/// Most rollouts per timing round (`bench`, `bench-pick`).
+pub const MAX_BENCH_EPISODES: usize = 100_000;
+/// Most timing rounds or repeats of a benchmark.
+pub const MAX_BENCH_ROUNDS: usize = 1000;
+/// Most independent runs of a bandit experiment.
+pub const MAX_BANDIT_RUNS: usize = 100_000;
+/// Most samples of a bandit design (`--max-samples`, each of `--samples`).
+pub const MAX_BANDIT_SAMPLES: usize = 1000;
+/// Most policy updates of `bandit improve`.
+pub const MAX_BANDIT_ITERATIONS: usize = 1_000_000;
 
 /// A count in `min..=max`.
 pub fn count(flag: &'static str, v: usize, min: usize, max: usize) -> Result<(), TrainError> {
@@ -123,6 +153,59 @@ pub fn magnitude(flag: &'static str, v: f64, max: f64) -> Result<(), TrainError>
         ));
     }
     Ok(())
+}
+
+/// Bytes as an error message shows them (1.5 GiB, 205 GB-scale figures in binary units).
+pub fn bytes_shown(b: f64) -> String {
+    const UNITS: [&str; 6] = ["bytes", "KiB", "MiB", "GiB", "TiB", "PiB"];
+    let mut v = b;
+    let mut u = 0;
+    while v >= 1024.0 && u + 1 < UNITS.len() {
+        v /= 1024.0;
+        u += 1;
+    }
+    if u == 0 {
+        format!("{v} bytes")
+    } else {
+        format!("{v:.1} {}", UNITS[u])
+    }
+}
+
+/// The controller a run would train: `action_dim` × `feature_dim` features under the policy
+/// class `class` (named `what`: the `--policy` and the model), at most [`MAX_WEIGHTS`] weights.
+/// The error names both and the memory the Bayesian methods' (2d)² Fisher matrix would take.
+pub fn check_controller(
+    class: policy::ControllerClass,
+    action_dim: usize,
+    feature_dim: usize,
+    model: &str,
+) -> Result<(), TrainError> {
+    use policy::ControllerClass as C;
+    // The count of ControllerClass::n_weights, without overflow.
+    let af = action_dim.checked_mul(feature_dim);
+    let d = match class {
+        C::Linear | C::TanhServo => af,
+        C::GainSchedule { basis } => af.and_then(|af| af.checked_mul(basis.checked_add(1)?)),
+        C::Mlp { hidden } => (|| {
+            af?.checked_add(hidden.checked_mul(feature_dim.checked_add(1)?)?)?
+                .checked_add(action_dim.checked_mul(hidden)?)
+        })(),
+    };
+    if d.is_some_and(|d| d <= MAX_WEIGHTS) {
+        return Ok(());
+    }
+    let dd = d.map_or(f64::INFINITY, |d| d as f64);
+    let reason = format!(
+        "on {model} ({action_dim} actions × {feature_dim} features) the controller has {} weights, more than {MAX_WEIGHTS}; a Fisher matrix over them alone would need {}",
+        d.map_or("too many".to_string(), |d| d.to_string()),
+        bytes_shown(32.0 * dd * dd)
+    );
+    // A linear controller is as large as the model makes it; the others as --policy does.
+    if class.is_linear() || class == C::TanhServo {
+        Err(TrainError::invalid("--model", model, reason))
+    } else {
+        Err(TrainError::invalid("--policy", class.name(), reason))
+    }
 }
 
 /// `--threads`: 1 to [`MAX_THREADS`].

@@ -313,6 +313,13 @@ pub fn validate(ckpt: &Checkpoint, task: &dyn Task) -> Result<(), String> {
     let s = &ckpt.state;
     c.validate_numbers()
         .map_err(|e| format!("its configuration: {e}"))?;
+    crate::bounds::check_controller(
+        c.method.get().policy(),
+        task.action_dim(),
+        task.feature_dim(),
+        &task.model_label(),
+    )
+    .map_err(|e| format!("its configuration: {e}"))?;
     check_policy(&s.policy, c, task)?;
     if !s.std_path.is_empty() {
         len_is("std_path", &s.std_path, s.policy.mean.len())?;

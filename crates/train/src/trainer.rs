@@ -132,6 +132,7 @@ impl<'t> Trainer<'t> {
     pub fn new(config: TrainConfig, task: &'t dyn Task) -> Result<Self, TrainError> {
         config.validate_numbers()?;
         let (a, f) = (task.action_dim(), task.feature_dim());
+        crate::bounds::check_controller(config.method.get().policy(), a, f, &task.model_label())?;
         let policy = config.method.initial_policy(a, f, task.bias_feature());
         let estimator = config.method.build();
         let estimator_state = estimator.save_state()?;

@@ -78,7 +78,11 @@ fn check_runs(runs: usize) -> Result<(), ExperimentError> {
             "need at least one run",
         ));
     }
-    Ok(())
+    Ok(train::bounds::at_most(
+        "--runs",
+        runs,
+        train::bounds::MAX_BANDIT_RUNS,
+    )?)
 }
 
 fn check_methods(methods: &[Method]) -> Result<(), ExperimentError> {
@@ -132,6 +136,11 @@ impl EvaluateConfig {
                 "need at least one sample",
             ));
         }
+        train::bounds::at_most(
+            "--max-samples",
+            self.max_samples,
+            train::bounds::MAX_BANDIT_SAMPLES,
+        )?;
         check_runs(self.runs)?;
         check_methods(&self.methods)?;
         GaussianBandit::new(self.theta[0], self.theta[1])
@@ -364,6 +373,18 @@ impl ImproveConfig {
                 "need at least one iteration",
             ));
         }
+        if let Some(&m) = self
+            .samples
+            .iter()
+            .find(|&&m| m > train::bounds::MAX_BANDIT_SAMPLES)
+        {
+            train::bounds::at_most("--samples", m, train::bounds::MAX_BANDIT_SAMPLES)?;
+        }
+        train::bounds::at_most(
+            "--iterations",
+            self.iterations,
+            train::bounds::MAX_BANDIT_ITERATIONS,
+        )?;
         check_runs(self.runs)?;
         check_methods(&self.methods)?;
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {

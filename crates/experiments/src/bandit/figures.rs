@@ -78,6 +78,12 @@ impl FiguresConfig {
                 "need at least one sample",
             ));
         }
+        train::bounds::at_most("--runs", self.runs, train::bounds::MAX_BANDIT_RUNS)?;
+        train::bounds::at_most(
+            "--max-samples",
+            self.max_samples,
+            train::bounds::MAX_BANDIT_SAMPLES,
+        )?;
         if self.initial_samples == 0 {
             return Err(ExperimentError::invalid(
                 "initial_samples",

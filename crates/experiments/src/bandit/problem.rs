@@ -179,6 +179,11 @@ impl ModelSettings {
                 "need at least one start",
             ));
         }
+        train::bounds::at_most(
+            "--starts",
+            self.sampler.starts,
+            train::bounds::MAX_SAMPLER_STARTS,
+        )?;
         Ok(())
     }
 

@@ -255,3 +255,170 @@ fn merge_refuses_parts_that_do_not_fit() {
         std::fs::remove_dir_all(d).unwrap();
     }
 }
+
+fn merge_with(parts: &[&PathBuf], out: &Path, extra: &[&str]) -> std::process::Output {
+    let mut a = vec!["--quiet".to_string(), "compare".into(), "merge".into()];
+    a.extend(parts.iter().map(|p| p.display().to_string()));
+    a.extend(extra.iter().map(|s| s.to_string()));
+    a.extend(["--out".to_string(), out.display().to_string()]);
+    bin().args(&a).output().unwrap()
+}
+
+/// Names beside `dir` in its parent that a merge or a forced compare may leave behind.
+fn leftovers_beside(dir: &Path) -> Vec<String> {
+    let name = dir.file_name().unwrap().to_string_lossy().into_owned();
+    std::fs::read_dir(dir.parent().unwrap())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&format!(".{name}.")))
+        .collect()
+}
+
+fn folder_bytes(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut v = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            v.extend(folder_bytes(&p));
+        } else {
+            v.push((p.clone(), std::fs::read(&p).unwrap()));
+        }
+    }
+    v.sort();
+    v
+}
+
+/// `compare merge` is a transaction and trusts no run summary: a summary that no run could
+/// have written (a count beyond the budget, `reached` without a count, an unfinished run) is
+/// refused by name, by merge and by `compare --resume`, and the folder given as `--out` is as
+/// it was; a merge killed at any moment leaves no folder or a whole one. `--force` (merge and
+/// compare) replaces the whole folder: no file of the old one stays.
+#[test]
+fn merge_is_a_transaction_and_run_summaries_that_do_not_fit_are_refused() {
+    let part = scratch("cmptx", "part");
+    let o = compare(&["--shard", "0/1", "--threads", "2"], &part);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = scratch("cmptx", "out");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("unknown.txt"), "old").unwrap();
+    let o = merge_with(&[&part], &out, &[]);
+    assert!(!o.status.success() && stderr(&o).contains("already exists"));
+    let o = merge_with(&[&part], &out, &["--force"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        !out.join("unknown.txt").exists(),
+        "--force kept a file of the old folder"
+    );
+    for f in OUTPUTS {
+        assert!(out.join(f).exists(), "{f}");
+    }
+    assert!(
+        leftovers_beside(&out).is_empty(),
+        "{:?}",
+        leftovers_beside(&out)
+    );
+
+    let rec = part.join("runs").join(&finished_runs(&part)[0]);
+    let original = std::fs::read_to_string(&rec).unwrap();
+    type Edit = fn(&mut serde_json::Value);
+    let edits: [(&str, Edit); 4] = [
+        ("rollouts_to_threshold", |v| {
+            v["summary"]["rollouts_to_threshold"] = 1_000_000.into();
+            v["summary"]["reached"] = true.into();
+        }),
+        ("reached", |v| {
+            v["summary"]["rollouts_to_threshold"] = serde_json::Value::Null;
+            v["summary"]["reached"] = true.into();
+        }),
+        ("finished", |v| v["summary"]["finished"] = false.into()),
+        ("curve", |v| v["curve"] = serde_json::json!([])),
+    ];
+    let before = folder_bytes(&out);
+    for (what, edit) in edits {
+        let mut v: serde_json::Value = serde_json::from_str(&original).unwrap();
+        edit(&mut v);
+        std::fs::write(&rec, v.to_string()).unwrap();
+        let o = merge_with(&[&part], &out, &["--force"]);
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{what}: {e}");
+        assert!(
+            e.contains(rec.to_str().unwrap()) && e.contains(what),
+            "{what}: {e}"
+        );
+        assert!(
+            folder_bytes(&out) == before,
+            "{what}: the refused merge changed --out"
+        );
+        assert!(
+            leftovers_beside(&out).is_empty(),
+            "{what}: {:?}",
+            leftovers_beside(&out)
+        );
+        let o = compare(&["--shard", "0/1", "--resume"], &part);
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{what}: {e}");
+        assert!(e.contains(rec.to_str().unwrap()), "{what}: {e}");
+    }
+    std::fs::write(&rec, &original).unwrap();
+    // a bound broken in the parts' config: refused before anything is written
+    let cfg_path = part.join("config.json");
+    let cfg = std::fs::read_to_string(&cfg_path).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&cfg).unwrap();
+    v["bootstrap"]["reps"] = 1_000_000_000_000u64.into();
+    std::fs::write(&cfg_path, v.to_string()).unwrap();
+    let fresh = scratch("cmptx", "fresh");
+    let o = merge_with(&[&part], &fresh, &[]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("config.json"), "{}", stderr(&o));
+    assert!(!fresh.exists() && leftovers_beside(&fresh).is_empty());
+    std::fs::write(&cfg_path, cfg).unwrap();
+
+    // SIGKILL at moments through a merge: no folder, or a whole one
+    for i in 0..6u64 {
+        let dest = scratch("cmptx", &format!("killed{i}"));
+        let mut a = vec!["--quiet".to_string(), "compare".into(), "merge".into()];
+        a.push(part.display().to_string());
+        a.extend(["--out".to_string(), dest.display().to_string()]);
+        let mut child = bin()
+            .args(&a)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(10 * i));
+        let _ = child.kill();
+        child.wait().unwrap();
+        if dest.exists() {
+            for f in OUTPUTS {
+                assert!(
+                    dest.join(f).exists(),
+                    "killed after {} ms: {f} missing",
+                    10 * i
+                );
+            }
+        }
+        // the next merge clears what the killed one left
+        let o = merge_with(&[&part], &dest, &["--force"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(
+            leftovers_beside(&dest).is_empty(),
+            "{:?}",
+            leftovers_beside(&dest)
+        );
+        std::fs::remove_dir_all(&dest).unwrap();
+    }
+
+    // compare --force replaces the whole folder too
+    std::fs::write(part.join("unknown.txt"), "old").unwrap();
+    let o = compare(&["--shard", "0/1", "--threads", "2", "--force"], &part);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!part.join("unknown.txt").exists());
+    assert!(
+        leftovers_beside(&part).is_empty(),
+        "{:?}",
+        leftovers_beside(&part)
+    );
+    for d in [&part, &out] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}

@@ -311,12 +311,24 @@ pub fn open_folder(
             });
         }
     } else {
-        let mut files: Vec<&str> = OUTPUTS.to_vec();
-        files.push(run_dir::CONFIG);
-        run_dir::prepare(dir, force, &files)?;
-        let runs = dir.join(RUNS);
-        if runs.exists() {
-            fs::remove_dir_all(&runs).map_err(|e| ExperimentError::io("remove", &runs, e))?;
+        let non_empty = dir.is_dir()
+            && fs::read_dir(dir)
+                .map_err(|e| ExperimentError::io("read folder", dir, e))?
+                .next()
+                .is_some();
+        // Refuses results without --force, and a path that is not a folder.
+        run_dir::prepare(dir, force, &[])?;
+        if non_empty {
+            // --force: an empty folder takes the old one's place in one step, so that no file
+            // of the old folder stays (its results, its runs, or anything else in it).
+            let staged = train::durable::staging_dir(dir)?;
+            if staged.exists() {
+                fs::remove_dir_all(&staged)
+                    .map_err(|e| ExperimentError::io("remove", &staged, e))?;
+            }
+            fs::create_dir_all(&staged)
+                .map_err(|e| ExperimentError::io("create folder", &staged, e))?;
+            train::durable::swap_in(&staged, dir)?;
         }
     }
     let runs = dir.join(RUNS);
@@ -410,14 +422,88 @@ pub fn run_folder(
 
 fn read_record(path: &Path, c: &TrainConfig) -> Result<RunResult, ExperimentError> {
     let r: RunRecord = run_dir::read_json(path, "finished run")?;
+    let corrupt = |reason: String| ExperimentError::Corrupt {
+        path: path.to_path_buf(),
+        what: "finished run of this comparison",
+        reason,
+    };
     if !r.config.same_run(c) {
-        return Err(ExperimentError::Corrupt {
-            path: path.to_path_buf(),
-            what: "finished run of this comparison",
-            reason: "its configuration differs from config.json".into(),
-        });
+        return Err(corrupt("its configuration differs from config.json".into()));
     }
+    check_record(&r).map_err(corrupt)?;
     Ok(RunResult::from_record(r))
+}
+
+/// What a finished run's summary and curve must satisfy, as the training loop writes them: the
+/// run's own task, method, seed, budget and threshold; finished; counts within the budget;
+/// `reached` exactly when there is a `rollouts_to_threshold`, which is an evaluation of the
+/// curve at or above the threshold; the curve from 0 rollouts on, in order, finite.
+pub fn check_record(r: &RunRecord) -> Result<(), String> {
+    let (s, c) = (&r.summary, &r.config);
+    if s.env != c.task.env || s.method != c.method() || s.seed != c.run.seed {
+        return Err(format!(
+            "its summary is of {} {} seed {}, its configuration of {} {} seed {}",
+            s.env,
+            s.method,
+            s.seed,
+            c.task.env,
+            c.method(),
+            c.run.seed
+        ));
+    }
+    if s.budget != c.run.budget || s.threshold.to_bits() != c.eval.threshold.to_bits() {
+        return Err(format!(
+            "its summary's budget {} or threshold {} is not its configuration's ({}, {})",
+            s.budget, s.threshold, c.run.budget, c.eval.threshold
+        ));
+    }
+    if !s.finished {
+        return Err("its summary says the run has not finished (finished: false)".into());
+    }
+    if s.rollouts > s.budget || s.iterations > s.rollouts {
+        return Err(format!(
+            "its summary counts {} rollouts in {} updates, beyond the budget {} or fewer rollouts than updates",
+            s.rollouts, s.iterations, s.budget
+        ));
+    }
+    if s.reached != s.rollouts_to_threshold.is_some() {
+        return Err(format!(
+            "its summary says reached: {} with rollouts_to_threshold {:?}",
+            s.reached, s.rollouts_to_threshold
+        ));
+    }
+    let mut last = 0;
+    for (i, p) in r.curve.iter().enumerate() {
+        if (i == 0 && p.rollouts != 0) || p.rollouts < last || p.rollouts > s.rollouts {
+            return Err(format!(
+                "its curve point {i} (rollouts {}) is out of order or beyond the run's {} rollouts",
+                p.rollouts, s.rollouts
+            ));
+        }
+        if !p.eval_return.is_finite() {
+            return Err(format!("its curve point {i} is not finite"));
+        }
+        last = p.rollouts;
+    }
+    if r.curve.is_empty() {
+        return Err("its curve is empty (every run evaluates before its first update)".into());
+    }
+    if let Some(t) = s.rollouts_to_threshold {
+        let full = c.eval.eval_episodes;
+        let crossed = r.curve.iter().any(|p| {
+            p.rollouts == t
+                && p.eval_diverged == 0
+                && (p.eval_starts == 0 || p.eval_starts >= full)
+                && p.eval_return >= c.eval.threshold
+        });
+        if t > s.rollouts || !crossed {
+            return Err(format!(
+                "its rollouts_to_threshold {t} is no evaluation of its curve at or above the threshold {} within its {} rollouts",
+                c.eval.threshold, s.rollouts
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Reads the part folders of a sharded comparison and checks that they fit together: one

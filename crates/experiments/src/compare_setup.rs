@@ -170,7 +170,11 @@ pub struct Merged {
 }
 
 /// Merge the part folders of a sharded comparison into `out`: the same files a single process
-/// would have written, the per-run files included.
+/// would have written, the per-run files included. A transaction: every part and run summary
+/// is checked first, the merged folder is built under a temporary name beside `out`
+/// ([`train::durable::staging_dir`]) and put in place in one rename at the end (with `force`,
+/// in place of the old folder, none of whose files stay). On any failure, or a kill, `out` is
+/// as it was; a temporary folder left by a killed merge is removed by the next one.
 pub fn merge(parts: &[PathBuf], out: &Path, force: bool) -> Result<Merged, ExperimentError> {
     let out_abs = std::fs::canonicalize(out).ok();
     for p in parts {
@@ -181,12 +185,37 @@ pub fn merge(parts: &[PathBuf], out: &Path, force: bool) -> Result<Merged, Exper
             )));
         }
     }
+    let _lock = train::run_lock::RunLock::acquire(out)?;
+    if out.exists() && !force {
+        // what a new folder would be refused for, before anything is read or written
+        run_dir::prepare(out, false, &[])?;
+    }
     let (spec, results) = compare::load_parts(parts)?;
     let cfg = FolderConfig {
         shard: Shard::ALL,
         spec,
     };
-    compare::open_folder(out, &cfg, false, force)?;
+    train::durable::remove_stale_staging(out)?;
+    let staged = train::durable::staging_dir(out)?;
+    let built = build_merged(parts, &staged, &cfg, &results);
+    let built = built.and_then(|m| {
+        train::durable::swap_in(&staged, out)?;
+        Ok(m)
+    });
+    if built.is_err() && staged.exists() {
+        let _ = std::fs::remove_dir_all(&staged);
+    }
+    built
+}
+
+/// The merged comparison of `parts` written into the new folder `out`.
+fn build_merged(
+    parts: &[PathBuf],
+    out: &Path,
+    cfg: &FolderConfig,
+    results: &[compare::RunResult],
+) -> Result<Merged, ExperimentError> {
+    compare::open_folder(out, cfg, false, false)?;
     for p in parts {
         let runs = p.join(compare::RUNS);
         let read = |e| ExperimentError::io("read", &runs, e);
@@ -204,7 +233,7 @@ pub fn merge(parts: &[PathBuf], out: &Path, force: bool) -> Result<Merged, Exper
             }
         }
     }
-    let markdown = compare::write_outputs(out, &cfg.spec, &results)?;
+    let markdown = compare::write_outputs(out, &cfg.spec, results)?;
     let role = if cfg
         .spec
         .runs

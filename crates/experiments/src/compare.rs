@@ -321,6 +321,7 @@ pub fn open_folder(
         if non_empty {
             // --force: an empty folder takes the old one's place in one step, so that no file
             // of the old folder stays (its results, its runs, or anything else in it).
+            train::durable::remove_stale_staging(dir)?;
             let staged = train::durable::staging_dir(dir)?;
             if staged.exists() {
                 fs::remove_dir_all(&staged)

@@ -114,7 +114,8 @@ pub struct LogMark {
 pub struct ModelStamp {
     /// Absolute path of the MJCF file.
     pub path: PathBuf,
-    /// FNV-1a 64-bit hash of its bytes, as 16 hex digits.
+    /// FNV-1a 64-bit hash of its bytes and its includes' ([`ModelStamp::of_file`]), as 16 hex
+    /// digits.
     pub fnv1a64: String,
 }
 
@@ -129,13 +130,79 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
     h
 }
 
+/// The files an MJCF's `<include file="..."/>` elements name, in document order, outside
+/// comments (MuJoCo resolves them against the folder of the main model file).
+pub fn included_files(xml: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut rest = xml;
+    while let Some(i) = rest.find('<') {
+        rest = &rest[i..];
+        if let Some(body) = rest.strip_prefix("<!--") {
+            rest = body.find("-->").map_or("", |j| &body[j + 3..]);
+            continue;
+        }
+        let end = rest.find('>').map_or(rest.len(), |j| j + 1);
+        let tag = &rest[..end];
+        rest = &rest[end..];
+        let Some(attrs) = tag.strip_prefix("<include") else {
+            continue;
+        };
+        if !attrs.starts_with(|c: char| c.is_whitespace() || c == '/' || c == '>') {
+            continue;
+        }
+        if let Some(k) = attrs.find("file") {
+            let v = attrs[k + 4..].trim_start();
+            if let Some(v) = v.strip_prefix('=') {
+                let v = v.trim_start();
+                if let Some(q) = v.chars().next().filter(|q| *q == '"' || *q == '\'') {
+                    if let Some(close) = v[1..].find(q) {
+                        out.push(v[1..1 + close].to_string());
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Deepest chain of includes followed (MuJoCo refuses include cycles; this bounds them here).
+const MAX_INCLUDE_DEPTH: usize = 32;
+
 impl ModelStamp {
-    /// Stamp the file at `path` (which should be absolute).
+    /// Stamp the file at `path` (which should be absolute) and every file it `<include>`s,
+    /// recursively: the hash covers the main file's bytes, then each included file's name and
+    /// bytes in document order (a model without includes hashes as its bytes alone). Other
+    /// assets (meshes, textures) are not hashed.
     pub fn of_file(path: &Path) -> std::io::Result<ModelStamp> {
         let bytes = std::fs::read(path)?;
+        let mut all = bytes.clone();
+        let base = path.parent().unwrap_or(Path::new("."));
+        let mut stack: Vec<(Vec<u8>, usize)> = vec![(bytes, 0)];
+        while let Some((text, depth)) = stack.pop() {
+            let names = included_files(&String::from_utf8_lossy(&text));
+            let mut children = Vec::new();
+            for name in names {
+                if depth >= MAX_INCLUDE_DEPTH {
+                    return Err(std::io::Error::other(format!(
+                        "includes nest deeper than {MAX_INCLUDE_DEPTH} files (a cycle?)"
+                    )));
+                }
+                let file = base.join(&name);
+                let b = std::fs::read(&file).map_err(|e| {
+                    std::io::Error::new(e.kind(), format!("its <include> {}: {e}", file.display()))
+                })?;
+                all.extend_from_slice(b"\0include\0");
+                all.extend_from_slice(name.as_bytes());
+                all.push(0);
+                all.extend_from_slice(&b);
+                children.push((b, depth + 1));
+            }
+            // depth first, in document order
+            stack.extend(children.into_iter().rev());
+        }
         Ok(ModelStamp {
             path: path.to_path_buf(),
-            fnv1a64: format!("{:016x}", fnv1a64(&bytes)),
+            fnv1a64: format!("{:016x}", fnv1a64(&all)),
         })
     }
 }
@@ -143,6 +210,40 @@ impl ModelStamp {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn includes_are_found_outside_comments_and_their_edits_change_the_stamp() {
+        let xml = r#"<mujoco><!-- <include file="gone.xml"/> --><include file="a.xml"/>
+            <includes/><include  file = 'sub/b.xml' ></include></mujoco>"#;
+        assert_eq!(included_files(xml), vec!["a.xml", "sub/b.xml"]);
+        let dir = std::env::temp_dir().join(format!("offbpg-stamp-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(dir.join("sub")).unwrap();
+        let main = dir.join("main.xml");
+        std::fs::write(&main, "<mujoco/>").unwrap();
+        // without includes: the hash of the bytes, as before includes were followed
+        assert_eq!(
+            ModelStamp::of_file(&main).unwrap().fnv1a64,
+            format!("{:016x}", fnv1a64(b"<mujoco/>"))
+        );
+        std::fs::write(&main, r#"<mujoco><include file="a.xml"/></mujoco>"#).unwrap();
+        std::fs::write(dir.join("a.xml"), r#"<x><include file="sub/b.xml"/></x>"#).unwrap();
+        std::fs::write(dir.join("sub/b.xml"), "<y/>").unwrap();
+        let before = ModelStamp::of_file(&main).unwrap();
+        std::fs::write(dir.join("sub/b.xml"), "<y a='1'/>").unwrap();
+        assert_ne!(
+            ModelStamp::of_file(&main).unwrap(),
+            before,
+            "a nested include's edit"
+        );
+        std::fs::remove_file(dir.join("sub/b.xml")).unwrap();
+        let e = ModelStamp::of_file(&main).unwrap_err().to_string();
+        assert!(e.contains("b.xml"), "{e}");
+        // a cycle is bounded
+        std::fs::write(dir.join("a.xml"), r#"<include file="a.xml"/>"#).unwrap();
+        assert!(ModelStamp::of_file(&main).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn fnv1a64_matches_its_published_test_vectors() {

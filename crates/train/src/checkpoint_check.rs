@@ -4,8 +4,8 @@
 //! from a state that no run could have reached.
 //!
 //! A checkpoint also carries a [`ModelStamp`] of the user's MJCF (`--model`): its absolute path
-//! and a hash of its bytes. Resuming on a model that changed since is refused. (Files pulled in
-//! by `<include>` are not hashed.)
+//! and a hash of its bytes and of every file it `<include>`s. Resuming on a model that changed
+//! since is refused.
 
 use policy::PolicyState;
 

@@ -64,7 +64,18 @@ pub fn temp_path(path: &Path) -> PathBuf {
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
     let tmp = temp_path(path);
     let written = (|| {
-        let mut f = fs::File::create(&tmp)?;
+        // A new file, never one found there: whatever has the temporary name (a leftover, or
+        // a symlink planted to make the write land elsewhere) is removed, not written through,
+        // and `create_new` (O_EXCL) fails rather than follow a link that appears in between.
+        match fs::remove_file(&tmp) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e),
+        }
+        let mut f = fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)?;
         f.write_all(bytes)?;
         f.sync_all()
     })();
@@ -154,6 +165,14 @@ mod tests {
         fs::write(dir.join(CONFIG), "{ not json").unwrap();
         let err = read_json::<serde_json::Value>(&dir.join(CONFIG), "config").unwrap_err();
         assert!(err.to_string().contains("config.json"), "{err}");
+        // a symlink at the temporary name is removed, never written through
+        let victim = dir.with_extension("victim");
+        fs::write(&victim, "precious").unwrap();
+        std::os::unix::fs::symlink(&victim, temp_path(&dir.join(SUMMARY))).unwrap();
+        write_json(&dir.join(SUMMARY), &serde_json::json!({"a": 2})).unwrap();
+        assert_eq!(fs::read_to_string(&victim).unwrap(), "precious");
+        assert!(!temp_path(&dir.join(SUMMARY)).exists());
+        fs::remove_file(&victim).unwrap();
         fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -142,6 +142,10 @@ pub fn train_folder(
         &config.task.tip_site,
     )?;
     let mut previous = None;
+    // A new run that fails before its first checkpoint has nothing to resume: what it created
+    // goes (the folder, or the files it wrote into an empty one).
+    let fresh = ckpt.is_none() && !write_dir.join(CHECKPOINT).exists();
+    let created = !write_dir.exists();
     let mut trainer = match ckpt {
         Some(c) => {
             let t = Trainer::from_checkpoint(c.clone(), &task, threads)?;
@@ -202,6 +206,15 @@ pub fn train_folder(
             if let Some((staged, _)) = &swap {
                 if staged.exists() {
                     let _ = std::fs::remove_dir_all(staged);
+                }
+            } else if fresh && !resuming && !dir.join(CHECKPOINT).exists() {
+                if created {
+                    let _ = std::fs::remove_dir_all(&dir);
+                } else {
+                    for f in [CONFIG, EPISODES] {
+                        let _ = std::fs::remove_file(dir.join(f));
+                    }
+                    let _ = durable::remove_leftovers(&dir);
                 }
             }
             Err(e)

@@ -750,6 +750,77 @@ pub(crate) mod tests {
         }
     }
 
+    /// A run record as `compare` writes it, for `config`: reached at 40 of a budget of 60.
+    fn record() -> RunRecord {
+        let mut config = TrainConfig::defaults("pendulum", Method::Mc).unwrap();
+        config.run.budget = 60;
+        let mut r = result(Method::Mc, config.run.seed, Some(40), 60);
+        r.summary.threshold = config.eval.threshold;
+        r.summary.rollouts = 40;
+        r.curve[1].eval_return = config.eval.threshold;
+        RunRecord {
+            config,
+            summary: r.summary,
+            curve: r.curve,
+        }
+    }
+
+    #[test]
+    fn run_records_that_no_run_could_write_are_refused_and_none_panics() {
+        let good = record();
+        check_record(&good).unwrap();
+        type Edit = fn(&mut RunRecord);
+        let bad: [(&str, Edit); 7] = [
+            ("rollouts_to_threshold", |r| {
+                r.summary.rollouts_to_threshold = Some(1_000_000)
+            }),
+            ("reached", |r| r.summary.rollouts_to_threshold = None),
+            ("finished", |r| r.summary.finished = false),
+            ("budget", |r| r.summary.rollouts = 61),
+            ("curve", |r| r.curve.clear()),
+            ("curve point 0", |r| r.curve[0].rollouts = 5),
+            ("threshold", |r| r.curve[1].eval_return = -1e9),
+        ];
+        for (want, edit) in bad {
+            let mut r = good.clone();
+            edit(&mut r);
+            let e = check_record(&r).unwrap_err();
+            assert!(e.contains(want), "{want}: {e}");
+        }
+        // mutations of the file's text: each parses and is refused, or is a record that fits;
+        // never a panic
+        let text = serde_json::to_string(&good).unwrap();
+        let bytes = text.as_bytes();
+        let digits: Vec<usize> = (0..bytes.len())
+            .filter(|&i| bytes[i].is_ascii_digit())
+            .collect();
+        let mut rng: u64 = 0x9e37_79b9_7f4a_7c15;
+        let mut next = |n: usize| {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng % n as u64) as usize
+        };
+        let (mut parsed, mut refused) = (0, 0);
+        for _ in 0..2000 {
+            let mut m = bytes.to_vec();
+            let i = digits[next(digits.len())];
+            let v = ["0", "9", "18446744073709551615", "1e308", "-1", "null"][next(6)];
+            let end = (i..m.len())
+                .find(|&j| !(m[j].is_ascii_digit() || b".e-+".contains(&m[j])))
+                .unwrap_or(m.len());
+            m.splice(i..end, v.bytes());
+            if let Ok(r) = serde_json::from_slice::<RunRecord>(&m) {
+                parsed += 1;
+                refused += usize::from(check_record(&r).is_err());
+            }
+        }
+        assert!(
+            parsed > 100 && refused > 0,
+            "{parsed} parsed, {refused} refused"
+        );
+    }
+
     #[test]
     fn csv_rows_count_unreached_runs_as_budget() {
         let rs = vec![

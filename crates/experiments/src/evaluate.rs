@@ -457,8 +457,11 @@ mod tests {
             .starts_with("invalid value for --reward-timing: "));
         assert!(refused(req(weights("0,0,0,0", None), 3, 1)).contains("--weights"));
         let dir = PathBuf::from("/nonexistent/offbpg-run");
-        assert!(refused(req(Some(Controller::Run(dir)), 3, 1))
-            .contains("/nonexistent/offbpg-run/checkpoint.json"));
+        let e = refused(req(Some(Controller::Run(dir)), 3, 1));
+        assert!(
+            e.contains("/nonexistent/offbpg-run") && e.contains("read run folder"),
+            "{e}"
+        );
 
         let e = run(&req(weights("0.1,3,0.1,0.3,0", None), 3, 2), &()).unwrap();
         assert_eq!((e.env.as_str(), e.stats.episodes), ("pendulum", 3));

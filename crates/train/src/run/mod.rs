@@ -291,10 +291,11 @@ fn read_checkpoint(dir: &Path, config: &TrainConfig) -> Result<Checkpoint, Train
 /// every length and counter against the task ([`checkpoint_check::validate`]). Only reads.
 pub fn read_checked(dir: &Path) -> Result<(Checkpoint, SimTask), TrainError> {
     if !dir.is_dir() {
-        return Err(TrainError::NotARun {
-            path: dir.to_path_buf(),
-            reason: "no such run folder".into(),
-        });
+        return Err(TrainError::io(
+            "read run folder",
+            dir,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such folder"),
+        ));
     }
     let config: TrainConfig = run_dir::read_json(&dir.join(CONFIG), "training config")?;
     config.validate().map_err(|e| TrainError::Corrupt {

@@ -18,11 +18,10 @@ use std::path::PathBuf;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use train::run_dir;
 use train::seeds::{stream_seed, Purpose};
 use train::sim_task::SimTask;
 use train::task::{EpisodeSpec, Task};
-use train::{Checkpoint, TrainConfig};
+use train::TrainConfig;
 
 use crate::error::ExperimentError;
 use crate::Progress;
@@ -113,13 +112,13 @@ pub fn evaluate(
             "every weight must be finite",
         ));
     }
-    if episodes == 0 {
-        return Err(ExperimentError::invalid(
-            "--episodes",
-            0,
-            "must be at least 1",
-        ));
-    }
+    train::bounds::count(
+        "--episodes",
+        episodes,
+        1,
+        train::bounds::MAX_EVALUATE_EPISODES,
+    )?;
+    train::bounds::check_threads(threads.max(1))?;
     if first.checked_add(episodes as u64).is_none() {
         return Err(ExperimentError::invalid(
             "--first-start",
@@ -216,24 +215,19 @@ pub struct Evaluation {
 /// Check the request, load the controller and its task, then [`evaluate`] it; `progress` counts
 /// episodes.
 pub fn run(req: &EvaluateRequest, progress: &dyn Progress) -> Result<Evaluation, ExperimentError> {
-    if req.threads == 0 {
-        return Err(ExperimentError::invalid(
-            "--threads",
-            0,
-            "must be at least 1",
-        ));
-    }
-    if req.episodes == 0 {
-        return Err(ExperimentError::invalid(
-            "--episodes",
-            0,
-            "must be at least 1",
-        ));
-    }
+    train::bounds::check_threads(req.threads)?;
+    train::bounds::count(
+        "--episodes",
+        req.episodes,
+        1,
+        train::bounds::MAX_EVALUATE_EPISODES,
+    )?;
     let (env, task, weights) = match &req.controller {
         Some(Controller::Run(dir)) => {
             let path = dir.join("checkpoint.json");
-            let ckpt: Checkpoint = run_dir::read_json(&path, "checkpoint")?;
+            // Checked as `--resume` checks it: config.json, the model's hash, every length and
+            // counter against the task.
+            let (ckpt, task) = train::run::read_checked(dir)?;
             let c: &TrainConfig = &ckpt.config;
             if let Some(e) = &req.env {
                 if e != &c.task.env {
@@ -244,17 +238,6 @@ pub fn run(req: &EvaluateRequest, progress: &dyn Progress) -> Result<Evaluation,
                     });
                 }
             }
-            c.validate().map_err(|source| ExperimentError::RunConfig {
-                path: path.clone(),
-                source,
-            })?;
-            let task = SimTask::load(
-                &c.task.env,
-                c.task.model.as_deref(),
-                &c.task.features,
-                c.task.reward_timing,
-                &c.task.tip_site,
-            )?;
             let w = ckpt.state.policy.eval_controller();
             let needed = task.action_dim() * task.feature_dim();
             if w.len() != needed {
@@ -474,8 +457,11 @@ mod tests {
             .starts_with("invalid value for --reward-timing: "));
         assert!(refused(req(weights("0,0,0,0", None), 3, 1)).contains("--weights"));
         let dir = PathBuf::from("/nonexistent/offbpg-run");
-        assert!(refused(req(Some(Controller::Run(dir)), 3, 1))
-            .contains("/nonexistent/offbpg-run/checkpoint.json"));
+        let e = refused(req(Some(Controller::Run(dir)), 3, 1));
+        assert!(
+            e.contains("/nonexistent/offbpg-run") && e.contains("read run folder"),
+            "{e}"
+        );
 
         let e = run(&req(weights("0.1,3,0.1,0.3,0", None), 3, 2), &()).unwrap();
         assert_eq!((e.env.as_str(), e.stats.episodes), ("pendulum", 3));

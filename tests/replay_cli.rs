@@ -90,5 +90,13 @@ fn replay_serves_a_trained_run_and_names_a_port_in_use() {
     out.read_line(&mut rest).unwrap();
     assert!(rest.contains("stopped by SIGTERM"), "{rest}");
     assert_eq!(status.code(), Some(143));
+    // The signal's note speaks of the replay, not of a run's episodes and checkpoints.
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert!(err.contains("stopping the replay server"), "{err}");
+    assert!(
+        !err.contains("checkpoint") && !err.contains("episode"),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

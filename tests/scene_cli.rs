@@ -76,6 +76,7 @@ fn a_logged_arm7_episode_has_every_geom_and_the_target_and_renders() {
         "1",
         "--threads",
         "1",
+        "--log-observations",
         "-q",
         "--out",
         out.to_str().unwrap(),
@@ -98,14 +99,19 @@ fn a_logged_arm7_episode_has_every_geom_and_the_target_and_renders() {
                 reset = Some(fm::FrameTransforms::decode(&m.data[..]).unwrap())
             }
             "/rl/step" if first_obs.is_none() => {
-                // step.Step: field 3 is the observation (repeated float).
+                // steps.Steps: field 7 is the observation's dimension, field 8 the packed
+                // observations of every step (kept with --log-observations).
                 #[derive(Clone, PartialEq, prost::Message)]
-                struct Step {
-                    #[prost(float, repeated, packed = "false", tag = "3")]
-                    observation: Vec<f32>,
+                struct Steps {
+                    #[prost(uint64, tag = "7")]
+                    observation_dim: u64,
+                    #[prost(float, repeated, packed = "true", tag = "8")]
+                    observations: Vec<f32>,
                 }
-                let s = <Step as prost::Message>::decode(&m.data[..]).unwrap();
-                first_obs = Some(s.observation);
+                let s = <Steps as prost::Message>::decode(&m.data[..]).unwrap();
+                let dim = s.observation_dim as usize;
+                assert!(dim > 16 && s.observations.len() % dim == 0, "{dim}");
+                first_obs = Some(s.observations[..dim].to_vec());
             }
             _ => {}
         }
@@ -316,5 +322,36 @@ fn a_logged_arm7_episode_has_every_geom_and_the_target_and_renders() {
         stderr(&o)
     );
     assert_eq!(std::fs::read(&log).unwrap(), before, "the log was touched");
+    // A folder as --out, and views too small or too large: refused, nothing left behind.
+    let o = run(&[
+        "render-scene",
+        log.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("is a folder"), "{}", stderr(&o));
+    for size in ["10", "1e9", "NaN"] {
+        let o = run(&[
+            "render-scene",
+            log.to_str().unwrap(),
+            "--view-size",
+            size,
+            "--out",
+            bad.to_str().unwrap(),
+        ]);
+        assert!(!o.status.success(), "--view-size {size}");
+        assert!(stderr(&o).contains("--view-size"), "{}", stderr(&o));
+    }
+    let mut left: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    left.sort();
+    assert_eq!(
+        left,
+        ["arm7.svg", "run"],
+        "nothing but the picture and the run"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }

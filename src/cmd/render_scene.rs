@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{bail, Context};
-use episode_log::render::MIN_VIEW_PX;
+use episode_log::render::{MAX_VIEW_PX, MIN_VIEW_PX};
 use episode_log::{render_scene, LogError, RenderOptions};
 
 use crate::ui::Ui;
@@ -28,7 +28,7 @@ pub struct RenderSceneArgs {
     /// Output SVG file.
     #[arg(long, value_name = "PATH", help_heading = "Output")]
     out: PathBuf,
-    /// Width of each view in pixels.
+    /// Width of each view in pixels (50 to 10000).
     #[arg(
         long,
         default_value_t = 420.0,
@@ -52,10 +52,17 @@ fn parse_episode(s: &str) -> Result<Which, String> {
 }
 
 pub fn run(args: RenderSceneArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
-    if !(args.view_size.is_finite() && args.view_size >= MIN_VIEW_PX) {
+    if !(args.view_size.is_finite() && (MIN_VIEW_PX..=MAX_VIEW_PX).contains(&args.view_size)) {
         bail!(
-            "--view-size must be at least {MIN_VIEW_PX} pixels, got {}",
+            "--view-size must be {MIN_VIEW_PX} to {MAX_VIEW_PX} pixels, got {}",
             args.view_size
+        );
+    }
+    if args.out.is_dir() {
+        bail!(
+            "--out {} is a folder; give the SVG file to write (e.g. {})",
+            args.out.display(),
+            args.out.join("scene.svg").display()
         );
     }
     // The picture never replaces the log it is drawn from (any spelling of the same file).
@@ -81,11 +88,20 @@ pub fn run(args: RenderSceneArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         }
         e => e.into(),
     })?;
-    // Written whole, then renamed: no half-written picture.
-    let tmp = args.out.with_extension("svg.partial");
-    std::fs::write(&tmp, &image.svg).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, &args.out)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), args.out.display()))?;
+    // Written whole, then renamed: no half-written picture, and nothing left on failure.
+    let mut tmp = args.out.clone().into_os_string();
+    tmp.push(".partial");
+    let tmp = PathBuf::from(tmp);
+    let written = std::fs::write(&tmp, &image.svg)
+        .with_context(|| format!("writing {}", tmp.display()))
+        .and_then(|()| {
+            std::fs::rename(&tmp, &args.out)
+                .with_context(|| format!("renaming {} to {}", tmp.display(), args.out.display()))
+        });
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
     ui.result(&format!(
         "{}: {} primitives, front and top views",
         args.out.display(),

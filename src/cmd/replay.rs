@@ -47,7 +47,7 @@ pub fn run(args: ReplayArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     let log = ReplayLog::open_dir(&args.dir)?;
     let (start, end) = log.time_range();
     let (messages, topics) = (log.message_count(), log.topics().len());
-    let stop = signals::install();
+    let stop = signals::install_with_note(signals::REPLAY_NOTE);
     let mut server = ReplayServer::start(
         log,
         addr,

@@ -82,11 +82,16 @@ test("FoxgloveClient receives and decodes a run's topics while it trains", async
   assert.ok(episodes.every((e) => e.length === 50 && Number.isFinite(e.episode_return)));
   const stamps = got["/rl/episode"].map((e) => e.timestamp);
   for (let i = 1; i < stamps.length; i++) assert.ok(stamps[i] > stamps[i - 1]);
+  // Transforms relative to the parent body (the fixed fingertip only at each reset).
+  const parents = { body0: "world", body1: "body0", fingertip: "body1", target: "world" };
+  const seen = new Set();
   for (const { obj } of got["/sim/transforms"]) {
-    const names = obj.transforms.map((tf) => tf.child_frame_id);
-    assert.ok(names.includes("body0") && names.includes("fingertip"), names.join(","));
-    assert.ok(obj.transforms.every((tf) => tf.parent_frame_id === "world"));
+    for (const tf of obj.transforms) {
+      assert.equal(tf.parent_frame_id, parents[tf.child_frame_id], tf.child_frame_id);
+      seen.add(tf.child_frame_id);
+    }
   }
+  assert.ok(seen.has("body0") && seen.has("body1"), [...seen].join(","));
 
   // Stop the run the way a user does; it finishes its log and reports the live counts.
   const exit = new Promise((resolve) => child.on("exit", (code, signal) => resolve({ code, signal })));

@@ -1,7 +1,8 @@
 // Reads a training log with the TypeScript MCAP library Foxglove and Lichtblick use
 // (@mcap/core, zstd through @mcap/support), decodes every message of every channel with the
-// protobuf FileDescriptorSet stored as its schema, and checks counts, stamps, joint names and
-// a transform that the reacher's MJCF fixes.
+// protobuf FileDescriptorSet stored as its schema, and checks counts, stamps, joint names, the
+// packed per-episode steps, and the world poses composed from the parent-relative transforms
+// against what the reacher's MJCF fixes.
 import { test } from "node:test";
 import assert from "node:assert/strict";
 import { execFileSync } from "node:child_process";
@@ -82,7 +83,8 @@ test("a reacher training log reads and decodes with @mcap/core", async (t) => {
     assert.equal(counts.get(decoders.get(id).topic) ?? 0, Number(n), decoders.get(id).topic);
   }
   assert.equal(counts.get("/rl/episode"), summary.rollouts);
-  assert.equal(counts.get("/rl/step"), summary.env_steps);
+  // One /rl/step message per logged episode (every one at --log-every 1).
+  assert.equal(counts.get("/rl/step"), summary.rollouts);
   assert.equal(counts.get("/train/iteration"), summary.iterations);
   // One transform message per step plus one at each reset.
   assert.equal(counts.get("/sim/transforms"), summary.env_steps + summary.rollouts);
@@ -100,34 +102,71 @@ test("a reacher training log reads and decodes with @mcap/core", async (t) => {
   assert.equal(episodes.reduce((s, e) => s + e.length, 0), summary.env_steps);
   assert.ok(episodes.every((e) => Number.isFinite(e.episode_return)));
 
-  // Sim-time stamps: step t of an episode is stamped start + (t + 1)·dt after its reset.
+  // Steps: one packed message per episode, stamped at its last step (start + length·dt),
+  // with every step's action and reward.
   const steps = byTopic.get("/rl/step");
-  const resets = byTopic.get("/sim/transforms").filter((_, i, all) => i === 0 || all[i - 1].time < all[i].time);
-  assert.ok(resets.length > 0);
-  const first = steps.filter((s) => s.obj.episode === 0);
-  first.forEach((s, t) => {
-    assert.equal(s.obj.t, t);
-    assert.equal(s.time, BigInt(t + 1) * DT_NS, `step ${t} stamp`);
-  });
+  const episodeLength = new Map(episodes.map((e) => [e.episode, e.length]));
+  assert.equal(steps.reduce((n, s) => n + s.obj.length, 0), summary.env_steps);
+  for (const { obj } of steps) {
+    assert.equal(obj.length, episodeLength.get(obj.episode));
+    assert.equal(obj.dt_ns, Number(DT_NS));
+    assert.equal(obj.actions.length, obj.length * obj.action_dim);
+    assert.equal(obj.rewards.length, obj.length);
+    assert.equal(obj.observations.length, 0, "observations are left out by default");
+  }
+  assert.equal(steps[0].time, BigInt(steps[0].obj.length) * DT_NS);
 
-  // A known transform: body0 hangs from the world at (0, 0, 0.01) and turns about z only
-  // (models/reacher.xml); body1 sits 0.1 m and the fingertip 0.11 m further along the arm.
+  // Transforms are relative to the parent body (models/reacher.xml): body0 hangs from the
+  // world at (0, 0, 0.01) and turns about z only, body1 sits 0.1 m along body0's x, the
+  // fingertip 0.11 m along body1's (fixed: sent once per episode), the target on the world.
+  const parents = { body0: "world", body1: "body0", fingertip: "body1", target: "world" };
+  const latest = new Map();
+  let tipSent = 0;
+  const rotate = (q, v) => {
+    // v + 2w(u × v) + 2u × (u × v)
+    const u = [q.x, q.y, q.z];
+    const cross = (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    const uv = cross(u, v);
+    const uuv = cross(u, uv);
+    return [0, 1, 2].map((i) => v[i] + 2 * (q.w * uv[i] + uuv[i]));
+  };
+  const mul = (a, b) => ({
+    w: a.w * b.w - a.x * b.x - a.y * b.y - a.z * b.z,
+    x: a.w * b.x + a.x * b.w + a.y * b.z - a.z * b.y,
+    y: a.w * b.y - a.x * b.z + a.y * b.w + a.z * b.x,
+    z: a.w * b.z + a.x * b.y - a.y * b.x + a.z * b.w,
+  });
+  const world = (frame) => {
+    if (frame === "world") return { p: [0, 0, 0], q: { w: 1, x: 0, y: 0, z: 0 } };
+    const tf = latest.get(frame);
+    assert.ok(tf, `frame ${frame} placed`);
+    const up = world(tf.parent_frame_id);
+    const t = rotate(up.q, [tf.translation.x, tf.translation.y, tf.translation.z]);
+    return { p: [0, 1, 2].map((i) => up.p[i] + t[i]), q: mul(up.q, tf.rotation) };
+  };
   for (const { obj } of byTopic.get("/sim/transforms")) {
-    const frames = new Map(obj.transforms.map((tf) => [tf.child_frame_id, tf]));
-    const b0 = frames.get("body0");
-    const b1 = frames.get("body1");
-    const tip = frames.get("fingertip");
-    assert.ok(b0 && b1 && tip, "body0, body1 and fingertip frames");
-    assert.equal(b0.parent_frame_id, "world");
-    assert.deepEqual([b0.translation.x, b0.translation.y], [0, 0]);
-    assert.ok(Math.abs(b0.translation.z - 0.01) < 1e-6);
-    assert.deepEqual([b0.rotation.x, b0.rotation.y], [0, 0]);
-    const q = b0.rotation;
+    for (const tf of obj.transforms) {
+      assert.equal(tf.parent_frame_id, parents[tf.child_frame_id], tf.child_frame_id);
+      latest.set(tf.child_frame_id, tf);
+      if (tf.child_frame_id === "fingertip") {
+        tipSent += 1;
+        assert.ok(Math.abs(tf.translation.x - 0.11) < 1e-6 && Math.abs(tf.translation.y) < 1e-6);
+      }
+      if (tf.child_frame_id === "body1") {
+        assert.ok(Math.abs(tf.translation.x - 0.1) < 1e-6 && Math.abs(tf.translation.y) < 1e-6);
+      }
+    }
+    const [b0, b1, tip] = ["body0", "body1", "fingertip"].map(world);
+    assert.deepEqual([b0.p[0], b0.p[1]], [0, 0]);
+    assert.ok(Math.abs(b0.p[2] - 0.01) < 1e-6);
+    assert.deepEqual([b0.q.x, b0.q.y], [0, 0]);
+    const q = b0.q;
     assert.ok(Math.abs(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w - 1) < 1e-5);
-    const dist = (a, b) => Math.hypot(a.translation.x - b.translation.x, a.translation.y - b.translation.y);
+    const dist = (a, b) => Math.hypot(a.p[0] - b.p[0], a.p[1] - b.p[1]);
     assert.ok(Math.abs(dist(b0, b1) - 0.1) < 1e-5, `body0-body1 ${dist(b0, b1)}`);
     assert.ok(Math.abs(dist(b1, tip) - 0.11) < 1e-5, `body1-fingertip ${dist(b1, tip)}`);
   }
+  assert.equal(tipSent, summary.rollouts, "the fixed fingertip is sent once per episode");
 
   // The configuration metadata record.
   const meta = [];

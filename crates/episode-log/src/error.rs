@@ -109,6 +109,22 @@ pub enum LogError {
         /// Poses given.
         got: usize,
     },
+    /// A step's action or observation has another length than the episode's first step's.
+    #[error(
+        "episode {episode} step {t}: {got} {what} components, but its first step had {expected}"
+    )]
+    StepShape {
+        /// The episode.
+        episode: u64,
+        /// The step.
+        t: usize,
+        /// `"action"` or `"observation"`.
+        what: &'static str,
+        /// Components at the first step.
+        expected: usize,
+        /// Components at this step.
+        got: usize,
+    },
     /// A logged episode got some steps, but not as many as its summary's length.
     #[error("episode {episode}: summary says length {length} but {logged} steps were logged")]
     LengthMismatch {

@@ -70,7 +70,8 @@ mod tests;
 pub use error::{LogError, StepLabel};
 pub use live::{LiveServer, LiveStats};
 pub use logger::{
-    EpisodeSummary, IterationSummary, LogLevel, McapLogConfig, McapLogStats, McapLogger, StepRecord,
+    EpisodeSummary, IterationSummary, LogFormat, LogLevel, McapLogConfig, McapLogStats, McapLogger,
+    StepRecord, DEFAULT_STEP_EVERY,
 };
 pub use messages::foxglove_quat;
 pub use render::{render_scene, RenderOptions, SceneImage};
@@ -96,3 +97,6 @@ pub const TOPIC_LOG: &str = "/log";
 pub const ROOT_FRAME: &str = "world";
 /// Name of the metadata record holding the resolved configuration.
 pub const CONFIG_METADATA: &str = "config";
+/// Name of the metadata record that says how the log is written ([`LogFormat::Packed`]: keys
+/// `format`, `step_every`, `observations`); a log without it is [`LogFormat::PerStep`].
+pub const FORMAT_METADATA: &str = "log_format";

@@ -79,6 +79,26 @@ pub enum LogLevel {
     Error = 4,
 }
 
+/// How a log is laid out. A log resumed by [`McapLogger::resume`] keeps the format of the log
+/// it continues, so that one file never mixes two.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LogFormat {
+    /// The first format: one `/rl/step` message (`step.Step`, observation included) per step,
+    /// world-frame transforms and joint states after every step of a logged episode. Written
+    /// only to continue logs of that format; such a log has no `log_format` record.
+    PerStep,
+    /// One `/rl/step` message (`steps.Steps`, packed arrays) per logged episode; transforms
+    /// relative to the parent body (a body fixed to its parent sent once per episode);
+    /// transforms and joint states every [`McapLogConfig::step_every`]-th step and at the last.
+    Packed,
+}
+
+/// The default of [`McapLogConfig::step_every`]: poses and joints at every step. Chosen by
+/// measurement (`docs/mcap.md`): a viewer holds a frame's last pose, and every 2nd step already
+/// puts the bodies of a training reacher or arm7 tens of millimetres off at the 95th
+/// percentile.
+pub const DEFAULT_STEP_EVERY: u64 = 1;
+
 /// Settings of a log, validated by [`McapLogger::create`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct McapLogConfig {
@@ -97,6 +117,14 @@ pub struct McapLogConfig {
     pub metadata: BTreeMap<String, String>,
     /// zstd chunk compression (on by default).
     pub compress: bool,
+    /// How the log is laid out ([`LogFormat::Packed`] by default).
+    pub format: LogFormat,
+    /// Transforms and joint states of a logged episode at every `step_every`-th step and at its
+    /// last step (≥ 1; [`LogFormat::Packed`] only).
+    pub step_every: u64,
+    /// Keep each step's observation in `/rl/step` ([`LogFormat::Packed`]; the joint states and
+    /// transforms carry the state, so it is left out by default).
+    pub keep_observations: bool,
     /// Soft cap on the file size: each time the file passes 1/2, 3/4, 7/8, ... of it, the
     /// steps of half as many episodes are logged from then on (`log_every` doubles), and a
     /// notice goes to `/log`. Episode summaries are always logged (they alone may pass the
@@ -117,7 +145,56 @@ impl McapLogConfig {
             metadata: BTreeMap::new(),
             compress: true,
             max_bytes: None,
+            format: LogFormat::Packed,
+            step_every: DEFAULT_STEP_EVERY,
+            keep_observations: false,
         }
+    }
+
+    /// The `log_format` metadata record of a [`LogFormat::Packed`] log (`None` for the first
+    /// format, which has none).
+    pub fn format_record(&self) -> Option<BTreeMap<String, String>> {
+        (self.format == LogFormat::Packed).then(|| {
+            BTreeMap::from([
+                ("format".to_string(), "2".to_string()),
+                ("step_every".to_string(), self.step_every.to_string()),
+                (
+                    "observations".to_string(),
+                    self.keep_observations.to_string(),
+                ),
+            ])
+        })
+    }
+
+    /// Takes the format of a log from its `log_format` record (`None`: the first format).
+    fn set_format(&mut self, record: Option<&BTreeMap<String, String>>) -> Result<(), String> {
+        let Some(r) = record else {
+            self.format = LogFormat::PerStep;
+            return Ok(());
+        };
+        let get = |k: &str| {
+            r.get(k)
+                .ok_or_else(|| format!("its {} record has no {k:?}", crate::FORMAT_METADATA))
+        };
+        if get("format")? != "2" {
+            return Err(format!(
+                "its {} record names format {:?}, which this version does not write",
+                crate::FORMAT_METADATA,
+                get("format")?
+            ));
+        }
+        self.format = LogFormat::Packed;
+        self.step_every = get("step_every")?
+            .parse()
+            .ok()
+            .filter(|&k| k >= 1)
+            .ok_or_else(|| format!("its step_every {:?} is not a count >= 1", r["step_every"]))?;
+        self.keep_observations = match get("observations")?.as_str() {
+            "true" => true,
+            "false" => false,
+            other => return Err(format!("its observations {other:?} is not true or false")),
+        };
+        Ok(())
     }
 
     /// Converts a step length in seconds to nanoseconds (rounded), for [`Self::new`].
@@ -144,6 +221,13 @@ impl McapLogConfig {
         if self.log_every == 0 {
             return Err(LogError::InvalidConfig {
                 field: "log_every",
+                value: "0".into(),
+                reason: "must be >= 1",
+            });
+        }
+        if self.step_every == 0 {
+            return Err(LogError::InvalidConfig {
+                field: "step_every",
                 value: "0".into(),
                 reason: "must be >= 1",
             });
@@ -187,12 +271,33 @@ struct OpenEpisode {
     episode: u64,
     start_ns: u64,
     logged: bool,
-    frames: Vec<String>,
+    frames: messages::Frames,
     joints: Vec<String>,
     /// Last pose sent per frame in this episode.
     sent: Vec<Option<Pose>>,
     steps: usize,
     non_finite: usize,
+    /// [`LogFormat::Packed`]: the episode's steps so far.
+    packed: PackedSteps,
+}
+
+/// What a [`LogFormat::Packed`] episode collects for its one `/rl/step` message, and the state
+/// of its last step when that step's poses were not due (written when the episode ends).
+#[derive(Default)]
+struct PackedSteps {
+    action_dim: Option<usize>,
+    observation_dim: Option<usize>,
+    actions: Vec<f32>,
+    rewards: Vec<f64>,
+    observations: Vec<f32>,
+    /// The latest step, not written yet: its stamp, poses (if finite) and joint values.
+    pending: Option<PendingStep>,
+}
+
+struct PendingStep {
+    ns: u64,
+    poses: Option<Vec<Pose>>,
+    joints: Option<[Vec<f64>; 3]>,
 }
 
 /// Writes one MCAP episode log. See the [crate docs](crate).
@@ -228,6 +333,7 @@ impl McapLogger {
             path.as_ref(),
             cfg.compress,
             &cfg.metadata,
+            cfg.format_record().as_ref(),
             cfg.start_time_ns,
         )?;
         Ok(Self {
@@ -289,12 +395,14 @@ impl McapLogger {
             path: prev.to_path_buf(),
             reason,
         };
-        // The config record comes first; read it before anything is created.
-        let mut meta = None;
+        // The config and format records come first; read them before anything is created.
+        let (mut meta, mut format) = (None, None);
         let first = crate::recover::read_log(prev, |item| {
             if let crate::recover::Item::Metadata(m) = item {
                 if m.name == crate::CONFIG_METADATA && meta.is_none() {
                     meta = Some(m.metadata);
+                } else if m.name == crate::FORMAT_METADATA && format.is_none() {
+                    format = Some(m.metadata);
                 }
             }
             Ok(())
@@ -303,6 +411,8 @@ impl McapLogger {
             return Err(bad("it has no config metadata record".into()));
         };
         cfg.metadata = meta;
+        // The log goes on in its own format (a log of the first format has no format record).
+        cfg.set_format(format.as_ref()).map_err(bad)?;
         let mut logger = Self::create(path, cfg)?;
         let schemas: Vec<(String, String, String, Vec<u8>)> = logger
             .sink
@@ -317,7 +427,7 @@ impl McapLogger {
             })
             .collect();
         let topics = crate::sink::TOPICS;
-        let mut seen_config = false;
+        let (mut seen_config, mut seen_format) = (false, false);
         let mut ended = true;
         let sink = &mut logger.sink;
         let (mut episodes, mut with_steps) = (0u64, 0u64);
@@ -328,6 +438,8 @@ impl McapLogger {
                 Item::Metadata(m) => {
                     if m.name == crate::CONFIG_METADATA && !seen_config {
                         seen_config = true;
+                    } else if m.name == crate::FORMAT_METADATA && !seen_format {
+                        seen_format = true;
                     } else {
                         sink.write_metadata(&m.name, &m.metadata)?;
                     }
@@ -489,17 +601,22 @@ impl McapLogger {
         }
         let logged = self.logs_steps(episode);
         let start_ns = self.cursor_ns;
-        let frames = if logged {
+        let mut frames = if logged {
             validate_scene(episode, scene)?
         } else {
-            Vec::new()
+            messages::Frames::default()
         };
+        if self.cfg.format == LogFormat::PerStep {
+            // The first format: world poses, every body at every change.
+            frames.parents.iter_mut().for_each(|p| *p = None);
+            frames.fixed.iter_mut().for_each(|f| *f = false);
+        }
         if let (true, Some(p)) = (logged, reset_poses) {
-            if p.len() != frames.len() {
+            if p.len() != frames.names.len() {
                 return Err(LogError::PoseCount {
                     episode,
                     t: StepLabel::Reset,
-                    expected: frames.len(),
+                    expected: frames.names.len(),
                     got: p.len(),
                 });
             }
@@ -517,11 +634,12 @@ impl McapLogger {
             sent: Vec::new(),
             steps: 0,
             non_finite: 0,
+            packed: PackedSteps::default(),
         };
         if logged {
             let msg = messages::scene_update(
                 start_ns,
-                &open.frames,
+                &open.frames.names,
                 &scene.geoms,
                 self.cfg.plane_extent_m,
             );
@@ -546,12 +664,20 @@ impl McapLogger {
         Ok(logged)
     }
 
-    /// Logs step `record.t` of the open episode (transforms and `/rl/step`), or only counts it
-    /// if the episode's steps are not logged. Steps must come in order 0, 1, 2, ...
-    /// Non-finite numbers are written as JSON `null` (a step whose poses are not finite gets no
+    /// Logs step `record.t` of the open episode, or only counts it if the episode's steps are
+    /// not logged. Steps must come in order 0, 1, 2, ... In the [`LogFormat::Packed`] format the
+    /// action, reward (and observation, if kept) go into the episode's one `/rl/step` message,
+    /// and joint states and transforms are written at every
+    /// [`step_every`](McapLogConfig::step_every)-th step and at the episode's last.
+    /// Non-finite numbers are written as they are (a step whose poses are not finite gets no
     /// transform) and reported once per episode on `/log`.
     pub fn step(&mut self, record: &StepRecord<'_>) -> Result<(), LogError> {
         let dt = self.cfg.step_dt_ns;
+        let (format, step_every, keep_obs) = (
+            self.cfg.format,
+            self.cfg.step_every,
+            self.cfg.keep_observations,
+        );
         let o = self
             .open
             .as_mut()
@@ -563,15 +689,15 @@ impl McapLogger {
                 got: record.t,
             });
         }
-        o.steps += 1;
         if !o.logged {
+            o.steps += 1;
             return Ok(());
         }
-        if record.poses.len() != o.frames.len() {
+        if record.poses.len() != o.frames.names.len() {
             return Err(LogError::PoseCount {
                 episode: o.episode,
                 t: StepLabel::Step(record.t),
-                expected: o.frames.len(),
+                expected: o.frames.names.len(),
                 got: record.poses.len(),
             });
         }
@@ -580,6 +706,29 @@ impl McapLogger {
             .checked_mul(dt)
             .and_then(|d| d.checked_add(o.start_ns))
             .ok_or(LogError::ClockOverflow { episode })?;
+        if format == LogFormat::Packed {
+            let p = &mut o.packed;
+            for (what, dim, len) in [
+                ("action", &mut p.action_dim, record.action.len()),
+                (
+                    "observation",
+                    &mut p.observation_dim,
+                    record.observation.len(),
+                ),
+            ] {
+                let want = *dim.get_or_insert(len);
+                if len != want {
+                    return Err(LogError::StepShape {
+                        episode,
+                        t: record.t,
+                        what,
+                        expected: want,
+                        got: len,
+                    });
+                }
+            }
+        }
+        o.steps += 1;
         let poses_ok = record
             .poses
             .iter()
@@ -589,7 +738,33 @@ impl McapLogger {
         if !(poses_ok && values_ok) {
             o.non_finite += 1;
         }
-        if !o.joints.is_empty() && !record.joint_positions.is_empty() {
+        let on_grid = |x: &f64| messages::grid(*x, messages::VALUE_RESOLUTION) as f32;
+        let with_joints = !o.joints.is_empty() && !record.joint_positions.is_empty();
+        if format == LogFormat::Packed {
+            let p = &mut o.packed;
+            p.actions.extend(record.action.iter().map(on_grid));
+            p.rewards.push(record.reward);
+            if keep_obs {
+                p.observations
+                    .extend(record.observation.iter().map(on_grid));
+            }
+            p.pending = Some(PendingStep {
+                ns,
+                poses: poses_ok.then(|| record.poses.to_vec()),
+                joints: with_joints.then(|| {
+                    [
+                        record.joint_positions.to_vec(),
+                        record.joint_velocities.to_vec(),
+                        record.joint_efforts.to_vec(),
+                    ]
+                }),
+            });
+            if (record.t as u64 + 1).is_multiple_of(step_every) {
+                Self::write_pending(&mut self.sink, o);
+            }
+            return Ok(());
+        }
+        if with_joints {
             let msg = messages::joint_states(
                 ns,
                 &o.joints,
@@ -607,20 +782,55 @@ impl McapLogger {
         let msg = messages::Step {
             episode,
             t: record.t as u64,
-            observation: record
-                .observation
-                .iter()
-                .map(|&x| messages::grid(x, messages::VALUE_RESOLUTION) as f32)
-                .collect(),
-            action: record
-                .action
-                .iter()
-                .map(|&x| messages::grid(x, messages::VALUE_RESOLUTION) as f32)
-                .collect(),
+            observation: record.observation.iter().map(on_grid).collect(),
+            action: record.action.iter().map(on_grid).collect(),
             reward: record.reward,
         };
         self.sink.write(ns, &msg);
         Ok(())
+    }
+
+    /// Writes the joint states and transforms of the latest step of a [`LogFormat::Packed`]
+    /// episode if they are not written yet.
+    fn write_pending(sink: &mut Sink, o: &mut OpenEpisode) {
+        let Some(step) = o.packed.pending.take() else {
+            return;
+        };
+        if let Some([pos, vel, eff]) = &step.joints {
+            let msg = messages::joint_states(step.ns, &o.joints, pos, vel, eff);
+            sink.write(step.ns, &msg);
+        }
+        if let Some(poses) = &step.poses {
+            let msg =
+                messages::frame_transforms(step.ns, ROOT_FRAME, &o.frames, poses, &mut o.sent);
+            sink.write(step.ns, &msg);
+        }
+    }
+
+    /// Ends the steps of a [`LogFormat::Packed`] episode: its last step's poses, if not
+    /// written yet, and its `/rl/step` message, stamped at its last step.
+    fn close_packed(&mut self, o: &mut OpenEpisode) {
+        if self.cfg.format != LogFormat::Packed || !o.logged || o.steps == 0 {
+            return;
+        }
+        Self::write_pending(&mut self.sink, o);
+        let p = std::mem::take(&mut o.packed);
+        let ns = o.start_ns + o.steps as u64 * self.cfg.step_dt_ns;
+        let msg = messages::Steps {
+            episode: o.episode,
+            length: o.steps as u64,
+            dt_ns: self.cfg.step_dt_ns,
+            action_dim: p.action_dim.unwrap_or(0) as u64,
+            actions: messages::Packed(p.actions),
+            rewards: messages::Packed(p.rewards),
+            observation_dim: if self.cfg.keep_observations {
+                p.observation_dim.unwrap_or(0) as u64
+            } else {
+                0
+            },
+            observations: messages::Packed(p.observations),
+        };
+        self.sink.write(ns, &msg);
     }
 
     /// Closes the open episode with its summary, stamped at `start + length·dt`, and advances the
@@ -653,6 +863,9 @@ impl McapLogger {
             .checked_add(self.cfg.episode_gap_ns)
             .ok_or(LogError::ClockOverflow { episode })?;
         let (logged, non_finite) = (o.logged, o.non_finite);
+        if let Some(mut o) = self.open.take() {
+            self.close_packed(&mut o);
+        }
         let msg = messages::Episode {
             episode,
             iteration: summary.iteration,
@@ -735,7 +948,8 @@ impl McapLogger {
     /// from `<path>.partial` to `<path>`. Call at an episode boundary; an episode still open is
     /// left without its summary and reported on `/log`. On error the partial file is removed.
     pub fn finish(mut self) -> Result<McapLogStats, LogError> {
-        if let Some(o) = self.open.take() {
+        if let Some(mut o) = self.open.take() {
+            self.close_packed(&mut o);
             let text = format!(
                 "episode {} was not ended: the log stops after its step {}",
                 o.episode, o.steps

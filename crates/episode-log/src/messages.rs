@@ -27,6 +27,81 @@ pub struct Step {
     pub reward: f64,
 }
 
+/// A repeated scalar field written packed (one length-delimited record holding the values
+/// back to back), as proto3 declares repeated scalars by default; the SDK's derive writes a
+/// `Vec` as one record per element. Readers accept both encodings.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Packed<T>(pub Vec<T>);
+
+impl<T: foxglove::protobuf::ProtobufField> foxglove::protobuf::ProtobufField for Packed<T> {
+    fn field_type() -> foxglove::prost_types::field_descriptor_proto::Type {
+        T::field_type()
+    }
+
+    fn wire_type() -> u32 {
+        2 // length-delimited
+    }
+
+    fn write_tagged(&self, field_number: u32, buf: &mut impl foxglove::bytes::BufMut) {
+        // An empty packed field is left out, as proto3 does.
+        if self.0.is_empty() {
+            return;
+        }
+        let tag = (field_number << 3) | Self::wire_type();
+        foxglove::protobuf::encode_varint(u64::from(tag), buf);
+        self.write(buf);
+    }
+
+    fn write(&self, buf: &mut impl foxglove::bytes::BufMut) {
+        let len: usize = self.0.iter().map(|v| v.encoded_len()).sum();
+        foxglove::protobuf::encode_varint(len as u64, buf);
+        for v in &self.0 {
+            v.write(buf);
+        }
+    }
+
+    fn repeating() -> bool {
+        true
+    }
+
+    fn encoded_len(&self) -> usize {
+        let len: usize = self.0.iter().map(|v| v.encoded_len()).sum();
+        foxglove::protobuf::encoded_len_varint(len as u64) + len
+    }
+
+    fn encoded_len_tagged(&self, field_number: u32) -> usize {
+        if self.0.is_empty() {
+            return 0;
+        }
+        let tag = (field_number << 3) | Self::wire_type();
+        foxglove::protobuf::encoded_len_varint(u64::from(tag)) + self.encoded_len()
+    }
+}
+
+/// All steps of one logged episode (`/rl/step`, schema `steps.Steps`), written once when the
+/// episode ends: arrays of `length` rows, row-major.
+#[derive(Clone, Debug, PartialEq, foxglove::Encode)]
+pub struct Steps {
+    /// Global episode index.
+    pub episode: u64,
+    /// Steps in the arrays.
+    pub length: u64,
+    /// Simulated time between steps (ns): step `t` is stamped `start + (t + 1)·dt_ns`.
+    pub dt_ns: u64,
+    /// Components per action.
+    pub action_dim: u64,
+    /// The actions applied (`length × action_dim`), on the display grid
+    /// ([`VALUE_RESOLUTION`]) in single precision.
+    pub actions: Packed<f32>,
+    /// The reward of every step, in double precision.
+    pub rewards: Packed<f64>,
+    /// Components per observation (0 unless the log keeps observations).
+    pub observation_dim: u64,
+    /// The observation each action was chosen on (`length × observation_dim`), likewise;
+    /// empty unless the log keeps observations (joints and transforms carry the state).
+    pub observations: Packed<f32>,
+}
+
 /// Summary of one learning rollout (`/rl/episode`).
 #[derive(Clone, Debug, PartialEq, foxglove::Encode)]
 pub struct Episode {
@@ -147,29 +222,81 @@ pub(crate) fn grid_pose(p: &Pose) -> Pose {
     }
 }
 
-/// `root` → each body frame whose pose on the display grid ([`grid_pose`]) changed since `last`
-/// (all frames when `last` is `None`), skipping the root itself; `last` is updated. Foxglove
-/// keeps a frame's latest transform, so a pose that did not move by a grid step is not sent
-/// again.
+/// The pose of `child` in the frame of `parent` (both world poses, unit quaternions):
+/// translation `R_pᵀ (x_c − x_p)`, rotation `q_p* ⊗ q_c`.
+pub(crate) fn relative(parent: &Pose, child: &Pose) -> Pose {
+    let [w, x, y, z] = parent.quat;
+    let conj = [w, -x, -y, -z];
+    let d = [
+        child.pos[0] - parent.pos[0],
+        child.pos[1] - parent.pos[1],
+        child.pos[2] - parent.pos[2],
+    ];
+    Pose {
+        pos: rotate(conj, d),
+        quat: qmul(conj, child.quat),
+    }
+}
+
+/// The Hamilton product `a ⊗ b` of quaternions in MuJoCo order (w, x, y, z).
+pub(crate) fn qmul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    [
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    ]
+}
+
+/// The frame tree of a logged scene: frame names, each frame's parent frame (`None`: the root
+/// frame) and whether it is fixed to its parent.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub(crate) struct Frames {
+    pub names: Vec<String>,
+    pub parents: Vec<Option<usize>>,
+    pub fixed: Vec<bool>,
+}
+
+/// Parent → each body frame whose pose relative to its parent frame, on the display grid
+/// ([`grid_pose`]), changed since `last` (all frames when `last` is empty), skipping the root;
+/// a frame fixed to its parent is sent only when `last` has none for it. `last` is updated.
+/// Foxglove keeps a frame's latest transform and composes the tree itself, so a pose that did
+/// not move by a grid step is not sent again. With no parents (every frame hangs from `root`)
+/// these are the world poses.
 pub(crate) fn frame_transforms(
     ns: u64,
     root: &str,
-    frames: &[String],
+    frames: &Frames,
     poses: &[Pose],
     last: &mut Vec<Option<Pose>>,
 ) -> FrameTransforms {
     let ts = timestamp(ns);
-    last.resize(frames.len(), None);
-    let mut transforms = Vec::with_capacity(frames.len());
-    for ((name, p), prev) in frames.iter().zip(poses).zip(last.iter_mut()) {
-        let p = grid_pose(p);
-        if name.as_str() == root || prev.as_ref() == Some(&p) {
+    let n = frames.names.len();
+    last.resize(n, None);
+    let mut transforms = Vec::with_capacity(n);
+    for i in 0..n {
+        let name = &frames.names[i];
+        if name.as_str() == root {
             continue;
         }
-        *prev = Some(p);
+        let fixed = frames.fixed.get(i).copied().unwrap_or(false);
+        if fixed && last[i].is_some() {
+            continue;
+        }
+        let parent = frames.parents.get(i).copied().flatten();
+        let p = match parent {
+            Some(j) => grid_pose(&relative(&poses[j], &poses[i])),
+            None => grid_pose(&poses[i]),
+        };
+        if last[i].as_ref() == Some(&p) {
+            continue;
+        }
+        last[i] = Some(p);
         transforms.push(FrameTransform {
             timestamp: Some(ts),
-            parent_frame_id: root.to_string(),
+            parent_frame_id: parent
+                .map_or(root, |j| frames.names[j].as_str())
+                .to_string(),
             child_frame_id: name.clone(),
             translation: Some(vec3(p.pos)),
             rotation: Some(quat(p.quat)),

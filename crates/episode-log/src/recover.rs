@@ -107,6 +107,87 @@ pub fn close_prefix(src: &Path, len: u64, dest: &Path) -> Result<u64, LogError> 
     Ok(len + tail.len() as u64)
 }
 
+/// The largest chunk a reader decompresses (the writer's chunks end at every update and are
+/// a few MiB at most).
+pub(crate) const MAX_CHUNK_BYTES: u64 = 1 << 30;
+
+/// Refuses a chunk whose declared decompressed size is out of bounds before anything is
+/// allocated for it (a corrupt size would otherwise ask for exabytes): at most
+/// [`MAX_CHUNK_BYTES`], and at most 4096 times its compressed size when compressed.
+pub(crate) fn check_chunk_size(
+    compression: &str,
+    uncompressed: u64,
+    compressed: u64,
+) -> Result<(), String> {
+    let ratio_ok = compression.is_empty() || uncompressed <= compressed.saturating_mul(4096);
+    if uncompressed > MAX_CHUNK_BYTES || !ratio_ok {
+        return Err(format!(
+            "it declares {uncompressed} bytes decompressed from {compressed} ({compression:?}), \
+             more than a chunk of this log can hold"
+        ));
+    }
+    Ok(())
+}
+
+/// The records of a chunk: its data decompressed (into at most its declared size, after
+/// [`check_chunk_size`]) and checked against its CRC, cut into records whose lengths are
+/// checked against what is left. Every failure is a message naming what is wrong.
+pub(crate) fn chunk_records<'a>(
+    header: &mcap::records::ChunkHeader,
+    data: &'a [u8],
+) -> Result<Vec<mcap::records::Record<'static>>, String> {
+    check_chunk_size(
+        &header.compression,
+        header.uncompressed_size,
+        header.compressed_size,
+    )?;
+    let bytes: std::borrow::Cow<'a, [u8]> = match header.compression.as_str() {
+        "" => data.into(),
+        "zstd" => zstd::bulk::decompress(data, header.uncompressed_size as usize)
+            .map_err(|e| format!("its zstd data does not decompress ({e})"))?
+            .into(),
+        other => {
+            return Err(format!(
+                "it is compressed with {other:?}, which is not read here"
+            ))
+        }
+    };
+    if bytes.len() as u64 != header.uncompressed_size {
+        return Err(format!(
+            "it holds {} bytes decompressed, not the {} it declares",
+            bytes.len(),
+            header.uncompressed_size
+        ));
+    }
+    if header.uncompressed_crc != 0 && crc32fast::hash(&bytes) != header.uncompressed_crc {
+        return Err("its CRC does not match its data".into());
+    }
+    let mut out = Vec::new();
+    let mut rest: &[u8] = &bytes;
+    let mut at = 0usize;
+    while !rest.is_empty() {
+        if rest.len() < 9 {
+            return Err(format!("its record at byte {at} of its data is cut short"));
+        }
+        let op = rest[0];
+        let mut len = [0u8; 8];
+        len.copy_from_slice(&rest[1..9]);
+        let len = u64::from_le_bytes(len);
+        if len > (rest.len() - 9) as u64 {
+            return Err(format!(
+                "its record at byte {at} of its data claims {len} bytes, more than the chunk holds"
+            ));
+        }
+        let body = &rest[9..9 + len as usize];
+        let rec = mcap::parse_record(op, body)
+            .map_err(|e| format!("its record at byte {at} of its data is malformed ({e})"))?;
+        out.push(rec.into_owned());
+        at += 9 + len as usize;
+        rest = &rest[9 + len as usize..];
+    }
+    Ok(out)
+}
+
 /// What [`read_log`] hands its visitor, in file order.
 pub(crate) enum Item<'a> {
     /// A metadata record.
@@ -240,11 +321,9 @@ pub(crate) fn read_log(
         };
         match record {
             Record::Chunk { header, data } => {
-                let records = mcap::read::ChunkReader::new(header, &data)
+                let records = chunk_records(&header, &data)
                     .map_err(|e| bad(format!("the chunk at byte {pos} is unreadable: {e}")))?;
                 for rec in records {
-                    let rec = rec
-                        .map_err(|e| bad(format!("the chunk at byte {pos} is unreadable: {e}")))?;
                     inner(rec)?;
                 }
                 chunk_open = true;

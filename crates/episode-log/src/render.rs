@@ -34,6 +34,8 @@ use crate::{ROOT_FRAME, TOPIC_SCENE, TOPIC_TRANSFORMS};
 
 /// The narrowest view [`render_scene`] draws, in pixels.
 pub const MIN_VIEW_PX: f64 = 50.0;
+/// The widest view [`render_scene`] draws, in pixels (an SVG scales; larger only costs).
+pub const MAX_VIEW_PX: f64 = 10_000.0;
 
 /// What [`render_scene`] draws: which moment of which logged episode, and how large.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -84,11 +86,11 @@ pub struct SceneImage {
 /// [`LogError::Render`] when there is nothing to draw, and [`LogError::InvalidConfig`] for a
 /// view narrower than [`MIN_VIEW_PX`].
 pub fn render_scene(path: &Path, opts: &RenderOptions) -> Result<SceneImage, LogError> {
-    if !(opts.view_px.is_finite() && opts.view_px >= MIN_VIEW_PX) {
+    if !(opts.view_px.is_finite() && (MIN_VIEW_PX..=MAX_VIEW_PX).contains(&opts.view_px)) {
         return Err(LogError::InvalidConfig {
             field: "view_px",
             value: opts.view_px.to_string(),
-            reason: "must be at least 50 pixels",
+            reason: "must be 50 to 10000 pixels",
         });
     }
     let snap = snapshot(path, opts.episode, opts.frame)?;
@@ -307,14 +309,22 @@ fn snapshot(
     }
     let last = poses.len() - 1;
     let frame = frame.unwrap_or(last).min(last);
-    let mut bodies: std::collections::BTreeMap<String, Pose> = Default::default();
+    // The latest transform of every frame (child → parent and pose in the parent), composed
+    // up to the root: transforms may be world poses or relative to a parent body.
+    let mut latest: std::collections::BTreeMap<String, (String, Pose)> = Default::default();
     for (_, list) in &poses[..=frame] {
         for t in list {
             let pose = Pose::from_fox(Some(&fm::Pose {
                 position: t.translation,
                 orientation: t.rotation,
             }));
-            bodies.insert(t.child_frame_id.clone(), pose);
+            latest.insert(t.child_frame_id.clone(), (t.parent_frame_id.clone(), pose));
+        }
+    }
+    let mut bodies: std::collections::BTreeMap<String, Pose> = Default::default();
+    for name in latest.keys() {
+        if let Some(p) = compose(&latest, name) {
+            bodies.insert(name.clone(), p);
         }
     }
     let mut solids = Vec::new();
@@ -378,6 +388,25 @@ fn snapshot(
         episodes: scenes,
         episode,
     })
+}
+
+/// The world pose of `frame` through the chain of its parents' transforms; `None` when the
+/// chain does not reach the root frame (a parent never placed, or a cycle).
+fn compose(
+    latest: &std::collections::BTreeMap<String, (String, Pose)>,
+    frame: &str,
+) -> Option<Pose> {
+    let mut pose = Pose::IDENTITY;
+    let mut at = frame;
+    for _ in 0..=latest.len() {
+        if at == ROOT_FRAME {
+            return Some(pose);
+        }
+        let (parent, rel) = latest.get(at)?;
+        pose = rel.then(&pose);
+        at = parent;
+    }
+    None
 }
 
 /// A view: the world axes that map to screen right and screen up, and the depth axis (towards

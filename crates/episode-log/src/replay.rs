@@ -7,8 +7,14 @@
 //!
 //! - messages go out in log-time order, stamped with their log time (the run's simulated
 //!   time), paced so that simulated time advances at `speed` × wall-clock time;
-//! - a client's playback request sets play or pause, the speed, and seeks: after a seek to `t`
-//!   the next message sent is the first one logged at `t` or later;
+//! - a client's playback request sets play or pause, the speed, and seeks. The reply that
+//!   confirms a seek to `t` (a playback state with `did_seek`) goes out before any message
+//!   that follows it; then the server *backfills*, as Foxglove's own file player does: it sends
+//!   the latest message at or before `t` of every topic, and for `/sim/transforms` every
+//!   message since the latest `/sim/scene` at or before `t` (transforms are sent only for the
+//!   frames that moved), so that a client has the scene and every body's pose at `t` before
+//!   playback goes on with the first message logged after `t`;
+//! - a client that connects receives the playback state (playing or paused) at once;
 //! - the server broadcasts its current time while playing and a playback state (`Ended`) when
 //!   the log is exhausted; `Play` after the end starts again from the beginning;
 //! - playback waits while no client is subscribed to any topic, so a client that connects late
@@ -164,28 +170,101 @@ impl ReplayLog {
 
     /// The messages of chunk `i` (in [`Self::chunks`] order), sorted by log time.
     fn chunk(&self, i: usize) -> Result<Vec<LoggedMessage>, LogError> {
-        let read_err = |e: mcap::McapError| bad(&self.path, format!("chunk {i}: {e}"));
+        let c = &self.chunks[i];
+        let at = c.chunk_start_offset;
+        let err = |e: String| bad(&self.path, format!("chunk {i} (at byte {at}): {e}"));
+        // The chunk record where the index says, every offset checked against the file.
+        let record = at
+            .checked_add(c.chunk_length)
+            .filter(|&end| end <= self.bytes.len() as u64 && c.chunk_length >= 9)
+            .map(|end| &self.bytes[at as usize..end as usize])
+            .ok_or_else(|| {
+                err(format!(
+                    "its index entry points past the file's {} bytes",
+                    self.bytes.len()
+                ))
+            })?;
+        let (header, data) = match mcap::parse_record(record[0], &record[9..]) {
+            Ok(mcap::records::Record::Chunk { header, data }) => (header, data),
+            Ok(_) => return Err(err("its index entry does not point at a chunk".into())),
+            Err(e) => return Err(err(format!("it is malformed ({e})"))),
+        };
         let mut out = Vec::new();
-        for m in self
-            .summary
-            .stream_chunk(&self.bytes, &self.chunks[i])
-            .map_err(read_err)?
-        {
-            let m = m.map_err(read_err)?;
-            out.push(LoggedMessage {
-                log_time: m.log_time,
-                channel: m.channel.id,
-                data: m.data.into_owned(),
-            });
+        for rec in crate::recover::chunk_records(&header, &data).map_err(err)? {
+            if let mcap::records::Record::Message { header, data } = rec {
+                if !self.summary.channels.contains_key(&header.channel_id) {
+                    return Err(err(format!(
+                        "a message is on channel {}, which the summary does not list",
+                        header.channel_id
+                    )));
+                }
+                out.push(LoggedMessage {
+                    log_time: header.log_time,
+                    channel: header.channel_id,
+                    data: data.into_owned(),
+                });
+            }
         }
         out.sort_by_key(|m| m.log_time);
         Ok(out)
     }
 
+    /// What a seek to `t` sends before playback goes on: the latest message at or before `t`
+    /// of every channel, and every `/sim/transforms` message since the latest `/sim/scene` at
+    /// or before `t`, in log-time order.
+    pub fn backfill(&self, t: u64) -> Result<Vec<LoggedMessage>, LogError> {
+        let id_of = |topic: &str| {
+            self.summary
+                .channels
+                .iter()
+                .find(|(_, c)| c.topic == topic)
+                .map(|(id, _)| *id)
+        };
+        let (scene, transforms) = (id_of(crate::TOPIC_SCENE), id_of(crate::TOPIC_TRANSFORMS));
+        let channels = self.summary.channels.len();
+        // Each with its place in the file (chunk, index), to keep file order at equal times.
+        let mut latest: HashMap<u16, (usize, usize, LoggedMessage)> = HashMap::new();
+        let mut poses: Vec<(usize, usize, LoggedMessage)> = Vec::new();
+        let mut scene_found = scene.is_none();
+        // Back from the last chunk that starts at or before `t` until every channel has its
+        // latest message and the scene is found.
+        let last = self.chunks.partition_point(|c| c.message_start_time <= t);
+        for i in (0..last).rev() {
+            let msgs = self.chunk(i)?;
+            for (j, m) in msgs.into_iter().enumerate().rev() {
+                if m.log_time > t {
+                    continue;
+                }
+                if Some(m.channel) == transforms && !scene_found {
+                    poses.push((i, j, m.clone()));
+                }
+                if Some(m.channel) == scene && !scene_found {
+                    scene_found = true;
+                }
+                if Some(m.channel) != transforms || scene_found {
+                    latest.entry(m.channel).or_insert((i, j, m));
+                }
+            }
+            if scene_found && latest.len() == channels {
+                break;
+            }
+        }
+        if let Some(tf) = transforms {
+            // The transforms since the scene stand for the latest one.
+            latest.remove(&tf);
+        }
+        let mut out: Vec<(usize, usize, LoggedMessage)> =
+            latest.into_values().chain(poses).collect();
+        // In log-time order, and in file order at equal times (chunks are in time order and
+        // each chunk's messages sorted stably).
+        out.sort_by_key(|(i, j, m)| (m.log_time, *i, *j));
+        Ok(out.into_iter().map(|(_, _, m)| m).collect())
+    }
+
     /// Every message logged at `from` or later, in replay order (for tests and tools).
     pub fn messages_from(&self, from: u64) -> Result<Vec<LoggedMessage>, LogError> {
         let mut cursor = Cursor::default();
-        cursor.seek(self, from)?;
+        cursor.seek(self, from, false)?;
         let mut out = Vec::new();
         while let Some(m) = cursor.pop(self)? {
             out.push(m);
@@ -202,8 +281,10 @@ struct Cursor {
 }
 
 impl Cursor {
-    fn seek(&mut self, log: &ReplayLog, t: u64) -> Result<(), LogError> {
+    /// Moves to the first message logged at `t` or later (`after`: later than `t`).
+    fn seek(&mut self, log: &ReplayLog, t: u64, after: bool) -> Result<(), LogError> {
         self.buffer.clear();
+        let keep = |m: &LoggedMessage| m.log_time > t || (!after && m.log_time == t);
         self.next_chunk = log
             .chunks
             .iter()
@@ -212,8 +293,7 @@ impl Cursor {
         while self.buffer.is_empty() && self.next_chunk < log.chunks.len() {
             let msgs = log.chunk(self.next_chunk)?;
             self.next_chunk += 1;
-            self.buffer
-                .extend(msgs.into_iter().filter(|m| m.log_time >= t));
+            self.buffer.extend(msgs.into_iter().filter(keep));
         }
         Ok(())
     }
@@ -256,8 +336,9 @@ struct Control {
     speed: f32,
     /// Current playback time (ns).
     current: u64,
-    /// A seek not yet carried out by the player.
-    seek: Option<u64>,
+    /// A seek not yet carried out by the player, and whether it backfills (a client's seek)
+    /// or starts at the first message at that time (the start, and play after the end).
+    seek: Option<(u64, bool)>,
     /// Wall-clock instant and playback time at which pacing was last anchored.
     anchor: (Instant, u64),
     stop: bool,
@@ -267,6 +348,8 @@ struct Shared {
     ctl: Mutex<Control>,
     wake: Condvar,
     range: (u64, u64),
+    /// The server, once started (the listener sends playback states through it).
+    server: std::sync::OnceLock<Arc<WebSocketServerHandle>>,
 }
 
 impl Shared {
@@ -288,6 +371,15 @@ impl Shared {
 struct Listener(Arc<Shared>);
 
 impl ServerListener for Listener {
+    /// A client that connects learns at once whether playback runs or is paused.
+    fn on_client_connect(&self) {
+        let shared = &self.0;
+        let c = shared.lock();
+        if let Some(server) = shared.server.get() {
+            server.broadcast_playback_state(Shared::state(&c, false));
+        }
+    }
+
     fn on_playback_control_request(&self, req: PlaybackControlRequest) -> Option<PlaybackState> {
         let shared = &self.0;
         let mut c = shared.lock();
@@ -298,7 +390,7 @@ impl ServerListener for Listener {
         let mut did_seek = false;
         if let Some(t) = req.seek_time {
             let t = t.clamp(start, end);
-            c.seek = Some(t);
+            c.seek = Some((t, true));
             c.current = t;
             did_seek = true;
         }
@@ -307,7 +399,7 @@ impl ServerListener for Listener {
             PlaybackCommand::Play => {
                 if c.status == PlaybackStatus::Ended && !did_seek {
                     // Play at the end starts again.
-                    c.seek = Some(start);
+                    c.seek = Some((start, false));
                     c.current = start;
                     did_seek = true;
                 }
@@ -315,6 +407,19 @@ impl ServerListener for Listener {
             }
         };
         c.anchor = (Instant::now(), c.current);
+        if did_seek {
+            if let Some(server) = shared.server.get() {
+                // The confirmation goes out now, under the lock the player needs to carry out
+                // the seek: no message that follows the seek can overtake it. The SDK then
+                // sends the listener's reply as well (with the request's id): the same state,
+                // the seek already confirmed.
+                server.broadcast_playback_state(PlaybackState {
+                    request_id: Some(req.request_id.clone()),
+                    ..Shared::state(&c, true)
+                });
+                did_seek = false;
+            }
+        }
         shared.wake.notify_all();
         Some(Shared::state(&c, did_seek))
     }
@@ -372,12 +477,13 @@ impl ReplayServer {
                 },
                 speed: opts.speed,
                 current: range.0,
-                seek: Some(range.0),
+                seek: Some((range.0, false)),
                 anchor: (start, range.0),
                 stop: false,
             }),
             wake: Condvar::new(),
             range,
+            server: std::sync::OnceLock::new(),
         });
         let listener = Arc::new(Listener(shared.clone()));
         let handle = crate::live::start_server(&ctx, addr, "offbpg replay", |s| {
@@ -387,6 +493,7 @@ impl ReplayServer {
         })?;
         let bound = SocketAddr::new(addr.ip(), handle.port());
         let handle = Arc::new(handle);
+        let _ = shared.server.set(handle.clone());
         let player = {
             let (shared, handle) = (shared.clone(), handle.clone());
             std::thread::Builder::new()
@@ -487,11 +594,18 @@ fn play(
         if c.stop {
             return Ok(());
         }
-        if let Some(t) = c.seek.take() {
-            cursor.seek(log, t)?;
+        if let Some((t, backfill)) = c.seek.take() {
+            cursor.seek(log, t, backfill)?;
             c.current = t;
             c.anchor = (Instant::now(), t);
             server.broadcast_time(t);
+            if backfill {
+                // Sent under the lock, as every message: a seek that comes in meanwhile is
+                // confirmed after these.
+                for m in log.backfill(t)? {
+                    send(channels, &m);
+                }
+            }
         }
         if c.status != PlaybackStatus::Playing || !subscribed() {
             // Time stands still while paused, ended, or watched by nobody.
@@ -516,20 +630,28 @@ fn play(
         }
         let Some(m) = cursor.pop(log)? else { continue };
         c.current = m.log_time;
-        drop(c);
-        if let Some(ch) = channels.get(&m.channel) {
-            ch.log_with_meta(
-                &m.data,
-                PartialMetadata {
-                    log_time: Some(m.log_time),
-                },
-            );
-        }
+        // Sent while holding the controls (the SDK only queues it), so that a seek's
+        // confirmation never comes between a message and the seek that should skip it.
+        send(channels, &m);
         if last_time_sent.is_none_or(|t| t.elapsed() >= TIME_EVERY) {
             server.broadcast_time(m.log_time);
             last_time_sent = Some(Instant::now());
         }
+        // Let a waiting request in between two messages.
+        drop(c);
         c = shared.lock();
+    }
+}
+
+/// Hands `m` to its channel's subscribers, stamped with its log time.
+fn send(channels: &HashMap<u16, Arc<RawChannel>>, m: &LoggedMessage) {
+    if let Some(ch) = channels.get(&m.channel) {
+        ch.log_with_meta(
+            &m.data,
+            PartialMetadata {
+                log_time: Some(m.log_time),
+            },
+        );
     }
 }
 

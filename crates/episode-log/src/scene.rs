@@ -21,6 +21,14 @@ pub struct Scene {
     pub geoms: Vec<Geom>,
     /// Joint names in MuJoCo order, for `/sim/joints` (empty: no joint states are logged).
     pub joints: Vec<String>,
+    /// The parent body of every body, in scene order (MuJoCo's `body_parentid`: a body's
+    /// parent comes before it, the first body is its own parent). Transforms are sent relative
+    /// to the parent body, so that Foxglove composes the tree; empty: every body hangs from
+    /// the root frame (world poses).
+    pub parents: Vec<usize>,
+    /// Bodies rigidly fixed to their parent (no joint, not mocap), in scene order: their
+    /// transform is sent once per logged episode. Empty: none.
+    pub fixed: Vec<bool>,
 }
 
 pub(crate) fn frame_name(i: usize, name: &str) -> String {
@@ -35,7 +43,11 @@ pub(crate) fn finite(xs: &[f64]) -> bool {
     xs.iter().all(|x| x.is_finite())
 }
 
-pub(crate) fn validate_scene(episode: u64, scene: &Scene) -> Result<Vec<String>, LogError> {
+/// Checks a scene and returns its frame tree (frame names, parents, fixed bodies).
+pub(crate) fn validate_scene(
+    episode: u64,
+    scene: &Scene,
+) -> Result<crate::messages::Frames, LogError> {
     let bad = |reason: String| LogError::InvalidScene { episode, reason };
     let frames: Vec<String> = scene
         .bodies
@@ -80,5 +92,36 @@ pub(crate) fn validate_scene(episode: u64, scene: &Scene) -> Result<Vec<String>,
             )));
         }
     }
-    Ok(frames)
+    let n = frames.len();
+    for (what, len) in [
+        ("parents", scene.parents.len()),
+        ("fixed", scene.fixed.len()),
+    ] {
+        if len != 0 && len != n {
+            return Err(bad(format!(
+                "{len} {what} entries for {n} bodies (give one per body, or none)"
+            )));
+        }
+    }
+    let mut parents = vec![None; n];
+    for (i, &p) in scene.parents.iter().enumerate() {
+        if p >= n || (p >= i && !(i == 0 && p == 0)) {
+            return Err(bad(format!(
+                "body {i} ({:?}) has parent {p}; a parent must be an earlier body",
+                frames[i]
+            )));
+        }
+        if p != i && frames[p] != crate::ROOT_FRAME {
+            parents[i] = Some(p);
+        }
+    }
+    Ok(crate::messages::Frames {
+        names: frames,
+        parents,
+        fixed: if scene.fixed.is_empty() {
+            vec![false; n]
+        } else {
+            scene.fixed.clone()
+        },
+    })
 }

@@ -24,7 +24,7 @@ use foxglove::{
 };
 
 use crate::error::LogError;
-use crate::messages::{Episode, Iteration, Step};
+use crate::messages::{Episode, Iteration, Step, Steps};
 use crate::{
     CONFIG_METADATA, TOPIC_EPISODE, TOPIC_ITERATION, TOPIC_JOINTS, TOPIC_LOG, TOPIC_SCENE,
     TOPIC_STEP, TOPIC_TRANSFORMS,
@@ -81,12 +81,18 @@ fn counted<T: Encode>(ctx: &Arc<Context>, topic: &str) -> Result<Counted, foxglo
 pub(crate) struct Channels(Vec<Counted>);
 
 impl Channels {
-    fn new(ctx: &Arc<Context>) -> Result<Self, foxglove::FoxgloveError> {
+    /// `packed_steps`: `/rl/step` carries [`Steps`] (one per episode), else [`Step`] (one per
+    /// step, the first format).
+    fn new(ctx: &Arc<Context>, packed_steps: bool) -> Result<Self, foxglove::FoxgloveError> {
         Ok(Channels(vec![
             counted::<FrameTransforms>(ctx, TOPIC_TRANSFORMS)?,
             counted::<SceneUpdate>(ctx, TOPIC_SCENE)?,
             counted::<JointStates>(ctx, TOPIC_JOINTS)?,
-            counted::<Step>(ctx, TOPIC_STEP)?,
+            if packed_steps {
+                counted::<Steps>(ctx, TOPIC_STEP)?
+            } else {
+                counted::<Step>(ctx, TOPIC_STEP)?
+            },
             counted::<Episode>(ctx, TOPIC_EPISODE)?,
             counted::<Iteration>(ctx, TOPIC_ITERATION)?,
             counted::<Log>(ctx, TOPIC_LOG)?,
@@ -111,6 +117,7 @@ message!(FrameTransforms, 0);
 message!(SceneUpdate, 1);
 message!(JointStates, 2);
 message!(Step, 3);
+message!(Steps, 3);
 message!(Episode, 4);
 message!(Iteration, 5);
 message!(Log, 6);
@@ -148,13 +155,15 @@ pub struct Sink {
 }
 
 impl Sink {
-    /// Creates `<path>.partial` (truncating a stale one), writes the header and the `config`
-    /// metadata record. `start_ns` is the time reported by [`Self::last_ns`] until a message is
-    /// written. On error nothing is left behind.
+    /// Creates `<path>.partial` (truncating a stale one), writes the header, the `config`
+    /// metadata record and, if given, the `log_format` record (whose presence makes
+    /// `/rl/step` carry [`Steps`]). `start_ns` is the time reported by [`Self::last_ns`] until
+    /// a message is written. On error nothing is left behind.
     pub fn create(
         path: &Path,
         compress: bool,
         metadata: &BTreeMap<String, String>,
+        format: Option<&BTreeMap<String, String>>,
         start_ns: u64,
     ) -> Result<Self, LogError> {
         let path = path.to_path_buf();
@@ -203,7 +212,13 @@ impl Sink {
             drop(writer);
             return Err(fail(e));
         }
-        let ch = match Channels::new(&ctx) {
+        if let Some(format) = format {
+            if let Err(e) = writer.write_metadata(crate::FORMAT_METADATA, format.clone()) {
+                drop(writer);
+                return Err(fail(e));
+            }
+        }
+        let ch = match Channels::new(&ctx, format.is_some()) {
             Ok(ch) => ch,
             Err(e) => {
                 drop(writer);

@@ -27,6 +27,27 @@ const NO_JOINTS: StepRecord<'static> = StepRecord {
 /// Test-side protobuf mirrors of the derived `/rl` and `/train` messages (field numbers follow
 /// declaration order), to decode what the logger wrote.
 pub(crate) mod pb {
+    /// `/rl/step` of [`crate::LogFormat::Packed`]: its repeated fields are packed.
+    #[derive(Clone, PartialEq, prost::Message, serde::Serialize)]
+    pub struct Steps {
+        #[prost(uint64, tag = "1")]
+        pub episode: u64,
+        #[prost(uint64, tag = "2")]
+        pub length: u64,
+        #[prost(uint64, tag = "3")]
+        pub dt_ns: u64,
+        #[prost(uint64, tag = "4")]
+        pub action_dim: u64,
+        #[prost(float, repeated, packed = "true", tag = "5")]
+        pub actions: Vec<f32>,
+        #[prost(double, repeated, packed = "true", tag = "6")]
+        pub rewards: Vec<f64>,
+        #[prost(uint64, tag = "7")]
+        pub observation_dim: u64,
+        #[prost(float, repeated, packed = "true", tag = "8")]
+        pub observations: Vec<f32>,
+    }
+    /// `/rl/step` of [`crate::LogFormat::PerStep`].
     #[derive(Clone, PartialEq, prost::Message, serde::Serialize)]
     pub struct Step {
         #[prost(uint64, tag = "1")]
@@ -86,7 +107,7 @@ pub(crate) fn decode(topic: &str, data: &[u8]) -> Value {
         TOPIC_SCENE => j(fm::SceneUpdate::decode(data).unwrap()),
         TOPIC_JOINTS => j(fm::JointStates::decode(data).unwrap()),
         TOPIC_LOG => j(fm::Log::decode(data).unwrap()),
-        TOPIC_STEP => j(<pb::Step as prost::Message>::decode(data).unwrap()),
+        TOPIC_STEP => j(<pb::Steps as prost::Message>::decode(data).unwrap()),
         TOPIC_EPISODE => j(<pb::Episode as prost::Message>::decode(data).unwrap()),
         TOPIC_ITERATION => j(<pb::Iteration as prost::Message>::decode(data).unwrap()),
         other => panic!("unexpected topic {other}"),
@@ -140,6 +161,8 @@ fn two_body_scene() -> Scene {
     let s = std::f64::consts::FRAC_1_SQRT_2;
     Scene {
         joints: Vec::new(),
+        parents: Vec::new(),
+        fixed: Vec::new(),
         bodies: vec!["world".into(), "arm".into(), "target".into()],
         geoms: vec![
             Geom {
@@ -209,6 +232,8 @@ fn poses(episode: u64, t: usize) -> Vec<Pose> {
 fn config(log_every: u64) -> McapLogConfig {
     let mut cfg = McapLogConfig::new(DT);
     cfg.log_every = log_every;
+    // Poses at every step (the rate's own test sets another).
+    cfg.step_every = 1;
     cfg.episode_gap_ns = GAP;
     cfg.metadata = BTreeMap::from([
         ("env".to_string(), "reacher".to_string()),
@@ -336,7 +361,7 @@ fn channels_schemas_summary_indexes_and_metadata() {
             expect("foxglove.FrameTransforms"),
         ),
         ("/sim/scene".to_string(), expect("foxglove.SceneUpdate")),
-        ("/rl/step".to_string(), expect("step.Step")),
+        ("/rl/step".to_string(), expect("steps.Steps")),
         ("/rl/episode".to_string(), expect("episode.Episode")),
         (
             "/train/iteration".to_string(),
@@ -375,12 +400,12 @@ fn channels_schemas_summary_indexes_and_metadata() {
     let msgs = read_messages(&bytes);
     assert_eq!(count(&msgs, TOPIC_TRANSFORMS), 3 * 8);
     assert_eq!(count(&msgs, TOPIC_SCENE), 3);
-    assert_eq!(count(&msgs, TOPIC_STEP), 3 * 7);
+    assert_eq!(count(&msgs, TOPIC_STEP), 3, "one per logged episode");
     assert_eq!(count(&msgs, TOPIC_EPISODE), 5);
     assert_eq!(count(&msgs, TOPIC_ITERATION), 2);
     assert_eq!(count(&msgs, TOPIC_LOG), 1);
     assert_eq!(st.message_count, msgs.len() as u64);
-    assert_eq!(stats.messages[TOPIC_STEP], 21);
+    assert_eq!(stats.messages[TOPIC_STEP], 3);
     assert_eq!((stats.episodes, stats.episodes_with_steps), (5, 3));
     let episodes: Vec<u64> = msgs
         .iter()
@@ -418,8 +443,9 @@ fn one_clock_episodes_end_to_end() {
             TOPIC_LOG => assert_eq!(ns_of(&m.json["timestamp"]), m.log_time),
             TOPIC_STEP => {
                 let e = m.json["episode"].as_u64().unwrap();
-                let t = m.json["t"].as_u64().unwrap();
-                assert_eq!(m.log_time, e * period + (t + 1) * DT);
+                assert_eq!(m.json["length"].as_u64(), Some(len as u64));
+                assert_eq!(m.json["dt_ns"].as_u64(), Some(DT));
+                assert_eq!(m.log_time, e * period + len as u64 * DT, "at the last step");
             }
             TOPIC_EPISODE => {
                 let e = m.json["episode"].as_u64().unwrap();
@@ -685,6 +711,27 @@ fn misuse_is_reported_with_the_facts() {
             ..
         })
     ));
+    // A step refused is not counted; the next valid one is step 0.
+    log.step(&StepRecord {
+        t: 0,
+        poses: &p,
+        ..NO_JOINTS
+    })
+    .unwrap();
+    assert!(matches!(
+        log.step(&StepRecord {
+            t: 1,
+            action: &[1.0],
+            poses: &p,
+            ..NO_JOINTS
+        }),
+        Err(LogError::StepShape {
+            what: "action",
+            expected: 0,
+            got: 1,
+            ..
+        })
+    ));
     assert!(matches!(
         log.end_episode(&summary(2, 1)),
         Err(LogError::EpisodeMismatch { open: 3, got: 2 })
@@ -716,7 +763,9 @@ fn misuse_is_reported_with_the_facts() {
 fn non_finite_values_are_kept_with_a_warning() {
     let dir = TempDir::new("nan");
     let path = dir.path().join("e.mcap");
-    let mut log = McapLogger::create(&path, config(1)).unwrap();
+    let mut cfg = config(1);
+    cfg.keep_observations = true;
+    let mut log = McapLogger::create(&path, cfg).unwrap();
     let scene = two_body_scene();
     log.begin_episode(0, &scene, None).unwrap();
     let good = poses(0, 1);
@@ -743,7 +792,7 @@ fn non_finite_values_are_kept_with_a_warning() {
     );
     let step = &msgs.iter().find(|m| m.topic == TOPIC_STEP).unwrap().json;
     assert!(
-        step["observation"][0].is_null(),
+        step["observations"][0].is_null() && step["observations"][3] == 1.0,
         "NaN reads back as NaN (JSON null)"
     );
     let warn = &msgs.iter().find(|m| m.topic == TOPIC_LOG).unwrap().json;
@@ -893,8 +942,8 @@ fn size_per_1000_episodes() {
         tenth.bytes,
         tenth.bytes as f64 / 1048576.0
     );
-    assert_eq!(all.messages[TOPIC_STEP], 50_000);
-    assert_eq!(tenth.messages[TOPIC_STEP], 5_000);
+    assert_eq!(all.messages[TOPIC_STEP], 1000, "one per logged episode");
+    assert_eq!(tenth.messages[TOPIC_STEP], 100);
     assert_eq!(tenth.messages[TOPIC_EPISODE], 1000);
     assert_eq!(tenth.messages[TOPIC_SCENE], 100);
     // Steps dominate: a tenth of them costs well under a quarter of the bytes.
@@ -1410,7 +1459,7 @@ fn a_capped_log_stays_near_its_cap_keeps_every_summary_and_says_so() {
     // steps thin out: episodes with steps late in the log are multiples of a larger K
     let stepped: Vec<u64> = msgs
         .iter()
-        .filter(|m| m.topic == TOPIC_STEP && m.json["t"].as_u64() == Some(0))
+        .filter(|m| m.topic == TOPIC_STEP)
         .map(|m| m.json["episode"].as_u64().unwrap())
         .collect();
     assert!(stepped.len() < n as usize / 2, "{}", stepped.len());
@@ -1524,4 +1573,481 @@ fn a_logged_scene_draws_every_primitive_in_both_views_and_bad_requests_name_the_
         render_scene(&path, &tiny),
         Err(LogError::InvalidConfig { .. })
     ));
+}
+
+/// The pose error of logging poses at every K-th step, measured on a log written at every step
+/// (`--log-step-every 1`): at every step of every logged episode, a viewer of the K log shows
+/// the poses of the latest step it carries (every K-th, the last, the reset), and the error is
+/// the largest distance over the bodies between their world origins so shown and at the step
+/// itself (world poses composed from the parent-relative transforms).
+/// `OFFBPG_MCAP=<log> cargo test -p episode-log pose_error_per_step_rate -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn pose_error_per_step_rate() {
+    use foxglove::messages as fm;
+    use foxglove::Decode;
+    let Ok(path) = std::env::var("OFFBPG_MCAP") else {
+        eprintln!("set OFFBPG_MCAP to a log written with --log-step-every 1");
+        return;
+    };
+    // Per logged episode: its start, dt, length, and the world origin of every frame after
+    // every transforms message (time, frame -> position).
+    struct Ep {
+        start: u64,
+        dt: u64,
+        len: u64,
+        states: Vec<(u64, BTreeMap<String, [f64; 3]>)>,
+    }
+    let mut eps: Vec<Ep> = Vec::new();
+    let mut latest: BTreeMap<String, (String, Pose)> = BTreeMap::new();
+    let world = |latest: &BTreeMap<String, (String, Pose)>| {
+        let mut out = BTreeMap::new();
+        for name in latest.keys() {
+            let mut pose = IDENTITY;
+            let mut at = name.as_str();
+            let mut ok = false;
+            for _ in 0..=latest.len() {
+                if at == ROOT_FRAME {
+                    ok = true;
+                    break;
+                }
+                let Some((parent, rel)) = latest.get(at) else {
+                    break;
+                };
+                let r = rotate(rel.quat, pose.pos);
+                pose = Pose {
+                    pos: [rel.pos[0] + r[0], rel.pos[1] + r[1], rel.pos[2] + r[2]],
+                    quat: messages::qmul(rel.quat, pose.quat),
+                };
+                at = parent;
+            }
+            if ok {
+                out.insert(name.clone(), pose.pos);
+            }
+        }
+        out
+    };
+    recover::read_log(Path::new(&path), |item| {
+        let recover::Item::Message {
+            channel,
+            log_time,
+            data,
+        } = item
+        else {
+            return Ok(());
+        };
+        match channel.topic.as_str() {
+            TOPIC_SCENE => {
+                latest.clear();
+                eps.push(Ep {
+                    start: log_time,
+                    dt: 0,
+                    len: 0,
+                    states: Vec::new(),
+                });
+            }
+            TOPIC_TRANSFORMS => {
+                for t in fm::FrameTransforms::decode(data).unwrap().transforms {
+                    let (p, q) = (t.translation.unwrap(), t.rotation.unwrap());
+                    let pose = Pose {
+                        pos: [p.x, p.y, p.z],
+                        quat: [q.w, q.x, q.y, q.z],
+                    };
+                    latest.insert(t.child_frame_id, (t.parent_frame_id, pose));
+                }
+                let w = world(&latest);
+                let ep = eps.last_mut().unwrap();
+                match ep.states.last_mut() {
+                    Some((time, s)) if *time == log_time => *s = w,
+                    _ => ep.states.push((log_time, w)),
+                }
+            }
+            TOPIC_STEP => {
+                let s = decode(TOPIC_STEP, data);
+                let ep = eps.last_mut().unwrap();
+                ep.dt = s["dt_ns"].as_u64().unwrap();
+                ep.len = s["length"].as_u64().unwrap();
+            }
+            _ => {}
+        }
+        Ok(())
+    })
+    .unwrap();
+    // The state shown at time `t`: the latest one at or before it.
+    let at = |ep: &Ep, t: u64| -> BTreeMap<String, [f64; 3]> {
+        let i = ep.states.partition_point(|(time, _)| *time <= t);
+        ep.states[i.max(1) - 1].1.clone()
+    };
+    let eps: Vec<Ep> = eps.into_iter().filter(|e| e.len > 0).collect();
+    eprintln!("{path}: {} logged episodes", eps.len());
+    for k in 1..=6u64 {
+        let mut errs: Vec<f64> = Vec::new();
+        for ep in &eps {
+            for s in 1..=ep.len {
+                let shown_step = if s == ep.len { s } else { s - s % k };
+                let truth = at(ep, ep.start + s * ep.dt);
+                let shown = at(ep, ep.start + shown_step * ep.dt);
+                let e = truth
+                    .iter()
+                    .map(|(name, p)| {
+                        let q = shown.get(name).unwrap_or(p);
+                        ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2))
+                            .sqrt()
+                    })
+                    .fold(0.0f64, f64::max);
+                errs.push(e * 1000.0);
+            }
+        }
+        errs.sort_by(f64::total_cmp);
+        let q = |f: f64| errs[((errs.len() - 1) as f64 * f).round() as usize];
+        let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+        eprintln!(
+            "K = {k}: {} steps, pose error (mm, largest over the bodies): mean {mean:.3}, p50 {:.3}, p95 {:.3}, p99 {:.3}, max {:.3}",
+            errs.len(),
+            q(0.5),
+            q(0.95),
+            q(0.99),
+            q(1.0)
+        );
+    }
+}
+
+/// A finished log with joints, two logged episodes of five steps, for corruption tests.
+fn small_log(path: &Path) -> Vec<u8> {
+    let mut log = McapLogger::create(path, config(1)).unwrap();
+    log_episodes(&mut log, 0..3, 5);
+    log.finish().unwrap();
+    std::fs::read(path).unwrap()
+}
+
+/// Every reader of a log, on `bytes`: each returns, error or not, and never panics.
+fn read_every_way(dir: &Path, bytes: &[u8]) -> Result<(), String> {
+    let path = dir.join("corrupt.mcap");
+    std::fs::write(&path, bytes).unwrap();
+    let run = |what: &str, f: &dyn Fn() -> Result<(), LogError>| -> Result<(), String> {
+        match std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)) {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(e)) => {
+                let text = e.to_string();
+                if !text.contains("corrupt.mcap") {
+                    return Err(format!("{what}: the error does not name the file: {text}"));
+                }
+                Ok(())
+            }
+            Err(_) => Err(format!("{what} panicked")),
+        }
+    };
+    run("read_log", &|| {
+        recover::read_log(&path, |_| Ok(())).map(|_| ())
+    })?;
+    run("resume", &|| {
+        let out = dir.join("resumed.mcap");
+        let mut cfg = config(1);
+        cfg.start_time_ns = u64::MAX / 4;
+        McapLogger::resume(&out, cfg, &path, true).map(drop)
+    })?;
+    run("replay", &|| {
+        let log = ReplayLog::open(&path)?;
+        let (a, b) = log.time_range();
+        log.messages_from(a)?;
+        log.backfill((a + b) / 2).map(|_| ())
+    })?;
+    run("render", &|| {
+        render::render_scene(&path, &render::RenderOptions::default()).map(|_| ())
+    })?;
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+    /// Flipped bits and overwritten runs of bytes anywhere in a finished log: every reader
+    /// returns an error naming the file (or reads it), none panics.
+    #[test]
+    fn a_corrupt_log_is_an_error_never_a_panic(
+        flips in proptest::collection::vec((any::<prop::sample::Index>(), 0u8..8), 1..4),
+        run in proptest::option::of((any::<prop::sample::Index>(), 1usize..2000, any::<u8>())),
+    ) {
+        let dir = TempDir::new(&format!("corrupt-{}", rand::random::<u32>()));
+        let mut bytes = small_log(&dir.path().join("clean.mcap"));
+        for (i, bit) in flips {
+            let i = i.index(bytes.len());
+            bytes[i] ^= 1 << bit;
+        }
+        if let Some((at, len, byte)) = run {
+            let at = at.index(bytes.len());
+            let end = (at + len).min(bytes.len());
+            bytes[at..end].iter_mut().for_each(|b| *b = byte);
+        }
+        prop_assert_eq!(read_every_way(dir.path(), &bytes), Ok(()));
+    }
+}
+
+/// `world` → `arm` (hinge) → `tip` (fixed to the arm), and a free `target` on the world.
+fn chain_scene() -> Scene {
+    let sphere = |body: usize, r: f64| Geom {
+        name: String::new(),
+        body,
+        kind: GeomKind::Sphere,
+        size: [r, 0.0, 0.0],
+        pos: [0.0; 3],
+        quat: [1.0, 0.0, 0.0, 0.0],
+        rgba: [0.5, 0.5, 0.5, 1.0],
+    };
+    Scene {
+        bodies: vec!["world".into(), "arm".into(), "tip".into(), "target".into()],
+        geoms: vec![sphere(1, 0.02), sphere(2, 0.01), sphere(3, 0.01)],
+        joints: vec!["hinge".into()],
+        parents: vec![0, 0, 1, 0],
+        fixed: vec![false, false, true, false],
+    }
+}
+
+/// World poses of [`chain_scene`] at angle `a` (the tip 0.1 m along the arm's x).
+fn chain_poses(a: f64) -> Vec<Pose> {
+    let q = quat_z(a);
+    vec![
+        IDENTITY,
+        Pose {
+            pos: [0.0, 0.0, 0.01],
+            quat: q,
+        },
+        Pose {
+            pos: [0.1 * a.cos(), 0.1 * a.sin(), 0.01],
+            quat: q,
+        },
+        Pose {
+            pos: [0.2, -0.1, 0.01],
+            quat: [1.0, 0.0, 0.0, 0.0],
+        },
+    ]
+}
+
+fn chain_episodes(log: &mut McapLogger, range: std::ops::Range<u64>, len: usize) {
+    let scene = chain_scene();
+    for e in range {
+        log.begin_episode(e, &scene, Some(&chain_poses(e as f64)))
+            .unwrap();
+        for t in 0..len {
+            let a = e as f64 + 0.3 * (t + 1) as f64;
+            log.step(&StepRecord {
+                t,
+                observation: &[a, 1.0],
+                action: &[0.25 * t as f64, -1.0],
+                reward: -0.125 * t as f64,
+                poses: &chain_poses(a),
+                joint_positions: &[a],
+                joint_velocities: &[15.0],
+                joint_efforts: &[0.5],
+            })
+            .unwrap();
+        }
+        log.end_episode(&summary(e, len)).unwrap();
+        // A chunk per episode, as the trainer ends one per update.
+        log.end_chunk().unwrap();
+    }
+}
+
+#[test]
+fn packed_steps_parent_relative_poses_at_every_kth_step_and_a_fixed_body_sent_once() {
+    let dir = TempDir::new("packed");
+    let path = dir.path().join("e.mcap");
+    let (n, len) = (3u64, 7usize);
+    let mut cfg = config(1);
+    cfg.step_every = 3;
+    let mut log = McapLogger::create(&path, cfg.clone()).unwrap();
+    chain_episodes(&mut log, 0..n, len);
+    log.finish().unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let msgs = read_messages(&bytes);
+    let period = len as u64 * DT + GAP;
+    // Poses and joints at the reset (transforms only), steps 3 and 6, and the last step (7).
+    for (topic, per_episode) in [
+        (TOPIC_TRANSFORMS, [0, 3, 6, 7].as_slice()),
+        (TOPIC_JOINTS, &[3, 6, 7]),
+    ] {
+        let times: Vec<u64> = msgs
+            .iter()
+            .filter(|m| m.topic == topic)
+            .map(|m| m.log_time)
+            .collect();
+        let want: Vec<u64> = (0..n)
+            .flat_map(|e| per_episode.iter().map(move |s| e * period + s * DT))
+            .collect();
+        assert_eq!(times, want, "{topic}");
+    }
+    let mut tip_sent = 0;
+    let mut latest: BTreeMap<String, (String, Pose)> = BTreeMap::new();
+    for m in msgs.iter().filter(|m| m.topic == TOPIC_TRANSFORMS) {
+        for tf in m.json["transforms"].as_array().unwrap() {
+            let child = tf["child_frame_id"].as_str().unwrap().to_string();
+            let parent = tf["parent_frame_id"].as_str().unwrap().to_string();
+            let want = if child == "tip" { "arm" } else { "world" };
+            assert_eq!(parent, want, "{child}");
+            tip_sent += usize::from(child == "tip");
+            let (t, r) = (&tf["translation"], &tf["rotation"]);
+            let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(0.0);
+            let pose = Pose {
+                pos: [f(t, "x"), f(t, "y"), f(t, "z")],
+                quat: [f(r, "w"), f(r, "x"), f(r, "y"), f(r, "z")],
+            };
+            latest.insert(child, (parent, pose));
+        }
+        // Composed back, the tip is where the world poses put it, to the grid.
+        let (_, arm) = latest["arm"];
+        let (_, tip) = latest["tip"];
+        let offset = rotate(arm.quat, tip.pos);
+        let world_tip = [
+            arm.pos[0] + offset[0],
+            arm.pos[1] + offset[1],
+            arm.pos[2] + offset[2],
+        ];
+        let step = (m.log_time % period) / DT;
+        let a = (m.log_time / period) as f64 + 0.3 * step as f64;
+        let truth = chain_poses(a)[2].pos;
+        for k in 0..3 {
+            assert!(
+                (world_tip[k] - truth[k]).abs() < 4.0 * messages::POSE_RESOLUTION,
+                "{world_tip:?} vs {truth:?}"
+            );
+        }
+    }
+    assert_eq!(tip_sent, n as usize, "the fixed tip once per episode");
+    // One packed /rl/step per episode: every step's action and reward, no observation.
+    let steps: Vec<&Value> = msgs
+        .iter()
+        .filter(|m| m.topic == TOPIC_STEP)
+        .map(|m| &m.json)
+        .collect();
+    assert_eq!(steps.len(), n as usize);
+    for s in &steps {
+        assert_eq!(s["length"], len as u64);
+        assert_eq!(s["action_dim"], 2);
+        let actions: Vec<f64> = s["actions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        let want: Vec<f64> = (0..len).flat_map(|t| [0.25 * t as f64, -1.0]).collect();
+        assert_eq!(actions, want);
+        let rewards: Vec<f64> = s["rewards"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        assert_eq!(
+            rewards,
+            (0..len).map(|t| -0.125 * t as f64).collect::<Vec<_>>()
+        );
+        assert!(s["observations"].as_array().unwrap().is_empty());
+    }
+    // Packed on the wire: one length-delimited record (tag 5, wire type 2) for the actions.
+    let raw = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .find(|m| m.channel.topic == TOPIC_STEP)
+        .unwrap();
+    assert_eq!(
+        raw.data.iter().filter(|&&b| b == (5 << 3 | 5)).count(),
+        0,
+        "no unpacked floats"
+    );
+    assert!(raw.data.contains(&(5 << 3 | 2)));
+    // The format record says how it was written.
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let idx = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == FORMAT_METADATA)
+        .unwrap();
+    let rec = mcap::read::metadata(&bytes, idx).unwrap();
+    assert_eq!(rec.metadata["step_every"], "3");
+    assert_eq!(rec.metadata, cfg.format_record().unwrap());
+
+    // Resumed after a crash, with other settings given: the log goes on in its own format and
+    // rate, byte for byte.
+    let cut = dir.path().join("cut.mcap");
+    let mut log = McapLogger::create(&cut, cfg.clone()).unwrap();
+    chain_episodes(&mut log, 0..1, len);
+    let mark = log.sync_point().unwrap();
+    let clock = log.next_episode_ns();
+    let killed = dir.path().join("cut.killed");
+    std::fs::copy(log.partial_path(), &killed).unwrap();
+    drop(log);
+    let prev = dir.path().join("cut.prev.mcap");
+    recover::close_prefix(&killed, mark, &prev).unwrap();
+    let mut other = config(1);
+    other.start_time_ns = clock;
+    other.keep_observations = true;
+    let mut log = McapLogger::resume(&cut, other, &prev, true).unwrap();
+    assert_eq!(
+        (log.config().step_every, log.config().keep_observations),
+        (3, false)
+    );
+    chain_episodes(&mut log, 1..n, len);
+    log.finish().unwrap();
+    assert!(
+        std::fs::read(&cut).unwrap() == bytes,
+        "resumed packed log differs"
+    );
+}
+
+#[test]
+fn a_log_of_the_first_format_continues_in_it() {
+    let dir = TempDir::new("perstep");
+    let (n, len) = (4u64, 5usize);
+    let mut cfg = config(1);
+    cfg.format = LogFormat::PerStep;
+    let full = dir.path().join("full.mcap");
+    let mut log = McapLogger::create(&full, cfg.clone()).unwrap();
+    chain_episodes(&mut log, 0..n, len);
+    log.finish().unwrap();
+    let expect = std::fs::read(&full).unwrap();
+    let summary = mcap::Summary::read(&expect).unwrap().unwrap();
+    assert!(summary
+        .metadata_indexes
+        .iter()
+        .all(|m| m.name != FORMAT_METADATA));
+    let step = summary
+        .channels
+        .values()
+        .find(|c| c.topic == TOPIC_STEP)
+        .unwrap();
+    assert_eq!(step.schema.as_ref().unwrap().name, "step.Step");
+    // World poses for every body, one step message per step.
+    let msgs = mcap::MessageStream::new(&expect)
+        .unwrap()
+        .map(|m| m.unwrap());
+    let mut steps = 0;
+    for m in msgs {
+        if m.channel.topic == TOPIC_TRANSFORMS {
+            for tf in decode(TOPIC_TRANSFORMS, &m.data)["transforms"]
+                .as_array()
+                .unwrap()
+            {
+                assert_eq!(tf["parent_frame_id"], "world");
+            }
+        }
+        steps += usize::from(m.channel.topic == TOPIC_STEP);
+    }
+    assert_eq!(steps, n as usize * len);
+    // Stopped after two episodes and resumed with today's defaults: still the first format.
+    let path = dir.path().join("stop.mcap");
+    let mut log = McapLogger::create(&path, cfg).unwrap();
+    chain_episodes(&mut log, 0..2, len);
+    let clock = log.next_episode_ns();
+    log.finish().unwrap();
+    let prev = dir.path().join("stop-prev.mcap");
+    std::fs::rename(&path, &prev).unwrap();
+    let mut now = config(1);
+    now.start_time_ns = clock;
+    let mut log = McapLogger::resume(&path, now, &prev, true).unwrap();
+    assert_eq!(log.config().format, LogFormat::PerStep);
+    chain_episodes(&mut log, 2..n, len);
+    log.finish().unwrap();
+    assert!(
+        std::fs::read(&path).unwrap() == expect,
+        "resumed first-format log differs"
+    );
 }

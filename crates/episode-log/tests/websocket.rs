@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use episode_log::replay::LoggedMessage;
 use episode_log::{
     EpisodeSummary, Geom, GeomKind, McapLogConfig, McapLogger, Pose, ReplayLog, ReplayOptions,
-    ReplayServer, Scene, StepRecord, TOPIC_EPISODE, TOPIC_TRANSFORMS,
+    ReplayServer, Scene, StepRecord, TOPIC_EPISODE, TOPIC_JOINTS, TOPIC_SCENE, TOPIC_TRANSFORMS,
 };
 use foxglove::websocket::PlaybackStatus;
 use foxglove::ws_protocol::client::{
@@ -43,6 +43,8 @@ impl Drop for TempDir {
 fn scene() -> Scene {
     Scene {
         joints: vec!["hinge".into()],
+        parents: vec![0, 0],
+        fixed: Vec::new(),
         bodies: vec!["world".into(), "arm".into()],
         geoms: vec![Geom {
             name: "tip".into(),
@@ -120,6 +122,8 @@ struct Client {
     subs: HashMap<u32, String>,
     capabilities: Option<Vec<String>>,
     range: Option<(u64, u64)>,
+    /// Playback states that arrived while connecting.
+    early_states: Vec<PlaybackState>,
 }
 
 /// What the server sent, in the order received.
@@ -154,14 +158,47 @@ impl Client {
             subs: HashMap::new(),
             capabilities: None,
             range: None,
+            early_states: Vec::new(),
         };
         // serverInfo, then the advertisement of every channel.
         let deadline = Instant::now() + Duration::from_secs(10);
         while c.channels.len() < 2 || c.capabilities.is_none() {
             assert!(Instant::now() < deadline, "no serverInfo/advertise");
-            c.next();
+            if let Some(Got::State(s)) = c.next() {
+                c.early_states.push(s);
+            }
         }
         c
+    }
+
+    /// Everything but time updates, in the order received, until `n` data messages came after
+    /// the confirmation of request `id` (or 20 s passed).
+    fn until_confirmed_and(&mut self, id: &str, n: usize) -> (Vec<Data>, Vec<Data>) {
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let (mut before, mut after, mut confirmed) = (Vec::new(), Vec::new(), false);
+        while after.len() < n && Instant::now() < deadline {
+            match self.next() {
+                Some(Got::Data {
+                    topic,
+                    log_time,
+                    data,
+                }) => {
+                    let d = (topic, log_time, data);
+                    if confirmed {
+                        after.push(d)
+                    } else {
+                        before.push(d)
+                    }
+                }
+                Some(Got::State(s)) if s.request_id.as_deref() == Some(id) && s.did_seek => {
+                    assert!(!confirmed, "seek {id} confirmed twice");
+                    confirmed = true;
+                }
+                _ => {}
+            }
+        }
+        assert!(confirmed, "seek {id} never confirmed");
+        (before, after)
     }
 
     /// Reads one frame (None on timeout) and records what it says.
@@ -326,10 +363,24 @@ fn replay_serves_the_log_in_order_and_seeks() {
     // Seek to the middle of episode 3: its reset and first steps are skipped.
     let episode_len = 10 * DT + 200_000_000;
     let seek = start + 3 * episode_len + 4 * DT + 1;
-    let after_seek = expected(&log, seek, &topics);
+    let mut after_seek = backfill(&log, seek, &topics);
+    // The backfill: the latest summary (episode 2's), then episode 3's transforms from its
+    // reset (its scene's time) to the seek.
+    let names: Vec<&str> = after_seek.iter().map(|(t, _, _)| t.as_str()).collect();
+    assert_eq!(names[0], TOPIC_EPISODE, "{names:?}");
+    assert_eq!(
+        after_seek[1].1,
+        start + 3 * episode_len,
+        "episode 3's reset"
+    );
+    assert!(
+        names[1..].iter().all(|t| *t == TOPIC_TRANSFORMS),
+        "{names:?}"
+    );
+    assert!(after_seek.iter().all(|(_, t, _)| *t <= seek));
+    after_seek.extend(expected(&log, seek, &topics));
     let from_start = expected(&log, start, &topics);
     assert!(after_seek.len() > 10 && after_seek.len() < from_start.len());
-    assert!(after_seek.iter().all(|(_, t, _)| *t >= seek));
 
     let server = ReplayServer::start(
         log,
@@ -350,7 +401,8 @@ fn replay_serves_the_log_in_order_and_seeks() {
     let (idle, _) = c.collect(1);
     assert!(idle.is_empty(), "paused replay sent {idle:?}");
 
-    // Seek and play fast: exactly the file's messages from the seek time on, bytes and stamps.
+    // Seek and play fast: the backfill, then exactly the file's messages from the seek time on,
+    // bytes and stamps.
     c.control(PlaybackCommand::Play, 200.0, Some(seek));
     let (got, states) = c.collect(after_seek.len());
     assert_eq!(got, after_seek);
@@ -373,11 +425,108 @@ fn replay_serves_the_log_in_order_and_seeks() {
     }
     assert!(ended, "no Ended playback state");
 
-    // Seek back to the start: the whole log again.
+    // Seek back to the start: the whole log again (what is stamped at the start comes as the
+    // backfill, the rest as played).
     c.control(PlaybackCommand::Play, 500.0, Some(start));
     let (again, _) = c.collect(from_start.len());
     assert_eq!(again, from_start);
     server.stop().unwrap();
+}
+
+/// What a seek to `t` sends on `topics` before playing on.
+fn backfill(log: &ReplayLog, t: u64, topics: &[&str]) -> Vec<Data> {
+    let f = mcap::read::Summary::read(&std::fs::read(log.path()).unwrap())
+        .unwrap()
+        .unwrap();
+    let names: HashMap<u16, String> = f
+        .channels
+        .iter()
+        .map(|(id, c)| (*id, c.topic.clone()))
+        .collect();
+    log.backfill(t)
+        .unwrap()
+        .into_iter()
+        .filter(|m| topics.contains(&names[&m.channel].as_str()))
+        .map(|m| (names[&m.channel].clone(), m.log_time, m.data))
+        .collect()
+}
+
+#[test]
+fn replay_confirms_every_seek_before_what_follows_it_and_backfills_the_scene() {
+    let dir = TempDir::new("seeks");
+    write_log(&dir.0.join("episodes.mcap"), 6, 10);
+    let log = ReplayLog::open_dir(&dir.0).unwrap();
+    let (start, end) = log.time_range();
+    let topics = [TOPIC_SCENE, TOPIC_TRANSFORMS, TOPIC_JOINTS, TOPIC_EPISODE];
+    // Twelve seeks during play, each back to an earlier point than the last one played.
+    let targets: Vec<u64> = (0..12u64)
+        .map(|i| start + (end - start) * (11 - i) / 13 + i * 7)
+        .collect();
+    let wanted: Vec<Vec<Data>> = targets
+        .iter()
+        .map(|&t| {
+            let mut w = backfill(&log, t, &topics);
+            w.extend(expected(&log, t + 1, &topics).into_iter().take(3));
+            w
+        })
+        .collect();
+    let server = ReplayServer::start(
+        log,
+        "127.0.0.1:0".parse().unwrap(),
+        ReplayOptions::default(),
+    )
+    .unwrap();
+    let mut c = Client::connect(server.addr());
+    c.subscribe(&topics);
+    let _ = c.collect(5);
+    let mut last_time = 0;
+    for (t, want) in targets.iter().zip(&wanted) {
+        let id = format!("req-{:?}", Some(*t));
+        c.control(PlaybackCommand::Play, 1.0, Some(*t));
+        let (before, after) = c.until_confirmed_and(&id, want.len());
+        // Before the confirmation only what played on from before the seek (log times go on
+        // rising); after it, the scene and poses at the target, then playback from there.
+        for (_, time, _) in &before {
+            assert!(
+                *time >= last_time,
+                "a message of the seek to {t} came before its reply"
+            );
+            last_time = *time;
+        }
+        assert_eq!(&after, want, "seek to {t}");
+        let scene = after.iter().position(|d| d.0 == TOPIC_SCENE);
+        let tf = after.iter().position(|d| d.0 == TOPIC_TRANSFORMS);
+        assert!(
+            scene.is_some() && scene < tf,
+            "scene first, then poses: seek to {t}"
+        );
+        last_time = after.last().unwrap().1;
+    }
+    server.stop().unwrap();
+}
+
+#[test]
+fn replay_sends_the_playback_state_to_a_client_that_connects() {
+    let dir = TempDir::new("state");
+    write_log(&dir.0.join("episodes.mcap"), 2, 10);
+    for paused in [true, false] {
+        let log = ReplayLog::open_dir(&dir.0).unwrap();
+        let server = ReplayServer::start(
+            log,
+            "127.0.0.1:0".parse().unwrap(),
+            ReplayOptions { speed: 2.0, paused },
+        )
+        .unwrap();
+        let c = Client::connect(server.addr());
+        let s = c.early_states.first().expect("a playback state on connect");
+        let want = if paused {
+            PlaybackStatus::Paused
+        } else {
+            PlaybackStatus::Playing
+        };
+        assert_eq!((s.status, s.playback_speed, s.did_seek), (want, 2.0, false));
+        server.stop().unwrap();
+    }
 }
 
 #[test]
@@ -449,6 +598,7 @@ fn live_serves_what_is_logged_while_it_is_written() {
     let dir = TempDir::new("live");
     let mut cfg = McapLogConfig::new(DT);
     cfg.metadata = BTreeMap::from([("env".to_string(), "test".to_string())]);
+    cfg.step_every = 1;
     let path = dir.0.join("episodes.mcap");
     let mut log = McapLogger::create(&path, cfg).unwrap();
     let server = log.serve_live("127.0.0.1:0".parse().unwrap()).unwrap();
@@ -496,8 +646,9 @@ fn live_with_a_client_that_never_reads_does_not_block_and_counts() {
         std::thread::sleep(Duration::from_millis(5));
     }
     let before = server.stats();
-    // The client stops reading: 2000 episodes of 50 steps = 102 000 transforms, more than the
-    // relay queue, the server's queue and the socket's buffers together hold.
+    // The client stops reading: 2000 episodes of 50 steps, poses at reset and every 2nd step,
+    // = 52 000 transforms, more than the relay queue, the server's queue and the socket's
+    // buffers together hold.
     log_episodes(&mut log, e..e + 2000, 50);
     // Stopping does not hang on the stalled socket either.
     let after = server.stop();
@@ -505,7 +656,7 @@ fn live_with_a_client_that_never_reads_does_not_block_and_counts() {
     let offered = (after.relayed + after.dropped) - (before.relayed + before.dropped);
     assert_eq!(
         offered,
-        2000 * 51,
+        2000 * (1 + 50 / episode_log::DEFAULT_STEP_EVERY),
         "every transform message is relayed or counted as dropped"
     );
     drop(c);

@@ -64,6 +64,16 @@ pub struct RunSettings {
     pub log_every: usize,
     /// Soft cap on the MCAP log (MiB): past 1/2, 3/4, 7/8, ... of it, `log_every` doubles.
     pub log_max_mib: Option<u64>,
+    /// Poses and joint states of a logged episode at every K-th step and at its last.
+    #[serde(default = "default_log_step_every")]
+    pub log_step_every: usize,
+    /// Keep each step's observation in the log's `/rl/step` (joints and poses carry it).
+    #[serde(default)]
+    pub log_observations: bool,
+}
+
+fn default_log_step_every() -> usize {
+    episode_log::DEFAULT_STEP_EVERY as usize
 }
 
 /// How and when the mean policy is evaluated, and the threshold it is judged against.
@@ -103,6 +113,7 @@ impl RunSettings {
         bounds::check_threads(self.threads)?;
         bounds::count("--budget", self.budget, 1, MAX_BUDGET)?;
         bounds::count("--log-every", self.log_every, 1, usize::MAX)?;
+        bounds::count("--log-step-every", self.log_step_every, 1, usize::MAX)?;
         if let Some(m) = self.log_max_mib {
             bounds::count("--log-max-mib", m as usize, 1, MAX_LOG_MIB as usize)?;
         }
@@ -175,6 +186,13 @@ pub struct LogArgs {
     /// is kept [default: no cap].
     #[arg(long, value_name = "N")]
     pub log_max_mib: Option<u64>,
+    /// Within a logged episode, log body poses and joint states at every K-th step and at
+    /// the last (actions and rewards of every step are kept) [default: 1].
+    #[arg(long, value_name = "K")]
+    pub log_step_every: Option<usize>,
+    /// Keep every step's observation in the log (joint states and poses carry the state).
+    #[arg(long)]
+    pub log_observations: bool,
 }
 
 /// The flags of [`EvalSettings`] (`train` and `compare`).

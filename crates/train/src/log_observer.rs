@@ -42,6 +42,8 @@ fn log_config(
     let mut cfg = McapLogConfig::new((dt * 1e9).round().max(1.0) as u64);
     cfg.log_every = config.run.log_every as u64;
     cfg.max_bytes = config.run.log_max_mib.map(|m| m.saturating_mul(1 << 20));
+    cfg.step_every = config.run.log_step_every as u64;
+    cfg.keep_observations = config.run.log_observations;
     cfg.start_time_ns = start_ns;
     // Every leaf by name (the flat form Foxglove's metadata panel shows), and the whole
     // configuration as JSON.

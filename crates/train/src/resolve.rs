@@ -31,6 +31,8 @@ impl TrainConfig {
                 shared_starts: false,
                 log_every: 10,
                 log_max_mib: None,
+                log_step_every: episode_log::DEFAULT_STEP_EVERY as usize,
+                log_observations: false,
             },
             eval: EvalSettings {
                 eval_episodes: d.eval_episodes,

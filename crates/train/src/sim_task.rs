@@ -74,10 +74,16 @@ impl SimTask {
                 )
             })
             .collect();
+        let n = bodies.len();
         Scene {
             bodies,
             geoms,
             joints: model.scalar_joints().into_iter().map(|j| j.name).collect(),
+            parents: (0..n).map(|b| model.body_parentid(b)).collect(),
+            // No joint and not mocap: rigidly attached to its parent.
+            fixed: (0..n)
+                .map(|b| b > 0 && model.body_jntnum(b) == 0 && model.body_mocapid(b).is_none())
+                .collect(),
         }
     }
 

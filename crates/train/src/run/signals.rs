@@ -8,12 +8,20 @@
 //! The handler only touches atomics and calls `write(2)` and `_exit(2)`, which are
 //! async-signal-safe.
 
-use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicPtr, AtomicUsize, Ordering};
 
 static STOP: AtomicBool = AtomicBool::new(false);
 static SIGNAL: AtomicI32 = AtomicI32::new(0);
 
 const NOTE: &[u8] = b"\nsignal received: stopping at the next episode boundary (send it again to exit at once; the last checkpoint is kept)\n";
+
+/// What `replay` says: it has no episodes to finish and no checkpoint.
+pub const REPLAY_NOTE: &[u8] =
+    b"\nsignal received: stopping the replay server (send it again to exit at once)\n";
+
+/// The line the handler writes (a static buffer, set before the handler is installed).
+static NOTE_PTR: AtomicPtr<u8> = AtomicPtr::new(std::ptr::null_mut());
+static NOTE_LEN: AtomicUsize = AtomicUsize::new(0);
 
 extern "C" fn on_signal(sig: libc::c_int) {
     if STOP.swap(true, Ordering::SeqCst) {
@@ -21,11 +29,29 @@ extern "C" fn on_signal(sig: libc::c_int) {
         unsafe { libc::_exit(128 + sig) }
     }
     SIGNAL.store(sig, Ordering::SeqCst);
+    // The line set by `install_with_note` (its length is stored before its pointer).
+    let (ptr, len) = (
+        NOTE_PTR.load(Ordering::SeqCst),
+        NOTE_LEN.load(Ordering::SeqCst),
+    );
+    let (ptr, len) = if ptr.is_null() {
+        (NOTE.as_ptr(), NOTE.len())
+    } else {
+        (ptr.cast_const(), len)
+    };
     // SAFETY: write(2) on stderr with a static buffer is async-signal-safe; a failed write is
     // of no consequence.
     unsafe {
-        libc::write(2, NOTE.as_ptr().cast(), NOTE.len());
+        libc::write(2, ptr.cast(), len);
     }
+}
+
+/// [`install`], with `note` as the line written when the first signal arrives (the default
+/// speaks of a run: episode boundary, checkpoint).
+pub fn install_with_note(note: &'static [u8]) -> &'static AtomicBool {
+    NOTE_LEN.store(note.len(), Ordering::SeqCst);
+    NOTE_PTR.store(note.as_ptr().cast_mut(), Ordering::SeqCst);
+    install()
 }
 
 /// Install the handler for SIGINT, SIGTERM and SIGHUP; returns the stop flag it sets.

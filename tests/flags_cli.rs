@@ -48,6 +48,8 @@ fn train_and_compare_list_the_same_training_flags() {
         "live",
         "log-every",
         "log-max-mib",
+        "log-step-every",
+        "log-observations",
         "quiet",
         "help",
     ]

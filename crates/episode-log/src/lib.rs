@@ -21,15 +21,20 @@
 //! # Channels
 //! | topic | schema (encoding `protobuf`, messages `protobuf`) | when |
 //! |---|---|---|
-//! | `/sim/transforms` | `foxglove.FrameTransforms` | reset and every step of a logged episode |
+//! | `/sim/transforms` | `foxglove.FrameTransforms` | reset, every `step_every`-th and the last step of a logged episode |
 //! | `/sim/scene` | `foxglove.SceneUpdate` | start of every logged episode |
-//! | `/sim/joints` | `foxglove.JointStates` | every step of a logged episode whose scene names joints |
-//! | `/rl/step` | `offbpg.Step` | every step of a logged episode |
+//! | `/sim/joints` | `foxglove.JointStates` | with the transforms, if the scene names joints |
+//! | `/rl/step` | `steps.Steps` | end of every logged episode: all its steps, packed |
 //! | `/rl/episode` | `offbpg.Episode` | end of every episode |
 //! | `/train/iteration` | `offbpg.Iteration` | every [`McapLogger::log_iteration`] |
 //! | `/log` | `foxglove.Log` | warnings (and anything passed to [`McapLogger::log`]) |
 //!
-//! The resolved configuration goes into an MCAP metadata record named `config`.
+//! The resolved configuration goes into an MCAP metadata record named `config`; how the log is
+//! laid out into one named `log_format` ([`LogFormat::Packed`]). Transforms are relative to
+//! the parent body ([`Scene::parents`]); a body fixed to its parent ([`Scene::fixed`]) is sent
+//! once per logged episode. A log without a `log_format` record is of the first format
+//! ([`LogFormat::PerStep`]: world poses, one `step.Step` per step), and
+//! [`McapLogger::resume`] continues it in that format.
 //!
 //! # Files
 //! The log is written to `<path>.partial` in the same folder and renamed to `<path>` only when

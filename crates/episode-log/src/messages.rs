@@ -1,7 +1,7 @@
 //! The payloads, as the `foxglove` SDK's protobuf types, and the conversions from MuJoCo
 //! conventions to Foxglove's. The `/rl` and `/train` records are our own protobuf messages,
-//! described by the SDK's `Encode` derive (schema names `step.Step`, `episode.Episode`,
-//! `iteration.Iteration`).
+//! described by the SDK's `Encode` derive (schema names `steps.Steps`, `episode.Episode`,
+//! `iteration.Iteration`; `step.Step` in logs of the first format).
 
 use foxglove::messages::{
     Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, FrameTransforms, JointState,
@@ -11,7 +11,7 @@ use foxglove::messages::{
 
 use crate::scene::{Geom, GeomKind, Pose};
 
-/// One environment step (`/rl/step`).
+/// One environment step (`/rl/step` of the first format, [`crate::LogFormat::PerStep`]).
 #[derive(Clone, Debug, PartialEq, foxglove::Encode)]
 pub struct Step {
     /// Global episode index.

@@ -2,7 +2,8 @@
 //!
 //! Reads the episode's `/sim/scene` (`foxglove.SceneUpdate`: one frame-locked entity per body,
 //! its geoms as cube, sphere and cylinder primitives in the body frame) and `/sim/transforms`
-//! (`foxglove.FrameTransforms`, world → body), poses every primitive in the world at one
+//! (`foxglove.FrameTransforms`, parent → body, composed up to `world`: world poses and
+//! parent-relative ones both read), poses every primitive in the world at one
 //! moment of the episode and projects it orthographically in two views side by side:
 //!
 //! - front: the x–z plane seen from −y (right = +x, up = +z);
@@ -336,7 +337,7 @@ fn snapshot(
                 unreadable(
                     path,
                     format!(
-                        "entity {:?} is in frame {:?}, which no transform of episode {episode} places",
+                        "entity {:?} is in frame {:?}, which the transforms of episode {episode} do not place in {ROOT_FRAME}",
                         e.id, e.frame_id
                     ),
                 )

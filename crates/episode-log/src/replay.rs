@@ -9,7 +9,8 @@
 //!   time), paced so that simulated time advances at `speed` × wall-clock time;
 //! - a client's playback request sets play or pause, the speed, and seeks. The reply that
 //!   confirms a seek to `t` (a playback state with `did_seek`) goes out before any message
-//!   that follows it; then the server *backfills*, as Foxglove's own file player does: it sends
+//!   that follows it (nothing is sent for [`SEEK_GRACE`] after it: the SDK's sender may take a
+//!   data message before a control message queued earlier); then the server *backfills*, as Foxglove's own file player does: it sends
 //!   the latest message at or before `t` of every topic, and for `/sim/transforms` every
 //!   message since the latest `/sim/scene` at or before `t` (transforms are sent only for the
 //!   frames that moved), so that a client has the scene and every body's pose at `t` before
@@ -50,6 +51,11 @@ pub const EPISODES_FILE: &str = "episodes.mcap";
 const TIME_EVERY: Duration = Duration::from_millis(50);
 /// Longest wait before the player looks at its controls again.
 const POLL: Duration = Duration::from_millis(100);
+/// How long the player sends nothing after a seek's confirmation. The SDK's sender takes a
+/// client's control messages (playback states) and data messages from two queues and, when
+/// both hold one, picks either; with the data queue left empty meanwhile, the confirmation
+/// goes out first to any client that keeps up.
+pub const SEEK_GRACE: Duration = Duration::from_millis(100);
 
 /// One message of the log.
 #[derive(Clone, Debug, PartialEq)]
@@ -588,6 +594,8 @@ fn play(
 ) -> Result<(), LogError> {
     let mut cursor = Cursor::default();
     let mut last_time_sent: Option<Instant> = None;
+    // A seek's backfill, due once its confirmation had time to go out.
+    let mut backfill_due: Option<(u64, Instant)> = None;
     let subscribed = || channels.values().any(|c| c.has_sinks());
     let mut c = shared.lock();
     loop {
@@ -599,13 +607,21 @@ fn play(
             c.current = t;
             c.anchor = (Instant::now(), t);
             server.broadcast_time(t);
-            if backfill {
-                // Sent under the lock, as every message: a seek that comes in meanwhile is
-                // confirmed after these.
-                for m in log.backfill(t)? {
-                    send(channels, &m);
-                }
+            backfill_due = backfill.then(|| (t, Instant::now() + SEEK_GRACE));
+        }
+        if let Some((t, due)) = backfill_due {
+            let now = Instant::now();
+            if due > now {
+                c = wait(shared, c, due - now);
+                continue;
             }
+            // Sent under the lock, as every message: a seek that comes in meanwhile is
+            // confirmed after these.
+            for m in log.backfill(t)? {
+                send(channels, &m);
+            }
+            backfill_due = None;
+            c.anchor = (Instant::now(), c.current);
         }
         if c.status != PlaybackStatus::Playing || !subscribed() {
             // Time stands still while paused, ended, or watched by nobody.

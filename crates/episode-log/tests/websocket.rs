@@ -478,14 +478,16 @@ fn replay_confirms_every_seek_before_what_follows_it_and_backfills_the_scene() {
     .unwrap();
     let mut c = Client::connect(server.addr());
     c.subscribe(&topics);
-    let _ = c.collect(5);
-    let mut last_time = 0;
+    let (first, _) = c.collect(5);
+    let mut last_time = first.last().unwrap().1;
     for (t, want) in targets.iter().zip(&wanted) {
         let id = format!("req-{:?}", Some(*t));
         c.control(PlaybackCommand::Play, 1.0, Some(*t));
-        let (before, after) = c.until_confirmed_and(&id, want.len());
-        // Before the confirmation only what played on from before the seek (log times go on
-        // rising); after it, the scene and poses at the target, then playback from there.
+        // Messages played before the seek that were still queued for the socket may come
+        // just after the confirmation (the SDK's sender picks between its control and data
+        // queues): they continue the old sequence (later than anything the seek sends, every
+        // seek here going back). Nothing of the seek comes before its confirmation.
+        let (before, mut after) = c.until_confirmed_and(&id, want.len());
         for (_, time, _) in &before {
             assert!(
                 *time >= last_time,
@@ -493,6 +495,17 @@ fn replay_confirms_every_seek_before_what_follows_it_and_backfills_the_scene() {
             );
             last_time = *time;
         }
+        let stale = after
+            .iter()
+            .take_while(|d| d.1 >= last_time && d.1 > *t)
+            .count();
+        after.drain(..stale);
+        while after.len() < want.len() {
+            let (more, _) = c.collect(want.len() - after.len());
+            assert!(!more.is_empty(), "seek to {t}: the rest never came");
+            after.extend(more);
+        }
+        after.truncate(want.len());
         assert_eq!(&after, want, "seek to {t}");
         let scene = after.iter().position(|d| d.0 == TOPIC_SCENE);
         let tf = after.iter().position(|d| d.0 == TOPIC_TRANSFORMS);

@@ -169,7 +169,10 @@ fn compare(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     }
     let seed_role = setup::seed_role(args.first_seed, args.seeds, args.seed_role.as_deref())?;
     let flags = args.training.given()?;
-    let configs = setup::runs(&env, &methods, args.seeds, args.first_seed, &flags)?;
+    let mut configs = setup::runs(&env, &methods, args.seeds, args.first_seed, &flags)?;
+    for c in configs.iter_mut() {
+        train::sim_task::derive_threshold(c, &flags)?;
+    }
     let reference = setup::reference(args.reference.as_deref(), &methods)?;
     let bootstrap = rl_stats::Bootstrap {
         reps: args.bootstrap_reps,
@@ -202,13 +205,7 @@ fn compare(args: CompareArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         }
     });
     let first = &cfg.spec.runs[0];
-    let task = SimTask::load(
-        &env,
-        first.task.model.as_deref(),
-        &first.task.features,
-        first.task.reward_timing,
-        &first.task.tip_site,
-    )?;
+    let task = SimTask::from_settings(&first.task)?;
     let _lock = train::run_lock::RunLock::acquire(&dir)?;
     compare::open_folder(&dir, &cfg, args.resume, args.force)?;
 

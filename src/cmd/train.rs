@@ -72,6 +72,7 @@ impl TrainArgs {
         flags.extend(train::config::given(&self.log));
         c.overlay(&flags, true)?;
         c.validate()?;
+        train::sim_task::derive_threshold(&mut c, &flags)?;
         Ok(c)
     }
 }

@@ -248,13 +248,7 @@ pub fn run(req: &EvaluateRequest, progress: &dyn Progress) -> Result<Evaluation,
                 path: path.clone(),
                 source,
             })?;
-            let task = SimTask::load(
-                &c.task.env,
-                c.task.model.as_deref(),
-                &c.task.features,
-                c.task.reward_timing,
-                &c.task.tip_site,
-            )?;
+            let task = SimTask::from_settings(&c.task)?;
             let w = ckpt.state.policy.eval_controller();
             let needed = task.action_dim() * task.feature_dim();
             if w.len() != needed {

@@ -29,7 +29,9 @@
 //! # Ok::<(), sim::SimError>(())
 //! ```
 
+pub mod arm;
 pub mod bench;
+pub mod compat;
 pub mod env;
 pub mod error;
 pub mod features;
@@ -41,7 +43,9 @@ pub mod tasks;
 pub use env::{Divergence, Env, EnvSpec, StepOutcome};
 pub use error::{Result, SimError};
 pub use features::{FeatureKind, FeatureMap};
-pub use mj::{init, library_version, BodyPose, Data, GeomInfo, GeomKind, Model, ScalarJoint};
+pub use mj::{
+    init, library_version, BodyPose, Data, GeomInfo, GeomKind, Keyframe, Model, ScalarJoint,
+};
 pub use rollout::{
     episode_rng, from_row_major, row_major, run_episode, thread_pool, Controller, EpisodeJob,
     EpisodeRecord, JointTrace, Noise, Runner, Start, Threads,

@@ -452,6 +452,95 @@ impl Model {
         self.arr(self.raw().actuator_gear, self.nu(), 6)[6 * i]
     }
 
+    /// `actuator_trntype[i]` (`mjTRN_JOINT`, `mjTRN_TENDON`, ...) and the first transmission
+    /// id (`actuator_trnid[2 i]`).
+    pub fn actuator_trn(&self, i: usize) -> (u32, i32) {
+        let ty = self.arr(self.raw().actuator_trntype, self.nu(), 1)[i] as u32;
+        let id = self.arr(self.raw().actuator_trnid, self.nu(), 2)[2 * i];
+        (ty, id)
+    }
+    /// `actuator_dyntype`, `actuator_gaintype` and `actuator_biastype` of actuator `i`.
+    pub fn actuator_types(&self, i: usize) -> (u32, u32, u32) {
+        let m = self.raw();
+        let n = self.nu();
+        (
+            self.arr(m.actuator_dyntype, n, 1)[i] as u32,
+            self.arr(m.actuator_gaintype, n, 1)[i] as u32,
+            self.arr(m.actuator_biastype, n, 1)[i] as u32,
+        )
+    }
+    /// The first three gain and bias parameters of actuator `i` (`gainprm`, `biasprm`; MuJoCo
+    /// 2.2 stores ten of each).
+    pub fn actuator_prm(&self, i: usize) -> ([f64; 3], [f64; 3]) {
+        let g = &self.arr(self.raw().actuator_gainprm, self.nu(), MJ_NPRM)[MJ_NPRM * i..];
+        let b = &self.arr(self.raw().actuator_biasprm, self.nu(), MJ_NPRM)[MJ_NPRM * i..];
+        ([g[0], g[1], g[2]], [b[0], b[1], b[2]])
+    }
+    /// Force range of actuator `i`, if it is force-limited.
+    pub fn force_range(&self, i: usize) -> Option<(f64, f64)> {
+        let limited = self.arr(self.raw().actuator_forcelimited, self.nu(), 1)[i] != 0;
+        let r = self.arr(self.raw().actuator_forcerange, self.nu(), 2);
+        limited.then(|| (r[2 * i], r[2 * i + 1]))
+    }
+    /// Whether gravity acts: a non-zero `opt.gravity` that the disable flags do not switch off.
+    pub fn gravity_on(&self) -> bool {
+        let o = &self.raw().opt;
+        o.gravity.iter().any(|g| *g != 0.0) && o.disableflags & sys::mjDSBL_GRAVITY as i32 == 0
+    }
+    /// Number of keyframes.
+    pub fn nkey(&self) -> usize {
+        self.raw().nkey as usize
+    }
+    /// Keyframe `k`: qpos, qvel, ctrl and mocap positions.
+    pub fn keyframe(&self, k: usize) -> Keyframe {
+        let m = self.raw();
+        let nk = self.nkey();
+        let (nq, nv, nu, nm) = (self.nq(), self.nv(), self.nu(), self.nmocap());
+        Keyframe {
+            name: self.id2name(ObjType::Key, k),
+            qpos: self.arr(m.key_qpos, nk, nq)[k * nq..(k + 1) * nq].to_vec(),
+            qvel: self.arr(m.key_qvel, nk, nv)[k * nv..(k + 1) * nv].to_vec(),
+            ctrl: self.arr(m.key_ctrl, nk, nu)[k * nu..(k + 1) * nu].to_vec(),
+            mocap_pos: self.arr(m.key_mpos, nk, 3 * nm)[3 * k * nm..3 * (k + 1) * nm].to_vec(),
+        }
+    }
+    /// `dof_Madr` and `dof_parentid` (−1 for a root dof), the layout of the sparse `qM`.
+    pub fn dof_tree(&self) -> (&[i32], &[i32]) {
+        let m = self.raw();
+        (
+            self.arr(m.dof_Madr, self.nv(), 1),
+            self.arr(m.dof_parentid, self.nv(), 1),
+        )
+    }
+    /// Geoms of type plane attached to the world body that collide (contype or conaffinity
+    /// set): their world position and normal (the floors and tables targets stay above).
+    pub fn floor_planes(&self) -> Vec<([f64; 3], [f64; 3])> {
+        let m = self.raw();
+        let n = self.ngeom();
+        let ty = self.arr(m.geom_type, n, 1);
+        let body = self.arr(m.geom_bodyid, n, 1);
+        let ct = self.arr(m.geom_contype, n, 1);
+        let ca = self.arr(m.geom_conaffinity, n, 1);
+        let pos = self.arr(m.geom_pos, n, 3);
+        let quat = self.arr(m.geom_quat, n, 4);
+        (0..n)
+            .filter(|&g| {
+                ty[g] as u32 == sys::mjGEOM_PLANE && body[g] == 0 && (ct[g] != 0 || ca[g] != 0)
+            })
+            .map(|g| {
+                let q = &quat[4 * g..4 * g + 4];
+                // The plane's normal is its local z axis rotated into the world.
+                let (w, x, y, z) = (q[0], q[1], q[2], q[3]);
+                let normal = [
+                    2.0 * (x * z + w * y),
+                    2.0 * (y * z - w * x),
+                    1.0 - 2.0 * (x * x + y * y),
+                ];
+                ([pos[3 * g], pos[3 * g + 1], pos[3 * g + 2]], normal)
+            })
+            .collect()
+    }
+
     /// Every geom with what a viewer needs to draw it.
     pub fn geoms(&self) -> Vec<GeomInfo> {
         let m = self.raw();
@@ -524,6 +613,19 @@ pub struct ScalarJoint {
     pub dof: usize,
 }
 
+/// Gain and bias parameters per actuator in MuJoCo 2.2 (`mjNGAIN`, `mjNBIAS`).
+const MJ_NPRM: usize = 10;
+
+/// A keyframe of the model (`<keyframe><key .../>`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Keyframe {
+    pub name: String,
+    pub qpos: Vec<f64>,
+    pub qvel: Vec<f64>,
+    pub ctrl: Vec<f64>,
+    pub mocap_pos: Vec<f64>,
+}
+
 fn path_cstring(path: &Path) -> Option<CString> {
     use std::os::unix::ffi::OsStrExt;
     CString::new(path.as_os_str().as_bytes()).ok()
@@ -538,6 +640,8 @@ pub enum ObjType {
     Geom = sys::mjOBJ_GEOM as i32,
     Site = sys::mjOBJ_SITE as i32,
     Actuator = sys::mjOBJ_ACTUATOR as i32,
+    Tendon = sys::mjOBJ_TENDON as i32,
+    Key = sys::mjOBJ_KEY as i32,
 }
 
 /// Geom shape (MuJoCo `mjtGeom`).
@@ -863,6 +967,58 @@ impl Data {
         r
     }
 
+    /// Bias forces (Coriolis, centrifugal, gravity; `qfrc_bias`, one per dof) of the last
+    /// forward pass.
+    pub fn qfrc_bias(&self) -> &[f64] {
+        self.slice(self.raw().qfrc_bias, self.model.nv())
+    }
+    /// The joint-space inertia `M[rows, cols]` (dense, row-major over `dofs` × `dofs`) from the
+    /// sparse `qM` of the last forward pass, as `mj_fullM` unpacks it.
+    pub fn mass_matrix(&self, dofs: &[usize], out: &mut [f64]) {
+        let nv = self.model.nv();
+        let nm = self.model.raw().nM as usize;
+        let qm = self.slice(self.raw().qM, nm);
+        let (madr, parent) = self.model.dof_tree();
+        let n = dofs.len();
+        out.iter_mut().for_each(|x| *x = 0.0);
+        let index = |d: usize| dofs.iter().position(|&x| x == d);
+        for i in 0..nv {
+            let Some(r) = index(i) else { continue };
+            let mut adr = madr[i] as usize;
+            let mut j = i as i32;
+            while j >= 0 {
+                if let Some(c) = index(j as usize) {
+                    out[r * n + c] = qm[adr];
+                    out[c * n + r] = qm[adr];
+                }
+                j = parent[j as usize];
+                adr += 1;
+            }
+        }
+    }
+    /// Position-dependent stages of the forward pass (`mj_fwdPosition`: kinematics, inertia,
+    /// collision detection).
+    pub fn forward_position(&mut self) -> Result<()> {
+        if self.poisoned {
+            return Err(poisoned("mj_fwdPosition"));
+        }
+        self.call("mj_fwdPosition", sys::mj_fwdPosition)
+    }
+    /// The contacts of the last collision pass that penetrate (distance below zero), as
+    /// geom pairs.
+    pub fn penetrations(&self) -> Vec<(usize, usize)> {
+        let n = self.raw().ncon.max(0) as usize;
+        if n == 0 || self.raw().contact.is_null() {
+            return Vec::new();
+        }
+        // SAFETY: `contact` holds `ncon` filled entries after a collision pass (MuJoCo sizes it
+        // by nconmax ≥ ncon); `&self` excludes concurrent mutation.
+        let c = unsafe { std::slice::from_raw_parts(self.raw().contact, n) };
+        c.iter()
+            .filter(|c| c.dist < 0.0)
+            .map(|c| (c.geom1.max(0) as usize, c.geom2.max(0) as usize))
+            .collect()
+    }
     /// Simulated time.
     pub fn time(&self) -> f64 {
         self.raw().time

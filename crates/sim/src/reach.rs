@@ -22,12 +22,61 @@ use crate::mj::{Data, Model, ObjType};
 /// What a reach task knows about its model.
 #[derive(Debug, Clone)]
 pub struct ReachLayout {
-    /// Actuated joints in actuator order: joint id, qpos address, dof address, range.
+    /// The arm's joints (actuated, on the tip chain, or named by `--arm-joints`) in actuator
+    /// order: joint id, qpos address, dof address, range.
     pub joints: Vec<ReachJoint>,
+    /// The actuator of each arm joint (parallel to `joints`).
+    pub actuator_ids: Vec<usize>,
+    /// User arms (`reach`): how a normalised action maps onto each arm actuator (parallel to
+    /// `joints`); empty for arm7, whose actions are the motors' controls (Gymnasium's Pusher).
+    pub drive: Vec<crate::arm::ArmActuator>,
+    /// The actuators that are not part of the arm, each held at a constant control.
+    pub held: Vec<crate::arm::Hold>,
+    /// User arms: gravity and bias compensation of the motors and servos (on where gravity is).
+    pub gravity_comp: bool,
+    /// The keyframe episodes start from (`home`, or the one `--keyframe` names).
+    pub keyframe: Option<crate::mj::Keyframe>,
     /// The tip site.
     pub tip_site: usize,
     /// The body named `target`, if any, and its mocap index.
     pub target: Option<(usize, usize)>,
+    /// User arms: the target check (reject poses in collision and tips below a floor plane).
+    pub target_check: Option<TargetCheck>,
+}
+
+/// What a reachable target is checked against.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TargetCheck {
+    /// Per geom: whether it belongs to a mocap body (the target's marker), whose contacts do
+    /// not count.
+    pub mocap_geom: Vec<bool>,
+    /// Collision planes of the world body: a point and the normal, the side targets stay on.
+    pub planes: Vec<([f64; 3], [f64; 3])>,
+}
+
+/// How a reach task reads its model (the `reach` task's flags).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ReachOptions {
+    /// The tip site's name.
+    pub tip_site: String,
+    /// The arm's joints by name, instead of the actuated joints of the tip chain.
+    pub arm_joints: Option<Vec<String>>,
+    /// The keyframe to start from, instead of `home`.
+    pub keyframe: Option<String>,
+    /// A user's arm: normalised actions, gravity compensation, reachable-target checks.
+    pub user: bool,
+}
+
+impl ReachOptions {
+    /// arm7's reading of a model (actions are the motors' controls) with the tip at `tip_site`.
+    pub fn raw(tip_site: &str) -> ReachOptions {
+        ReachOptions {
+            tip_site: tip_site.to_string(),
+            arm_joints: None,
+            keyframe: None,
+            user: false,
+        }
+    }
 }
 
 /// One actuated joint of a reach model.
@@ -57,38 +106,114 @@ impl ReachJoint {
 }
 
 impl ReachLayout {
+    /// Checks `model` for the arm7 reading of a reach task with the tip at `tip_site`.
+    pub fn from_model(model: &Model, tip_site: &str) -> std::result::Result<ReachLayout, String> {
+        ReachLayout::from_model_with(model, &ReachOptions::raw(tip_site))
+    }
+
     /// Checks `model` for a reach task. Every error names the missing or wrong piece.
     ///
-    /// Requirements: at least one actuator; every actuator drives a hinge or slide joint (one
-    /// actuator per joint); every slide joint driven has a range; a site named `tip_site`; a
-    /// body named `target`, if present, is a mocap body (so that reset can move it).
-    pub fn from_model(model: &Model, tip_site: &str) -> std::result::Result<ReachLayout, String> {
+    /// Requirements: a site named `tip_site`; at least one actuated hinge or slide joint on
+    /// the chain from the world to it (or the joints `arm_joints` names, each on that chain
+    /// and driven by one joint actuator); every slide joint of the arm has a range; a body
+    /// named `target`, if present, is a mocap body (so that reset can move it). The other
+    /// actuators are held (at the keyframe's control, or 0).
+    pub fn from_model_with(
+        model: &Model,
+        options: &ReachOptions,
+    ) -> std::result::Result<ReachLayout, String> {
+        use crate::arm::{label, ArmActuator, Hold};
         if model.nu() == 0 {
             return Err(
                 "it has no actuators (the reach task needs actuated hinge or slide joints)".into(),
             );
         }
-        let mut joints: Vec<ReachJoint> = Vec::with_capacity(model.nu());
-        for i in 0..model.nu() {
-            let act = model.id2name(ObjType::Actuator, i);
-            let label = if act.is_empty() {
-                format!("actuator {i}")
-            } else {
-                format!("actuator {i} ('{act}')")
-            };
-            let j = model.actuator_joint(i).ok_or_else(|| {
-                format!("{label} does not drive a joint (the reach task needs joint actuators)")
-            })?;
+        let tip_name = &options.tip_site;
+        let tip_site = model.name2id(ObjType::Site, tip_name).ok_or_else(|| {
+            format!(
+                "no site named '{tip_name}' for the tool tip (add one, or name it with --tip-site)"
+            )
+        })?;
+        let keyframe = crate::arm::choose_keyframe(model, options.keyframe.as_deref())?;
+        let chain = crate::arm::tip_chain(model, tip_site);
+        let on_chain = |j: usize| {
+            chain
+                .iter()
+                .any(|&b| (model.body_jntadr(b)..model.body_jntadr(b) + model.body_jntnum(b)).contains(&j) && model.body_jntnum(b) > 0)
+        };
+        // The arm's actuators: those on the chain, or those of the named joints.
+        let mut arm: Vec<(usize, usize)> = Vec::new();
+        let mut why_held: Vec<Option<String>> = vec![None; model.nu()];
+        match &options.arm_joints {
+            Some(names) => {
+                for name in names {
+                    let j = model.name2id(ObjType::Joint, name).ok_or_else(|| {
+                        format!("no joint named '{name}' (--arm-joints)")
+                    })?;
+                    if !on_chain(j) {
+                        return Err(format!(
+                            "joint '{name}' (--arm-joints) does not move the tip site '{tip_name}': it is not on the chain from the world to the site"
+                        ));
+                    }
+                    let acts: Vec<usize> = (0..model.nu())
+                        .filter(|&i| model.actuator_joint(i) == Some(j))
+                        .collect();
+                    match acts.as_slice() {
+                        [i] => arm.push((*i, j)),
+                        [] => return Err(format!("joint '{name}' (--arm-joints) has no actuator")),
+                        _ => {
+                            return Err(format!(
+                                "joint '{name}' (--arm-joints) is driven by {} actuators (the reach task needs one per joint)",
+                                acts.len()
+                            ))
+                        }
+                    }
+                }
+                for i in 0..model.nu() {
+                    if !arm.iter().any(|&(a, _)| a == i) {
+                        why_held[i] = Some("not named in --arm-joints".into());
+                    }
+                }
+            }
+            None => {
+                for i in 0..model.nu() {
+                    match model.actuator_joint(i) {
+                        Some(j) if on_chain(j) => arm.push((i, j)),
+                        Some(j) => {
+                            why_held[i] = Some(format!(
+                                "drives {}, which does not move the tip",
+                                label(model, ObjType::Joint, j, "joint")
+                            ))
+                        }
+                        None => {
+                            let (ty, id) = model.actuator_trn(i);
+                            why_held[i] = Some(if ty == mujoco_sys::mjTRN_TENDON && id >= 0 {
+                                format!(
+                                    "drives {}, not a joint of the tip's chain",
+                                    label(model, ObjType::Tendon, id as usize, "tendon")
+                                )
+                            } else {
+                                "does not drive a joint".to_string()
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        arm.sort_unstable();
+        if arm.is_empty() {
+            return Err(crate::arm::unmoved_reason(model, tip_site, &chain));
+        }
+        let mut joints: Vec<ReachJoint> = Vec::with_capacity(arm.len());
+        let mut drive = Vec::new();
+        for &(i, j) in &arm {
+            let alabel = label(model, ObjType::Actuator, i, "actuator");
             let name = model.id2name(ObjType::Joint, j);
-            let jname = if name.is_empty() {
-                format!("joint {j}")
-            } else {
-                format!("joint '{name}'")
-            };
+            let jname = label(model, ObjType::Joint, j, "joint");
             let ty = model.jnt_type(j);
             if ty != mujoco_sys::mjJNT_HINGE && ty != mujoco_sys::mjJNT_SLIDE {
                 return Err(format!(
-                    "{label} drives {jname}, which is a {} joint (the reach task needs hinge or slide joints)",
+                    "{alabel} drives {jname}, which is a {} joint (the reach task needs hinge or slide joints)",
                     crate::tasks::joint_type_name(ty)
                 ));
             }
@@ -100,8 +225,11 @@ impl ReachLayout {
             }
             if joints.iter().any(|k| k.id == j) {
                 return Err(format!(
-                    "{label} drives {jname}, which another actuator drives too"
+                    "{alabel} drives {jname}, which another actuator drives too"
                 ));
+            }
+            if options.user {
+                drive.push(ArmActuator::new(model, i, range, ty == mujoco_sys::mjJNT_SLIDE)?);
             }
             joints.push(ReachJoint {
                 name,
@@ -111,11 +239,21 @@ impl ReachLayout {
                 range,
             });
         }
-        let tip_site = model.name2id(ObjType::Site, tip_site).ok_or_else(|| {
-            format!(
-                "no site named '{tip_site}' for the tool tip (add one, or name it with --tip-site)"
-            )
-        })?;
+        let held = (0..model.nu())
+            .filter_map(|i| {
+                let why = why_held[i].clone()?;
+                let (ctrl, from) = match &keyframe {
+                    Some(k) => (k.ctrl[i], format!("keyframe '{}'", k.name)),
+                    None => (0.0, "no keyframe".to_string()),
+                };
+                Some(Hold {
+                    id: i,
+                    name: label(model, ObjType::Actuator, i, "actuator"),
+                    ctrl,
+                    why: format!("{why}; held at {ctrl} ({from})"),
+                })
+            })
+            .collect();
         let target = match model.name2id(ObjType::Body, "target") {
             None => None,
             Some(b) => match model.body_mocapid(b) {
@@ -128,11 +266,52 @@ impl ReachLayout {
                 }
             },
         };
+        let target_check = options.user.then(|| TargetCheck {
+            mocap_geom: model
+                .geoms()
+                .iter()
+                .map(|g| model.body_mocapid(g.body).is_some())
+                .collect(),
+            planes: model.floor_planes(),
+        });
         Ok(ReachLayout {
             joints,
+            actuator_ids: arm.iter().map(|&(i, _)| i).collect(),
+            gravity_comp: options.user && model.gravity_on(),
+            drive,
+            held,
+            keyframe,
             tip_site,
             target,
+            target_check,
         })
+    }
+
+    /// The run's report on the arm: one line per arm actuator, per held actuator, and the
+    /// start keyframe and compensation.
+    pub fn describe(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        for (k, j) in self.joints.iter().enumerate() {
+            let joint = format!("joint '{}'", j.name);
+            match self.drive.get(k) {
+                Some(d) => out.push(format!("arm: {}", d.describe(&joint))),
+                None => out.push(format!("arm: actuator {} drives {joint}", self.actuator_ids[k])),
+            }
+        }
+        for h in &self.held {
+            out.push(format!("held: {} ({})", h.name, h.why));
+        }
+        match &self.keyframe {
+            Some(k) => out.push(format!("start: keyframe '{}' plus the task's noise", k.name)),
+            None => out.push("start: the model's qpos0 plus the task's noise".into()),
+        }
+        if !self.drive.is_empty() {
+            out.push(format!(
+                "gravity compensation: {}",
+                if self.gravity_comp { "on (qfrc_bias feed-forward)" } else { "off (no gravity)" }
+            ));
+        }
+        out
     }
 
     /// Number of actuated joints.

@@ -38,7 +38,7 @@ use crate::env::{Divergence, Env, EnvSpec, StepOutcome};
 use crate::error::{Result, SimError};
 use crate::features::{FeatureKind, FeatureMap};
 use crate::mj::{take_last_warning, BodyPose, Data, Model, ObjType};
-use crate::reach::{IkOptions, Kinematics, ReachLayout};
+use crate::reach::{IkOptions, Kinematics, ReachLayout, ReachOptions};
 
 /// The built-in reacher MJCF (`crates/sim/models/reacher.xml`, linked as `models/reacher.xml`).
 pub const REACHER_XML: &str = include_str!("../models/reacher.xml");
@@ -213,6 +213,8 @@ pub struct Task {
     layout: Layout,
     spec: EnvSpec,
     reward_timing: RewardTiming,
+    /// What `--compat` rewrote in the model file (empty: loaded as written).
+    rewrites: Vec<crate::compat::Rewrite>,
 }
 
 impl Task {
@@ -246,6 +248,32 @@ impl Task {
         Task::from_model_with_tip(kind, model, tip_site)
     }
 
+    /// As [`Task::new`], with the reach tasks' reading of the model (`options`; the other tasks
+    /// ignore it) and, with `compat`, the rewrites of [`crate::compat`] for a file written for
+    /// current MuJoCo (without it such a file is refused with the 2.2 equivalent named).
+    pub fn with_reach_options(
+        kind: TaskKind,
+        model_path: Option<&Path>,
+        options: &ReachOptions,
+        compat: bool,
+    ) -> Result<Task> {
+        let (model, rewrites) = match model_path {
+            Some(p) => crate::compat::load(p, compat)?,
+            None => {
+                let (xml, label) = kind.builtin()?;
+                (Model::from_xml_str(xml, label)?, Vec::new())
+            }
+        };
+        let mut task = Task::from_model_with_options(kind, model, options)?;
+        task.rewrites = rewrites;
+        Ok(task)
+    }
+
+    /// What `--compat` rewrote in the model file, in order (empty: loaded as written).
+    pub fn rewrites(&self) -> &[crate::compat::Rewrite] {
+        &self.rewrites
+    }
+
     /// The task on a user's MJCF file.
     pub fn from_path(kind: TaskKind, path: &Path) -> Result<Task> {
         Task::from_model(kind, Model::from_xml_path(path)?)
@@ -263,6 +291,23 @@ impl Task {
 
     /// As [`Task::from_model`], with the tip site of the reach tasks named.
     pub fn from_model_with_tip(kind: TaskKind, model: Arc<Model>, tip_site: &str) -> Result<Task> {
+        let options = ReachOptions {
+            user: kind == TaskKind::Reach,
+            ..ReachOptions::raw(tip_site)
+        };
+        Task::from_model_with_options(kind, model, &options)
+    }
+
+    /// As [`Task::from_model`], with the reach tasks' reading of the model.
+    pub fn from_model_with_options(
+        kind: TaskKind,
+        model: Arc<Model>,
+        options: &ReachOptions,
+    ) -> Result<Task> {
+        let options = ReachOptions {
+            user: kind == TaskKind::Reach,
+            ..options.clone()
+        };
         let bad = |reason: String| SimError::TaskModel {
             origin: model.origin().to_string(),
             task: kind.name(),
@@ -339,7 +384,7 @@ impl Task {
                 )
             }
             TaskKind::Arm7 | TaskKind::Reach => {
-                let r = ReachLayout::from_model(&model, tip_site).map_err(bad)?;
+                let r = ReachLayout::from_model_with(&model, &options).map_err(bad)?;
                 let n = r.n();
                 (Layout::Reach(r), 3 * n + 6)
             }
@@ -371,13 +416,24 @@ impl Task {
                 }
             }
         }
-        let (action_low, action_high) = (0..model.nu())
-            .map(|i| {
-                model
-                    .ctrl_range(i)
-                    .unwrap_or((f64::NEG_INFINITY, f64::INFINITY))
-            })
-            .unzip();
+        // The arm's actions: the motors' controls (arm7 and the fixed tasks), or in [−1, 1]
+        // per arm actuator (a user's arm).
+        let actuators: Vec<usize> = match &layout {
+            Layout::Reach(r) => r.actuator_ids.clone(),
+            _ => (0..model.nu()).collect(),
+        };
+        let act_dim = actuators.len();
+        let (action_low, action_high) = match &layout {
+            Layout::Reach(r) if !r.drive.is_empty() => (vec![-1.0; act_dim], vec![1.0; act_dim]),
+            _ => actuators
+                .iter()
+                .map(|&i| {
+                    model
+                        .ctrl_range(i)
+                        .unwrap_or((f64::NEG_INFINITY, f64::INFINITY))
+                })
+                .unzip(),
+        };
         let timestep = model.timestep();
         if !(timestep > 0.0 && timestep.is_finite()) {
             return Err(bad(format!("timestep {timestep} is not positive")));
@@ -385,7 +441,7 @@ impl Task {
         let spec = EnvSpec {
             name: kind.name(),
             obs_dim,
-            act_dim: want_nu,
+            act_dim,
             horizon: kind.horizon(),
             frame_skip: kind.frame_skip(),
             timestep,
@@ -399,6 +455,7 @@ impl Task {
             layout,
             spec,
             reward_timing: RewardTiming::default(),
+            rewrites: Vec::new(),
         })
     }
 
@@ -448,6 +505,9 @@ impl Task {
             goal: [0.0; 3],
             joint_q: Vec::new(),
             tip: [0.0; 3],
+            base_ctrl: Vec::new(),
+            target_draws: 0,
+            rejected_draws: 0,
         };
         env.reset(0)?;
         Ok(env)
@@ -493,6 +553,51 @@ impl Task {
             },
             Layout::Reach(r) => FeatureMap::ReachJointServo { joints: r.n() },
         }
+    }
+
+    /// User arms (`reach`): the mean returns of doing nothing and of the reference controller
+    /// over the start states 0..[`crate::arm::REFERENCE_STARTS`], and the threshold
+    /// [`crate::arm::GAP_FRACTION`] of the way between them; `None` for the other tasks.
+    pub fn reference_scores(&self) -> Result<Option<crate::arm::ReferenceScores>> {
+        match &self.layout {
+            Layout::Reach(r) if !r.drive.is_empty() => {}
+            _ => return Ok(None),
+        }
+        let mut env = self.make_env()?;
+        let (draws0, rejected0) = env.target_draws();
+        let n = self.spec.act_dim;
+        let starts = crate::arm::REFERENCE_STARTS;
+        let mut a = vec![0.0; n];
+        let mut totals = [0.0; 2];
+        for (which, total) in totals.iter_mut().enumerate() {
+            for seed in 0..starts {
+                env.reset(seed)?;
+                loop {
+                    if which == 1 {
+                        env.reference_action(&mut a)?;
+                    } else {
+                        a.iter_mut().for_each(|x| *x = 0.0);
+                    }
+                    let out = env.step(&a)?;
+                    *total += out.reward;
+                    if out.done() {
+                        break;
+                    }
+                }
+            }
+        }
+        let (draws, rejected) = env.target_draws();
+        let zero = totals[0] / starts as f64;
+        let reference = totals[1] / starts as f64;
+        Ok(Some(crate::arm::ReferenceScores {
+            zero_return: zero,
+            reference_return: reference,
+            threshold: crate::arm::ReferenceScores::threshold_between(zero, reference),
+            starts,
+            // Each start was drawn twice (once per controller): count it once.
+            target_draws: (draws - draws0) / 2,
+            rejected_draws: (rejected - rejected0) / 2,
+        }))
     }
 
     /// Reach tasks only: the model checks' result (joints, tip site, target body).
@@ -544,6 +649,12 @@ pub struct TaskEnv {
     joint_q: Vec<f64>,
     /// Reach tasks: the tip position at the current state (see [`TaskEnv::update_tip`]).
     tip: [f64; 3],
+    /// User arms: the arm actuators' controls of this step before compensation.
+    base_ctrl: Vec<f64>,
+    /// User arms: joint-angle draws for targets since the environment was made, and how
+    /// many were rejected (pose in collision, or the tip below a floor plane).
+    target_draws: u64,
+    rejected_draws: u64,
 }
 
 impl TaskEnv {
@@ -665,6 +776,93 @@ impl TaskEnv {
         Ok(())
     }
 
+    /// Reach tasks: a target, the tip position at joint angles drawn uniformly within the
+    /// ranges (the other coordinates at the start pose). For a user's arm a draw whose pose
+    /// penetrates anything (the arm itself, a floor) or whose tip is below a floor plane is
+    /// drawn again, up to [`crate::arm::MAX_TARGET_DRAWS`] times.
+    fn draw_target(&mut self, r: &ReachLayout, rng: &mut ChaCha8Rng) -> Result<[f64; 3]> {
+        let kin = self.kin.as_mut().expect("reach environments own a solver");
+        let Some(check) = &r.target_check else {
+            let aim = r.random_angles(rng);
+            return kin.tip_at(&self.qpos0, &aim);
+        };
+        for _ in 0..crate::arm::MAX_TARGET_DRAWS {
+            let aim = r.random_angles(rng);
+            self.target_draws += 1;
+            let tip = kin.tip_at(&self.qpos0, &aim)?;
+            let below = check.planes.iter().any(|(p, n)| {
+                (0..3).map(|a| (tip[a] - p[a]) * n[a]).sum::<f64>() < 0.0
+            });
+            let qpos = self.data.qpos_mut();
+            qpos.copy_from_slice(&self.qpos0);
+            for (j, &x) in r.joints.iter().zip(&aim) {
+                qpos[j.qadr] = x;
+            }
+            self.data.forward_position()?;
+            let hit = self
+                .data
+                .penetrations()
+                .iter()
+                .any(|&(a, b)| !check.mocap_geom[a] && !check.mocap_geom[b]);
+            if !(below || hit) {
+                return Ok(tip);
+            }
+            self.rejected_draws += 1;
+        }
+        Err(SimError::Config {
+            what: "reach targets",
+            reason: format!(
+                "{}: no reachable target in {} draws of the joint angles (every pose drawn was in collision or had the tip below the floor)",
+                self.task.model.origin(),
+                crate::arm::MAX_TARGET_DRAWS
+            ),
+        })
+    }
+
+    /// User arms: the arm actuators' controls for this physics step, the step's base controls
+    /// plus the compensation of the current bias forces, clipped into the control ranges.
+    fn drive_controls(&mut self) {
+        let Layout::Reach(r) = &self.task.layout else {
+            return;
+        };
+        for (k, d) in r.drive.iter().enumerate() {
+            let mut c = self.base_ctrl[k];
+            if r.gravity_comp {
+                c += d.compensation(self.data.qfrc_bias()[r.joints[k].dadr]);
+            }
+            let i = d.id;
+            self.data.ctrl_mut()[i] = d.clip(c);
+        }
+    }
+
+    /// User arms: joint-angle draws for targets since this environment was made, and how many
+    /// of them were rejected.
+    pub fn target_draws(&self) -> (u64, u64) {
+        (self.target_draws, self.rejected_draws)
+    }
+
+    /// User arms: the reference controller's normalised action at the current state (see
+    /// [`crate::arm`]); `None` for the other tasks.
+    pub fn reference_action(&mut self, out: &mut [f64]) -> Result<Option<()>> {
+        let Layout::Reach(r) = &self.task.layout else {
+            return Ok(None);
+        };
+        if r.drive.is_empty() {
+            return Ok(None);
+        }
+        let r = r.clone();
+        let n = r.n();
+        self.data.forward()?;
+        let q_err: Vec<f64> = (0..n).map(|k| self.obs[2 * n + 6 + k]).collect();
+        let qd: Vec<f64> = (0..n).map(|k| self.obs[n + k]).collect();
+        let mut scratch = crate::arm::ReferenceScratch {
+            m: vec![0.0; n * n],
+            dofs: r.joints.iter().map(|j| j.dadr).collect(),
+        };
+        crate::arm::reference_action(&r.drive, &self.data, &q_err, &qd, &mut scratch, out);
+        Ok(Some(()))
+    }
+
     /// ‖site(tip) − goal‖ at the last kinematics pass.
     /// `d` if this step's state is valid, else the distance at the last valid state; remembers
     /// the result for the next step.
@@ -728,11 +926,25 @@ impl Env for TaskEnv {
                 }
             }
             Layout::Reach(r) => {
+                let r = r.clone();
+                if let Some(key) = &r.keyframe {
+                    self.qpos0.copy_from_slice(&key.qpos);
+                }
+                self.goal = self.draw_target(&r, &mut rng)?;
                 let kin = self.kin.as_mut().expect("reach environments own a solver");
-                let aim = r.random_angles(&mut rng);
-                self.goal = kin.tip_at(&self.qpos0, &aim)?;
                 // A new episode solves its IK afresh (nothing carries over between episodes).
                 kin.forget();
+                // The target check used the data: start again from the model's defaults.
+                self.data.reset()?;
+                if let Some(key) = &r.keyframe {
+                    self.data.qpos_mut().copy_from_slice(&key.qpos);
+                    self.data.qvel_mut().copy_from_slice(&key.qvel);
+                    self.data.mocap_pos_mut().copy_from_slice(&key.mocap_pos);
+                    self.data.ctrl_mut().copy_from_slice(&key.ctrl);
+                }
+                for h in &r.held {
+                    self.data.ctrl_mut()[h.id] = h.ctrl;
+                }
                 let q = self.data.qpos_mut();
                 for j in &r.joints {
                     q[j.qadr] = j.clamp(q[j.qadr] + rng.random_range(-0.1..0.1));
@@ -744,6 +956,10 @@ impl Env for TaskEnv {
                 if let Some((_, k)) = r.target {
                     let goal = self.goal;
                     self.data.mocap_pos_mut()[3 * k..3 * k + 3].copy_from_slice(&goal);
+                }
+                if r.gravity_comp {
+                    // qfrc_bias of the start state, for the first step's compensation.
+                    self.data.forward()?;
                 }
             }
         }
@@ -799,9 +1015,35 @@ impl Env for TaskEnv {
             _ => None,
         };
 
-        self.data.ctrl_mut().copy_from_slice(&self.ctrl);
+        let drive = match &self.task.layout {
+            Layout::Reach(r) => {
+                if r.drive.is_empty() {
+                    // arm7: the action is the arm motors' controls.
+                    for (k, &i) in r.actuator_ids.iter().enumerate() {
+                        self.data.ctrl_mut()[i] = self.ctrl[k];
+                    }
+                } else {
+                    self.base_ctrl.clear();
+                    for (k, d) in r.drive.iter().enumerate() {
+                        let q = self.data.qpos()[r.joints[k].qadr];
+                        self.base_ctrl.push(d.base_ctrl(self.ctrl[k], q));
+                    }
+                }
+                for h in &r.held {
+                    self.data.ctrl_mut()[h.id] = h.ctrl;
+                }
+                !r.drive.is_empty()
+            }
+            _ => {
+                self.data.ctrl_mut().copy_from_slice(&self.ctrl);
+                false
+            }
+        };
         let mut diverged = None;
         for _ in 0..frame_skip {
+            if drive {
+                self.drive_controls();
+            }
             self.data.step()?;
             if let Some((warning, what)) = self.data.divergence() {
                 diverged = Some(Divergence {

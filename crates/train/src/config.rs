@@ -46,6 +46,17 @@ pub struct TaskSettings {
     pub reward_timing: sim::RewardTiming,
     /// Reach tasks: the site of the tool tip.
     pub tip_site: String,
+    /// Reach tasks: the arm's joints, comma-separated, instead of the actuated joints on the
+    /// tip's chain (None).
+    #[serde(default)]
+    pub arm_joints: Option<String>,
+    /// Reach tasks: the keyframe episodes start from (None: `home` if the model has it).
+    #[serde(default)]
+    pub keyframe: Option<String>,
+    /// Rewrite what MuJoCo 2.2 lacks (implicitfast, position kv) in memory, each rewrite
+    /// printed and logged.
+    #[serde(default)]
+    pub compat: bool,
 }
 
 /// The run: its seed, budget, threads, batch starts and episode log.
@@ -148,6 +159,20 @@ pub struct TaskArgs {
     /// Reach tasks (arm7, reach): the MJCF site at the tool tip [default: fingertip].
     #[arg(long, value_name = "NAME")]
     pub tip_site: Option<String>,
+    /// Reach tasks: the arm's joints, comma-separated, instead of the actuated joints on the
+    /// chain from the base to the tip site; the other actuators are held [default: the tip
+    /// chain].
+    #[arg(long, value_name = "A,B,C")]
+    pub arm_joints: Option<String>,
+    /// Reach tasks: the keyframe episodes start from, plus the task's noise [default: home if
+    /// the model has it, else qpos0].
+    #[arg(long, value_name = "NAME")]
+    pub keyframe: Option<String>,
+    /// A model written for current MuJoCo: rewrite in memory exactly what MuJoCo 2.2 lacks
+    /// (integrator implicitfast → implicit, position kv → general with biasprm="0 -kp -kv"),
+    /// printing each rewrite and listing it in the log.
+    #[arg(long)]
+    pub compat: bool,
 }
 
 /// The training flags of [`RunSettings`] (`train` and `compare`).

@@ -36,6 +36,7 @@ fn log_err(path: &Path, source: LogError) -> TrainError {
 fn log_config(
     path: &Path,
     config: &TrainConfig,
+    extra: &[(String, String)],
     dt: f64,
     start_ns: u64,
 ) -> Result<McapLogConfig, TrainError> {
@@ -65,6 +66,10 @@ fn log_config(
         run.remove("threads");
     }
     meta.insert("config_json".into(), json.to_string());
+    // What the task adds about itself (a user's arm: its actuators, holds and rewrites).
+    for (k, v) in extra {
+        meta.insert(k.clone(), v.clone());
+    }
     cfg.metadata = meta;
     Ok(cfg)
 }
@@ -75,11 +80,12 @@ impl LogObserver {
     pub fn create(
         path: &Path,
         config: &TrainConfig,
+        extra: &[(String, String)],
         scene: Scene,
         dt: f64,
         start_ns: u64,
     ) -> Result<Self, TrainError> {
-        let cfg = log_config(path, config, dt, start_ns)?;
+        let cfg = log_config(path, config, extra, dt, start_ns)?;
         let logger = McapLogger::create(path, cfg).map_err(|e| log_err(path, e))?;
         Ok(Self::with(logger, scene, path))
     }
@@ -90,13 +96,14 @@ impl LogObserver {
     pub fn resume(
         path: &Path,
         config: &TrainConfig,
+        extra: &[(String, String)],
         scene: Scene,
         dt: f64,
         start_ns: u64,
         prev: &Path,
         end_last_chunk: bool,
     ) -> Result<Self, TrainError> {
-        let cfg = log_config(path, config, dt, start_ns)?;
+        let cfg = log_config(path, config, extra, dt, start_ns)?;
         let logger =
             McapLogger::resume(path, cfg, prev, end_last_chunk).map_err(|e| log_err(prev, e))?;
         Ok(Self::with(logger, scene, path))

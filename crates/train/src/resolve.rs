@@ -23,6 +23,9 @@ impl TrainConfig {
                 features: task.features.to_string(),
                 reward_timing: sim::RewardTiming::default(),
                 tip_site: sim::tasks::DEFAULT_TIP_SITE.to_string(),
+                arm_joints: None,
+                keyframe: None,
+                compat: false,
             },
             run: RunSettings {
                 seed: 0,

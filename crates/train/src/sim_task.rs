@@ -60,6 +60,155 @@ impl SimTask {
         })
     }
 
+    /// Load the task of `settings`: its environment, model (with `--compat`'s rewrites),
+    /// features, reward timing and, for the reach tasks, tip site, arm joints and keyframe.
+    pub fn from_settings(settings: &crate::config::TaskSettings) -> Result<SimTask, TrainError> {
+        let kind = sim::TaskKind::ALL
+            .into_iter()
+            .find(|k| k.name() == settings.env)
+            .ok_or_else(|| TrainError::UnknownEnv {
+                name: settings.env.clone(),
+                known: crate::tasks::known(),
+            })?;
+        sim::init().map_err(sim_err)?;
+        let arm_joints = match &settings.arm_joints {
+            None => None,
+            Some(list) => {
+                let names: Vec<String> = list
+                    .split(',')
+                    .map(|s| s.trim().to_string())
+                    .filter(|s| !s.is_empty())
+                    .collect();
+                if names.is_empty() {
+                    return Err(TrainError::invalid(
+                        "--arm-joints",
+                        list,
+                        "names no joint (give joint names, comma-separated)",
+                    ));
+                }
+                Some(names)
+            }
+        };
+        if matches!(kind, sim::TaskKind::Reacher | sim::TaskKind::Pendulum) {
+            for (flag, given) in [
+                ("--arm-joints", settings.arm_joints.is_some()),
+                ("--keyframe", settings.keyframe.is_some()),
+            ] {
+                if given {
+                    return Err(TrainError::invalid(
+                        flag,
+                        &settings.env,
+                        "applies to the reach tasks (arm7, reach) only",
+                    ));
+                }
+            }
+        }
+        let options = sim::reach::ReachOptions {
+            tip_site: settings.tip_site.clone(),
+            arm_joints,
+            keyframe: settings.keyframe.clone(),
+            user: kind == sim::TaskKind::Reach,
+        };
+        let task = sim::Task::with_reach_options(
+            kind,
+            settings.model.as_deref(),
+            &options,
+            settings.compat,
+        )
+        .map_err(sim_err)?
+        .with_reward_timing(settings.reward_timing);
+        let fkind: sim::FeatureKind = settings
+            .features
+            .parse()
+            .map_err(|e: String| TrainError::invalid("--features", &settings.features, e))?;
+        let features = task
+            .feature_map(fkind)
+            .map_err(|e| TrainError::invalid("--features", features_name(fkind), e))?;
+        Ok(SimTask {
+            task,
+            features,
+            envs: Mutex::new(Vec::new()),
+            name: settings.env.clone(),
+        })
+    }
+
+    /// User arms: the reference scores and the threshold they give (see `sim::arm`), computed
+    /// once per process for each task setting.
+    pub fn reference_scores(&self) -> Result<Option<sim::arm::ReferenceScores>, TrainError> {
+        use std::collections::HashMap;
+        use std::sync::OnceLock;
+        static CACHE: OnceLock<Mutex<HashMap<String, sim::arm::ReferenceScores>>> =
+            OnceLock::new();
+        if self.task.reach_layout().is_none_or(|r| r.drive.is_empty()) {
+            return Ok(None);
+        }
+        let key = format!(
+            "{}|{:?}|{:?}",
+            self.task.spec().model_origin,
+            self.task.reach_layout().map(|r| (&r.actuator_ids, r.tip_site)),
+            self.task.reach_layout().and_then(|r| r.keyframe.as_ref().map(|k| k.name.clone()))
+        );
+        let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
+        if let Some(s) = cache.lock().ok().and_then(|c| c.get(&key).copied()) {
+            return Ok(Some(s));
+        }
+        let s = self.task.reference_scores().map_err(sim_err)?;
+        if let (Some(s), Ok(mut c)) = (s, cache.lock()) {
+            c.insert(key, s);
+        }
+        Ok(s)
+    }
+
+    /// What the run says about the arm: the rewrites of `--compat`, the arm's actuators, the
+    /// held ones, the start (reach tasks; empty otherwise).
+    pub fn arm_report(&self) -> Vec<String> {
+        let mut out: Vec<String> = self
+            .task
+            .rewrites()
+            .iter()
+            .map(|r| format!("compat: {} ({})", r, self.task.spec().model_origin))
+            .collect();
+        if let Some(r) = self.task.reach_layout() {
+            out.extend(r.describe());
+        }
+        out
+    }
+
+    /// The log's config-record entries about the arm: `arm_actuators`, `held_actuators`,
+    /// `start_keyframe` and `compat_rewrites` (reach tasks; empty otherwise).
+    pub fn log_metadata(&self) -> Vec<(String, String)> {
+        let Some(r) = self.task.reach_layout() else {
+            return Vec::new();
+        };
+        let model = self.task.model();
+        let names = |ids: &mut dyn Iterator<Item = usize>| {
+            ids.map(|i| model.id2name(sim::mj::ObjType::Actuator, i))
+                .collect::<Vec<_>>()
+                .join(",")
+        };
+        let mut out = vec![
+            (
+                "arm_actuators".to_string(),
+                names(&mut r.actuator_ids.iter().copied()),
+            ),
+            (
+                "held_actuators".to_string(),
+                r.held
+                    .iter()
+                    .map(|h| format!("{}={}", model.id2name(sim::mj::ObjType::Actuator, h.id), h.ctrl))
+                    .collect::<Vec<_>>()
+                    .join(","),
+            ),
+            (
+                "start_keyframe".to_string(),
+                r.keyframe.as_ref().map(|k| k.name.clone()).unwrap_or_default(),
+            ),
+        ];
+        let rewrites: Vec<String> = self.task.rewrites().iter().map(|r| r.to_string()).collect();
+        out.push(("compat_rewrites".to_string(), rewrites.join("; ")));
+        out
+    }
+
     /// The geometry of the model, for the episode log.
     pub fn scene(&self) -> Scene {
         let model = self.task.model();
@@ -88,6 +237,24 @@ impl SimTask {
             None => self.task.make_env().map_err(sim_err),
         }
     }
+}
+
+/// A user's arm (`reach`) without `--threshold` in `flags`: the threshold derived from its
+/// reference controller (see `sim::arm`) is set in `config`. Other tasks keep theirs.
+pub fn derive_threshold(
+    config: &mut crate::config::TrainConfig,
+    flags: &serde_json::Map<String, serde_json::Value>,
+) -> Result<Option<sim::arm::ReferenceScores>, TrainError> {
+    if config.task.env != "reach" || flags.contains_key("threshold") {
+        return Ok(None);
+    }
+    let task = SimTask::from_settings(&config.task)?;
+    let scores = task.reference_scores()?;
+    if let Some(s) = &scores {
+        // Three decimals, as the built-in tasks' thresholds are written.
+        config.eval.threshold = (s.threshold * 1000.0).round() / 1000.0;
+    }
+    Ok(scores)
 }
 
 fn features_name(kind: sim::FeatureKind) -> &'static str {

@@ -109,6 +109,10 @@ pub struct Summary {
     pub active_picks: usize,
     pub finished: bool,
     pub wall_seconds: f64,
+    /// User arms: the returns of doing nothing and of the reference controller the derived
+    /// threshold lies between.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference: Option<sim::arm::ReferenceScores>,
 }
 
 /// A training run on one task.
@@ -118,6 +122,9 @@ pub struct Trainer<'t> {
     estimator: Box<dyn Estimator>,
     state: TrainState,
     pool: rayon::ThreadPool,
+    /// User arms: the reference scores the summary records (not part of the checkpoint: they
+    /// follow from the task).
+    reference: Option<sim::arm::ReferenceScores>,
 }
 
 fn build_pool(threads: usize) -> Result<rayon::ThreadPool, TrainError> {
@@ -161,6 +168,7 @@ impl<'t> Trainer<'t> {
             task,
             estimator,
             pool,
+            reference: None,
         })
     }
 
@@ -204,6 +212,11 @@ impl<'t> Trainer<'t> {
 
     pub fn config(&self) -> &TrainConfig {
         &self.config
+    }
+
+    /// The reference scores `summary.json` records (user arms).
+    pub fn set_reference(&mut self, reference: Option<sim::arm::ReferenceScores>) {
+        self.reference = reference;
     }
 
     pub fn state(&self) -> &TrainState {
@@ -263,6 +276,7 @@ impl<'t> Trainer<'t> {
             active_picks: s.active_picks,
             finished: s.finished,
             wall_seconds: s.wall_seconds,
+            reference: self.reference,
         }
     }
 

@@ -134,13 +134,17 @@ pub fn train_folder(
     };
     let model = stamp(&config)?;
     // Load the model before creating anything: a bad --model must leave no output behind.
-    let task = SimTask::load(
-        &config.task.env,
-        config.task.model.as_deref(),
-        &config.task.features,
-        config.task.reward_timing,
-        &config.task.tip_site,
-    )?;
+    let task = SimTask::from_settings(&config.task)?;
+    for line in task.arm_report() {
+        rep.result(&line);
+    }
+    let reference = task.reference_scores()?;
+    if let Some(s) = &reference {
+        rep.result(&format!(
+            "reference controller {:.3}, doing nothing {:.3} (mean over starts 0..{}): derived threshold {:.3}; targets: {} of {} joint-angle draws rejected (in collision or below the floor)",
+            s.reference_return, s.zero_return, s.starts, s.threshold, s.rejected_draws, s.target_draws
+        ));
+    }
     let mut previous = None;
     let mut trainer = match ckpt {
         Some(c) => {
@@ -172,6 +176,7 @@ pub fn train_folder(
             t
         }
     };
+    trainer.set_reference(reference);
     let swap = (write_dir != dir).then(|| (write_dir.clone(), dir.clone()));
     let outcome = train_in(
         &mut trainer,
@@ -392,6 +397,7 @@ fn train_in(
             match LogObserver::resume(
                 &path,
                 &config,
+                &task.log_metadata(),
                 task.scene(),
                 task.dt(),
                 start_ns,
@@ -409,7 +415,14 @@ fn train_in(
             }
         }
         None => (
-            LogObserver::create(&path, &config, task.scene(), task.dt(), start_ns)?,
+            LogObserver::create(
+                &path,
+                &config,
+                &task.log_metadata(),
+                task.scene(),
+                task.dt(),
+                start_ns,
+            )?,
             None,
         ),
     };

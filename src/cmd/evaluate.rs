@@ -70,9 +70,77 @@ pub struct EvaluateArgs {
     /// max, diverged, terminated, mean_length) instead of text.
     #[arg(long, help_heading = "Output")]
     pub json: bool,
+    /// A user's arm (the reach task of --run, or --model): print the returns of doing nothing
+    /// and of the model-based reference controller, and the threshold derived from them,
+    /// instead of evaluating a controller.
+    #[arg(long, conflicts_with = "weights", help_heading = "Controller")]
+    pub reference: bool,
+    /// With --reference and --model: the MJCF site at the tool tip [default: fingertip].
+    #[arg(
+        long,
+        value_name = "NAME",
+        requires = "reference",
+        help_heading = "Controller"
+    )]
+    pub tip_site: Option<String>,
+}
+
+use train::task::Task as _;
+
+/// `--reference`: the reference scores of the run's task, or of the reach task on `--model`.
+fn reference(args: &EvaluateArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
+    let settings = match (&args.run, &args.model) {
+        (Some(dir), _) => {
+            let path = dir.join("config.json");
+            let text = std::fs::read_to_string(&path)
+                .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+            let c: train::TrainConfig = serde_json::from_str(&text).map_err(|e| {
+                anyhow::anyhow!("{} is not a run configuration: {e}", path.display())
+            })?;
+            c.task
+        }
+        (None, Some(model)) => {
+            let env = args.env.as_deref().unwrap_or("reach");
+            let mut c = train::TrainConfig::defaults(env, train::Method::OffBpg)?;
+            c.task.model = Some(model.clone());
+            if let Some(t) = &args.tip_site {
+                c.task.tip_site = t.clone();
+            }
+            c.task
+        }
+        (None, None) => {
+            anyhow::bail!("--reference needs the run (--run DIR) or your arm's MJCF (--model FILE)")
+        }
+    };
+    let task = train::sim_task::SimTask::from_settings(&settings)?;
+    let Some(s) = task.reference_scores()? else {
+        anyhow::bail!(
+            "--reference applies to a user's arm (--env reach); {} has its threshold built in",
+            settings.env
+        );
+    };
+    ui.result(&if args.json {
+        serde_json::to_string(&s)?
+    } else {
+        format!(
+            "{}: doing nothing {:.3}, reference controller {:.3} (mean over starts 0..{}); threshold {:.3} ({} of the way); targets: {} of {} draws rejected",
+            task.model_label(),
+            s.zero_return,
+            s.reference_return,
+            s.starts,
+            s.threshold,
+            sim::arm::GAP_FRACTION,
+            s.rejected_draws,
+            s.target_draws
+        )
+    });
+    Ok(ExitCode::SUCCESS)
 }
 
 pub fn run(args: EvaluateArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
+    if args.reference {
+        return reference(&args, ui);
+    }
     let controller = match (args.run, args.weights) {
         (Some(dir), None) => Some(Controller::Run(dir)),
         (None, Some(rows)) => Some(Controller::Weights {

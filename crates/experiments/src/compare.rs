@@ -618,6 +618,7 @@ pub(crate) mod tests {
                 active_picks: 0,
                 finished: true,
                 wall_seconds: 0.0,
+                reference: None,
             },
             curve: vec![
                 CurvePoint {

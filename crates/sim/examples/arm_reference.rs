@@ -11,7 +11,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let compat = args.iter().any(|a| a == "--compat");
     let rest: Vec<&String> = args.iter().filter(|a| *a != "--compat").collect();
-    let path = rest.first().ok_or("usage: arm_reference ARM.xml [TIP_SITE] [--compat]")?;
+    let path = rest
+        .first()
+        .ok_or("usage: arm_reference ARM.xml [TIP_SITE] [--compat]")?;
     let tip = rest.get(1).map(|s| s.as_str()).unwrap_or("fingertip");
     sim::init()?;
     let options = ReachOptions {

@@ -17,9 +17,10 @@
 //!   divided by its gain where the control is unlimited), plus the gravity and bias
 //!   compensation `qfrc_bias / (gear · gain)` when gravity is on;
 //! - **servo** (`position`, or `general` with an affine bias on the position, `biasprm[1] =
-//!   −kp`): a target, `c = gear · q + a · w + qfrc_bias / (gear · kp)`, with `w` the joint's half
-//!   range (at most π). A zero action holds the arm where it is, and the penalty is on the
-//!   change of target `a · w`, normalised;
+//!   −kp`): a target, `c = gear · q + a · w + qfrc_bias / (gear · kp)`, with `w`
+//!   [`SERVO_STEP_HINGE`] (or [`SERVO_STEP_SLIDE`]; at most the joint's half range): the
+//!   target moves at most `w` from the joint per step. A zero action holds the arm where it
+//!   is, and the penalty is on the change of target `a · w`, normalised;
 //! - **velocity** (affine bias on the velocity only): `c = a · half` of its `ctrlrange`.
 //!
 //! Each control is clipped into its `ctrlrange`. The compensation uses `qfrc_bias` of the last
@@ -42,6 +43,10 @@ pub const GAP_FRACTION: f64 = 0.766;
 pub const REFERENCE_OMEGA: f64 = 15.0;
 /// Start states (reset seeds 0..N) the reference and doing nothing are scored on.
 pub const REFERENCE_STARTS: u64 = 50;
+/// A servo's largest change of target per environment step (a = ±1) on a hinge, in radians,
+/// and on a slide, in metres (at most the joint's half range).
+pub const SERVO_STEP_HINGE: f64 = 0.5;
+pub const SERVO_STEP_SLIDE: f64 = 0.05;
 /// Largest number of joint-angle draws for one reachable target.
 pub const MAX_TARGET_DRAWS: u32 = 1000;
 
@@ -68,7 +73,9 @@ impl ActuatorKind {
         }
         match bias {
             mujoco_sys::mjBIAS_NONE => Some(ActuatorKind::Motor),
-            mujoco_sys::mjBIAS_AFFINE if b[0] == 0.0 && b[1] < 0.0 && (b[1] + g[0]).abs() <= 1e-9 * g[0].abs() => {
+            mujoco_sys::mjBIAS_AFFINE
+                if b[0] == 0.0 && b[1] < 0.0 && (b[1] + g[0]).abs() <= 1e-9 * g[0].abs() =>
+            {
                 Some(ActuatorKind::Servo { kp: g[0] })
             }
             mujoco_sys::mjBIAS_AFFINE if b[0] == 0.0 && b[1] == 0.0 && b[2] < 0.0 => {
@@ -137,11 +144,15 @@ impl ArmActuator {
                 },
             },
             ActuatorKind::Servo { .. } => {
-                let w = match range {
-                    Some((lo, hi)) => 0.5 * (hi - lo),
-                    None => std::f64::consts::PI,
+                let step = if slide {
+                    SERVO_STEP_SLIDE
+                } else {
+                    SERVO_STEP_HINGE
                 };
-                let w = if slide { w } else { w.min(std::f64::consts::PI) };
+                let w = match range {
+                    Some((lo, hi)) => (0.5 * (hi - lo)).min(step),
+                    None => step,
+                };
                 (0.0, w * gear.abs())
             }
         };
@@ -196,7 +207,10 @@ impl ArmActuator {
         let what = match self.kind {
             ActuatorKind::Motor => format!("motor, gear {}, {range}", self.gear),
             ActuatorKind::Servo { kp } => {
-                format!("position servo, kp {kp}, {range}; a = ±1 moves the target ±{:.3}", self.half)
+                format!(
+                    "position servo, kp {kp}, {range}; a = ±1 moves the target ±{:.3}",
+                    self.half
+                )
             }
             ActuatorKind::Velocity { kv } => format!("velocity servo, kv {kv}, {range}"),
         };
@@ -218,10 +232,11 @@ pub struct Hold {
 /// The name of object `id`, or "`kind` `id`" if it has none, quoted for messages.
 pub fn label(model: &Model, obj: ObjType, id: usize, kind: &str) -> String {
     let n = model.id2name(obj, id);
-    if n.is_empty() {
-        format!("{kind} {id}")
-    } else {
-        format!("{kind} '{n}'")
+    match (n.is_empty(), obj) {
+        (true, _) => format!("{kind} {id}"),
+        // Actuators by index too: the index is the control's position in `ctrl`.
+        (false, ObjType::Actuator) => format!("{kind} {id} ('{n}')"),
+        (false, _) => format!("{kind} '{n}'"),
     }
 }
 
@@ -230,14 +245,28 @@ pub fn label(model: &Model, obj: ObjType, id: usize, kind: &str) -> String {
 pub fn choose_keyframe(model: &Model, name: Option<&str>) -> Result<Option<Keyframe>, String> {
     let keys: Vec<Keyframe> = (0..model.nkey()).map(|k| model.keyframe(k)).collect();
     match name {
-        Some(n) => keys.iter().find(|k| k.name == n).cloned().map(Some).ok_or_else(|| {
-            let names: Vec<&str> = keys.iter().map(|k| k.name.as_str()).filter(|s| !s.is_empty()).collect();
-            if names.is_empty() {
-                format!("no keyframe named '{n}' (--keyframe): the model has no named keyframes")
-            } else {
-                format!("no keyframe named '{n}' (--keyframe): the model has {}", names.join(", "))
-            }
-        }),
+        Some(n) => keys
+            .iter()
+            .find(|k| k.name == n)
+            .cloned()
+            .map(Some)
+            .ok_or_else(|| {
+                let names: Vec<&str> = keys
+                    .iter()
+                    .map(|k| k.name.as_str())
+                    .filter(|s| !s.is_empty())
+                    .collect();
+                if names.is_empty() {
+                    format!(
+                        "no keyframe named '{n}' (--keyframe): the model has no named keyframes"
+                    )
+                } else {
+                    format!(
+                        "no keyframe named '{n}' (--keyframe): the model has {}",
+                        names.join(", ")
+                    )
+                }
+            }),
         None => Ok(keys.into_iter().find(|k| k.name == "home")),
     }
 }
@@ -261,13 +290,17 @@ pub fn unmoved_reason(model: &Model, site: usize, chain: &[usize]) -> String {
     let why = if body == 0 {
         "it is on the world body".to_string()
     } else if model.body_mocapid(body).is_some() {
-        format!("it is on {}, a mocap body", label(model, ObjType::Body, body, "body"))
+        format!(
+            "it is on {}, a mocap body",
+            label(model, ObjType::Body, body, "body")
+        )
     } else {
         let joints: Vec<String> = chain
             .iter()
             .flat_map(|&b| {
                 let first = model.body_jntadr(b);
-                (first..first + model.body_jntnum(b)).map(|j| label(model, ObjType::Joint, j, "joint"))
+                (first..first + model.body_jntnum(b))
+                    .map(|j| label(model, ObjType::Joint, j, "joint"))
             })
             .collect();
         if joints.is_empty() {
@@ -363,9 +396,18 @@ mod tests {
           </actuator></mujoco>"#;
         let m = Model::from_xml_str(xml, "kinds").unwrap();
         assert_eq!(ActuatorKind::of(&m, 0), Some(ActuatorKind::Motor));
-        assert_eq!(ActuatorKind::of(&m, 1), Some(ActuatorKind::Servo { kp: 300.0 }));
-        assert_eq!(ActuatorKind::of(&m, 2), Some(ActuatorKind::Velocity { kv: 7.0 }));
-        assert_eq!(ActuatorKind::of(&m, 3), Some(ActuatorKind::Servo { kp: 500.0 }));
+        assert_eq!(
+            ActuatorKind::of(&m, 1),
+            Some(ActuatorKind::Servo { kp: 300.0 })
+        );
+        assert_eq!(
+            ActuatorKind::of(&m, 2),
+            Some(ActuatorKind::Velocity { kv: 7.0 })
+        );
+        assert_eq!(
+            ActuatorKind::of(&m, 3),
+            Some(ActuatorKind::Servo { kp: 500.0 })
+        );
         assert_eq!(ActuatorKind::of(&m, 4), None);
         let r = Some((-1.0, 1.0));
         let motor = ArmActuator::new(&m, 0, r, false).unwrap();
@@ -374,10 +416,12 @@ mod tests {
         assert_eq!(motor.base_ctrl(1.0, 0.3), 40.0);
         assert_eq!(motor.compensation(10.0), 5.0);
         let servo = ArmActuator::new(&m, 1, r, false).unwrap();
-        // Target = q + a·w, w the joint's half range.
-        assert_eq!(servo.half, 1.0);
+        // Target = q + a·w, w = 0.5 rad (the joint's half range is 1).
+        assert_eq!(servo.half, SERVO_STEP_HINGE);
         assert_eq!(servo.base_ctrl(0.0, 0.3), 0.3);
-        assert_eq!(servo.base_ctrl(-0.5, 0.3), -0.2);
+        assert_eq!(servo.base_ctrl(-0.5, 0.3), 0.05);
+        let narrow = ArmActuator::new(&m, 1, Some((-0.2, 0.2)), false).unwrap();
+        assert!((narrow.half - 0.2).abs() < 1e-15);
         assert!((servo.compensation(30.0) - 0.1).abs() < 1e-15);
         assert_eq!(servo.clip(5.0), 3.0);
         // An unlimited motor spans its force range over its gain.

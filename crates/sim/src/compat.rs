@@ -67,9 +67,19 @@ pub fn load(path: &Path, compat: bool) -> Result<(Arc<Model>, Vec<Rewrite>)> {
         return Ok((Model::from_xml_path(path)?, Vec::new()));
     }
     if !compat {
+        // Each equivalent once: at its first use, later uses by line and attribute only.
+        let mut said: Vec<&str> = Vec::new();
         let list: Vec<String> = findings
             .iter()
-            .map(|f| format!("line {}: {}", f.line, f.problem))
+            .map(|f| {
+                let (what, equivalent) = f.problem.split_once(" (").unwrap_or((&f.problem, ""));
+                if said.contains(&equivalent) {
+                    format!("line {}: {what}", f.line)
+                } else {
+                    said.push(equivalent);
+                    format!("line {}: {}", f.line, f.problem)
+                }
+            })
             .collect();
         return Err(SimError::Xml {
             origin,
@@ -93,7 +103,9 @@ pub fn load(path: &Path, compat: bool) -> Result<(Arc<Model>, Vec<Rewrite>)> {
     if text.contains("<include") {
         return Err(SimError::Xml {
             origin,
-            message: "--compat cannot rewrite a model that <include>s other files (rewrite them by hand)".into(),
+            message:
+                "--compat cannot rewrite a model that <include>s other files (rewrite them by hand)"
+                    .into(),
         });
     }
     let dir = path
@@ -182,7 +194,10 @@ fn scan(text: &str) -> Vec<Finding> {
                 Some(k) => Some(k.to_string()),
                 None => {
                     let class = node.attribute("class").unwrap_or("main");
-                    defaults_kp.iter().find(|(c, _)| c == class).and_then(|(_, k)| k.clone())
+                    defaults_kp
+                        .iter()
+                        .find(|(c, _)| c == class)
+                        .and_then(|(_, k)| k.clone())
                 }
             };
             let kp = kp.unwrap_or_else(|| "1".to_string());
@@ -192,7 +207,10 @@ fn scan(text: &str) -> Vec<Finding> {
                     line,
                     problem,
                     edits: Vec::new(),
-                    refused: Some(format!("kp \"{kp}\" or kv \"{}\" is not one number", kv.value())),
+                    refused: Some(format!(
+                        "kp \"{kp}\" or kv \"{}\" is not one number",
+                        kv.value()
+                    )),
                     rewrite: String::new(),
                 });
                 continue;
@@ -363,12 +381,22 @@ mod tests {
         let f = scan(CURRENT);
         assert_eq!(f.len(), 3, "{f:?}");
         assert!(f[0].problem.contains("implicitfast") && f[0].problem.contains("\"implicit\""));
-        assert!(f[1].problem.contains("kv=\"60\"") && f[1].problem.contains("biasprm=\"0 -KP -KV\""));
+        assert!(
+            f[1].problem.contains("kv=\"60\"") && f[1].problem.contains("biasprm=\"0 -KP -KV\"")
+        );
         assert!(f[1].problem.contains("damping on the joint"));
-        assert!(f[1].rewrite.contains("biasprm=\"0 -2000 -60\""), "{}", f[1].rewrite);
+        assert!(
+            f[1].rewrite.contains("biasprm=\"0 -2000 -60\""),
+            "{}",
+            f[1].rewrite
+        );
         // kp from the class.
         assert!(f[2].rewrite.contains("gainprm=\"50\""), "{}", f[2].rewrite);
-        assert!(f[2].rewrite.contains("biasprm=\"0 -50 -5\""), "{}", f[2].rewrite);
+        assert!(
+            f[2].rewrite.contains("biasprm=\"0 -50 -5\""),
+            "{}",
+            f[2].rewrite
+        );
     }
 
     #[test]
@@ -376,7 +404,10 @@ mod tests {
         let f = scan(CURRENT);
         let edits = f.iter().flat_map(|f| f.edits.clone()).collect();
         let out = apply(CURRENT, edits);
-        assert!(!out.contains("kv") && !out.contains("implicitfast"), "{out}");
+        assert!(
+            !out.contains("kv") && !out.contains("implicitfast"),
+            "{out}"
+        );
         assert!(out.contains("</general>"), "{out}");
         let m = Model::from_xml_str(&out, "rewritten").unwrap();
         assert_eq!(m.integrator(), mujoco_sys::mjINT_IMPLICIT as i32);
@@ -393,7 +424,10 @@ mod tests {
     fn kv_in_a_default_class_is_refused_and_clean_files_have_no_findings() {
         let xml = CURRENT.replace(r#"<position kp="50"/>"#, r#"<position kp="50" kv="3"/>"#);
         let f = scan(&xml);
-        assert!(f.iter().any(|f| f.refused.as_deref().is_some_and(|r| r.contains("<default>"))));
+        assert!(f.iter().any(|f| f
+            .refused
+            .as_deref()
+            .is_some_and(|r| r.contains("<default>"))));
         assert!(scan(crate::tasks::ARM7_XML).is_empty());
     }
 
@@ -405,6 +439,9 @@ mod tests {
         assert!(out.contains(r#"texturedir="/m/arm/""#), "{out}");
         let xml = "<mujoco model=\"x\"><worldbody/></mujoco>";
         let out = apply(xml, absolute_asset_dirs(xml, Path::new("/m")));
-        assert!(out.starts_with("<mujoco model=\"x\"><compiler meshdir=\"/m/\""), "{out}");
+        assert!(
+            out.starts_with("<mujoco model=\"x\"><compiler meshdir=\"/m/\""),
+            "{out}"
+        );
     }
 }

@@ -137,9 +137,10 @@ impl ReachLayout {
         let keyframe = crate::arm::choose_keyframe(model, options.keyframe.as_deref())?;
         let chain = crate::arm::tip_chain(model, tip_site);
         let on_chain = |j: usize| {
-            chain
-                .iter()
-                .any(|&b| (model.body_jntadr(b)..model.body_jntadr(b) + model.body_jntnum(b)).contains(&j) && model.body_jntnum(b) > 0)
+            chain.iter().any(|&b| {
+                (model.body_jntadr(b)..model.body_jntadr(b) + model.body_jntnum(b)).contains(&j)
+                    && model.body_jntnum(b) > 0
+            })
         };
         // The arm's actuators: those on the chain, or those of the named joints.
         let mut arm: Vec<(usize, usize)> = Vec::new();
@@ -147,9 +148,9 @@ impl ReachLayout {
         match &options.arm_joints {
             Some(names) => {
                 for name in names {
-                    let j = model.name2id(ObjType::Joint, name).ok_or_else(|| {
-                        format!("no joint named '{name}' (--arm-joints)")
-                    })?;
+                    let j = model
+                        .name2id(ObjType::Joint, name)
+                        .ok_or_else(|| format!("no joint named '{name}' (--arm-joints)"))?;
                     if !on_chain(j) {
                         return Err(format!(
                             "joint '{name}' (--arm-joints) does not move the tip site '{tip_name}': it is not on the chain from the world to the site"
@@ -229,7 +230,12 @@ impl ReachLayout {
                 ));
             }
             if options.user {
-                drive.push(ArmActuator::new(model, i, range, ty == mujoco_sys::mjJNT_SLIDE)?);
+                drive.push(ArmActuator::new(
+                    model,
+                    i,
+                    range,
+                    ty == mujoco_sys::mjJNT_SLIDE,
+                )?);
             }
             joints.push(ReachJoint {
                 name,
@@ -295,20 +301,30 @@ impl ReachLayout {
             let joint = format!("joint '{}'", j.name);
             match self.drive.get(k) {
                 Some(d) => out.push(format!("arm: {}", d.describe(&joint))),
-                None => out.push(format!("arm: actuator {} drives {joint}", self.actuator_ids[k])),
+                None => out.push(format!(
+                    "arm: actuator {} drives {joint}",
+                    self.actuator_ids[k]
+                )),
             }
         }
         for h in &self.held {
             out.push(format!("held: {} ({})", h.name, h.why));
         }
         match &self.keyframe {
-            Some(k) => out.push(format!("start: keyframe '{}' plus the task's noise", k.name)),
+            Some(k) => out.push(format!(
+                "start: keyframe '{}' plus the task's noise",
+                k.name
+            )),
             None => out.push("start: the model's qpos0 plus the task's noise".into()),
         }
         if !self.drive.is_empty() {
             out.push(format!(
                 "gravity compensation: {}",
-                if self.gravity_comp { "on (qfrc_bias feed-forward)" } else { "off (no gravity)" }
+                if self.gravity_comp {
+                    "on (qfrc_bias feed-forward)"
+                } else {
+                    "off (no gravity)"
+                }
             ));
         }
         out

@@ -201,7 +201,7 @@ struct PendulumLayout {
 enum Layout {
     Reacher(ReacherLayout),
     Pendulum(PendulumLayout),
-    Reach(ReachLayout),
+    Reach(Box<ReachLayout>),
 }
 
 /// A task bound to a compiled model: cheap to clone (the model is shared), `Send + Sync`, and
@@ -386,7 +386,7 @@ impl Task {
             TaskKind::Arm7 | TaskKind::Reach => {
                 let r = ReachLayout::from_model_with(&model, &options).map_err(bad)?;
                 let n = r.n();
-                (Layout::Reach(r), 3 * n + 6)
+                (Layout::Reach(Box::new(r)), 3 * n + 6)
             }
         };
         // Structure: exactly the task's joints, and each actuator on its joint, in order. The
@@ -487,7 +487,11 @@ impl Task {
     /// A fresh environment with its own `mjData` (one per thread), already reset with seed 0.
     pub fn make_env(&self) -> Result<TaskEnv> {
         let kin = match &self.layout {
-            Layout::Reach(r) => Some(Kinematics::new(&self.model, r.clone(), IkOptions::servo())?),
+            Layout::Reach(r) => Some(Kinematics::new(
+                &self.model,
+                (**r).clone(),
+                IkOptions::servo(),
+            )?),
             _ => None,
         };
         let data = Data::new(&self.model)?;
@@ -790,9 +794,10 @@ impl TaskEnv {
             let aim = r.random_angles(rng);
             self.target_draws += 1;
             let tip = kin.tip_at(&self.qpos0, &aim)?;
-            let below = check.planes.iter().any(|(p, n)| {
-                (0..3).map(|a| (tip[a] - p[a]) * n[a]).sum::<f64>() < 0.0
-            });
+            let below = check
+                .planes
+                .iter()
+                .any(|(p, n)| (0..3).map(|a| (tip[a] - p[a]) * n[a]).sum::<f64>() < 0.0);
             let qpos = self.data.qpos_mut();
             qpos.copy_from_slice(&self.qpos0);
             for (j, &x) in r.joints.iter().zip(&aim) {

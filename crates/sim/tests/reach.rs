@@ -299,8 +299,12 @@ fn reach_model_checks_name_the_missing_piece() {
         "<actuator>",
         r#"<tendon><fixed name="t"><joint joint="j" coef="1"/></fixed></tendon><actuator>"#,
     );
+    // A tendon actuator is held; with nothing else, no actuated joint moves the tip.
     let e = reach_err(&tendon);
-    assert!(e.contains("actuator 0 ('m') does not drive a joint"), "{e}");
+    assert!(
+        e.contains("no actuated joint moves the tip site 'fingertip'") && e.contains("joint 'j'"),
+        "{e}"
+    );
     // No tip site.
     let e = reach_err(&arm(hinge, "", motor).replace(r#"name="fingertip""#, r#"name="tool""#));
     assert!(e.contains("no site named 'fingertip'"), "{e}");

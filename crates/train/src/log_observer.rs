@@ -31,6 +31,17 @@ fn log_err(path: &Path, source: LogError) -> TrainError {
     }
 }
 
+/// A reach-task setting added after logs were first written, at its default (`arm_joints` and
+/// `keyframe` unset, `compat` off): left out of the log's config record, so that the log of a
+/// run configured before they existed stays byte-identical when it is resumed.
+fn unset_arm_setting(key: &str, v: &serde_json::Value) -> bool {
+    match key {
+        "arm_joints" | "keyframe" => v.is_null(),
+        "compat" => *v == serde_json::Value::Bool(false),
+        _ => false,
+    }
+}
+
 /// The log's settings for `config`: the resolved configuration as the `config` metadata record,
 /// without `threads` (results do not depend on it, and the log is the same for any count).
 fn log_config(
@@ -48,7 +59,7 @@ fn log_config(
     // configuration as JSON.
     let mut meta = BTreeMap::new();
     for (k, v) in config.leaves() {
-        if k == "threads" {
+        if k == "threads" || unset_arm_setting(&k, &v) {
             continue;
         }
         let s = match v {
@@ -64,6 +75,9 @@ fn log_config(
     })?;
     if let Some(run) = json.get_mut("run").and_then(|r| r.as_object_mut()) {
         run.remove("threads");
+    }
+    if let Some(task) = json.get_mut("task").and_then(|t| t.as_object_mut()) {
+        task.retain(|k, v| !unset_arm_setting(k, v));
     }
     meta.insert("config_json".into(), json.to_string());
     // What the task adds about itself (a user's arm: its actuators, holds and rewrites).

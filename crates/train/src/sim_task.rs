@@ -137,16 +137,19 @@ impl SimTask {
     pub fn reference_scores(&self) -> Result<Option<sim::arm::ReferenceScores>, TrainError> {
         use std::collections::HashMap;
         use std::sync::OnceLock;
-        static CACHE: OnceLock<Mutex<HashMap<String, sim::arm::ReferenceScores>>> =
-            OnceLock::new();
+        static CACHE: OnceLock<Mutex<HashMap<String, sim::arm::ReferenceScores>>> = OnceLock::new();
         if self.task.reach_layout().is_none_or(|r| r.drive.is_empty()) {
             return Ok(None);
         }
         let key = format!(
             "{}|{:?}|{:?}",
             self.task.spec().model_origin,
-            self.task.reach_layout().map(|r| (&r.actuator_ids, r.tip_site)),
-            self.task.reach_layout().and_then(|r| r.keyframe.as_ref().map(|k| k.name.clone()))
+            self.task
+                .reach_layout()
+                .map(|r| (&r.actuator_ids, r.tip_site)),
+            self.task
+                .reach_layout()
+                .and_then(|r| r.keyframe.as_ref().map(|k| k.name.clone()))
         );
         let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
         if let Some(s) = cache.lock().ok().and_then(|c| c.get(&key).copied()) {
@@ -166,7 +169,7 @@ impl SimTask {
             .task
             .rewrites()
             .iter()
-            .map(|r| format!("compat: {} ({})", r, self.task.spec().model_origin))
+            .map(|r| format!("compat: {r}"))
             .collect();
         if let Some(r) = self.task.reach_layout() {
             out.extend(r.describe());
@@ -195,13 +198,22 @@ impl SimTask {
                 "held_actuators".to_string(),
                 r.held
                     .iter()
-                    .map(|h| format!("{}={}", model.id2name(sim::mj::ObjType::Actuator, h.id), h.ctrl))
+                    .map(|h| {
+                        format!(
+                            "{}={}",
+                            model.id2name(sim::mj::ObjType::Actuator, h.id),
+                            h.ctrl
+                        )
+                    })
                     .collect::<Vec<_>>()
                     .join(","),
             ),
             (
                 "start_keyframe".to_string(),
-                r.keyframe.as_ref().map(|k| k.name.clone()).unwrap_or_default(),
+                r.keyframe
+                    .as_ref()
+                    .map(|k| k.name.clone())
+                    .unwrap_or_default(),
             ),
         ];
         let rewrites: Vec<String> = self.task.rewrites().iter().map(|r| r.to_string()).collect();

@@ -111,12 +111,18 @@ pub static TASKS: [TaskSpec; 4] = [
         defaults: reach_defaults(ARM7_THRESHOLD),
         tune: |_| {},
     },
-    // A user's arm (`--model`, `--tip-site`) has no derived threshold: 0 is never reached
-    // (every reward is negative), so a run uses its whole budget unless --threshold is given.
+    // A user's arm (`--model`, `--tip-site`): the threshold is derived from its reference
+    // controller when the run is configured (`sim_task::derive_threshold`; the 0 here is
+    // replaced unless --threshold is given). Normalised actions make one KL bound fit every
+    // arm: 0.3 per update, against arm7's 0.1 (off-bpg seed 0 of the three test arms of
+    // models/arms/: 840, 425 and 90 rollouts to threshold, against 965, 725 and 145 with 0.1).
     TaskSpec {
         name: "reach",
         features: "joint-servo",
-        defaults: reach_defaults(0.0),
+        defaults: EnvDefaults {
+            kl: 0.3,
+            ..reach_defaults(0.0)
+        },
         tune: |_| {},
     },
 ];

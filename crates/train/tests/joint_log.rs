@@ -90,7 +90,15 @@ fn logged_joint_states_are_the_simulators_for_every_task() {
         );
 
         let path = dir.join(format!("{env}.mcap"));
-        let mut log = LogObserver::create(&path, &cfg, scene.clone(), task.dt(), 0).unwrap();
+        let mut log = LogObserver::create(
+            &path,
+            &cfg,
+            &task.log_metadata(),
+            scene.clone(),
+            task.dt(),
+            0,
+        )
+        .unwrap();
         let info = EpisodeInfo {
             episode: 0,
             iteration: 0,

@@ -385,14 +385,14 @@ mod tests {
 
     #[test]
     fn actuator_kinds_are_read_from_gain_and_bias() {
-        let xml = r#"<mujoco><worldbody><body><joint name="a" axis="0 1 0" range="-1 1"/>
+        let xml = r#"<mujoco><compiler autolimits="true"/><worldbody><body><joint name="a" axis="0 1 0" range="-1 1"/>
           <geom size="0.1"/></body></worldbody><actuator>
           <motor joint="a" gear="2" ctrlrange="-40 40"/>
           <position joint="a" kp="300" ctrlrange="-3 3"/>
           <velocity joint="a" kv="7" ctrlrange="-2 2"/>
           <general joint="a" gainprm="500" biastype="affine" biasprm="0 -500 -20"/>
-          <general joint="a" dyntype="filter" dynprm="0.1"/>
           <motor joint="a" forcerange="-8 8" forcelimited="true"/>
+          <general joint="a" dyntype="filter" dynprm="0.1"/>
           </actuator></mujoco>"#;
         let m = Model::from_xml_str(xml, "kinds").unwrap();
         assert_eq!(ActuatorKind::of(&m, 0), Some(ActuatorKind::Motor));
@@ -408,7 +408,7 @@ mod tests {
             ActuatorKind::of(&m, 3),
             Some(ActuatorKind::Servo { kp: 500.0 })
         );
-        assert_eq!(ActuatorKind::of(&m, 4), None);
+        assert_eq!(ActuatorKind::of(&m, 5), None);
         let r = Some((-1.0, 1.0));
         let motor = ArmActuator::new(&m, 0, r, false).unwrap();
         assert_eq!((motor.mid, motor.half), (0.0, 40.0));
@@ -419,13 +419,13 @@ mod tests {
         // Target = q + a·w, w = 0.5 rad (the joint's half range is 1).
         assert_eq!(servo.half, SERVO_STEP_HINGE);
         assert_eq!(servo.base_ctrl(0.0, 0.3), 0.3);
-        assert_eq!(servo.base_ctrl(-0.5, 0.3), 0.05);
+        assert!((servo.base_ctrl(-0.5, 0.3) - 0.05).abs() < 1e-15);
         let narrow = ArmActuator::new(&m, 1, Some((-0.2, 0.2)), false).unwrap();
         assert!((narrow.half - 0.2).abs() < 1e-15);
         assert!((servo.compensation(30.0) - 0.1).abs() < 1e-15);
         assert_eq!(servo.clip(5.0), 3.0);
         // An unlimited motor spans its force range over its gain.
-        let forced = ArmActuator::new(&m, 5, r, false).unwrap();
+        let forced = ArmActuator::new(&m, 4, r, false).unwrap();
         assert_eq!((forced.mid, forced.half), (0.0, 8.0));
     }
 

@@ -183,6 +183,14 @@ impl SimTask {
         let Some(r) = self.task.reach_layout() else {
             return Vec::new();
         };
+        // arm7 on its own model: nothing to add (its log stays as it was).
+        if r.drive.is_empty()
+            && r.held.is_empty()
+            && r.keyframe.is_none()
+            && self.task.rewrites().is_empty()
+        {
+            return Vec::new();
+        }
         let model = self.task.model();
         let names = |ids: &mut dyn Iterator<Item = usize>| {
             ids.map(|i| model.id2name(sim::mj::ObjType::Actuator, i))

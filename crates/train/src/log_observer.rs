@@ -33,12 +33,24 @@ fn log_err(path: &Path, source: LogError) -> TrainError {
     }
 }
 
+/// A reach-task setting added after logs were first written, at its default (`arm_joints` and
+/// `keyframe` unset, `compat` off): left out of the log's config record, so that the log of a
+/// run configured before they existed stays byte-identical when it is resumed.
+fn unset_arm_setting(key: &str, v: &serde_json::Value) -> bool {
+    match key {
+        "arm_joints" | "keyframe" => v.is_null(),
+        "compat" => *v == serde_json::Value::Bool(false),
+        _ => false,
+    }
+}
+
 /// The log's settings for `config`: the resolved configuration as the `config` metadata record,
 /// without `threads` (results do not depend on it, and the log is the same for any count).
 fn log_config(
     path: &Path,
     config: &TrainConfig,
     model: Option<&ModelStamp>,
+    extra: &[(String, String)],
     dt: f64,
     start_ns: u64,
 ) -> Result<McapLogConfig, TrainError> {
@@ -52,7 +64,7 @@ fn log_config(
     // configuration as JSON.
     let mut meta = BTreeMap::new();
     for (k, v) in config.leaves() {
-        if k == "threads" {
+        if k == "threads" || unset_arm_setting(&k, &v) {
             continue;
         }
         let s = match v {
@@ -69,10 +81,17 @@ fn log_config(
     if let Some(run) = json.get_mut("run").and_then(|r| r.as_object_mut()) {
         run.remove("threads");
     }
+    if let Some(task) = json.get_mut("task").and_then(|t| t.as_object_mut()) {
+        task.retain(|k, v| !unset_arm_setting(k, v));
+    }
     meta.insert(CONFIG_JSON_KEY.into(), json.to_string());
     // The model's hash: with the configuration, the run's identity (see crate::log_identity).
     if let Some(m) = model {
         meta.insert(MODEL_HASH_KEY.into(), m.fnv1a64.clone());
+    }
+    // What the task adds about itself (a user's arm: its actuators, holds and rewrites).
+    for (k, v) in extra {
+        meta.insert(k.clone(), v.clone());
     }
     cfg.metadata = meta;
     Ok(cfg)
@@ -86,11 +105,12 @@ impl LogObserver {
         path: &Path,
         config: &TrainConfig,
         model: Option<&ModelStamp>,
+        extra: &[(String, String)],
         scene: Scene,
         dt: f64,
         start_ns: u64,
     ) -> Result<Self, TrainError> {
-        let cfg = log_config(path, config, model, dt, start_ns)?;
+        let cfg = log_config(path, config, model, extra, dt, start_ns)?;
         let logger = McapLogger::create(path, cfg).map_err(|e| log_err(path, e))?;
         Ok(Self::with(logger, scene, path))
     }
@@ -101,6 +121,7 @@ impl LogObserver {
     pub fn resume(
         path: &Path,
         config: &TrainConfig,
+        extra: &[(String, String)],
         scene: Scene,
         dt: f64,
         start_ns: u64,
@@ -108,7 +129,7 @@ impl LogObserver {
         end_last_chunk: bool,
     ) -> Result<Self, TrainError> {
         // The `config` record of `prev` (checked to be this run's) replaces this one.
-        let cfg = log_config(path, config, None, dt, start_ns)?;
+        let cfg = log_config(path, config, None, extra, dt, start_ns)?;
         let logger =
             McapLogger::resume(path, cfg, prev, end_last_chunk).map_err(|e| log_err(prev, e))?;
         Ok(Self::with(logger, scene, path))

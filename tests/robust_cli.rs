@@ -971,19 +971,28 @@ fn out_of_range_flags_are_refused_up_front_naming_the_flag() {
         ),
         (&["bench-pick", "--dim", "100000"], "--dim"),
     ];
-    // an arm of 200 joints (side by side: MuJoCo's XML reader limits nesting), and controllers of 10⁵–10⁶ weights: refused before anything is
-    // allocated, naming the flag and the memory
+    // an arm of 204 joints on its tip chain (34 nested bodies of 6 hinges each: MuJoCo allows
+    // at most 6 degrees of freedom per body, and its XML reader limits nesting; no contacts, so
+    // that targets are reachable), and controllers of 10⁵–10⁶ weights: refused before anything is
+    // written, naming the flag and the memory
     let arm = scratch("bounds-arm.xml");
     let mut xml = String::from("<mujoco><option timestep=\"0.01\"/><worldbody>");
-    for i in 0..200 {
-        xml.push_str(&format!(
-            "<body pos=\"0 {} 0\"><joint name=\"j{i}\" type=\"hinge\" axis=\"0 0 1\"/><geom type=\"capsule\" fromto=\"0 0 0 0.01 0 0\" size=\"0.002\"/>{}</body>",
-            i as f64 * 0.01,
-            if i == 199 { "<site name=\"fingertip\" pos=\"0.01 0 0\"/>" } else { "" }
-        ));
+    for b in 0..34 {
+        xml.push_str("<body pos=\"0.01 0 0\">");
+        for k in 0..6 {
+            xml.push_str(&format!(
+                "<joint name=\"j{}\" type=\"hinge\" axis=\"0 0 1\"/>",
+                6 * b + k
+            ));
+        }
+        xml.push_str(
+            "<geom type=\"capsule\" fromto=\"0 0 0 0.01 0 0\" size=\"0.002\" contype=\"0\" conaffinity=\"0\"/>",
+        );
     }
+    xml.push_str("<site name=\"fingertip\" pos=\"0.01 0 0\"/>");
+    xml.push_str(&"</body>".repeat(34));
     xml.push_str("</worldbody><actuator>");
-    for i in 0..200 {
+    for i in 0..204 {
         xml.push_str(&format!("<motor joint=\"j{i}\" gear=\"1\"/>"));
     }
     xml.push_str("</actuator></mujoco>");
@@ -992,7 +1001,7 @@ fn out_of_range_flags_are_refused_up_front_naming_the_flag() {
     let model_cases: [(&[&str], &[&str]); 6] = [
         (
             &["train", "--env", "reach", "--model", a, "--out", o],
-            &["--model", "200 actions", "GiB"],
+            &["--model", "204 actions", "GiB"],
         ),
         (
             &[

@@ -350,27 +350,23 @@ pub mod toy {
         }
     }
 
-    /// [`PointMass`] that raises `flag` once `after` episodes have started: a Ctrl-C inside a
-    /// batch, for the tests that stop a run and resume it.
-    pub struct StopAfter<'a> {
+    /// [`PointMass`] that calls `hook` with each episode's spec before running it: the tests
+    /// watch a run, or stop it, through it.
+    pub struct Hooked<F> {
         inner: PointMass,
-        started: std::sync::atomic::AtomicUsize,
-        after: usize,
-        flag: &'a std::sync::atomic::AtomicBool,
+        hook: F,
     }
 
-    impl<'a> StopAfter<'a> {
-        pub fn new(after: usize, flag: &'a std::sync::atomic::AtomicBool) -> Self {
-            StopAfter {
+    impl<F: Fn(&EpisodeSpec) + Sync> Hooked<F> {
+        pub fn new(hook: F) -> Self {
+            Hooked {
                 inner: PointMass::default(),
-                started: std::sync::atomic::AtomicUsize::new(0),
-                after,
-                flag,
+                hook,
             }
         }
     }
 
-    impl Task for StopAfter<'_> {
+    impl<F: Fn(&EpisodeSpec) + Sync> Task for Hooked<F> {
         fn name(&self) -> &str {
             self.inner.name()
         }
@@ -390,11 +386,23 @@ pub mod toy {
             self.inner.bias_feature()
         }
         fn run(&self, spec: &EpisodeSpec) -> Result<Episode, TrainError> {
-            use std::sync::atomic::Ordering;
-            if self.started.fetch_add(1, Ordering::SeqCst) + 1 >= self.after {
-                self.flag.store(true, Ordering::SeqCst);
-            }
+            (self.hook)(spec);
             self.inner.run(spec)
         }
+    }
+
+    /// [`PointMass`] that raises `flag` once `after` episodes have started: a Ctrl-C inside a
+    /// batch, for the tests that stop a run and resume it.
+    pub fn stop_after(
+        after: usize,
+        flag: &std::sync::atomic::AtomicBool,
+    ) -> Hooked<impl Fn(&EpisodeSpec) + Sync + '_> {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        let started = AtomicUsize::new(0);
+        Hooked::new(move |_: &EpisodeSpec| {
+            if started.fetch_add(1, Ordering::SeqCst) + 1 >= after {
+                flag.store(true, Ordering::SeqCst);
+            }
+        })
     }
 }

@@ -3,7 +3,7 @@
 
 use std::sync::atomic::AtomicBool;
 
-use train::task::toy::{PointMass, StopAfter};
+use train::task::toy::{stop_after, Hooked, PointMass};
 use train::task::Task;
 use train::trainer::NoObserver;
 use train::{Checkpoint, Exploration, Method, RunEnd, TrainConfig, TrainState, Trainer};
@@ -100,7 +100,7 @@ fn interrupted_and_resumed_runs_end_bit_identical() {
         let full = run_full(config(m, e, 2), &task);
         // episodes 1-3 evaluate, 4-9 are batch 1, 10-12 evaluate, 13-18 are batch 2: stop in it
         let flag = AtomicBool::new(false);
-        let stopper = StopAfter::new(16, &flag);
+        let stopper = stop_after(16, &flag);
         let ckpt_json = {
             let mut t = Trainer::new(config(m, e, 1), &stopper).unwrap();
             assert_eq!(
@@ -140,55 +140,20 @@ fn a_checkpoint_of_another_shape_is_refused() {
     assert!(err.contains("checkpoint"), "{err}");
 }
 
-/// [`PointMass`] that records the start seed and the weights of every learning episode.
-struct Recorder {
-    inner: PointMass,
-    seen: std::sync::Mutex<Vec<(u64, Vec<f64>)>>,
-}
-
-impl Task for Recorder {
-    fn name(&self) -> &str {
-        self.inner.name()
-    }
-    fn action_dim(&self) -> usize {
-        self.inner.action_dim()
-    }
-    fn feature_dim(&self) -> usize {
-        self.inner.feature_dim()
-    }
-    fn horizon(&self) -> usize {
-        self.inner.horizon()
-    }
-    fn dt(&self) -> f64 {
-        self.inner.dt()
-    }
-    fn bias_feature(&self) -> Option<usize> {
-        self.inner.bias_feature()
-    }
-    fn run(
-        &self,
-        spec: &train::task::EpisodeSpec,
-    ) -> Result<train::task::Episode, train::TrainError> {
-        self.seen
-            .lock()
-            .unwrap()
-            .push((spec.start_seed, spec.weights.clone()));
-        self.inner.run(spec)
-    }
-}
-
 /// The start seeds and weights of the first learning batch of `c` (6 episodes), in plan
 /// order.
 fn first_batch(c: TrainConfig) -> Vec<(u64, Vec<f64>)> {
     let mut c = c;
     c.set("budget", 6).unwrap();
     c.set("threads", 1).unwrap();
-    let task = Recorder {
-        inner: PointMass::default(),
-        seen: Default::default(),
-    };
+    let seen = std::sync::Mutex::new(Vec::new());
+    let task = Hooked::new(|spec: &train::task::EpisodeSpec| {
+        seen.lock()
+            .unwrap()
+            .push((spec.start_seed, spec.weights.clone()));
+    });
     run_full(c, &task);
-    let seen = task.seen.into_inner().unwrap();
+    let seen = std::mem::take(&mut *seen.lock().unwrap());
     // the first evaluation runs the initial mean (all weights zero); the batch does not
     let batch: Vec<_> = seen
         .into_iter()

@@ -536,7 +536,7 @@ mod tests {
 
     use super::*;
     use crate::config::{Exploration, Method, TrainConfig};
-    use crate::task::toy::{PointMass, StopAfter};
+    use crate::task::toy::{stop_after, PointMass};
     use crate::task::Task;
     use crate::trainer::{Checkpoint, NoObserver, RunEnd, TrainState, Trainer};
     use crate::update::apply_direct;
@@ -917,7 +917,7 @@ mod tests {
         assert_eq!((five.rollouts, five.iteration), (60, 12));
         // episodes 1-3 evaluate, 4-10 are generation 1, 11-13 evaluate, 14-20 generation 2
         let flag = AtomicBool::new(false);
-        let stopper = StopAfter::new(16, &flag);
+        let stopper = stop_after(16, &flag);
         let ckpt_json = {
             let mut t = Trainer::new(config(1, 0, 60), &stopper).unwrap();
             assert_eq!(t.run(&mut NoObserver, &flag).unwrap(), RunEnd::Interrupted);

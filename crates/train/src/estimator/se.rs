@@ -438,7 +438,7 @@ mod tests {
 
     use super::*;
     use crate::config::{Exploration, Method, TrainConfig};
-    use crate::task::toy::{PointMass, Quadratic, StopAfter};
+    use crate::task::toy::{stop_after, PointMass, Quadratic};
     use crate::task::{EpisodeSpec, Task};
     use crate::trainer::{Checkpoint, NoObserver, RunEnd, TrainState, Trainer};
 
@@ -668,7 +668,7 @@ mod tests {
             }
             // episodes 1-3 evaluate, 4-9 are batch 1, 10-12 evaluate, 13-18 batch 2: stop in it
             let flag = AtomicBool::new(false);
-            let stopper = StopAfter::new(16, &flag);
+            let stopper = stop_after(16, &flag);
             let ckpt_json = {
                 let mut t = Trainer::new(config(m, reuse, 1), &stopper).unwrap();
                 assert_eq!(t.run(&mut NoObserver, &flag).unwrap(), RunEnd::Interrupted);

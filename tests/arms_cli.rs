@@ -201,61 +201,40 @@ fn a_file_for_current_mujoco_names_the_2_2_equivalent_and_compat_rewrites_it() {
 #[test]
 fn arm_flags_are_checked() {
     let out = scratch("arms", "flags");
-    let o = run(&[
-        "train",
-        "--env",
-        "reacher",
-        "--arm-joints",
-        "joint0",
-        "--budget",
-        "10",
-        "--out",
-        &out.display().to_string(),
-    ]);
-    assert!(
-        !o.status.success() && stderr(&o).contains("--arm-joints"),
-        "{}",
-        stderr(&o)
-    );
-    let o = run(&[
-        "train",
+    let o_arg = out.display().to_string();
+    let torque = arm("torque_arm.xml");
+    let torque_arm = [
         "--env",
         "reach",
         "--model",
-        &arm("torque_arm.xml"),
+        torque.as_str(),
         "--tip-site",
         "attachment_site",
-        "--arm-joints",
-        "yaw,knee",
-        "--budget",
-        "10",
-        "--out",
-        &out.display().to_string(),
-    ]);
-    assert!(
-        !o.status.success() && stderr(&o).contains("no joint named 'knee'"),
-        "{}",
-        stderr(&o)
-    );
-    let o = run(&[
-        "train",
-        "--env",
-        "reach",
-        "--model",
-        &arm("torque_arm.xml"),
-        "--tip-site",
-        "attachment_site",
-        "--keyframe",
-        "ready",
-        "--budget",
-        "10",
-        "--out",
-        &out.display().to_string(),
-    ]);
-    assert!(
-        !o.status.success() && stderr(&o).contains("no keyframe named 'ready'"),
-        "{}",
-        stderr(&o)
-    );
+    ];
+    let cases: [(Vec<&str>, &str); 3] = [
+        (
+            vec!["--env", "reacher", "--arm-joints", "joint0"],
+            "--arm-joints",
+        ),
+        (
+            [&torque_arm[..], &["--arm-joints", "yaw,knee"]].concat(),
+            "no joint named 'knee'",
+        ),
+        (
+            [&torque_arm[..], &["--keyframe", "ready"]].concat(),
+            "no keyframe named 'ready'",
+        ),
+    ];
+    for (flags, want) in cases {
+        let mut args = vec!["train"];
+        args.extend(flags);
+        args.extend(["--budget", "10", "--out", o_arg.as_str()]);
+        let o = run(&args);
+        assert!(
+            !o.status.success() && stderr(&o).contains(want),
+            "{args:?}: {}",
+            stderr(&o)
+        );
+    }
     assert!(!out.exists());
 }

@@ -817,6 +817,18 @@ fn a_foreign_log_or_a_mark_that_does_not_fit_is_refused_and_a_deleted_log_is_sta
 
 /// `evaluate --run` checks the run folder as `--resume` does: a checkpoint `--resume` refuses,
 /// or one written on a model edited since, is refused by name (never a panic).
+/// `offbpg evaluate --run DIR` on two episodes.
+fn evaluate(dir: &Path) -> std::process::Output {
+    run(&[
+        "evaluate",
+        "--run",
+        dir.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--quiet",
+    ])
+}
+
 #[test]
 fn evaluate_run_refuses_what_resume_refuses() {
     let base = scratch("eval-run");
@@ -838,24 +850,10 @@ fn evaluate_run_refuses_what_resume_refuses() {
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", stderr(&o));
-        let ok = run(&[
-            "evaluate",
-            "--run",
-            dir.to_str().unwrap(),
-            "--episodes",
-            "2",
-            "--quiet",
-        ]);
+        let ok = evaluate(&dir);
         assert!(ok.status.success(), "{}", stderr(&ok));
         edit(&dir.join("checkpoint.json"), f);
-        let o = run(&[
-            "evaluate",
-            "--run",
-            dir.to_str().unwrap(),
-            "--episodes",
-            "2",
-            "--quiet",
-        ]);
+        let o = evaluate(&dir);
         assert_eq!(o.status.code(), Some(1), "{method}: {}", stderr(&o));
         assert!(stderr(&o).contains("checkpoint.json"), "{}", stderr(&o));
     }
@@ -871,14 +869,7 @@ fn evaluate_run_refuses_what_resume_refuses() {
         .unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     std::fs::write(&model, xml.replace("gear=\"100\"", "gear=\"150\"")).unwrap();
-    let o = run(&[
-        "evaluate",
-        "--run",
-        dir.to_str().unwrap(),
-        "--episodes",
-        "2",
-        "--quiet",
-    ]);
+    let o = evaluate(&dir);
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     assert!(stderr(&o).contains("changed"), "{}", stderr(&o));
     std::fs::remove_dir_all(&base).unwrap();

@@ -25,6 +25,9 @@
 //! - [`sampler`]: [`VarianceObjective`], [`SamplerConfig`] → [`ActiveSampler`], [`Pick`].
 //! - [`three_level`]: [`ThreeLevelSampler`], discrete picks in {−a, 0, a}^d whose std scores
 //!   vary from coordinate to coordinate (the box's corners make them all equal).
+//! - [`start`]: BQ over the product measure N(ε) × p(start state): [`StartModel2`], BPG Model 2
+//!   with a start-state baseline and start factor, closed form for a uniform box
+//!   ([`StartMeasure`], [`StartKernel`]), and the sampler's objective at a chosen start.
 //! - [`whitened`]: [`WhitenedModel1`], BPG Model 1 of parameter-space exploration on whitened
 //!   scores, O(M n + M²) per sampler evaluation.
 //! - [`gradient_bq`]: BQ of the policy gradient ∇_m ∫ f dN(m, S) with an SE kernel over
@@ -47,6 +50,7 @@ pub mod measure;
 pub mod posterior;
 pub mod quadrature;
 pub mod sampler;
+pub mod start;
 pub mod three_level;
 pub mod whitened;
 
@@ -59,5 +63,6 @@ pub use measure::GaussianMeasure;
 pub use posterior::{GpPosterior, JitterPolicy};
 pub use quadrature::{BpgModel1, BpgModel2, Quadrature, SeQuadrature};
 pub use sampler::{ActiveSampler, Pick, SamplerConfig, VarianceObjective};
+pub use start::{StartFactor, StartKernel, StartMeasure, StartModel2};
 pub use three_level::ThreeLevelSampler;
 pub use whitened::WhitenedModel1;

@@ -75,8 +75,29 @@ pub trait Env: Send {
     /// Dimensions, horizon and bounds.
     fn spec(&self) -> &EnvSpec;
 
-    /// Starts an episode; every random draw of the initial state comes from `seed`.
-    fn reset(&mut self, seed: u64) -> Result<()>;
+    /// Starts an episode; every random draw of the initial state comes from `seed`. The same
+    /// as [`Env::reset_to`] the state [`Env::draw_start`] draws from `seed`, bit for bit.
+    fn reset(&mut self, seed: u64) -> Result<()> {
+        let start = self.draw_start(seed)?;
+        self.reset_to(&start)
+    }
+
+    /// The start state that `seed` draws from the task's start distribution, as a vector of
+    /// [`Env::start_dim`] values: (qpos, qvel), led by the target's position for the reach
+    /// tasks (the reacher's target is part of its qpos). Leaves the simulation state undefined
+    /// until the next reset.
+    fn draw_start(&mut self, seed: u64) -> Result<Vec<f64>>;
+
+    /// Length of a start state.
+    fn start_dim(&self) -> usize;
+
+    /// Starts an episode at a chosen start state (a vector as [`Env::draw_start`] gives).
+    fn reset_to(&mut self, start: &[f64]) -> Result<()>;
+
+    /// The start distribution's bounds, where it is uniform on a box (the pendulum).
+    fn start_box(&self) -> Option<(Vec<f64>, Vec<f64>)> {
+        None
+    }
 
     /// Applies `action` (clipped to the bounds) for `frame_skip` physics steps. A non-finite
     /// action component is an error naming the step. Stepping after the episode ended is

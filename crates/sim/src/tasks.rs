@@ -840,6 +840,22 @@ impl TaskEnv {
         }
     }
 
+    /// Reach tasks: the data at the model's defaults, then the keyframe (positions,
+    /// velocities, mocap poses, controls) and the held actuators' controls.
+    fn reach_defaults(&mut self, r: &ReachLayout) -> Result<()> {
+        self.data.reset()?;
+        if let Some(key) = &r.keyframe {
+            self.data.qpos_mut().copy_from_slice(&key.qpos);
+            self.data.qvel_mut().copy_from_slice(&key.qvel);
+            self.data.mocap_pos_mut().copy_from_slice(&key.mocap_pos);
+            self.data.ctrl_mut().copy_from_slice(&key.ctrl);
+        }
+        for h in &r.held {
+            self.data.ctrl_mut()[h.id] = h.ctrl;
+        }
+        Ok(())
+    }
+
     /// User arms: joint-angle draws for targets since this environment was made, and how many
     /// of them were rejected.
     pub fn target_draws(&self) -> (u64, u64) {
@@ -896,10 +912,11 @@ impl Env for TaskEnv {
         &self.task.spec
     }
 
-    fn reset(&mut self, seed: u64) -> Result<()> {
+    fn draw_start(&mut self, seed: u64) -> Result<Vec<f64>> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         self.data.reset()?;
         let _ = take_last_warning();
+        let mut goal = Vec::new();
         match &self.task.layout {
             Layout::Reacher(r) => {
                 let (tq, tv) = (r.target_q, r.target_v);
@@ -935,21 +952,9 @@ impl Env for TaskEnv {
                 if let Some(key) = &r.keyframe {
                     self.qpos0.copy_from_slice(&key.qpos);
                 }
-                self.goal = self.draw_target(&r, &mut rng)?;
-                let kin = self.kin.as_mut().expect("reach environments own a solver");
-                // A new episode solves its IK afresh (nothing carries over between episodes).
-                kin.forget();
+                goal = self.draw_target(&r, &mut rng)?.to_vec();
                 // The target check used the data: start again from the model's defaults.
-                self.data.reset()?;
-                if let Some(key) = &r.keyframe {
-                    self.data.qpos_mut().copy_from_slice(&key.qpos);
-                    self.data.qvel_mut().copy_from_slice(&key.qvel);
-                    self.data.mocap_pos_mut().copy_from_slice(&key.mocap_pos);
-                    self.data.ctrl_mut().copy_from_slice(&key.ctrl);
-                }
-                for h in &r.held {
-                    self.data.ctrl_mut()[h.id] = h.ctrl;
-                }
+                self.reach_defaults(&r)?;
                 let q = self.data.qpos_mut();
                 for j in &r.joints {
                     q[j.qadr] = j.clamp(q[j.qadr] + rng.random_range(-0.1..0.1));
@@ -958,18 +963,83 @@ impl Env for TaskEnv {
                 for j in &r.joints {
                     v[j.dadr] = rng.random_range(-0.005..0.005);
                 }
-                if let Some((_, k)) = r.target {
-                    let goal = self.goal;
-                    self.data.mocap_pos_mut()[3 * k..3 * k + 3].copy_from_slice(&goal);
-                }
-                if r.gravity_comp {
-                    // qfrc_bias of the start state, for the first step's compensation.
-                    self.data.forward()?;
-                }
+            }
+        }
+        goal.extend_from_slice(self.data.qpos());
+        goal.extend_from_slice(self.data.qvel());
+        Ok(goal)
+    }
+
+    fn start_dim(&self) -> usize {
+        let m = &self.task.model;
+        let goal = if matches!(self.task.layout, Layout::Reach(_)) {
+            3
+        } else {
+            0
+        };
+        goal + m.nq() + m.nv()
+    }
+
+    fn start_box(&self) -> Option<(Vec<f64>, Vec<f64>)> {
+        let Layout::Pendulum(_) = &self.task.layout else {
+            return None;
+        };
+        let m = &self.task.model;
+        let centre: Vec<f64> = m.qpos0().iter().copied().chain(vec![0.0; m.nv()]).collect();
+        Some((
+            centre.iter().map(|c| c - 0.01).collect(),
+            centre.iter().map(|c| c + 0.01).collect(),
+        ))
+    }
+
+    fn reset_to(&mut self, start: &[f64]) -> Result<()> {
+        if start.len() != self.start_dim() {
+            return Err(SimError::Dimension {
+                what: "start state",
+                expected: self.start_dim(),
+                found: start.len(),
+            });
+        }
+        if let Some(i) = start.iter().position(|x| !x.is_finite()) {
+            return Err(SimError::Config {
+                what: "start state",
+                reason: format!("component {i} is {}, not a finite number", start[i]),
+            });
+        }
+        self.data.reset()?;
+        let _ = take_last_warning();
+        let (nq, nv) = (self.task.model.nq(), self.task.model.nv());
+        let reach = match &self.task.layout {
+            Layout::Reach(r) => Some(r.clone()),
+            _ => None,
+        };
+        let state = match &reach {
+            Some(r) => {
+                self.goal = [start[0], start[1], start[2]];
+                self.reach_defaults(r)?;
+                &start[3..]
+            }
+            None => start,
+        };
+        self.data.qpos_mut().copy_from_slice(&state[..nq]);
+        self.data.qvel_mut().copy_from_slice(&state[nq..nq + nv]);
+        if let Some(r) = &reach {
+            // A new episode solves its IK afresh (nothing carries over between episodes).
+            self.kin
+                .as_mut()
+                .expect("reach environments own a solver")
+                .forget();
+            if let Some((_, k)) = r.target {
+                let goal = self.goal;
+                self.data.mocap_pos_mut()[3 * k..3 * k + 3].copy_from_slice(&goal);
+            }
+            if r.gravity_comp {
+                // qfrc_bias of the start state, for the first step's compensation.
+                self.data.forward()?;
             }
         }
         self.kin_fresh = false;
-        if let Layout::Reach(_) = &self.task.layout {
+        if reach.is_some() {
             self.update_tip()?;
         } else {
             self.fresh_kinematics()?;

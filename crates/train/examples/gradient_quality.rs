@@ -43,6 +43,8 @@ fn estimate(task: &SimTask, c: &TrainConfig, p: &PolicyState, seed: u64, m: usiz
         first_episode: 0,
         seed,
         horizon: task.horizon(),
+        start_seeds: &[],
+        task: None,
     };
     let plan = e.plan(&ctx).expect("plan");
     let outs: Vec<Outcome> = plan

@@ -69,6 +69,10 @@ pub const MAX_SCALE: f64 = 1000.0;
 pub const MAX_TRUST_REGION: f64 = 100.0;
 /// Largest relative GP noise.
 pub const MAX_BQ_NOISE: f64 = 1e6;
+/// Largest start-kernel length-scale and weight.
+pub const MAX_START_SCALE: f64 = 1e6;
+/// Most candidate start states per active pick.
+pub const MAX_START_POOL: usize = 256;
 /// Largest threshold magnitude.
 pub const MAX_THRESHOLD: f64 = 1e12;
 /// Largest log cap (MiB).

@@ -71,6 +71,11 @@ pub struct RunSettings {
     /// Every episode of a batch starts from the same start state (common random numbers:
     /// the returns of a batch then differ only through the exploration).
     pub shared_starts: bool,
+    /// The batch's start states are stratified: drawn 4 per slot, split into as many cells
+    /// as slots by median cuts, one taken at random from each (absent in configs written
+    /// before it existed: off).
+    #[serde(default)]
+    pub stratified_starts: bool,
     /// Log the steps of every K-th learning episode to MCAP (episode summaries always).
     pub log_every: usize,
     /// Soft cap on the MCAP log (MiB): past 1/2, 3/4, 7/8, ... of it, `log_every` doubles.
@@ -196,6 +201,11 @@ pub struct RunArgs {
     /// All episodes of a batch start from the same start state (common random numbers).
     #[arg(long)]
     pub shared_starts: bool,
+    /// Stratify the batch's start states over the start distribution: 4 draws per episode,
+    /// split into one cell per episode by median cuts, one draw taken at random from each
+    /// (each draw is still a draw from the distribution on average; not with --shared-starts).
+    #[arg(long)]
+    pub stratified_starts: bool,
 }
 
 /// The log flags of [`RunSettings`] (`train` only: `compare` writes no episode log).

@@ -39,6 +39,7 @@ pub mod run_dir;
 pub mod run_lock;
 pub mod seeds;
 pub mod sim_task;
+pub mod starts;
 pub mod stats;
 pub mod task;
 pub mod tasks;

@@ -32,6 +32,7 @@ impl TrainConfig {
                 budget: d.budget,
                 threads: 2,
                 shared_starts: false,
+                stratified_starts: false,
                 log_every: 10,
                 log_max_mib: None,
                 log_step_every: episode_log::DEFAULT_STEP_EVERY as usize,
@@ -63,12 +64,64 @@ impl TrainConfig {
         self.run.validate()?;
         self.eval.validate()?;
         self.method.validate()?;
+        self.validate_starts()?;
         if self.batch() > self.run.budget {
             return Err(TrainError::invalid(
                 "--budget",
                 self.run.budget,
                 format!("smaller than one update's {} rollouts", self.batch()),
             ));
+        }
+        Ok(())
+    }
+
+    /// The start-state settings agree: one way of choosing a batch's starts at a time, and a
+    /// start model only where the starts differ.
+    fn validate_starts(&self) -> Result<(), TrainError> {
+        let m = self.method.get();
+        let models = m.bq().is_some_and(|b| b.models_starts());
+        let paired = m.batch_settings().is_some_and(|b| b.paired_starts);
+        let (shared, stratified) = (self.run.shared_starts, self.run.stratified_starts);
+        if stratified && (shared || paired) {
+            return Err(TrainError::invalid(
+                "--stratified-starts",
+                if shared {
+                    "with --shared-starts"
+                } else {
+                    "with --paired-starts"
+                },
+                "choose one way of giving a batch its start states",
+            ));
+        }
+        if models && (shared || paired) {
+            return Err(TrainError::invalid(
+                "--start-kernel",
+                if shared { "with --shared-starts" } else { "with --paired-starts" },
+                "the start model needs each episode's own start; tied starts leave it nothing to learn",
+            ));
+        }
+        if models && self.method.exploration() != crate::vocab::Exploration::Parameter {
+            return Err(TrainError::invalid(
+                "--start-kernel",
+                self.method.exploration().name(),
+                "the start-state quadrature needs parameter exploration",
+            ));
+        }
+        if m.start_pool() > 1 {
+            if !models {
+                return Err(TrainError::invalid(
+                    "--start-pool",
+                    m.start_pool(),
+                    "choosing starts by the posterior variance needs --start-kernel",
+                ));
+            }
+            if stratified {
+                return Err(TrainError::invalid(
+                    "--start-pool",
+                    "with --stratified-starts",
+                    "choose one way of giving a batch its start states",
+                ));
+            }
         }
         Ok(())
     }

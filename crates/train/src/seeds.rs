@@ -19,6 +19,15 @@ pub enum Purpose {
     Directions = 4,
     /// Held-out evaluation start state `index` (independent of the run seed).
     Eval = 5,
+    /// Candidate start states of the active sampler (`--start-pool`), `index` = episode ×
+    /// pool size + candidate.
+    StartPool = 6,
+    /// The draws a stratified batch is cut from (`--stratified-starts`), `index` = episode × 4
+    /// + draw; with `index` = the batch's first episode, the choice within each cell.
+    Stratum = 7,
+    /// The fixed sample of start states a start kernel's means are taken over (independent of
+    /// the run seed).
+    StartMeasure = 8,
 }
 
 /// Run seeds reserved for tuning. Every default of this crate was chosen on run seeds 0–19;

@@ -335,6 +335,26 @@ impl Task for SimTask {
         self.task.model().body_names()
     }
 
+    fn start_state(&self, start_seed: u64) -> Result<Option<Vec<f64>>, TrainError> {
+        use sim::Env;
+        let mut env = self.env()?;
+        let start = env.draw_start(start_seed).map_err(sim_err)?;
+        if let Ok(mut v) = self.envs.lock() {
+            v.push(env);
+        }
+        Ok(Some(start))
+    }
+
+    fn start_box(&self) -> Option<(Vec<f64>, Vec<f64>)> {
+        use sim::Env;
+        let env = self.env().ok()?;
+        let b = env.start_box();
+        if let Ok(mut v) = self.envs.lock() {
+            v.push(env);
+        }
+        b
+    }
+
     fn run(&self, spec: &EpisodeSpec) -> Result<Episode, TrainError> {
         let a = self.action_dim();
         let horizon = self.horizon();

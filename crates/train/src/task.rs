@@ -114,6 +114,15 @@ pub trait Task: Sync {
     }
     /// Run one episode. Must be a pure function of `spec`.
     fn run(&self, spec: &EpisodeSpec) -> Result<Episode, TrainError>;
+    /// The start state that `start_seed` gives, as a vector (for the quadratures that model
+    /// the start, `--start-kernel`); None if the task cannot say. A pure function of the seed.
+    fn start_state(&self, _start_seed: u64) -> Result<Option<Vec<f64>>, TrainError> {
+        Ok(None)
+    }
+    /// The start distribution's bounds, where it is uniform on a box.
+    fn start_box(&self) -> Option<(Vec<f64>, Vec<f64>)> {
+        None
+    }
 }
 
 /// Standard-normal draws for action noise: the given prefix, then the fallback stream.
@@ -208,6 +217,14 @@ pub mod toy {
         fn bias_feature(&self) -> Option<usize> {
             None
         }
+        /// The uniform draw u behind the return noise, (2u − 1)√3 · noise.
+        fn start_state(&self, start_seed: u64) -> Result<Option<Vec<f64>>, TrainError> {
+            let mut rng = ChaCha8Rng::seed_from_u64(start_seed);
+            Ok(Some(vec![rng.random::<f64>()]))
+        }
+        fn start_box(&self) -> Option<(Vec<f64>, Vec<f64>)> {
+            Some((vec![0.0], vec![1.0]))
+        }
         fn run(&self, spec: &EpisodeSpec) -> Result<Episode, TrainError> {
             let mut rng = ChaCha8Rng::seed_from_u64(spec.start_seed);
             let noise: f64 = if self.noise > 0.0 {
@@ -274,6 +291,14 @@ pub mod toy {
         }
         fn body_names(&self) -> Vec<String> {
             vec!["mass".into()]
+        }
+        /// The start position x₀ (the velocity starts at 0).
+        fn start_state(&self, start_seed: u64) -> Result<Option<Vec<f64>>, TrainError> {
+            let mut rng = ChaCha8Rng::seed_from_u64(start_seed);
+            Ok(Some(vec![rng.random::<f64>() * 2.0 - 1.0]))
+        }
+        fn start_box(&self) -> Option<(Vec<f64>, Vec<f64>)> {
+            Some((vec![-1.0], vec![1.0]))
         }
         fn run(&self, spec: &EpisodeSpec) -> Result<Episode, TrainError> {
             let mut rng = ChaCha8Rng::seed_from_u64(spec.start_seed);
@@ -388,6 +413,12 @@ pub mod toy {
         fn run(&self, spec: &EpisodeSpec) -> Result<Episode, TrainError> {
             (self.hook)(spec);
             self.inner.run(spec)
+        }
+        fn start_state(&self, start_seed: u64) -> Result<Option<Vec<f64>>, TrainError> {
+            self.inner.start_state(start_seed)
+        }
+        fn start_box(&self) -> Option<(Vec<f64>, Vec<f64>)> {
+            self.inner.start_box()
         }
     }
 

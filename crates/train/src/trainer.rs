@@ -447,18 +447,30 @@ impl<'t> Trainer<'t> {
         Ok((out, diverged))
     }
 
-    fn spec(&self, plan: &Planned, episode: u64) -> EpisodeSpec {
+    /// The start seed of each slot of the next batch of `count`, before the plan chooses any:
+    /// one of its own, the batch's first (shared starts), or stratified.
+    fn batch_starts(&self, count: usize) -> Result<Vec<u64>, TrainError> {
+        let (seed, first) = (self.config.run.seed, self.state.rollouts as u64);
+        if self.config.run.stratified_starts {
+            return crate::starts::stratified_seeds(self.task, seed, first, count);
+        }
+        let shared = self.config.run.shared_starts;
+        Ok((0..count as u64)
+            .map(|k| stream_seed(seed, Purpose::Start, if shared { first } else { first + k }))
+            .collect())
+    }
+
+    /// The start seed of slot `slot`: the plan's choice, else its pair's first slot's start
+    /// (paired starts), else the slot's own.
+    fn start_seed(plan: &Planned, slot: usize, starts: &[u64]) -> u64 {
+        plan.start_seed
+            .unwrap_or_else(|| starts[plan.start_of.unwrap_or(slot)])
+    }
+
+    fn spec(&self, plan: &Planned, slot: usize, starts: &[u64], episode: u64) -> EpisodeSpec {
         let p = &self.state.policy;
-        // shared starts: every episode of a batch starts from the batch's first episode's
-        // state; paired starts: each episode of a mirrored pair from its pair's first's
-        let batch_first = self.state.rollouts as u64;
-        let start = if self.config.run.shared_starts {
-            batch_first
-        } else {
-            plan.start_of.map_or(episode, |k| batch_first + k as u64)
-        };
         EpisodeSpec {
-            start_seed: stream_seed(self.config.run.seed, Purpose::Start, start),
+            start_seed: Self::start_seed(plan, slot, starts),
             weights: p.controller(&plan.weights),
             class: p.class,
             noise: plan
@@ -469,7 +481,7 @@ impl<'t> Trainer<'t> {
         }
     }
 
-    fn outcome(&self, ep: &Episode, needs: Needs) -> Outcome {
+    fn outcome(&self, ep: &Episode, needs: Needs, start_seed: u64) -> Result<Outcome, TrainError> {
         let p = &self.state.policy;
         let f = p.feature_dim;
         let mut o = Outcome {
@@ -500,7 +512,10 @@ impl<'t> Trainer<'t> {
         if needs.features {
             o.features = ep.features.clone();
         }
-        o
+        if needs.start {
+            o.start = crate::starts::start_of(self.task, start_seed)?;
+        }
+        Ok(o)
     }
 
     fn iterate(
@@ -509,9 +524,10 @@ impl<'t> Trainer<'t> {
         obs: &mut dyn Observer,
         stop: &AtomicBool,
     ) -> Result<RunEnd, TrainError> {
-        let plan = self
-            .estimator
-            .plan(&ctx(&self.state, &self.config, self.task, count))?;
+        let starts = self.batch_starts(count)?;
+        let plan =
+            self.estimator
+                .plan(&ctx(&self.state, &self.config, self.task, count, &starts))?;
         let first = self.state.rollouts as u64;
         let needs = self.estimator.needs();
         let dt = self.task.dt();
@@ -523,7 +539,7 @@ impl<'t> Trainer<'t> {
         }
         let todo: Vec<(usize, EpisodeSpec)> = (0..plan.len())
             .filter(|i| slots[*i].is_none())
-            .map(|i| (i, self.spec(&plan[i], first + i as u64)))
+            .map(|i| (i, self.spec(&plan[i], i, &starts, first + i as u64)))
             .collect();
         let task = self.task;
         let results: Vec<(usize, Option<Result<Episode, TrainError>>)> = self.pool.install(|| {
@@ -571,7 +587,8 @@ impl<'t> Trainer<'t> {
                     }
                     obs.episode(&info, &ep)?;
                     self.state.clock_ns += (ep.length as f64 * dt * 1e9).round() as u64;
-                    slots[i] = Some(self.outcome(&ep, needs));
+                    slots[i] =
+                        Some(self.outcome(&ep, needs, Self::start_seed(&plan[i], i, &starts))?);
                 }
             }
         }
@@ -588,7 +605,7 @@ impl<'t> Trainer<'t> {
             .map(|o| o.expect("all slots filled"))
             .collect();
         let est: Estimate = self.estimator.estimate(
-            &ctx(&self.state, &self.config, self.task, count),
+            &ctx(&self.state, &self.config, self.task, count, &starts),
             &plan,
             &outcomes,
         )?;
@@ -661,8 +678,9 @@ fn mean_se(x: &[f64]) -> (f64, f64) {
 fn ctx<'a>(
     state: &'a TrainState,
     config: &TrainConfig,
-    task: &dyn Task,
+    task: &'a dyn Task,
     count: usize,
+    start_seeds: &'a [u64],
 ) -> PlanCtx<'a> {
     PlanCtx {
         policy: &state.policy,
@@ -671,6 +689,8 @@ fn ctx<'a>(
         first_episode: state.rollouts as u64,
         seed: config.run.seed,
         horizon: task.horizon(),
+        start_seeds,
+        task: Some(task),
     }
 }
 

@@ -48,6 +48,8 @@ fn batch_estimate_with(
         first_episode: 0,
         seed,
         horizon: 1,
+        start_seeds: &[],
+        task: None,
     };
     let plan = e.plan(&ctx).unwrap();
     let outs: Vec<Outcome> = plan

@@ -74,12 +74,43 @@ const CASES: [(Method, Exploration); 6] = [
     (Method::Mc, Exploration::Action),
 ];
 
+/// The start designs on top of [`CASES`]: the start-state quadrature (bpg, and off-bpg choosing
+/// among 4 candidate starts per pick) and a stratified passive batch.
+fn start_cases(threads: usize) -> Vec<(String, TrainConfig)> {
+    let start_model = |m: Method| {
+        let mut c = config(m, Exploration::Parameter, threads);
+        c.set("bq_model", 2).unwrap();
+        c.set("start_kernel", 0.5).unwrap();
+        c
+    };
+    let mut pool = start_model(Method::OffBpg);
+    pool.set("start_pool", 4).unwrap();
+    let mut stratified = config(Method::Bpg, Exploration::Parameter, threads);
+    stratified.set("stratified_starts", true).unwrap();
+    vec![
+        ("bpg --start-kernel".into(), start_model(Method::Bpg)),
+        ("off-bpg --start-kernel".into(), start_model(Method::OffBpg)),
+        ("off-bpg --start-pool 4".into(), pool),
+        ("bpg --stratified-starts".into(), stratified),
+    ]
+}
+
+/// Every case of the loop tests, named.
+fn all_cases(threads: usize) -> Vec<(String, TrainConfig)> {
+    CASES
+        .iter()
+        .map(|&(m, e)| (format!("{m} {e}"), config(m, e, threads)))
+        .chain(start_cases(threads))
+        .collect()
+}
+
 #[test]
 fn results_do_not_depend_on_threads() {
     let task = PointMass::default();
-    for (m, e) in CASES {
-        let a = run_full(config(m, e, 1), &task);
-        let b = run_full(config(m, e, 2), &task);
+    for ((name, one), (_, two)) in all_cases(1).into_iter().zip(all_cases(2)) {
+        let a = run_full(one, &task);
+        let b = run_full(two, &task);
+        let (m, e) = (&name, "");
         assert_eq!(fingerprint(&a), fingerprint(&b), "{m} {e}");
         assert_eq!(a.rollouts, 60, "{m} {e}");
         // it learned something: the mean policy beats the initial one
@@ -96,13 +127,14 @@ fn results_do_not_depend_on_threads() {
 #[test]
 fn interrupted_and_resumed_runs_end_bit_identical() {
     let task = PointMass::default();
-    for (m, e) in CASES {
-        let full = run_full(config(m, e, 2), &task);
+    for ((name, one), (_, two)) in all_cases(1).into_iter().zip(all_cases(2)) {
+        let (m, e) = (&name, "");
+        let full = run_full(two, &task);
         // episodes 1-3 evaluate, 4-9 are batch 1, 10-12 evaluate, 13-18 are batch 2: stop in it
         let flag = AtomicBool::new(false);
         let stopper = stop_after(16, &flag);
         let ckpt_json = {
-            let mut t = Trainer::new(config(m, e, 1), &stopper).unwrap();
+            let mut t = Trainer::new(one, &stopper).unwrap();
             assert_eq!(
                 t.run(&mut NoObserver, &flag).unwrap(),
                 RunEnd::Interrupted,
@@ -190,4 +222,64 @@ fn paired_starts_run_each_mirrored_pair_from_its_own_start() {
         seeds.dedup();
         assert_eq!(seeds.len(), 6, "{m}");
     }
+}
+
+#[test]
+fn start_designs_run_each_episode_from_the_start_they_chose() {
+    use train::seeds::{stream_seed, Purpose};
+    let cases = start_cases(1);
+    let seeds =
+        |c: &TrainConfig| -> Vec<u64> { first_batch(c.clone()).iter().map(|b| b.0).collect() };
+    // the start model alone keeps each slot's own start
+    let own = seeds(&config(Method::Bpg, Exploration::Parameter, 1));
+    assert_eq!(seeds(&cases[0].1), own);
+    assert_eq!(seeds(&cases[1].1), own);
+    // a pool: each pick's start is one of its slot's 4 candidates, and not always the first
+    let pool = seeds(&cases[2].1);
+    let mut firsts = 0;
+    for (k, s) in pool.iter().enumerate() {
+        let cands: Vec<u64> = (0..4)
+            .map(|j| stream_seed(7, Purpose::StartPool, k as u64 * 4 + j))
+            .collect();
+        assert!(cands.contains(s), "slot {k}");
+        firsts += usize::from(*s == cands[0]);
+    }
+    assert!(firsts < 6, "the pool's choice is not always its first draw");
+    // stratified: the cells' picks
+    let task = PointMass::default();
+    assert_eq!(
+        seeds(&cases[3].1),
+        train::starts::stratified_seeds(&task, 7, 0, 6).unwrap()
+    );
+}
+
+#[test]
+fn start_settings_that_disagree_are_refused_by_flag() {
+    let mut c = config(Method::OffBpg, Exploration::Parameter, 1);
+    let refused = |c: &TrainConfig, flag: &str| {
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains(flag), "{err}");
+    };
+    c.set("start_kernel", 0.5).unwrap();
+    refused(&c, "--bq-model 2");
+    c.set("bq_model", 2).unwrap();
+    c.validate().unwrap();
+    let mut shared = c.clone();
+    shared.set("shared_starts", true).unwrap();
+    refused(&shared, "--start-kernel");
+    let mut paired = c.clone();
+    paired.set("paired_starts", true).unwrap();
+    refused(&paired, "--start-kernel");
+    let mut both = c.clone();
+    both.set("start_pool", 3).unwrap();
+    both.set("stratified_starts", true).unwrap();
+    refused(&both, "--start-pool");
+    let mut pool = config(Method::OffBpg, Exploration::Parameter, 1);
+    pool.set("start_pool", 3).unwrap();
+    refused(&pool, "--start-pool");
+    let mut strat = config(Method::Mc, Exploration::Parameter, 1);
+    strat.set("stratified_starts", true).unwrap();
+    strat.validate().unwrap();
+    strat.set("shared_starts", true).unwrap();
+    refused(&strat, "--stratified-starts");
 }

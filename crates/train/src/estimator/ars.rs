@@ -157,6 +157,7 @@ impl Estimator for Ars {
                     noise: None,
                     active: false,
                     start_of: None,
+                    start_seed: None,
                 });
             }
         }

@@ -17,14 +17,16 @@
 //! whatever the prediction error; only the quality of the design depends on it. The first batch
 //! has no states to predict from and is drawn passively.
 
-use gp_core::ScoreMap;
+use gp_core::{ScoreMap, StartFactor, StartModel2};
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
 use super::bq::{self, BqModel, BqSettings};
 use super::method::MethodConfig;
 use super::reuse::{ReuseBpg, ReuseSettings};
-use super::sampler::{pick_parameter_sequence, pick_sequence, PickShape, SamplerSettings};
+use super::sampler::{
+    pick_parameter_sequence, pick_sequence, pick_start_sequence, PickShape, SamplerSettings,
+};
 use super::{
     active_parameter_plan, batch_returns, combine, pair_up, passive_plan, save_checked,
     score_batch, state_error, wrong_kind, BatchSettings, Estimate, Estimator, EstimatorState,
@@ -66,6 +68,12 @@ pub struct OffBpgArgs {
 impl MethodConfig for OffBpgSettings {
     fn batch_settings(&self) -> Option<&BatchSettings> {
         Some(&self.batch)
+    }
+    fn bq(&self) -> Option<&BqSettings> {
+        Some(&self.bq)
+    }
+    fn start_pool(&self) -> usize {
+        self.sampler.start_pool
     }
     fn update(&self) -> Option<&UpdateSettings> {
         Some(&self.update)
@@ -120,7 +128,8 @@ impl MethodConfig for OffBpgSettings {
         Box::new(
             Bpg::active(self.batch.exploration, model, noise, self.sampler)
                 .with_random_radii(self.random_radii)
-                .with_pairs(self.batch.paired_starts),
+                .with_pairs(self.batch.paired_starts)
+                .with_starts(&self.bq),
         )
     }
 }
@@ -138,6 +147,9 @@ pub struct BpgSettings {
 impl MethodConfig for BpgSettings {
     fn batch_settings(&self) -> Option<&BatchSettings> {
         Some(&self.batch)
+    }
+    fn bq(&self) -> Option<&BqSettings> {
+        Some(&self.bq)
     }
     fn update(&self) -> Option<&UpdateSettings> {
         Some(&self.update)
@@ -158,7 +170,9 @@ impl MethodConfig for BpgSettings {
             return Box::new(ReuseBpg::new(model, noise, None, self.reuse.reuse));
         }
         Box::new(
-            Bpg::passive(self.batch.exploration, model, noise).with_pairs(self.batch.paired_starts),
+            Bpg::passive(self.batch.exploration, model, noise)
+                .with_pairs(self.batch.paired_starts)
+                .with_starts(&self.bq),
         )
     }
 }
@@ -241,6 +255,10 @@ pub struct Bpg {
     last: LastBatch,
     random_radii: bool,
     paired: bool,
+    /// The start-state quadrature's settings (`--start-kernel`), and its start terms once a
+    /// task has given them.
+    starts: Option<BqSettings>,
+    factor: Option<StartFactor>,
 }
 
 impl Bpg {
@@ -254,7 +272,88 @@ impl Bpg {
             last: LastBatch::default(),
             random_radii: false,
             paired: false,
+            starts: None,
+            factor: None,
         }
+    }
+
+    /// The start-state quadrature (`--start-kernel`, Model 2, parameter exploration): the
+    /// GP on the return gets a start baseline and the quadrature integrates over the task's
+    /// start distribution (gp-core's [`StartModel2`]); Off-BPG scores each pick at its
+    /// episode's start, or with `--start-pool` chooses the start among fresh draws too.
+    pub fn with_starts(mut self, bq: &BqSettings) -> Self {
+        self.starts = bq.models_starts().then(|| bq.clone());
+        self
+    }
+
+    /// The start terms, computed from the task once.
+    fn start_factor(&mut self, ctx: &PlanCtx<'_>) -> Result<StartFactor, TrainError> {
+        if let Some(f) = &self.factor {
+            return Ok(f.clone());
+        }
+        let (Some(bq), Some(task)) = (&self.starts, ctx.task) else {
+            return Err(TrainError::Estimator {
+                method: "bpg",
+                reason: "the start-state quadrature needs the task's start states",
+            });
+        };
+        let f = crate::starts::start_factor(task, bq)?;
+        self.factor = Some(f.clone());
+        Ok(f)
+    }
+
+    /// An empty start-state quadrature over whitened scores of dimension `n`; the noise is
+    /// `--bq-noise` times the kernel's prior scale 1 + β + n.
+    fn start_model(&mut self, ctx: &PlanCtx<'_>, n: usize) -> Result<StartModel2, TrainError> {
+        let f = self.start_factor(ctx)?;
+        let noise = self.noise_rel * (1.0 + f.baseline_weight + n as f64);
+        StartModel2::new(n, noise, f).map_err(super::gp)
+    }
+
+    /// Off-BPG with the start-state quadrature: each pick is scored at a start, the slot's own
+    /// or the best of `--start-pool` fresh draws, and the plan runs it from there.
+    fn active_start_plan(
+        &mut self,
+        ctx: &PlanCtx<'_>,
+        s: SamplerSettings,
+    ) -> Result<Vec<Planned>, TrainError> {
+        let p = ctx.policy;
+        let n = p.n_weights();
+        let mut q = self.start_model(ctx, 2 * n)?;
+        let task = ctx.task.expect("start_model checked the task");
+        let pool = s.start_pool as u64;
+        let candidates = (0..ctx.count as u64)
+            .map(|k| {
+                let seeds: Vec<u64> = if pool > 1 {
+                    (0..pool)
+                        .map(|j| {
+                            stream_seed(
+                                ctx.seed,
+                                Purpose::StartPool,
+                                (ctx.first_episode + k) * pool + j,
+                            )
+                        })
+                        .collect()
+                } else {
+                    vec![ctx.start_seeds[k as usize]]
+                };
+                seeds
+                    .into_iter()
+                    .map(|seed| Ok((seed, crate::starts::start_of(task, seed)?)))
+                    .collect::<Result<Vec<_>, TrainError>>()
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
+        let chosen = pick_start_sequence(&mut q, &candidates, s, &mut rng)?;
+        let (mut picks, seeds): (Vec<Vec<f64>>, Vec<u64>) = chosen.into_iter().unzip();
+        if self.random_radii {
+            random_radii(&mut picks, &mut rng);
+        }
+        let mut plan = active_parameter_plan(p, picks);
+        for (planned, seed) in plan.iter_mut().zip(seeds) {
+            planned.start_seed = Some(seed);
+        }
+        Ok(plan)
     }
 
     /// Off-BPG.
@@ -363,6 +462,7 @@ impl Bpg {
                     }),
                     active: true,
                     start_of: None,
+                    start_seed: None,
                 }
             })
             .collect())
@@ -495,6 +595,7 @@ impl Estimator for Bpg {
             score: action,
             feature_stats: false,
             features: action && self.active.is_some(),
+            start: self.starts.is_some(),
         }
     }
 
@@ -506,6 +607,9 @@ impl Estimator for Bpg {
                 Ok(plan)
             }
             (None, _) => Ok(passive_plan(ctx)),
+            (Some(s), Exploration::Parameter) if self.starts.is_some() => {
+                self.active_start_plan(ctx, s)
+            }
             (Some(s), Exploration::Parameter) => self.active_parameter_plan(ctx, s),
             (Some(s), Exploration::Action) => self.active_action_plan(ctx, s),
         }
@@ -519,6 +623,17 @@ impl Estimator for Bpg {
     ) -> Result<Estimate, TrainError> {
         let batch = score_batch(ctx.policy, plan, outcomes, super::ACTION_DAMPING)?;
         let r = batch_returns(outcomes);
+        if self.starts.is_some() {
+            let n = batch.uw.first().map_or(0, Vec::len);
+            let mut q = self.start_model(ctx, n)?;
+            for (u, o) in batch.uw.iter().zip(outcomes) {
+                q.push_whitened(u, &o.start).map_err(super::gp)?;
+            }
+            let c = q.weights(&r).map_err(super::gp)?;
+            let var = q.variance();
+            let err = q.amplitude(&r) * n as f64 * var.max(0.0);
+            return Ok(combine(&batch, &c, Some(var), Some(err)));
+        }
         let (c, var, err) = bq::weights_with_error(self.model, &batch.uw, &r, self.noise_rel)?;
         if self.needs().features {
             self.last.features = outcomes.iter().map(|o| o.features.clone()).collect();

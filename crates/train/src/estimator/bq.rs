@@ -14,7 +14,7 @@ use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
 use serde::{Deserialize, Serialize};
 
-use crate::bounds::{self, MAX_BQ_NOISE};
+use crate::bounds::{self, MAX_BQ_NOISE, MAX_START_SCALE};
 use crate::error::TrainError;
 
 /// The Bayesian-quadrature model of a BPG method (off-bpg, bpg).
@@ -25,6 +25,22 @@ pub struct BqSettings {
     pub bq_model: u8,
     /// Observation-noise variance of the GP, relative to the kernel's mean prior variance.
     pub bq_noise: f64,
+    /// Model the start state (Model 2, parameter exploration): the length-scale of the
+    /// start baseline's kernel, in units of the start distribution's spread (0: off; absent
+    /// in configs written before it existed).
+    #[serde(default)]
+    pub start_kernel: f64,
+    /// The start baseline's prior variance, relative to the constant's.
+    #[serde(default = "default_start_weight")]
+    pub start_weight: f64,
+    /// The length-scale of the gradient's start factor, in the same units (0: the gradient
+    /// is the same at every start).
+    #[serde(default)]
+    pub start_gradient_lengthscale: f64,
+}
+
+fn default_start_weight() -> f64 {
+    1.0
 }
 
 impl Default for BqSettings {
@@ -32,6 +48,9 @@ impl Default for BqSettings {
         BqSettings {
             bq_model: 1,
             bq_noise: 1e-2,
+            start_kernel: 0.0,
+            start_weight: default_start_weight(),
+            start_gradient_lengthscale: 0.0,
         }
     }
 }
@@ -51,7 +70,40 @@ impl BqSettings {
                 "expected 1 or 2",
             ));
         }
-        bounds::positive("--bq-noise", self.bq_noise, MAX_BQ_NOISE)
+        bounds::positive("--bq-noise", self.bq_noise, MAX_BQ_NOISE)?;
+        for (flag, v) in [
+            ("--start-kernel", self.start_kernel),
+            (
+                "--start-gradient-lengthscale",
+                self.start_gradient_lengthscale,
+            ),
+        ] {
+            if v != 0.0 {
+                bounds::positive(flag, v, MAX_START_SCALE)?;
+            }
+        }
+        bounds::positive("--start-weight", self.start_weight, MAX_START_SCALE)?;
+        if self.start_kernel == 0.0 {
+            if self.start_gradient_lengthscale != 0.0 {
+                return Err(TrainError::invalid(
+                    "--start-gradient-lengthscale",
+                    self.start_gradient_lengthscale,
+                    "applies with --start-kernel",
+                ));
+            }
+        } else if self.bq_model != 2 {
+            return Err(TrainError::invalid(
+                "--start-kernel",
+                self.start_kernel,
+                "the start-state quadrature is BPG Model 2: add --bq-model 2",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The quadrature models the start state (`--start-kernel`).
+    pub fn models_starts(&self) -> bool {
+        self.start_kernel > 0.0
     }
 }
 
@@ -66,6 +118,20 @@ pub struct BqArgs {
     /// GP noise variance relative to the kernel's prior scale [default: 0.01].
     #[arg(long, value_name = "VAR")]
     pub bq_noise: Option<f64>,
+    /// Model the start state: the GP gets a start-state baseline whose kernel has this
+    /// length-scale, in units of the start distribution's spread (√ of the total variance),
+    /// and the quadrature integrates over the task's start distribution, so the gradient
+    /// subtracts what the start explains (--bq-model 2, parameter exploration; not with
+    /// --shared-starts or --paired-starts) [default: off].
+    #[arg(long, value_name = "SCALE")]
+    pub start_kernel: Option<f64>,
+    /// The start baseline's prior variance relative to the constant's [default: 1].
+    #[arg(long, value_name = "W")]
+    pub start_weight: Option<f64>,
+    /// Let the gradient itself vary with the start: a start factor of this length-scale
+    /// (same units) on the gradient term [default: off, one gradient for every start].
+    #[arg(long, value_name = "SCALE")]
+    pub start_gradient_lengthscale: Option<f64>,
 }
 
 /// Which model.

@@ -385,6 +385,7 @@ impl Estimator for CmaEs {
                     noise: None,
                     active: false,
                     start_of: None,
+                    start_seed: None,
                 }
             })
             .collect())
@@ -558,6 +559,8 @@ mod tests {
             first_episode: (it * count) as u64,
             seed,
             horizon: 1,
+            start_seeds: &[],
+            task: None,
         }
     }
 

@@ -44,6 +44,14 @@ pub trait MethodConfig {
     fn normalises_features(&self) -> bool {
         false
     }
+    /// The Bayesian quadrature of a BPG method (off-bpg, bpg).
+    fn bq(&self) -> Option<&super::bq::BqSettings> {
+        None
+    }
+    /// Candidate start states per active pick (off-bpg's `--start-pool`; 1 elsewhere).
+    fn start_pool(&self) -> usize {
+        1
+    }
     /// Check every field: lower and upper bounds, and the fields' agreement with each other.
     fn validate(&self) -> Result<(), TrainError>;
     /// The estimator these settings describe (validated settings).

@@ -145,6 +145,10 @@ pub struct Planned {
     /// mirrored pair); None: the episode's own start.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub start_of: Option<usize>,
+    /// Start from the start state of this seed, chosen by the plan (`--start-pool`); None:
+    /// the start the trainer gives the slot.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_seed: Option<u64>,
 }
 
 /// What the estimators keep of one episode (also stored for an interrupted batch).
@@ -164,6 +168,9 @@ pub struct Outcome {
     pub feat_sq: Vec<f64>,
     /// Features of every step (kept only when an estimator asks, e.g. to predict scores).
     pub features: Vec<f64>,
+    /// The episode's start state as a vector (kept only when an estimator models the start).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub start: Vec<f64>,
 }
 
 /// Which per-episode statistics an estimator needs.
@@ -172,6 +179,8 @@ pub struct Needs {
     pub score: bool,
     pub feature_stats: bool,
     pub features: bool,
+    /// The start state's vector ([`Outcome::start`]).
+    pub start: bool,
 }
 
 /// A gradient estimate.
@@ -191,7 +200,7 @@ pub struct Estimate {
 }
 
 /// The context of one plan.
-#[derive(Debug, Clone, Copy)]
+#[derive(Clone, Copy)]
 pub struct PlanCtx<'a> {
     pub policy: &'a PolicyState,
     pub iteration: usize,
@@ -202,6 +211,25 @@ pub struct PlanCtx<'a> {
     pub seed: u64,
     /// Maximum episode length.
     pub horizon: usize,
+    /// The start seed of each slot of the batch, as the trainer would run it without a
+    /// [`Planned::start_seed`] (shared, stratified or one of its own); empty where unknown.
+    pub start_seeds: &'a [u64],
+    /// The task, for the start states of candidate seeds (None where unknown).
+    pub task: Option<&'a dyn crate::task::Task>,
+}
+
+impl std::fmt::Debug for PlanCtx<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PlanCtx")
+            .field("iteration", &self.iteration)
+            .field("count", &self.count)
+            .field("first_episode", &self.first_episode)
+            .field("seed", &self.seed)
+            .field("horizon", &self.horizon)
+            .field("start_seeds", &self.start_seeds)
+            .field("task", &self.task.map(|t| t.name().to_string()))
+            .finish_non_exhaustive()
+    }
 }
 
 /// A policy-gradient estimator.
@@ -361,6 +389,7 @@ pub(crate) fn passive_plan(ctx: &PlanCtx<'_>) -> Vec<Planned> {
                         noise: None,
                         active: false,
                         start_of: None,
+                        start_seed: None,
                     }
                 }
                 Exploration::Action => Planned {
@@ -373,6 +402,7 @@ pub(crate) fn passive_plan(ctx: &PlanCtx<'_>) -> Vec<Planned> {
                     ))),
                     active: false,
                     start_of: None,
+                    start_seed: None,
                 },
             }
         })
@@ -400,6 +430,7 @@ pub(crate) fn active_parameter_plan(p: &PolicyState, picks: Vec<Vec<f64>>) -> Ve
             noise: None,
             active: true,
             start_of: None,
+            start_seed: None,
         })
         .collect()
 }
@@ -550,6 +581,8 @@ mod tests {
             first_episode: (iteration * count) as u64,
             seed: 7,
             horizon: DIMS.horizon,
+            start_seeds: &[],
+            task: None,
         }
     }
 

@@ -4,7 +4,8 @@
 
 use gp_core::{
     ActiveSampler, GaussianMeasure, LinearFisher, ParameterSpaceScore, Pick, QuadraticFisher,
-    Quadrature, SamplerConfig, ScoreMap, ThreeLevelSampler, VarianceObjective, WhitenedModel1,
+    Quadrature, SamplerConfig, ScoreMap, StartModel2, ThreeLevelSampler, VarianceObjective,
+    WhitenedModel1,
 };
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
@@ -12,7 +13,8 @@ use serde::{Deserialize, Serialize};
 use super::bq::BqModel;
 use super::gp;
 use crate::bounds::{
-    self, MAX_SAMPLER_MEMORY, MAX_SAMPLER_STARTS, MAX_SAMPLER_STEPS, MAX_TRUST_REGION,
+    self, MAX_SAMPLER_MEMORY, MAX_SAMPLER_STARTS, MAX_SAMPLER_STEPS, MAX_START_POOL,
+    MAX_TRUST_REGION,
 };
 use crate::error::TrainError;
 
@@ -35,6 +37,13 @@ pub struct SamplerSettings {
     /// Where a pick may lie (absent in configs written before it existed: the box).
     #[serde(default)]
     pub pick_shape: PickShape,
+    /// Candidate start states per pick (with `--start-kernel`; 1: the slot's own start).
+    #[serde(default = "one")]
+    pub start_pool: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// Where the active sampler looks for a pick.
@@ -59,6 +68,7 @@ impl SamplerSettings {
             sampler_tolerance: 0.0,
             sampler_memory: 0,
             pick_shape: PickShape::Box,
+            start_pool: 1,
         }
     }
 
@@ -73,6 +83,7 @@ impl SamplerSettings {
         )?;
         bounds::at_most("--sampler-steps", self.sampler_steps, MAX_SAMPLER_STEPS)?;
         bounds::at_most("--sampler-memory", self.sampler_memory, MAX_SAMPLER_MEMORY)?;
+        bounds::count("--start-pool", self.start_pool, 1, MAX_START_POOL)?;
         if !(self.sampler_tolerance.is_finite() && (0.0..1.0).contains(&self.sampler_tolerance)) {
             return Err(TrainError::invalid(
                 "--sampler-tolerance",
@@ -113,6 +124,11 @@ pub struct SamplerArgs {
     /// unidentified, and the std step is biased) [default: box].
     #[arg(long, value_name = "SHAPE")]
     pub pick_shape: Option<PickShape>,
+    /// Choose each pick's start state too: among N fresh draws from the task's start
+    /// distribution, the one whose (ε, start) pair leaves the gradient the smallest
+    /// posterior variance (with --start-kernel) [default: 1, the slot's own start].
+    #[arg(long, value_name = "N")]
+    pub start_pool: Option<usize>,
 }
 
 /// The sampler of a pick shape over `n` coordinates.
@@ -244,4 +260,37 @@ pub(super) fn pick_sequence<S: ScoreMap + Clone>(
             run_picks(&mut q, design, &sampler, &measure, count, false, rng)
         }
     }
+}
+
+/// Picks on the start-state quadrature `q`, one per slot of `candidates` (each slot's
+/// candidate starts as (seed, start vector)): for each candidate start the sampler finds the
+/// best ε at it, and the (ε, start) pair with the smallest posterior variance joins the design.
+/// Returns each slot's ε and start seed.
+pub(super) fn pick_start_sequence(
+    q: &mut StartModel2,
+    candidates: &[Vec<(u64, Vec<f64>)>],
+    settings: SamplerSettings,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Result<Vec<(Vec<f64>, u64)>, TrainError> {
+    let n = VarianceObjective::dim(q);
+    let sampler = Picker::new(settings, n)?;
+    let measure = GaussianMeasure::standard(n).map_err(gp)?;
+    let mut out = Vec::with_capacity(candidates.len());
+    for slot in candidates {
+        let mut best: Option<(f64, Vec<f64>, usize)> = None;
+        for (j, (_, start)) in slot.iter().enumerate() {
+            q.set_start(start).map_err(gp)?;
+            let pick = sampler.pick(q, &measure, rng)?;
+            if best.as_ref().is_none_or(|b| pick.variance < b.0) {
+                best = Some((pick.variance, pick.x.iter().copied().collect(), j));
+            }
+        }
+        let Some((_, x, j)) = best else {
+            continue;
+        };
+        q.set_start(&slot[j].1).map_err(gp)?;
+        q.add_point(&x).map_err(gp)?;
+        out.push((x, slot[j].0));
+    }
+    Ok(out)
 }

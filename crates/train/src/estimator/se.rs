@@ -338,6 +338,7 @@ impl Estimator for OffBpgSe {
                 noise: None,
                 active: true,
                 start_of: None,
+                start_seed: None,
             });
         }
         Ok(out)
@@ -465,6 +466,8 @@ mod tests {
             first_episode: (iteration * count) as u64,
             seed: 3,
             horizon: 1,
+            start_seeds: &[],
+            task: None,
         };
         let plan = e.plan(&ctx).unwrap();
         let outs: Vec<Outcome> = plan

@@ -33,8 +33,14 @@ fn tiny(out: &Path) -> Vec<String> {
 
 #[test]
 fn bad_flags_fail_and_write_nothing() {
-    let cases: [(&[&str], &str); 7] = [
+    let cases: [(&[&str], &str); 10] = [
         (&["--env", "cartpole"], "cartpole"),
+        (&["--start-kernel", "0.5"], "--bq-model 2"),
+        (
+            &["--bq-model", "2", "--start-kernel", "1", "--shared-starts"],
+            "--start-kernel",
+        ),
+        (&["--start-pool", "4"], "--start-pool"),
         (&["--samples", "0"], "--samples"),
         (&["--method", "sgd"], "sgd"),
         (&["--kl=-1"], "--kl"),
@@ -364,4 +370,47 @@ fn log_max_mib_keeps_the_log_near_its_cap() {
     let flag = text.find("--log-max-mib").expect("the flag in --help");
     assert!(flag > output, "--log-max-mib is under Output");
     std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn the_start_designs_train_end_to_end_on_the_pendulum_and_the_reacher() {
+    for (env, flags) in [
+        (
+            "pendulum",
+            &[
+                "--bq-model",
+                "2",
+                "--start-kernel",
+                "1",
+                "--start-pool",
+                "3",
+            ][..],
+        ),
+        (
+            "reacher",
+            &[
+                "--bq-model",
+                "2",
+                "--start-kernel",
+                "1",
+                "--start-pool",
+                "3",
+            ][..],
+        ),
+        ("reacher", &["--method", "bpg", "--stratified-starts"][..]),
+    ] {
+        let out = scratch(&format!("starts-{env}-{}", flags.len()));
+        let mut args = tiny(&out);
+        let at = args.iter().position(|a| a == "--env").unwrap();
+        args[at + 1] = env.to_string();
+        args.extend(flags.iter().map(|s| s.to_string()));
+        let o = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(o.status.success(), "{env} {flags:?}: {}", stderr(&o));
+        let config = json(&out.join("config.json"));
+        let recorded = &config["method"]["bq"]["start_kernel"];
+        if flags.contains(&"--start-kernel") {
+            assert_eq!(recorded, 1.0, "{config}");
+        }
+        let _ = std::fs::remove_dir_all(&out);
+    }
 }

@@ -355,3 +355,148 @@ fn a_logged_arm7_episode_has_every_geom_and_the_target_and_renders() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Trains the gripper test arm (mesh base and palm) for 10 rollouts, every episode logged, with
+/// `extra` flags; returns the log's path.
+fn gripper_log(name: &str, extra: &[&str]) -> (std::path::PathBuf, std::path::PathBuf) {
+    let dir = scratch("scene", name);
+    let out = dir.join("run");
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/arms/gripper_arm.xml");
+    let mut args = vec![
+        "train",
+        "--env",
+        "reach",
+        "--model",
+        model,
+        "--tip-site",
+        "grip_site",
+        "--budget",
+        "10",
+        "--eval-episodes",
+        "2",
+        "--threshold",
+        "0",
+        "--log-every",
+        "1",
+        "--threads",
+        "1",
+        "-q",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let o = run(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    (dir, out.join("episodes.mcap"))
+}
+
+fn scenes(log: &std::path::Path) -> Vec<fm::SceneUpdate> {
+    let bytes = std::fs::read(log).unwrap();
+    mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "/sim/scene")
+        .map(|m| fm::SceneUpdate::decode(&m.data[..]).unwrap())
+        .collect()
+}
+
+#[test]
+fn a_mesh_arms_log_holds_its_meshes_once_as_tagged_triangle_lists_and_renders_them() {
+    let (dir, log) = gripper_log("gripper-mesh", &[]);
+    let scenes = scenes(&log);
+    assert_eq!(scenes.len(), 1, "the scene once per log");
+    let scene = &scenes[0];
+    sim::init().unwrap();
+    let model = sim::Model::from_xml_path(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/arms/gripper_arm.xml"
+    )))
+    .unwrap();
+    let meshes = model.meshes();
+    let geoms = model.geoms();
+    for (id, geom) in [
+        ("base/visual/base_mesh", "base_mesh"),
+        ("hand/visual/palm_mesh", "palm_mesh"),
+    ] {
+        let e = scene
+            .entities
+            .iter()
+            .find(|e| e.id == id)
+            .unwrap_or_else(|| panic!("no entity {id}"));
+        let g = geoms.iter().find(|g| g.name == geom).unwrap();
+        let mesh = &meshes[g.mesh.unwrap()];
+        assert_eq!(e.frame_id, model.body_names()[g.body]);
+        assert!(e.frame_locked);
+        let tag = |k: &str| {
+            e.metadata
+                .iter()
+                .find(|kv| kv.key == k)
+                .unwrap()
+                .value
+                .clone()
+        };
+        assert_eq!((tag("role"), tag("group")), ("visual".into(), "2".into()));
+        assert_eq!(tag("mesh"), mesh.name);
+        // The compiled mesh, as MuJoCo holds it, at the geom's pose in its body.
+        assert_eq!(e.triangles.len(), 1);
+        let t = &e.triangles[0];
+        let (p, q) = pose(&t.pose);
+        assert!(close(p, g.pos, 1e-12) && (0..4).all(|k| (q[k] - g.quat[k]).abs() < 1e-12));
+        assert_eq!(t.points.len(), mesh.vertices.len());
+        for (a, b) in t.points.iter().zip(&mesh.vertices) {
+            assert_eq!([a.x, a.y, a.z], b.map(f64::from));
+        }
+        let faces: Vec<u32> = mesh.faces.iter().flatten().copied().collect();
+        assert_eq!(t.indices, faces);
+    }
+    // The palm's collision box is a primitive of the hand, tagged as such.
+    let hand = scene.entities.iter().find(|e| e.id == "hand").unwrap();
+    let class = hand
+        .metadata
+        .iter()
+        .find(|kv| kv.key == "class:palm_box")
+        .unwrap();
+    assert_eq!(class.value, "group 3, collision");
+
+    // render-scene draws every triangle in both views.
+    let svg = dir.join("gripper.svg");
+    let o = run(&[
+        "render-scene",
+        log.to_str().unwrap(),
+        "--episode",
+        "last",
+        "--out",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&svg).unwrap();
+    let primitives: usize = scene
+        .entities
+        .iter()
+        .map(|e| e.cylinders.len() + e.spheres.len() + e.cubes.len())
+        .sum();
+    let triangles: usize = meshes.iter().map(|m| m.faces.len()).sum();
+    assert_eq!(triangles, 32 + 12);
+    let shapes = text.matches("<polygon").count() + text.matches("<ellipse").count();
+    assert_eq!(shapes, 2 * (primitives + triangles));
+    let said = String::from_utf8_lossy(&o.stdout).to_string() + &stderr(&o);
+    assert!(said.contains("2 meshes (44 triangles)"), "{said}");
+
+    // --log-primitives-only: the same run without the meshes; the log differs by them only,
+    // once (the steps are the same).
+    let (plain_dir, plain) = gripper_log("gripper-plain", &["--log-primitives-only"]);
+    let plain_scenes = self::scenes(&plain);
+    assert_eq!(plain_scenes.len(), 1);
+    assert!(plain_scenes[0]
+        .entities
+        .iter()
+        .all(|e| e.triangles.is_empty()));
+    assert_eq!(plain_scenes[0].entities.len(), model.body_names().len());
+    let (a, b) = (
+        std::fs::metadata(&log).unwrap().len(),
+        std::fs::metadata(&plain).unwrap().len(),
+    );
+    assert!(b < a && a - b < 4096, "{a} bytes with meshes, {b} without");
+    std::fs::remove_dir_all(&dir).unwrap();
+    std::fs::remove_dir_all(&plain_dir).unwrap();
+}

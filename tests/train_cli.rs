@@ -107,7 +107,8 @@ fn tiny_run_writes_five_files_and_a_readable_mcap_then_refuses_to_overwrite() {
     );
     assert_eq!(curve.lines().count(), 4);
 
-    // the MCAP: every episode summarised, steps of episodes 0, 3, 6, 9, iterations, metadata
+    // the MCAP: every episode summarised, steps of episodes 0, 3, 6, 9, the scene once,
+    // iterations, metadata
     let bytes = std::fs::read(out.join("episodes.mcap")).unwrap();
     let mut topics = std::collections::BTreeMap::<String, usize>::new();
     for m in mcap::MessageStream::new(&bytes).unwrap() {
@@ -116,7 +117,7 @@ fn tiny_run_writes_five_files_and_a_readable_mcap_then_refuses_to_overwrite() {
     }
     assert_eq!(topics.get("/rl/episode"), Some(&10), "{topics:?}");
     assert_eq!(topics.get("/train/iteration"), Some(&2), "{topics:?}");
-    assert_eq!(topics.get("/sim/scene"), Some(&4), "{topics:?}");
+    assert_eq!(topics.get("/sim/scene"), Some(&1), "{topics:?}");
     assert!(
         topics.get("/rl/step").copied().unwrap_or(0) >= 4,
         "{topics:?}"

@@ -102,8 +102,13 @@ pub fn run(args: RenderSceneArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
         let _ = std::fs::remove_file(&tmp);
         return Err(e);
     }
+    let meshes = if image.meshes > 0 {
+        format!(", {} meshes ({} triangles)", image.meshes, image.triangles)
+    } else {
+        String::new()
+    };
     ui.result(&format!(
-        "{}: {} primitives, front and top views",
+        "{}: {} primitives{meshes}, front and top views",
         args.out.display(),
         image.primitives
     ));

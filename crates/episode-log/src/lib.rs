@@ -81,7 +81,7 @@ pub use logger::{
 pub use messages::foxglove_quat;
 pub use render::{render_scene, RenderOptions, SceneImage};
 pub use replay::{ReplayLog, ReplayOptions, ReplayServer};
-pub use scene::{Geom, GeomKind, Pose, Scene};
+pub use scene::{Geom, GeomKind, Mesh, Pose, Scene};
 pub use sink::partial_path;
 
 /// Topic of the body poses.

@@ -99,6 +99,9 @@ pub enum LogFormat {
 /// percentile.
 pub const DEFAULT_STEP_EVERY: u64 = 1;
 
+/// The `scene` entry of the `log_format` record of a log that writes its scene once.
+const SCENE_ONCE: &str = "once";
+
 /// Settings of a log, validated by [`McapLogger::create`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct McapLogConfig {
@@ -125,6 +128,11 @@ pub struct McapLogConfig {
     /// Keep each step's observation in `/rl/step` ([`LogFormat::Packed`]; the joint states and
     /// transforms carry the state, so it is left out by default).
     pub keep_observations: bool,
+    /// Write the scene (`/sim/scene`, meshes included) once, at the first logged episode, and
+    /// again only if a later one brings a different scene ([`LogFormat::Packed`] only; on by
+    /// default). Off: the scene of every logged episode, primitives only, as the logs written
+    /// before meshes were drawn (they are continued that way).
+    pub scene_once: bool,
     /// Soft cap on the file size: each time the file passes 1/2, 3/4, 7/8, ... of it, the
     /// steps of half as many episodes are logged from then on (`log_every` doubles), and a
     /// notice goes to `/log`. Episode summaries are always logged (they alone may pass the
@@ -148,21 +156,33 @@ impl McapLogConfig {
             format: LogFormat::Packed,
             step_every: DEFAULT_STEP_EVERY,
             keep_observations: false,
+            scene_once: true,
         }
+    }
+
+    /// Whether the scene is written once per log ([`Self::scene_once`] in the
+    /// [`LogFormat::Packed`] format).
+    pub fn writes_scene_once(&self) -> bool {
+        self.scene_once && self.format == LogFormat::Packed
     }
 
     /// The `log_format` metadata record of a [`LogFormat::Packed`] log (`None` for the first
     /// format, which has none).
     pub fn format_record(&self) -> Option<BTreeMap<String, String>> {
         (self.format == LogFormat::Packed).then(|| {
-            BTreeMap::from([
+            let mut r = BTreeMap::from([
                 ("format".to_string(), "2".to_string()),
                 ("step_every".to_string(), self.step_every.to_string()),
                 (
                     "observations".to_string(),
                     self.keep_observations.to_string(),
                 ),
-            ])
+            ]);
+            // Logs of the per-episode scene have no `scene` entry.
+            if self.scene_once {
+                r.insert("scene".to_string(), SCENE_ONCE.to_string());
+            }
+            r
         })
     }
 
@@ -170,6 +190,7 @@ impl McapLogConfig {
     fn set_format(&mut self, record: Option<&BTreeMap<String, String>>) -> Result<(), String> {
         let Some(r) = record else {
             self.format = LogFormat::PerStep;
+            self.scene_once = false;
             return Ok(());
         };
         let get = |k: &str| {
@@ -193,6 +214,15 @@ impl McapLogConfig {
             "true" => true,
             "false" => false,
             other => return Err(format!("its observations {other:?} is not true or false")),
+        };
+        self.scene_once = match r.get("scene").map(String::as_str) {
+            None => false,
+            Some(SCENE_ONCE) => true,
+            Some(other) => {
+                return Err(format!(
+                    "its scene {other:?} is not {SCENE_ONCE:?}, the one this version writes"
+                ))
+            }
         };
         Ok(())
     }
@@ -314,6 +344,24 @@ pub struct McapLogger {
     stride: u64,
     /// Fractions of `max_bytes` passed so far (the next threshold is `1 − 2^−(passed+1)`).
     passed: u32,
+    /// The latest scene written ([`McapLogConfig::writes_scene_once`]).
+    scene_sent: Option<SentScene>,
+}
+
+/// A scene written to `/sim/scene`: its stamp and the [`Scene`] it was made of, or for a scene
+/// read back by [`McapLogger::resume`] its encoding (`scene` is `None` until a scene is found
+/// to encode the same).
+struct SentScene {
+    ns: u64,
+    bytes: Vec<u8>,
+    scene: Option<Scene>,
+}
+
+fn encode(msg: &impl foxglove::Encode) -> Vec<u8> {
+    let mut buf = Vec::new();
+    // Encoding into a Vec cannot fail (it grows as needed).
+    let _ = msg.encode(&mut buf);
+    buf
 }
 
 /// The most times the stride doubles (then every 2⁴⁰-th episode: practically none).
@@ -346,6 +394,7 @@ impl McapLogger {
             episodes_with_steps: 0,
             stride: 1,
             passed: 0,
+            scene_sent: None,
         })
     }
 
@@ -432,6 +481,11 @@ impl McapLogger {
         let sink = &mut logger.sink;
         let (mut episodes, mut with_steps) = (0u64, 0u64);
         let (cap, mut passed, mut stride) = (logger.cfg.max_bytes, 0u32, 1u64);
+        let scene_once = logger.cfg.writes_scene_once();
+        // A scene written once: an episode counts as logged when anything of its steps (a
+        // scene, transforms, joints or its steps record) comes before its summary.
+        let mut traced = false;
+        let mut scene_sent = None;
         let end = crate::recover::read_log(prev, |item| {
             use crate::recover::Item;
             match item {
@@ -465,8 +519,28 @@ impl McapLogger {
                             channel.topic
                         )));
                     }
-                    episodes += u64::from(channel.topic == crate::TOPIC_EPISODE);
-                    with_steps += u64::from(channel.topic == crate::TOPIC_SCENE);
+                    let topic = channel.topic.as_str();
+                    episodes += u64::from(topic == crate::TOPIC_EPISODE);
+                    if !scene_once {
+                        with_steps += u64::from(topic == crate::TOPIC_SCENE);
+                    } else if topic == crate::TOPIC_EPISODE {
+                        with_steps += u64::from(std::mem::take(&mut traced));
+                    } else {
+                        traced |= [
+                            crate::TOPIC_SCENE,
+                            crate::TOPIC_TRANSFORMS,
+                            crate::TOPIC_JOINTS,
+                            crate::TOPIC_STEP,
+                        ]
+                        .contains(&topic);
+                    }
+                    if scene_once && topic == crate::TOPIC_SCENE {
+                        scene_sent = Some(SentScene {
+                            ns: log_time,
+                            bytes: data.to_vec(),
+                            scene: None,
+                        });
+                    }
                     sink.write_raw(i, log_time, data);
                     ended = false;
                     if channel.topic == crate::TOPIC_EPISODE {
@@ -513,6 +587,7 @@ impl McapLogger {
         logger.episodes_with_steps = with_steps;
         logger.passed = passed;
         logger.stride = stride;
+        logger.scene_sent = scene_sent;
         Ok(logger)
     }
 
@@ -637,13 +712,7 @@ impl McapLogger {
             packed: PackedSteps::default(),
         };
         if logged {
-            let msg = messages::scene_update(
-                start_ns,
-                &open.frames.names,
-                &scene.geoms,
-                self.cfg.plane_extent_m,
-            );
-            self.sink.write(start_ns, &msg);
+            self.write_scene(start_ns, &open.frames.names, scene);
             if let Some(poses) = reset_poses {
                 if poses.iter().all(|p| finite(&p.pos) && finite(&p.quat)) {
                     let msg = messages::frame_transforms(
@@ -662,6 +731,36 @@ impl McapLogger {
         self.last_episode = Some(episode);
         self.open = Some(open);
         Ok(logged)
+    }
+
+    /// Writes the scene of a logged episode starting at `ns`: always in a log of the per-episode
+    /// scene, else only if it differs from the latest one written.
+    fn write_scene(&mut self, ns: u64, frames: &[String], scene: &Scene) {
+        let extent = self.cfg.plane_extent_m;
+        if !self.cfg.writes_scene_once() {
+            let msg = messages::scene_update(ns, frames, &scene.geoms, None, extent);
+            self.sink.write(ns, &msg);
+            return;
+        }
+        let update =
+            |at| messages::scene_update(at, frames, &scene.geoms, Some(&scene.meshes), extent);
+        if let Some(sent) = &mut self.scene_sent {
+            if sent.scene.as_ref() == Some(scene) {
+                return;
+            }
+            // A scene read back from the log being continued: the same if it encodes the same.
+            if sent.scene.is_none() && encode(&update(sent.ns)) == sent.bytes {
+                sent.scene = Some(scene.clone());
+                return;
+            }
+        }
+        let msg = update(ns);
+        self.sink.write(ns, &msg);
+        self.scene_sent = Some(SentScene {
+            ns,
+            bytes: Vec::new(),
+            scene: Some(scene.clone()),
+        });
     }
 
     /// Logs step `record.t` of the open episode, or only counts it if the episode's steps are

@@ -5,11 +5,11 @@
 
 use foxglove::messages::{
     Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, FrameTransforms, JointState,
-    JointStates, KeyValuePair, Pose as FoxPose, Quaternion, SceneEntity, SceneUpdate,
-    SpherePrimitive, Timestamp, Vector3,
+    JointStates, KeyValuePair, Point3, Pose as FoxPose, Quaternion, SceneEntity, SceneUpdate,
+    SpherePrimitive, Timestamp, TriangleListPrimitive, Vector3,
 };
 
-use crate::scene::{Geom, GeomKind, Pose};
+use crate::scene::{Geom, GeomKind, Mesh, Pose};
 
 /// One environment step (`/rl/step` of the first format, [`crate::LogFormat::PerStep`]).
 #[derive(Clone, Debug, PartialEq, foxglove::Encode)]
@@ -331,44 +331,115 @@ pub(crate) fn joint_states(
     }
 }
 
-/// Heightfields, meshes and unknown kinds are not drawn.
+/// The primitives: heightfields, meshes and unknown kinds are not drawn as one.
 pub(crate) fn drawable(kind: GeomKind) -> bool {
     !matches!(kind, GeomKind::Hfield | GeomKind::Mesh | GeomKind::Other(_))
 }
 
+/// A geom's role: `collision` if it can collide (`contype` or `conaffinity` set), else `visual`.
+pub fn geom_role(g: &Geom) -> &'static str {
+    if g.collides() {
+        "collision"
+    } else {
+        "visual"
+    }
+}
+
 /// One frame-locked entity per body (id and frame = the body's frame name) holding the
 /// primitives of all its geoms, posed in the body frame.
+///
+/// With `meshes` (logs that write their scene once, [`crate::McapLogConfig::scene_once`]), also
+/// every named geom's group and role in its body's metadata (`class:NAME` → `group G,
+/// visual|collision`), and one more frame-locked entity per mesh geom whose mesh is in
+/// `meshes`: id `BODY/ROLE/GEOM` (`GEOM` is the geom's name, `geom<i>` for the i-th geom of the
+/// scene if unnamed), frame the body's, metadata `geom`, `mesh`, `group` and `role`, holding one
+/// `TriangleListPrimitive` posed at the geom's `pos`/`quat` in the body frame: the mesh's
+/// vertices as `points` and its faces as `indices`. Without (logs of the per-episode scene),
+/// the primitives only, as those logs always had them.
 pub(crate) fn scene_update(
     ns: u64,
     frames: &[String],
     geoms: &[Geom],
+    meshes: Option<&[Mesh]>,
     plane_extent: f64,
 ) -> SceneUpdate {
     let ts = timestamp(ns);
+    let entity = |frame: &str, id: String| SceneEntity {
+        timestamp: Some(ts),
+        frame_id: frame.to_string(),
+        id,
+        lifetime: Some(Duration::new(0, 0)),
+        frame_locked: true,
+        ..Default::default()
+    };
     let mut entities: Vec<SceneEntity> = frames
         .iter()
-        .map(|name| SceneEntity {
-            timestamp: Some(ts),
-            frame_id: name.clone(),
-            id: name.clone(),
-            lifetime: Some(Duration::new(0, 0)),
-            frame_locked: true,
-            ..Default::default()
-        })
+        .map(|name| entity(name, name.clone()))
         .collect();
+    let kv = |key: String, value: String| KeyValuePair { key, value };
     for g in geoms.iter().filter(|g| drawable(g.kind)) {
         let e = &mut entities[g.body];
         if !g.name.is_empty() {
-            e.metadata.push(KeyValuePair {
-                key: format!("geom:{}", g.name),
-                value: format!("{:?}", g.kind).to_lowercase(),
-            });
+            e.metadata.push(kv(
+                format!("geom:{}", g.name),
+                format!("{:?}", g.kind).to_lowercase(),
+            ));
+            if meshes.is_some() {
+                e.metadata.push(kv(
+                    format!("class:{}", g.name),
+                    format!("group {}, {}", g.group, geom_role(g)),
+                ));
+            }
         }
         add_geom(e, g, plane_extent);
+    }
+    for (i, g) in geoms.iter().enumerate() {
+        let Some(mesh) = g
+            .mesh
+            .filter(|_| g.kind == GeomKind::Mesh)
+            .and_then(|k| meshes?.get(k))
+        else {
+            continue;
+        };
+        let label = if g.name.is_empty() {
+            format!("geom{i}")
+        } else {
+            g.name.clone()
+        };
+        let role = geom_role(g);
+        let frame = &frames[g.body];
+        let mut e = entity(frame, format!("{frame}/{role}/{label}"));
+        e.metadata = vec![
+            kv("geom".into(), label),
+            kv("mesh".into(), mesh.name.clone()),
+            kv("group".into(), g.group.to_string()),
+            kv("role".into(), role.into()),
+        ];
+        e.triangles.push(triangle_list(g, mesh));
+        entities.push(e);
     }
     SceneUpdate {
         deletions: Vec::new(),
         entities,
+    }
+}
+
+/// A mesh geom as one indexed triangle list in its body frame.
+fn triangle_list(g: &Geom, mesh: &Mesh) -> TriangleListPrimitive {
+    TriangleListPrimitive {
+        pose: fox_pose(g.pos, g.quat),
+        points: mesh
+            .vertices
+            .iter()
+            .map(|v| Point3 {
+                x: f64::from(v[0]),
+                y: f64::from(v[1]),
+                z: f64::from(v[2]),
+            })
+            .collect(),
+        color: color(g.rgba),
+        colors: Vec::new(),
+        indices: mesh.faces.iter().flatten().copied().collect(),
     }
 }
 

@@ -1,7 +1,8 @@
 //! A picture of a logged episode, drawn from the log alone: [`render_scene`].
 //!
-//! Reads the episode's `/sim/scene` (`foxglove.SceneUpdate`: one frame-locked entity per body,
-//! its geoms as cube, sphere and cylinder primitives in the body frame) and `/sim/transforms`
+//! Reads the scene in force for the episode (the latest `/sim/scene`, `foxglove.SceneUpdate`:
+//! frame-locked entities, the geoms as cube, sphere and cylinder primitives and the meshes as
+//! triangle lists, in the body frame) and the episode's `/sim/transforms`
 //! (`foxglove.FrameTransforms`, parent → body, composed up to `world`: world poses and
 //! parent-relative ones both read), poses every primitive in the world at one
 //! moment of the episode and projects it orthographically in two views side by side:
@@ -11,12 +12,18 @@
 //!
 //! A sphere primitive (an ellipsoid in general) projects to the ellipse of its projected shape
 //! matrix; a cylinder (its axis is the primitive's z, as in Foxglove) to the convex hull of its
-//! two end discs; a cube to the hull of its eight corners. Primitives are painted far to near
+//! two end discs; a cube to the hull of its eight corners; each triangle of a triangle list to
+//! itself, shaded by how squarely it faces the view (a list of more than [`MAX_TRIANGLES`]
+//! triangles to the hull of its points). Primitives are painted far to near
 //! (painter's order on their centres, to the micrometre; at equal depth cubes, spheres, then
 //! cylinders, so that a capsule's cylinder covers the inner halves of its end spheres). Painting
 //! by centres is exact for the separate links of an arm and approximate where solids
 //! interpenetrate. Thin slabs (the log's drawing of planes) are drawn but do
 //! not set the picture's extent.
+//!
+//! A logged episode is the run of `/sim/transforms` messages between two episode summaries
+//! (`/rl/episode`) or scenes: a log writes its scene once, or (logs written before meshes were
+//! drawn) once per logged episode.
 //!
 //! The file is read with the crate's own record reader ([`crate::recover`]), one chunk in
 //! memory at a time, so finished logs and logs closed at a sync point (no summary section)
@@ -25,18 +32,22 @@
 use std::f64::consts::PI;
 use std::fmt::Write as _;
 use std::path::Path;
+use std::rc::Rc;
 
 use foxglove::messages as fm;
 use foxglove::Decode;
 
 use crate::error::LogError;
 use crate::recover::{read_log, Item};
-use crate::{ROOT_FRAME, TOPIC_SCENE, TOPIC_TRANSFORMS};
+use crate::{ROOT_FRAME, TOPIC_EPISODE, TOPIC_SCENE, TOPIC_TRANSFORMS};
 
 /// The narrowest view [`render_scene`] draws, in pixels.
 pub const MIN_VIEW_PX: f64 = 50.0;
 /// The widest view [`render_scene`] draws, in pixels (an SVG scales; larger only costs).
 pub const MAX_VIEW_PX: f64 = 10_000.0;
+/// The most triangles of one triangle list drawn one by one; a larger list is drawn as the
+/// outline (convex hull) of its points, so that the picture stays small.
+pub const MAX_TRIANGLES: usize = 2000;
 
 /// What [`render_scene`] draws: which moment of which logged episode, and how large.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -69,6 +80,9 @@ pub struct SceneImage {
     pub svg: String,
     /// Primitives (cubes, spheres, cylinders) drawn in each view.
     pub primitives: usize,
+    /// Triangle lists (meshes) drawn in each view, and their triangles drawn one by one.
+    pub meshes: usize,
+    pub triangles: usize,
     /// The logged episode drawn (0-based among the logged ones).
     pub episode: usize,
     /// Logged episodes (scenes) in the file.
@@ -103,9 +117,12 @@ pub fn render_scene(path: &Path, opts: &RenderOptions) -> Result<SceneImage, Log
         snap.frame,
         snap.frames - 1
     );
+    let count = |f: fn(&Kind) -> bool| snap.solids.iter().filter(|s| f(&s.kind)).count();
     Ok(SceneImage {
         svg: render(&snap, &title, opts.view_px),
-        primitives: snap.solids.len(),
+        primitives: count(|k| matches!(k, Kind::Sphere | Kind::Cylinder | Kind::Cube)),
+        meshes: snap.meshes,
+        triangles: count(|k| *k == Kind::Triangle),
         episode: snap.episode,
         episodes: snap.episodes,
         frame: snap.frame,
@@ -184,10 +201,13 @@ fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
 #[derive(Debug, Clone)]
 struct Solid {
     kind: Kind,
+    /// The pose; of a triangle or a hull, the centroid of its points (no rotation).
     pose: Pose,
     /// Full sizes along the primitive's axes (diameters, edge lengths, cylinder height).
     size: [f64; 3],
     rgba: [f64; 4],
+    /// A triangle's three corners, or the points of a hull, in the world.
+    points: Vec<[f64; 3]>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -195,6 +215,10 @@ enum Kind {
     Sphere,
     Cylinder,
     Cube,
+    /// One triangle of a triangle list.
+    Triangle,
+    /// A triangle list of more than [`MAX_TRIANGLES`] drawn as its outline.
+    Hull,
 }
 
 impl Solid {
@@ -215,9 +239,11 @@ struct Snapshot {
     frames: usize,
     /// Which update is drawn.
     frame: usize,
-    /// Scenes (logged episodes) in the file, and which one is drawn.
+    /// Logged episodes in the file, and which one is drawn.
     episodes: usize,
     episode: usize,
+    /// Triangle lists drawn.
+    meshes: usize,
 }
 
 fn color(c: Option<&fm::Color>) -> [f64; 4] {
@@ -242,12 +268,25 @@ fn snapshot(
     episode: Option<usize>,
     frame: Option<usize>,
 ) -> Result<Snapshot, LogError> {
-    let mut scenes = 0usize;
-    // The chosen episode's scene and its pose updates in log order (log time, payload); with
-    // `episode` None, those of the latest scene so far.
-    let mut scene: Option<Vec<u8>> = None;
-    let mut updates: Vec<(u64, Vec<u8>)> = Vec::new();
-    let mut in_episode = false;
+    // Logged episodes so far; the scene in force (the latest); the transforms of the episode
+    // being read, with the scene in force when it began; the chosen episode's (with `episode`
+    // None, the latest so far).
+    let mut episodes = 0usize;
+    let mut any_scene = false;
+    let mut scene_now: Option<Rc<Vec<u8>>> = None;
+    let mut group: Vec<(u64, Vec<u8>)> = Vec::new();
+    let mut group_scene: Option<Rc<Vec<u8>>> = None;
+    let mut chosen: Option<(Option<Rc<Vec<u8>>>, Vec<(u64, Vec<u8>)>)> = None;
+    let mut close = |group: &mut Vec<(u64, Vec<u8>)>, group_scene: &mut Option<Rc<Vec<u8>>>| {
+        if group.is_empty() {
+            return;
+        }
+        if episode.is_none_or(|k| k == episodes) {
+            chosen = Some((group_scene.take(), std::mem::take(group)));
+        }
+        group.clear();
+        episodes += 1;
+    };
     read_log(path, |item| {
         let Item::Message {
             channel,
@@ -259,31 +298,42 @@ fn snapshot(
         };
         match channel.topic.as_str() {
             TOPIC_SCENE => {
-                in_episode = episode.is_none_or(|k| k == scenes);
-                if in_episode {
-                    scene = Some(data.to_vec());
-                    updates.clear();
-                }
-                scenes += 1;
+                close(&mut group, &mut group_scene);
+                scene_now = Some(Rc::new(data.to_vec()));
+                any_scene = true;
             }
-            TOPIC_TRANSFORMS if in_episode => updates.push((log_time, data.to_vec())),
+            TOPIC_EPISODE => close(&mut group, &mut group_scene),
+            TOPIC_TRANSFORMS => {
+                if group.is_empty() {
+                    group_scene = scene_now.clone();
+                }
+                group.push((log_time, data.to_vec()));
+            }
             _ => {}
         }
         Ok(())
     })?;
-    let Some(scene) = scene else {
-        if scenes == 0 {
+    close(&mut group, &mut group_scene);
+    let Some((scene, updates)) = chosen else {
+        if !any_scene {
             return Err(unreadable(
                 path,
                 format!("it has no {TOPIC_SCENE} message (was any episode logged? see train --log-every)"),
             ));
         }
+        if episodes == 0 {
+            return Err(unreadable(
+                path,
+                format!("no logged episode has a {TOPIC_TRANSFORMS} message"),
+            ));
+        }
         return Err(LogError::NoSuchEpisode {
             path: path.to_path_buf(),
             episode: episode.unwrap_or(0),
-            episodes: scenes,
+            episodes,
         });
     };
+    let scenes = episodes;
     let episode = episode.unwrap_or(scenes - 1);
     let decode_err = |topic| {
         move |source| LogError::Decode {
@@ -291,6 +341,12 @@ fn snapshot(
             topic,
             source,
         }
+    };
+    let Some(scene) = scene else {
+        return Err(unreadable(
+            path,
+            format!("logged episode {episode} has transforms before any {TOPIC_SCENE} message"),
+        ));
     };
     let scene = fm::SceneUpdate::decode(&scene[..]).map_err(decode_err(TOPIC_SCENE))?;
     // Transforms logged at the same time are one pose update.
@@ -301,12 +357,6 @@ fn snapshot(
             Some((last, list)) if last == time => list.extend(t.transforms),
             _ => poses.push((*time, t.transforms)),
         }
-    }
-    if poses.is_empty() {
-        return Err(unreadable(
-            path,
-            format!("logged episode {episode} has no {TOPIC_TRANSFORMS} message"),
-        ));
     }
     let last = poses.len() - 1;
     let frame = frame.unwrap_or(last).min(last);
@@ -349,6 +399,7 @@ fn snapshot(
                 pose: frame_pose.then(&Pose::from_fox(pose)),
                 size,
                 rgba: color(c),
+                points: Vec::new(),
             })
         };
         for s in &e.spheres {
@@ -376,10 +427,29 @@ fn snapshot(
             );
         }
     }
+    let mut meshes = 0;
+    for e in &scene.entities {
+        for t in &e.triangles {
+            let frame_pose = if e.frame_id == ROOT_FRAME || e.frame_id.is_empty() {
+                Pose::IDENTITY
+            } else {
+                match bodies.get(&e.frame_id) {
+                    Some(p) => *p,
+                    None => continue,
+                }
+            };
+            let pose = frame_pose.then(&Pose::from_fox(t.pose.as_ref()));
+            if add_triangles(&mut solids, &pose, t) {
+                meshes += 1;
+            }
+        }
+    }
     if solids.is_empty() {
         return Err(unreadable(
             path,
-            format!("the scene of episode {episode} has no sphere, cylinder or cube to draw"),
+            format!(
+                "the scene of episode {episode} has no sphere, cylinder, cube or triangle to draw"
+            ),
         ));
     }
     Ok(Snapshot {
@@ -388,7 +458,72 @@ fn snapshot(
         frame,
         episodes: scenes,
         episode,
+        meshes,
     })
+}
+
+/// Adds the triangles of a triangle list posed at `pose` in the world (each its own solid, or
+/// past [`MAX_TRIANGLES`] one hull of its points); returns whether it drew anything. Indices
+/// out of range and a last incomplete triple are skipped.
+fn add_triangles(solids: &mut Vec<Solid>, pose: &Pose, t: &fm::TriangleListPrimitive) -> bool {
+    let world: Vec<[f64; 3]> = t
+        .points
+        .iter()
+        .map(|p| {
+            pose.then(&Pose {
+                p: [p.x, p.y, p.z],
+                q: Pose::IDENTITY.q,
+            })
+            .p
+        })
+        .filter(|p| p.iter().all(|x| x.is_finite()))
+        .collect();
+    if world.len() != t.points.len() {
+        return false;
+    }
+    let triples: Vec<[usize; 3]> = if t.indices.is_empty() {
+        (0..world.len() / 3)
+            .map(|k| [3 * k, 3 * k + 1, 3 * k + 2])
+            .collect()
+    } else {
+        t.indices
+            .chunks_exact(3)
+            .map(|c| [c[0] as usize, c[1] as usize, c[2] as usize])
+            .filter(|c| c.iter().all(|&i| i < world.len()))
+            .collect()
+    };
+    if triples.is_empty() {
+        return false;
+    }
+    let rgba = color(t.color.as_ref());
+    let centroid = |pts: &[[f64; 3]]| {
+        let n = pts.len() as f64;
+        let mut c = [0.0; 3];
+        for p in pts {
+            for k in 0..3 {
+                c[k] += p[k] / n;
+            }
+        }
+        Pose {
+            p: c,
+            q: Pose::IDENTITY.q,
+        }
+    };
+    let solid = |kind, points: Vec<[f64; 3]>| Solid {
+        kind,
+        pose: centroid(&points),
+        size: [0.0; 3],
+        rgba,
+        points,
+    };
+    if triples.len() > MAX_TRIANGLES {
+        solids.push(solid(Kind::Hull, world));
+    } else {
+        for c in triples {
+            solids.push(solid(Kind::Triangle, c.map(|i| world[i]).to_vec()));
+        }
+    }
+    true
 }
 
 /// The world pose of `frame` through the chain of its parents' transforms; `None` when the
@@ -465,6 +600,8 @@ fn outline(v: &View, s: &Solid) -> Outline {
         project(v, w)
     };
     match s.kind {
+        Kind::Triangle => Outline::Polygon(s.points.iter().map(|&p| project(v, p)).collect()),
+        Kind::Hull => Outline::Polygon(hull(s.points.iter().map(|&p| project(v, p)).collect())),
         Kind::Sphere => {
             // The ellipsoid x = p + R diag(a) u, |u| = 1 projects to the ellipse with shape
             // matrix S = P R diag(a²) Rᵀ Pᵀ; its semi-axes are √eigenvalues.
@@ -566,6 +703,23 @@ fn bounds(o: &Outline) -> [f64; 4] {
     }
 }
 
+/// |cos| of the angle between a triangle's normal and the view's depth axis (0 edge-on).
+fn facing(v: &View, p: &[[f64; 3]]) -> f64 {
+    let d = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let (a, b) = (d(p[1], p[0]), d(p[2], p[0]));
+    let n = [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ];
+    let len = dot(n, n).sqrt();
+    if len > 0.0 {
+        (dot(n, v.toward) / len).abs()
+    } else {
+        0.0
+    }
+}
+
 fn rgb(c: [f64; 4], shade: f64) -> String {
     let ch = |x: f64| ((x * shade).clamp(0.0, 1.0) * 255.0).round() as u8;
     format!("#{:02x}{:02x}{:02x}", ch(c[0]), ch(c[1]), ch(c[2]))
@@ -585,9 +739,10 @@ fn render(snap: &Snapshot, title: &str, view_px: f64) -> String {
             // Far to near; at equal depth (a capsule's cylinder and caps) boxes, then spheres,
             // then cylinders, so a cylinder covers the inner halves of its caps.
             let rank = |s: &Solid| match s.kind {
-                Kind::Cube => 0,
-                Kind::Sphere => 1,
-                Kind::Cylinder => 2,
+                Kind::Hull | Kind::Triangle => 0,
+                Kind::Cube => 1,
+                Kind::Sphere => 2,
+                Kind::Cylinder => 3,
             };
             o.sort_by(|a, b| {
                 let (da, db) = ((a.0 * 1e6).round(), (b.0 * 1e6).round());
@@ -674,8 +829,13 @@ fn render(snap: &Snapshot, title: &str, view_px: f64) -> String {
         );
         let _ = writeln!(svg, r##"<g clip-path="url(#v{i})">"##);
         for (_, s, o) in per_view {
-            let fill = rgb(s.rgba, 1.0);
-            let stroke = rgb(s.rgba, 0.6);
+            // A triangle is shaded by how squarely it faces the viewer.
+            let shade = match s.kind {
+                Kind::Triangle => 0.55 + 0.45 * facing(v, &s.points),
+                _ => 1.0,
+            };
+            let fill = rgb(s.rgba, shade);
+            let stroke = rgb(s.rgba, 0.6 * shade);
             let opacity = s.rgba[3].clamp(0.05, 1.0);
             match o {
                 Outline::Polygon(p) => {
@@ -759,6 +919,7 @@ mod tests {
             },
             size: [0.1, 0.1, 0.4],
             rgba: [1.0; 4],
+            points: Vec::new(),
         };
         let front = bounds(&outline(&FRONT, &s));
         let want = [0.0, -0.05, 0.4, 0.05];
@@ -787,6 +948,7 @@ mod tests {
             },
             size: [0.6, 0.2, 0.4],
             rgba: [1.0; 4],
+            points: Vec::new(),
         };
         let b = bounds(&outline(&TOP, &s));
         let want = [0.9, 1.7, 1.1, 2.3];

@@ -11,10 +11,11 @@
 //!   confirms a seek to `t` (a playback state with `did_seek`) goes out before any message
 //!   that follows it (nothing is sent for [`SEEK_GRACE`] after it: the SDK's sender may take a
 //!   data message before a control message queued earlier); then the server *backfills*, as Foxglove's own file player does: it sends
-//!   the latest message at or before `t` of every topic, and for `/sim/transforms` every
-//!   message since the latest `/sim/scene` at or before `t` (transforms are sent only for the
-//!   frames that moved), so that a client has the scene and every body's pose at `t` before
-//!   playback goes on with the first message logged after `t`;
+//!   the latest message at or before `t` of every topic (the scene, which a log writes once,
+//!   included), and for `/sim/transforms` every message since the start of the latest logged
+//!   episode at or before `t` (transforms are sent only for the frames that moved), so that a
+//!   client has the scene and every body's pose at `t` before playback goes on with the first
+//!   message logged after `t`;
 //! - a client that connects receives the playback state (playing or paused) at once;
 //! - the server broadcasts its current time while playing and a playback state (`Ended`) when
 //!   the log is exhausted; `Play` after the end starts again from the beginning;
@@ -162,6 +163,14 @@ impl ReplayLog {
         self.messages
     }
 
+    /// The topic of a channel id (as in [`LoggedMessage::channel`]).
+    pub fn topic(&self, channel: u16) -> Option<&str> {
+        self.summary
+            .channels
+            .get(&channel)
+            .map(|c| c.topic.as_str())
+    }
+
     /// Topics of the file, sorted.
     pub fn topics(&self) -> Vec<String> {
         let mut t: Vec<String> = self
@@ -216,8 +225,10 @@ impl ReplayLog {
     }
 
     /// What a seek to `t` sends before playback goes on: the latest message at or before `t`
-    /// of every channel, and every `/sim/transforms` message since the latest `/sim/scene` at
-    /// or before `t`, in log-time order.
+    /// of every channel, and instead of the latest `/sim/transforms` every one since the start
+    /// of the latest logged episode at or before `t` (the first transforms after an episode
+    /// summary or a scene: an episode's first transforms place every body), in log-time order.
+    /// Chunks whose message index lists none of the channels still looked for are not read.
     pub fn backfill(&self, t: u64) -> Result<Vec<LoggedMessage>, LogError> {
         let id_of = |topic: &str| {
             self.summary
@@ -226,38 +237,51 @@ impl ReplayLog {
                 .find(|(_, c)| c.topic == topic)
                 .map(|(id, _)| *id)
         };
-        let (scene, transforms) = (id_of(crate::TOPIC_SCENE), id_of(crate::TOPIC_TRANSFORMS));
-        let channels = self.summary.channels.len();
+        let (scene, transforms, episode) = (
+            id_of(crate::TOPIC_SCENE),
+            id_of(crate::TOPIC_TRANSFORMS),
+            id_of(crate::TOPIC_EPISODE),
+        );
+        let others = self.summary.channels.len() - usize::from(transforms.is_some());
         // Each with its place in the file (chunk, index), to keep file order at equal times.
         let mut latest: HashMap<u16, (usize, usize, LoggedMessage)> = HashMap::new();
         let mut poses: Vec<(usize, usize, LoggedMessage)> = Vec::new();
-        let mut scene_found = scene.is_none();
+        // Whether the start of the episode's transforms is found.
+        let mut poses_done = transforms.is_none();
+        let wanted = |latest: &HashMap<u16, _>, poses_done: bool, ch: u16| {
+            !latest.contains_key(&ch)
+                || (!poses_done && [transforms, scene, episode].contains(&Some(ch)))
+        };
         // Back from the last chunk that starts at or before `t` until every channel has its
-        // latest message and the scene is found.
+        // latest message and the episode's first transforms are found.
         let last = self.chunks.partition_point(|c| c.message_start_time <= t);
         for i in (0..last).rev() {
+            let index = &self.chunks[i].message_index_offsets;
+            if !index.is_empty() && !index.keys().any(|&ch| wanted(&latest, poses_done, ch)) {
+                continue;
+            }
             let msgs = self.chunk(i)?;
             for (j, m) in msgs.into_iter().enumerate().rev() {
                 if m.log_time > t {
                     continue;
                 }
-                if Some(m.channel) == transforms && !scene_found {
-                    poses.push((i, j, m.clone()));
+                if Some(m.channel) == transforms {
+                    if !poses_done {
+                        poses.push((i, j, m));
+                    }
+                    continue;
                 }
-                if Some(m.channel) == scene && !scene_found {
-                    scene_found = true;
+                if !poses_done
+                    && (Some(m.channel) == scene
+                        || (Some(m.channel) == episode && !poses.is_empty()))
+                {
+                    poses_done = true;
                 }
-                if Some(m.channel) != transforms || scene_found {
-                    latest.entry(m.channel).or_insert((i, j, m));
-                }
+                latest.entry(m.channel).or_insert((i, j, m));
             }
-            if scene_found && latest.len() == channels {
+            if poses_done && latest.len() == others {
                 break;
             }
-        }
-        if let Some(tf) = transforms {
-            // The transforms since the scene stand for the latest one.
-            latest.remove(&tf);
         }
         let mut out: Vec<(usize, usize, LoggedMessage)> =
             latest.into_values().chain(poses).collect();

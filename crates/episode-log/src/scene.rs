@@ -8,8 +8,11 @@ use crate::error::LogError;
 pub use sim::BodyPose as Pose;
 /// One MuJoCo geom, in MuJoCo's conventions (sizes are half-sizes and radii).
 pub use sim::GeomInfo as Geom;
-/// Geometry kinds, as MuJoCo's `mjtGeom`. Heightfields, meshes and unknown kinds are not drawn.
+/// Geometry kinds, as MuJoCo's `mjtGeom`. Heightfields and unknown kinds are not drawn; a mesh
+/// is drawn from its [`Scene::meshes`] entry.
 pub use sim::GeomKind;
+/// A compiled mesh: vertices in the mesh frame and triangles (MuJoCo's `mesh_vert`, `mesh_face`).
+pub use sim::MeshData as Mesh;
 
 /// What a model looks like: its bodies (frames) and the geoms attached to them.
 #[derive(Clone, Debug, PartialEq, Default)]
@@ -29,6 +32,9 @@ pub struct Scene {
     /// Bodies rigidly fixed to their parent (no joint, not mocap), in scene order: their
     /// transform is sent once per logged episode. Empty: none.
     pub fixed: Vec<bool>,
+    /// The meshes that mesh geoms name ([`Geom::mesh`] indexes this list). A mesh geom whose
+    /// mesh is not here is not drawn.
+    pub meshes: Vec<Mesh>,
 }
 
 pub(crate) fn frame_name(i: usize, name: &str) -> String {
@@ -89,6 +95,21 @@ pub(crate) fn validate_scene(
                 "{label} has quaternion {:?} (w,x,y,z) of norm {}; expected a unit quaternion",
                 g.quat,
                 n2.sqrt()
+            )));
+        }
+    }
+    for (k, m) in scene.meshes.iter().enumerate() {
+        if !m.vertices.iter().all(|v| v.iter().all(|x| x.is_finite())) {
+            return Err(bad(format!(
+                "mesh {k} ({:?}) has a non-finite vertex",
+                m.name
+            )));
+        }
+        let nv = m.vertices.len();
+        if let Some(f) = m.faces.iter().find(|f| f.iter().any(|&i| i as usize >= nv)) {
+            return Err(bad(format!(
+                "mesh {k} ({:?}) has face {f:?} but {nv} vertices",
+                m.name
             )));
         }
     }

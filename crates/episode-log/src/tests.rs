@@ -163,6 +163,7 @@ fn two_body_scene() -> Scene {
         joints: Vec::new(),
         parents: Vec::new(),
         fixed: Vec::new(),
+        meshes: Vec::new(),
         bodies: vec!["world".into(), "arm".into(), "target".into()],
         geoms: vec![
             Geom {
@@ -173,6 +174,10 @@ fn two_body_scene() -> Scene {
                 pos: [0.0; 3],
                 quat: [1.0, 0.0, 0.0, 0.0],
                 rgba: [0.9, 0.9, 0.9, 1.0],
+                group: 0,
+                contype: 1,
+                conaffinity: 1,
+                mesh: None,
             },
             Geom {
                 name: "post".into(),
@@ -182,6 +187,10 @@ fn two_body_scene() -> Scene {
                 pos: [0.0, 0.0, 0.03],
                 quat: [1.0, 0.0, 0.0, 0.0],
                 rgba: [0.2, 0.2, 0.2, 1.0],
+                group: 0,
+                contype: 1,
+                conaffinity: 1,
+                mesh: None,
             },
             Geom {
                 name: "link".into(),
@@ -191,6 +200,10 @@ fn two_body_scene() -> Scene {
                 pos: [0.05, 0.0, 0.0],
                 quat: [s, 0.0, s, 0.0],
                 rgba: [0.0, 0.4, 0.6, 1.0],
+                group: 0,
+                contype: 1,
+                conaffinity: 1,
+                mesh: None,
             },
             Geom {
                 name: "".into(),
@@ -200,6 +213,10 @@ fn two_body_scene() -> Scene {
                 pos: [0.0; 3],
                 quat: [1.0, 0.0, 0.0, 0.0],
                 rgba: [0.5, 0.5, 0.5, 1.0],
+                group: 0,
+                contype: 1,
+                conaffinity: 1,
+                mesh: None,
             },
             Geom {
                 name: "target".into(),
@@ -209,6 +226,10 @@ fn two_body_scene() -> Scene {
                 pos: [0.0; 3],
                 quat: [1.0, 0.0, 0.0, 0.0],
                 rgba: [0.9, 0.2, 0.2, 1.0],
+                group: 0,
+                contype: 1,
+                conaffinity: 1,
+                mesh: None,
             },
         ],
     }
@@ -399,7 +420,7 @@ fn channels_schemas_summary_indexes_and_metadata() {
     // Counts: episodes 0, 2, 4 logged (log_every 2); 7 steps + reset pose each.
     let msgs = read_messages(&bytes);
     assert_eq!(count(&msgs, TOPIC_TRANSFORMS), 3 * 8);
-    assert_eq!(count(&msgs, TOPIC_SCENE), 3);
+    assert_eq!(count(&msgs, TOPIC_SCENE), 1, "the scene once per log");
     assert_eq!(count(&msgs, TOPIC_STEP), 3, "one per logged episode");
     assert_eq!(count(&msgs, TOPIC_EPISODE), 5);
     assert_eq!(count(&msgs, TOPIC_ITERATION), 2);
@@ -929,7 +950,7 @@ fn write_reacher_like(path: &Path, log_every: u64, episodes: u64) -> McapLogStat
 }
 
 /// Size per 1000 reacher-like episodes (the figures in docs/mcap.md):
-/// `cargo test -p train --release mcap_log::tests::size_per_1000_episodes -- --nocapture`.
+/// `cargo test -p episode-log --release tests::size_per_1000_episodes -- --nocapture`.
 #[test]
 fn size_per_1000_episodes() {
     let dir = TempDir::new("size");
@@ -945,7 +966,7 @@ fn size_per_1000_episodes() {
     assert_eq!(all.messages[TOPIC_STEP], 1000, "one per logged episode");
     assert_eq!(tenth.messages[TOPIC_STEP], 100);
     assert_eq!(tenth.messages[TOPIC_EPISODE], 1000);
-    assert_eq!(tenth.messages[TOPIC_SCENE], 100);
+    assert_eq!(tenth.messages[TOPIC_SCENE], 1, "the scene once per log");
     // Steps dominate: a tenth of them costs well under a quarter of the bytes.
     assert!(
         tenth.bytes * 4 < all.bytes,
@@ -1599,6 +1620,7 @@ fn pose_error_per_step_rate() {
         states: Vec<(u64, BTreeMap<String, [f64; 3]>)>,
     }
     let mut eps: Vec<Ep> = Vec::new();
+    let mut next = true;
     let mut latest: BTreeMap<String, (String, Pose)> = BTreeMap::new();
     let world = |latest: &BTreeMap<String, (String, Pose)>| {
         let mut out = BTreeMap::new();
@@ -1637,16 +1659,19 @@ fn pose_error_per_step_rate() {
             return Ok(());
         };
         match channel.topic.as_str() {
-            TOPIC_SCENE => {
-                latest.clear();
-                eps.push(Ep {
-                    start: log_time,
-                    dt: 0,
-                    len: 0,
-                    states: Vec::new(),
-                });
-            }
+            // An episode's transforms start after the previous one's summary (or its scene, in
+            // logs that write one per episode); its first is stamped at its start.
+            TOPIC_SCENE | TOPIC_EPISODE => next = true,
             TOPIC_TRANSFORMS => {
+                if std::mem::take(&mut next) {
+                    latest.clear();
+                    eps.push(Ep {
+                        start: log_time,
+                        dt: 0,
+                        len: 0,
+                        states: Vec::new(),
+                    });
+                }
                 for t in fm::FrameTransforms::decode(data).unwrap().transforms {
                     let (p, q) = (t.translation.unwrap(), t.rotation.unwrap());
                     let pose = Pose {
@@ -1792,6 +1817,10 @@ fn chain_scene() -> Scene {
         pos: [0.0; 3],
         quat: [1.0, 0.0, 0.0, 0.0],
         rgba: [0.5, 0.5, 0.5, 1.0],
+        group: 0,
+        contype: 1,
+        conaffinity: 1,
+        mesh: None,
     };
     Scene {
         bodies: vec!["world".into(), "arm".into(), "tip".into(), "target".into()],
@@ -1799,6 +1828,7 @@ fn chain_scene() -> Scene {
         joints: vec!["hinge".into()],
         parents: vec![0, 0, 1, 0],
         fixed: vec![false, false, true, false],
+        meshes: Vec::new(),
     }
 }
 
@@ -2050,4 +2080,301 @@ fn a_log_of_the_first_format_continues_in_it() {
         std::fs::read(&path).unwrap() == expect,
         "resumed first-format log differs"
     );
+}
+
+/// [`two_body_scene`] with a tetrahedron drawn on the arm (a named visual mesh, group 2) and
+/// the same tetrahedron colliding on the world (an unnamed collision mesh, group 3).
+fn mesh_scene() -> Scene {
+    let mut scene = two_body_scene();
+    scene.joints = vec!["hinge".into()];
+    let mesh = |name: &str, body, group, collide: bool, pos| Geom {
+        name: name.into(),
+        body,
+        kind: GeomKind::Mesh,
+        size: [0.05; 3],
+        pos,
+        quat: quat_z(0.3),
+        rgba: [0.2, 0.6, 0.3, 1.0],
+        group,
+        contype: i32::from(collide),
+        conaffinity: i32::from(collide),
+        mesh: Some(0),
+    };
+    scene
+        .geoms
+        .push(mesh("shell", 1, 2, false, [0.02, 0.0, 0.01]));
+    scene.geoms.push(mesh("", 0, 3, true, [0.0, 0.1, 0.0]));
+    scene.meshes = vec![Mesh {
+        name: "tetra".into(),
+        vertices: vec![
+            [0.0, 0.0, 0.0],
+            [0.05, 0.0, 0.0],
+            [0.0, 0.05, 0.0],
+            [0.0, 0.0, 0.05],
+        ],
+        faces: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+    }];
+    scene
+}
+
+/// Episodes `range` of [`mesh_scene`] (as [`log_episodes`], which they follow step for step).
+fn mesh_episodes(log: &mut McapLogger, range: std::ops::Range<u64>, len: usize, scene: &Scene) {
+    for e in range {
+        log.begin_episode(e, scene, Some(&poses(e, 0))).unwrap();
+        for t in 0..len {
+            log.step(&StepRecord {
+                t,
+                observation: &[t as f64],
+                action: &[0.5, -0.5],
+                reward: -0.1 * t as f64,
+                poses: &poses(e, t + 1),
+                joint_positions: &[0.1 * t as f64],
+                joint_velocities: &[e as f64],
+                joint_efforts: &[-0.5],
+            })
+            .unwrap();
+        }
+        log.end_episode(&summary(e, len)).unwrap();
+        if e % 2 == 1 {
+            log.end_chunk().unwrap();
+        }
+    }
+}
+
+#[test]
+fn mesh_geoms_are_tagged_triangle_lists_in_a_scene_written_once_per_log() {
+    let dir = TempDir::new("mesh");
+    let (n, len) = (6u64, 4usize);
+    let scene = mesh_scene();
+    let full = dir.path().join("full.mcap");
+    let mut log = McapLogger::create(&full, config(1)).unwrap();
+    mesh_episodes(&mut log, 0..n, len, &scene);
+    let stats = log.finish().unwrap();
+    assert_eq!((stats.episodes, stats.episodes_with_steps), (n, n));
+    let expect = std::fs::read(&full).unwrap();
+    let msgs = read_messages(&expect);
+    assert_eq!(count(&msgs, TOPIC_SCENE), 1, "once per log");
+    assert_eq!(count(&msgs, TOPIC_EPISODE), n as usize);
+    let s = &msgs.iter().find(|m| m.topic == TOPIC_SCENE).unwrap();
+    assert_eq!(s.log_time, 0, "at the first logged episode's start");
+    let entities = s.json["entities"].as_array().unwrap();
+    let entity = |id: &str| {
+        entities
+            .iter()
+            .find(|e| e["id"] == id)
+            .unwrap_or_else(|| panic!("no entity {id} in {entities:?}"))
+    };
+    let meta = |e: &Value, k: &str| -> String {
+        e["metadata"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|kv| kv["key"] == k)
+            .map(|kv| kv["value"].as_str().unwrap().to_string())
+            .unwrap_or_default()
+    };
+    // The visual mesh: its own entity in its body's frame, tagged in id and metadata.
+    let shell = entity("arm/visual/shell");
+    assert_eq!(shell["frame_id"], "arm");
+    assert_eq!(shell["frame_locked"], true);
+    for (k, v) in [
+        ("geom", "shell"),
+        ("mesh", "tetra"),
+        ("group", "2"),
+        ("role", "visual"),
+    ] {
+        assert_eq!(meta(shell, k), v, "{k}");
+    }
+    let tri = &shell["triangles"][0];
+    assert_eq!(tri["points"].as_array().unwrap().len(), 4);
+    // The vertices as MuJoCo holds them, in single precision.
+    assert!(close(&tri["points"][1], [f64::from(0.05f32), 0.0, 0.0]));
+    let indices: Vec<u64> = tri["indices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| i.as_u64().unwrap())
+        .collect();
+    assert_eq!(indices, [0, 2, 1, 0, 1, 3, 0, 3, 2, 1, 2, 3]);
+    // Posed like the primitives: the geom's pos and quat in the body frame.
+    assert!(close(&tri["pose"]["position"], [0.02, 0.0, 0.01]));
+    let q = quat_z(0.3);
+    assert!((tri["pose"]["orientation"]["w"].as_f64().unwrap() - q[0]).abs() < 1e-12);
+    assert!((tri["pose"]["orientation"]["z"].as_f64().unwrap() - q[3]).abs() < 1e-12);
+    assert!((tri["color"]["g"].as_f64().unwrap() - 0.6).abs() < 1e-6);
+    // The collision mesh, unnamed: named after its place in the scene.
+    let hull = entity("world/collision/geom6");
+    assert_eq!(
+        (meta(hull, "role"), meta(hull, "group")),
+        ("collision".into(), "3".into())
+    );
+    // The primitives stay in their body's entity, with their group and role.
+    let world = entity("world");
+    assert_eq!(meta(world, "geom:post"), "box");
+    assert_eq!(meta(world, "class:post"), "group 0, collision");
+    assert!(world["triangles"].as_array().unwrap().is_empty());
+    assert_eq!(entity("arm")["cylinders"].as_array().unwrap().len(), 2);
+
+    // A stop after episode 3 and a resume: the same bytes, still one scene.
+    let path = dir.path().join("stop.mcap");
+    let mut log = McapLogger::create(&path, config(1)).unwrap();
+    mesh_episodes(&mut log, 0..4, len, &scene);
+    let clock = log.next_episode_ns();
+    log.finish().unwrap();
+    let prev = dir.path().join("stop-prev.mcap");
+    std::fs::rename(&path, &prev).unwrap();
+    let mut cfg = config(1);
+    cfg.start_time_ns = clock;
+    let mut log = McapLogger::resume(&path, cfg, &prev, true).unwrap();
+    mesh_episodes(&mut log, 4..n, len, &scene);
+    let resumed = log.finish().unwrap();
+    assert_eq!(resumed.episodes_with_steps, n);
+    assert!(std::fs::read(&path).unwrap() == expect, "stop + resume");
+
+    // A scene that changes is written again, at the episode that brings it.
+    let path = dir.path().join("changed.mcap");
+    let mut log = McapLogger::create(&path, config(1)).unwrap();
+    mesh_episodes(&mut log, 0..2, len, &scene);
+    let mut moved = scene.clone();
+    moved.meshes[0].vertices[3] = [0.0, 0.0, 0.08];
+    mesh_episodes(&mut log, 2..4, len, &moved);
+    log.finish().unwrap();
+    let msgs = read_messages(&std::fs::read(&path).unwrap());
+    let scenes: Vec<u64> = msgs
+        .iter()
+        .filter(|m| m.topic == TOPIC_SCENE)
+        .map(|m| m.log_time)
+        .collect();
+    let period = len as u64 * DT + GAP;
+    assert_eq!(scenes, [0, 2 * period]);
+
+    // Bad meshes are refused, naming them.
+    let mut bad = scene.clone();
+    bad.meshes[0].faces.push([0, 1, 4]);
+    let mut log = McapLogger::create(dir.path().join("bad.mcap"), config(1)).unwrap();
+    let e = log.begin_episode(0, &bad, None).unwrap_err();
+    assert!(
+        e.to_string().contains("\"tetra\"") && e.to_string().contains("4 vertices"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_log_of_the_per_episode_scene_continues_in_it_without_meshes() {
+    let dir = TempDir::new("scene-per-episode");
+    let (n, len) = (5u64, 3usize);
+    let scene = mesh_scene();
+    let mut cfg = config(1);
+    cfg.scene_once = false;
+    let full = dir.path().join("full.mcap");
+    let mut log = McapLogger::create(&full, cfg.clone()).unwrap();
+    mesh_episodes(&mut log, 0..n, len, &scene);
+    log.finish().unwrap();
+    let expect = std::fs::read(&full).unwrap();
+    let summary = mcap::Summary::read(&expect).unwrap().unwrap();
+    let index = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == FORMAT_METADATA)
+        .unwrap();
+    let record = mcap::read::metadata(&expect, index).unwrap();
+    assert!(!record.metadata.contains_key("scene"), "{record:?}");
+    let msgs = read_messages(&expect);
+    assert_eq!(
+        count(&msgs, TOPIC_SCENE),
+        n as usize,
+        "one per logged episode"
+    );
+    for m in msgs.iter().filter(|m| m.topic == TOPIC_SCENE) {
+        let entities = m.json["entities"].as_array().unwrap();
+        assert_eq!(entities.len(), 3, "one per body, no mesh entity");
+        assert!(entities
+            .iter()
+            .all(|e| e["triangles"].as_array().unwrap().is_empty()
+                && e["metadata"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .all(|kv| kv["key"].as_str().unwrap().starts_with("geom:"))));
+    }
+    // Resumed with today's defaults: still a scene per episode, the same bytes.
+    let path = dir.path().join("stop.mcap");
+    let mut log = McapLogger::create(&path, cfg).unwrap();
+    mesh_episodes(&mut log, 0..2, len, &scene);
+    let clock = log.next_episode_ns();
+    log.finish().unwrap();
+    let prev = dir.path().join("stop-prev.mcap");
+    std::fs::rename(&path, &prev).unwrap();
+    let mut now = config(1);
+    now.start_time_ns = clock;
+    let mut log = McapLogger::resume(&path, now, &prev, true).unwrap();
+    assert!(!log.config().writes_scene_once());
+    mesh_episodes(&mut log, 2..n, len, &scene);
+    log.finish().unwrap();
+    assert!(std::fs::read(&path).unwrap() == expect, "stop + resume");
+}
+
+#[test]
+fn a_seek_backfills_the_one_scene_and_the_episodes_transforms() {
+    let dir = TempDir::new("mesh-backfill");
+    let (n, len) = (6u64, 4usize);
+    let path = dir.path().join("episodes.mcap");
+    let mut log = McapLogger::create(&path, config(2)).unwrap(); // episodes 0, 2, 4 logged
+    mesh_episodes(&mut log, 0..n, len, &mesh_scene());
+    log.finish().unwrap();
+    let replay = replay::ReplayLog::open(&path).unwrap();
+    let period = len as u64 * DT + GAP;
+    let topic = |m: &replay::LoggedMessage| replay.topic(m.channel).unwrap().to_string();
+    // Inside episode 4 after its step 2; in the gap after it; during episode 5 (not logged).
+    for (t, start, updates) in [
+        (4 * period + 2 * DT, 4 * period, 3),
+        (4 * period + len as u64 * DT + 1, 4 * period, len + 1),
+        (5 * period + DT, 4 * period, len + 1),
+        (2 * period, 2 * period, 1),
+    ] {
+        let b = replay.backfill(t).unwrap();
+        let scenes: Vec<u64> = b
+            .iter()
+            .filter(|m| topic(m) == TOPIC_SCENE)
+            .map(|m| m.log_time)
+            .collect();
+        assert_eq!(scenes, [0], "t = {t}: the one scene");
+        let tf: Vec<u64> = b
+            .iter()
+            .filter(|m| topic(m) == TOPIC_TRANSFORMS)
+            .map(|m| m.log_time)
+            .collect();
+        assert_eq!(tf.len(), updates, "t = {t}: {tf:?}");
+        assert_eq!(tf[0], start, "t = {t}: from the episode's reset");
+        assert!(b.windows(2).all(|w| w[0].log_time <= w[1].log_time));
+    }
+}
+
+#[test]
+fn meshes_are_drawn_triangle_by_triangle() {
+    use render::{render_scene, RenderOptions};
+    let dir = TempDir::new("mesh-render");
+    let path = dir.path().join("episodes.mcap");
+    let mut log = McapLogger::create(&path, config(1)).unwrap();
+    mesh_episodes(&mut log, 0..3, 4, &mesh_scene());
+    log.finish().unwrap();
+    let opts = RenderOptions {
+        episode: None,
+        ..RenderOptions::default()
+    };
+    let img = render_scene(&path, &opts).unwrap();
+    // Three logged episodes, though the scene is written once.
+    assert_eq!((img.episode, img.episodes), (2, 3));
+    assert_eq!((img.meshes, img.triangles, img.primitives), (2, 8, 7));
+    let shapes = img.svg.matches("<polygon").count() + img.svg.matches("<ellipse").count();
+    assert_eq!(shapes, 2 * (img.primitives + img.triangles));
+    // Without its meshes the picture has the primitives only.
+    let mut plain = mesh_scene();
+    plain.meshes.clear();
+    let path = dir.path().join("plain.mcap");
+    let mut log = McapLogger::create(&path, config(1)).unwrap();
+    mesh_episodes(&mut log, 0..1, 4, &plain);
+    log.finish().unwrap();
+    let img = render_scene(&path, &opts).unwrap();
+    assert_eq!((img.meshes, img.triangles, img.primitives), (0, 0, 7));
 }

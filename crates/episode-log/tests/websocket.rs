@@ -45,6 +45,7 @@ fn scene() -> Scene {
         joints: vec!["hinge".into()],
         parents: vec![0, 0],
         fixed: Vec::new(),
+        meshes: Vec::new(),
         bodies: vec!["world".into(), "arm".into()],
         geoms: vec![Geom {
             name: "tip".into(),
@@ -54,6 +55,10 @@ fn scene() -> Scene {
             pos: [0.1, 0.0, 0.0],
             quat: [1.0, 0.0, 0.0, 0.0],
             rgba: [0.9, 0.2, 0.2, 1.0],
+            group: 0,
+            contype: 1,
+            conaffinity: 1,
+            mesh: None,
         }],
     }
 }

@@ -44,7 +44,8 @@ pub use env::{Divergence, Env, EnvSpec, StepOutcome};
 pub use error::{Result, SimError};
 pub use features::{FeatureKind, FeatureMap};
 pub use mj::{
-    init, library_version, BodyPose, Data, GeomInfo, GeomKind, Keyframe, Model, ScalarJoint,
+    init, library_version, BodyPose, Data, GeomInfo, GeomKind, Keyframe, MeshData, Model,
+    ScalarJoint,
 };
 pub use rollout::{
     episode_rng, from_row_major, row_major, run_episode, thread_pool, Controller, EpisodeJob,

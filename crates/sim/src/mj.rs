@@ -551,6 +551,11 @@ impl Model {
         let pos = self.arr(m.geom_pos, n, 3);
         let quat = self.arr(m.geom_quat, n, 4);
         let rgba = self.arr(m.geom_rgba, n, 4);
+        let group = self.arr(m.geom_group, n, 1);
+        let contype = self.arr(m.geom_contype, n, 1);
+        let conaffinity = self.arr(m.geom_conaffinity, n, 1);
+        let dataid = self.arr(m.geom_dataid, n, 1);
+        let nmesh = self.raw().nmesh.max(0) as usize;
         (0..n)
             .map(|g| GeomInfo {
                 name: self.id2name(ObjType::Geom, g),
@@ -570,6 +575,46 @@ impl Model {
                     rgba[4 * g + 2],
                     rgba[4 * g + 3],
                 ],
+                group: group[g],
+                contype: contype[g],
+                conaffinity: conaffinity[g],
+                mesh: (ty[g] as u32 == sys::mjGEOM_MESH)
+                    .then(|| usize::try_from(dataid[g]).ok())
+                    .flatten()
+                    .filter(|&k| k < nmesh),
+            })
+            .collect()
+    }
+
+    /// Every mesh as MuJoCo compiled it (`mesh_vert`, `mesh_face`): the vertices in the mesh's
+    /// own frame, which the compiler re-centred on the mesh's centroid and turned onto its
+    /// principal axes (a mesh geom's `pos`/`quat` place that frame in its body), and the
+    /// triangles as vertex indices. Index `k` is the [`GeomInfo::mesh`] of the geoms that use it.
+    pub fn meshes(&self) -> Vec<MeshData> {
+        let m = self.raw();
+        let n = m.nmesh.max(0) as usize;
+        let vert = self.arr(m.mesh_vert, m.nmeshvert.max(0) as usize, 3);
+        let face = self.arr(m.mesh_face, m.nmeshface.max(0) as usize, 3);
+        let vadr = self.arr(m.mesh_vertadr, n, 1);
+        let vnum = self.arr(m.mesh_vertnum, n, 1);
+        let fadr = self.arr(m.mesh_faceadr, n, 1);
+        let fnum = self.arr(m.mesh_facenum, n, 1);
+        (0..n)
+            .map(|k| {
+                let (v0, nv) = (vadr[k].max(0) as usize, vnum[k].max(0) as usize);
+                let (f0, nf) = (fadr[k].max(0) as usize, fnum[k].max(0) as usize);
+                MeshData {
+                    name: self.id2name(ObjType::Mesh, k),
+                    vertices: vert[3 * v0..3 * (v0 + nv)]
+                        .chunks_exact(3)
+                        .map(|v| [v[0], v[1], v[2]])
+                        .collect(),
+                    // MuJoCo's face indices are relative to the mesh's first vertex.
+                    faces: face[3 * f0..3 * (f0 + nf)]
+                        .chunks_exact(3)
+                        .map(|f| [f[0].max(0) as u32, f[1].max(0) as u32, f[2].max(0) as u32])
+                        .collect(),
+                }
             })
             .collect()
     }
@@ -642,6 +687,7 @@ pub enum ObjType {
     Actuator = sys::mjOBJ_ACTUATOR as i32,
     Tendon = sys::mjOBJ_TENDON as i32,
     Key = sys::mjOBJ_KEY as i32,
+    Mesh = sys::mjOBJ_MESH as i32,
 }
 
 /// Geom shape (MuJoCo `mjtGeom`).
@@ -688,6 +734,31 @@ pub struct GeomInfo {
     pub pos: [f64; 3],
     pub quat: [f64; 4],
     pub rgba: [f32; 4],
+    /// MuJoCo's `group` (0–5): models put what is drawn and what collides in different groups
+    /// (by convention 2 visual, 3 collision).
+    pub group: i32,
+    /// `contype` and `conaffinity`: the geom can collide where either is non-zero.
+    pub contype: i32,
+    pub conaffinity: i32,
+    /// A mesh geom's mesh: its index in [`Model::meshes`].
+    pub mesh: Option<usize>,
+}
+
+impl GeomInfo {
+    /// Whether the geom takes part in collisions (`contype` or `conaffinity` non-zero); a geom
+    /// that does not is only drawn.
+    pub fn collides(&self) -> bool {
+        self.contype != 0 || self.conaffinity != 0
+    }
+}
+
+/// A compiled mesh (see [`Model::meshes`]): vertices (x, y, z) in the mesh frame and triangles
+/// as indices into them.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct MeshData {
+    pub name: String,
+    pub vertices: Vec<[f32; 3]>,
+    pub faces: Vec<[u32; 3]>,
 }
 
 /// World pose of a body frame: position and unit quaternion (w, x, y, z), MuJoCo's order.

@@ -364,3 +364,93 @@ fn files_for_current_mujoco_are_refused_with_the_equivalent_or_rewritten_with_co
     .unwrap();
     assert!(t.rewrites().is_empty());
 }
+
+/// The OBJ's vertices (`v x y z` lines), as written by scripts/gen-arm-meshes.py.
+fn obj_vertices(file: &str) -> Vec<[f64; 3]> {
+    let text = std::fs::read_to_string(arm("meshes").join(file)).unwrap();
+    text.lines()
+        .filter_map(|l| l.strip_prefix("v "))
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            [v[0], v[1], v[2]]
+        })
+        .collect()
+}
+
+/// (min, max) per axis.
+fn extent(pts: &[[f64; 3]]) -> [(f64, f64); 3] {
+    let mut e = [(f64::INFINITY, f64::NEG_INFINITY); 3];
+    for p in pts {
+        for k in 0..3 {
+            e[k] = (e[k].0.min(p[k]), e[k].1.max(p[k]));
+        }
+    }
+    e
+}
+
+fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+    let (w, u) = (q[0], [q[1], q[2], q[3]]);
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let uv = cross(u, v);
+    let uuv = cross(u, uv);
+    [0, 1, 2].map(|i| v[i] + 2.0 * (w * uv[i] + uuv[i]))
+}
+
+#[test]
+fn mesh_geoms_carry_the_compiled_mesh_and_its_groups() {
+    sim::init().unwrap();
+    let m = Model::from_xml_path(&arm("gripper_arm.xml")).unwrap();
+    let meshes = m.meshes();
+    let geoms = m.geoms();
+    for (geom, file, faces) in [("base_mesh", "base.obj", 32), ("palm_mesh", "palm.obj", 12)] {
+        let g = geoms.iter().find(|g| g.name == geom).unwrap();
+        assert_eq!(g.kind, sim::GeomKind::Mesh);
+        let mesh = &meshes[g.mesh.unwrap()];
+        assert_eq!(mesh.name, file.trim_end_matches(".obj"));
+        assert_eq!(mesh.faces.len(), faces, "{geom}");
+        let nv = mesh.vertices.len();
+        assert!(
+            mesh.faces.iter().flatten().all(|&i| (i as usize) < nv),
+            "{geom}"
+        );
+        // The visual class: group 2, no collisions.
+        assert_eq!((g.group, g.collides()), (2, false), "{geom}");
+        // MuJoCo moved the mesh onto its centroid, so its vertices alone are not the file's;
+        // placed by the geom's pos and quat in the body they are, to float precision.
+        let file_extent = extent(&obj_vertices(file));
+        let raw: Vec<[f64; 3]> = mesh.vertices.iter().map(|v| v.map(f64::from)).collect();
+        let raw_extent = extent(&raw);
+        assert!(
+            (0..3).any(|k| (raw_extent[k].0 - file_extent[k].0).abs() > 1e-3),
+            "{geom}: {raw_extent:?} is already the file's {file_extent:?}"
+        );
+        let placed: Vec<[f64; 3]> = raw
+            .iter()
+            .map(|&v| {
+                let r = rotate(g.quat, v);
+                [0, 1, 2].map(|k| g.pos[k] + r[k])
+            })
+            .collect();
+        let placed_extent = extent(&placed);
+        for k in 0..3 {
+            for (a, b) in [
+                (placed_extent[k].0, file_extent[k].0),
+                (placed_extent[k].1, file_extent[k].1),
+            ] {
+                assert!(
+                    (a - b).abs() < 1e-5,
+                    "{geom} axis {k}: {placed_extent:?} vs {file_extent:?}"
+                );
+            }
+        }
+    }
+    // The palm's collision box: group 3, collides.
+    let b = geoms.iter().find(|g| g.name == "palm_box").unwrap();
+    assert_eq!((b.group, b.collides(), b.mesh), (3, true, None));
+}

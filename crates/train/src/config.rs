@@ -81,6 +81,9 @@ pub struct RunSettings {
     /// Keep each step's observation in the log's `/rl/step` (joints and poses carry it).
     #[serde(default)]
     pub log_observations: bool,
+    /// Leave the mesh geoms out of the log's scene (its primitives only).
+    #[serde(default)]
+    pub log_primitives_only: bool,
 }
 
 fn default_log_step_every() -> usize {
@@ -218,6 +221,10 @@ pub struct LogArgs {
     /// Keep every step's observation in the log (joint states and poses carry the state).
     #[arg(long)]
     pub log_observations: bool,
+    /// Leave the model's mesh geoms out of the log's scene: its primitives only (the scene,
+    /// meshes included, is written once per log).
+    #[arg(long)]
+    pub log_primitives_only: bool,
 }
 
 /// The flags of [`EvalSettings`] (`train` and `compare`).

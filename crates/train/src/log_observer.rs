@@ -33,13 +33,14 @@ fn log_err(path: &Path, source: LogError) -> TrainError {
     }
 }
 
-/// A reach-task setting added after logs were first written, at its default (`arm_joints` and
-/// `keyframe` unset, `compat` off): left out of the log's config record, so that the log of a
-/// run configured before they existed stays byte-identical when it is resumed.
+/// A setting added after logs were first written, at its default (the reach task's
+/// `arm_joints` and `keyframe` unset, `compat` off; `log_primitives_only` off): left out of the
+/// log's config record, so that the log of a run configured before they existed stays
+/// byte-identical when it is resumed.
 fn unset_arm_setting(key: &str, v: &serde_json::Value) -> bool {
     match key {
         "arm_joints" | "keyframe" => v.is_null(),
-        "compat" => *v == serde_json::Value::Bool(false),
+        "compat" | "log_primitives_only" => *v == serde_json::Value::Bool(false),
         _ => false,
     }
 }
@@ -80,6 +81,7 @@ fn log_config(
     })?;
     if let Some(run) = json.get_mut("run").and_then(|r| r.as_object_mut()) {
         run.remove("threads");
+        run.retain(|k, v| !unset_arm_setting(k, v));
     }
     if let Some(task) = json.get_mut("task").and_then(|t| t.as_object_mut()) {
         task.retain(|k, v| !unset_arm_setting(k, v));

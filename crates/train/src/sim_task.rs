@@ -229,22 +229,23 @@ impl SimTask {
         out
     }
 
-    /// The geometry of the model, for the episode log.
-    pub fn scene(&self) -> Scene {
+    /// The geometry of the model, for the episode log: its primitives, and with `meshes` its
+    /// mesh geoms and the compiled meshes they use.
+    pub fn scene(&self, meshes: bool) -> Scene {
         let model = self.task.model();
         let bodies = model.body_names();
         let geoms = model
             .geoms()
             .into_iter()
-            .filter(|g| {
-                !matches!(
-                    g.kind,
-                    sim::GeomKind::Hfield | sim::GeomKind::Mesh | sim::GeomKind::Other(_)
-                )
+            .filter(|g| match g.kind {
+                sim::GeomKind::Hfield | sim::GeomKind::Other(_) => false,
+                sim::GeomKind::Mesh => meshes && g.mesh.is_some(),
+                _ => true,
             })
             .collect();
         let n = bodies.len();
         Scene {
+            meshes: if meshes { model.meshes() } else { Vec::new() },
             bodies,
             geoms,
             joints: model.scalar_joints().into_iter().map(|j| j.name).collect(),

@@ -37,7 +37,7 @@ fn logged_joint_states_are_the_simulators_for_every_task() {
             &cfg.task.tip_site,
         )
         .unwrap();
-        let scene = task.scene();
+        let scene = task.scene(true);
         assert!(!scene.joints.is_empty(), "{env}: no joints");
         let (act, feat) = (task.action_dim(), task.feature_dim());
         let spec = EpisodeSpec {

@@ -2,12 +2,14 @@
 // (@mcap/core, zstd through @mcap/support), decodes every message of every channel with the
 // protobuf FileDescriptorSet stored as its schema, and checks counts, stamps, joint names, the
 // packed per-episode steps, and the world poses composed from the parent-relative transforms
-// against what the reacher's MJCF fixes.
+// against what the reacher's MJCF fixes; and the scene of an arm with meshes (the gripper test
+// arm), whose meshes are triangle-list primitives.
 import { test } from "node:test";
 import assert from "node:assert/strict";
 import { execFileSync } from "node:child_process";
 import { open, readFile } from "node:fs/promises";
-import { join } from "node:path";
+import { dirname, join } from "node:path";
+import { fileURLToPath } from "node:url";
 import { McapIndexedReader } from "@mcap/core";
 import { loadDecompressHandlers, protobufFromBinaryDescriptor } from "@mcap/support";
 import { offbpgBin, tempDir } from "./common.mjs";
@@ -174,4 +176,51 @@ test("a reacher training log reads and decodes with @mcap/core", async (t) => {
   assert.equal(meta.length, 1);
   assert.equal(meta[0].metadata.get("env"), "reacher");
   assert.equal(meta[0].metadata.get("seed"), "3");
+});
+
+test("a mesh arm's scene decodes with its meshes as triangle lists", async (t) => {
+  const { dir, cleanup } = tempDir("mesh");
+  t.after(cleanup);
+  const run = join(dir, "run");
+  const model = join(dirname(fileURLToPath(import.meta.url)), "..", "..", "models", "arms", "gripper_arm.xml");
+  execFileSync(
+    offbpgBin(),
+    ["train", "--env", "reach", "--model", model, "--tip-site", "grip_site", "--budget", "10",
+      "--eval-episodes", "2", "--threshold", "0", "--log-every", "1", "--threads", "1", "--out", run, "-q"],
+    { stdio: ["ignore", "ignore", "inherit"] },
+  );
+  const { fh, readable } = await fileReadable(join(run, "episodes.mcap"));
+  t.after(() => fh.close());
+  const reader = await McapIndexedReader.Initialize({
+    readable,
+    decompressHandlers: await loadDecompressHandlers(),
+  });
+  const [id, channel] = [...reader.channelsById].find(([, c]) => c.topic === "/sim/scene");
+  const schema = reader.schemasById.get(channel.schemaId);
+  assert.equal(schema.name, "foxglove.SceneUpdate");
+  const type = protobufFromBinaryDescriptor(schema.data).lookupType(schema.name);
+  const scenes = [];
+  for await (const m of reader.readMessages({ topics: ["/sim/scene"] })) {
+    assert.equal(m.channelId, id);
+    scenes.push(type.toObject(type.decode(m.data), { longs: Number, defaults: true }));
+  }
+  assert.equal(scenes.length, 1, "the scene once per log");
+  const meshes = scenes[0].entities.filter((e) => e.triangles.length > 0);
+  assert.deepEqual(meshes.map((e) => e.id).sort(), ["base/visual/base_mesh", "hand/visual/palm_mesh"]);
+  // models/arms/meshes: the base an eight-sided frustum (32 triangles), the palm a wedge (12).
+  const faces = { base: 32, palm: 12 };
+  for (const e of meshes) {
+    const tag = Object.fromEntries(e.metadata.map((kv) => [kv.key, kv.value]));
+    assert.equal(tag.role, "visual");
+    assert.equal(tag.group, "2");
+    assert.equal(e.frame_id, e.id.split("/")[0]);
+    assert.ok(e.frame_locked);
+    const [tri] = e.triangles;
+    assert.equal(tri.indices.length, 3 * faces[tag.mesh], tag.mesh);
+    assert.ok(tri.indices.every((i) => i < tri.points.length), tag.mesh);
+    assert.ok(tri.points.every((p) => [p.x, p.y, p.z].every((x) => Number.isFinite(x) && Math.abs(x) < 0.2)));
+    assert.ok(tri.color.a > 0);
+    const q = tri.pose.orientation;
+    assert.ok(Math.abs(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w - 1) < 1e-9);
+  }
 });

@@ -12,17 +12,18 @@
 //! # Clock
 //! One clock, simulated time in u64 nanoseconds, for every `log_time`, `publish_time` and payload
 //! timestamp. Episodes are laid end to end: an episode starts at the clock's cursor (its reset
-//! state and its scene are stamped there), step `t` is stamped `start + (t + 1)·dt`, the episode
-//! summary `start + length·dt`, and the next episode starts `episode_gap_ns` later. Episodes whose
-//! steps are not logged (see `log_every`) still take their place on the clock, so the timeline
-//! reads the same whatever `log_every` is. Iteration summaries and log messages are stamped with
-//! the latest time written so far, so log times never decrease.
+//! state, and the scene at the first logged episode, are stamped there), step `t` is stamped
+//! `start + (t + 1)·dt`, the episode summary `start + length·dt`, and the next episode starts
+//! `episode_gap_ns` later. Episodes whose steps are not logged (see `log_every`) still take
+//! their place on the clock, so the timeline reads the same whatever `log_every` is. Iteration
+//! summaries and log messages are stamped with the latest time written so far, so log times
+//! never decrease.
 //!
 //! # Channels
 //! | topic | schema (encoding `protobuf`, messages `protobuf`) | when |
 //! |---|---|---|
 //! | `/sim/transforms` | `foxglove.FrameTransforms` | reset, every `step_every`-th and the last step of a logged episode |
-//! | `/sim/scene` | `foxglove.SceneUpdate` | start of every logged episode |
+//! | `/sim/scene` | `foxglove.SceneUpdate` | start of the first logged episode (see [`McapLogConfig::scene_once`]) |
 //! | `/sim/joints` | `foxglove.JointStates` | with the transforms, if the scene names joints |
 //! | `/rl/step` | `steps.Steps` | end of every logged episode: all its steps, packed |
 //! | `/rl/episode` | `offbpg.Episode` | end of every episode |

@@ -19,6 +19,9 @@
 //! not visible through the SDK's API (0.30), so [`LiveStats::dropped`] counts the messages the
 //! trainer could not hand to the server; a client that reads too slowly for the server may
 //! lose more.
+//!
+//! A log writes its scene once: the tap keeps the latest `/sim/scene` message, and a client
+//! that subscribes to the scene is sent it.
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -27,6 +30,7 @@ use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
+use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{
     ChannelBuilder, ChannelId, Context, FoxgloveError, Metadata, PartialMetadata, RawChannel, Sink,
     SinkId, WebSocketServerHandle,
@@ -116,6 +120,9 @@ struct Tap {
     queue: Mutex<Option<SyncSender<Queued>>>,
     relayed: AtomicU64,
     dropped: AtomicU64,
+    /// The latest `/sim/scene` message and its stamp, kept whether or not a client subscribed:
+    /// a log writes its scene once, so a client that subscribes later gets this one.
+    scene: Mutex<Option<(Vec<u8>, u64)>>,
 }
 
 impl Tap {
@@ -131,6 +138,7 @@ impl Tap {
             queue: Mutex::new(Some(tx)),
             relayed: AtomicU64::new(0),
             dropped: AtomicU64::new(0),
+            scene: Mutex::new(None),
         });
         (tap, rx, server_ctx)
     }
@@ -164,6 +172,10 @@ impl Sink for Tap {
         msg: &[u8],
         metadata: &Metadata,
     ) -> Result<(), FoxgloveError> {
+        if channel.topic() == crate::TOPIC_SCENE {
+            *self.scene.lock().unwrap_or_else(|p| p.into_inner()) =
+                Some((msg.to_vec(), metadata.log_time));
+        }
         let Some(mirror) = self
             .mirrors
             .lock()
@@ -177,20 +189,11 @@ impl Sink for Tap {
         if !mirror.has_sinks() {
             return Ok(());
         }
-        let queued = Queued {
+        self.queue(Queued {
             channel: mirror,
             data: msg.to_vec(),
             log_time: metadata.log_time,
-        };
-        let sent = match &*self.queue.lock().unwrap_or_else(|p| p.into_inner()) {
-            Some(q) => match q.try_send(queued) {
-                Ok(()) => true,
-                Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => false,
-            },
-            None => false,
-        };
-        let counter = if sent { &self.relayed } else { &self.dropped };
-        counter.fetch_add(1, Ordering::Relaxed);
+        });
         Ok(())
     }
 
@@ -200,6 +203,57 @@ impl Sink for Tap {
             let _ = self.mirror(c);
         }
         None
+    }
+}
+
+impl Tap {
+    /// Hands a message to the relay without waiting; counts it relayed or dropped.
+    fn queue(&self, queued: Queued) {
+        let sent = match &*self.queue.lock().unwrap_or_else(|p| p.into_inner()) {
+            Some(q) => match q.try_send(queued) {
+                Ok(()) => true,
+                Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => false,
+            },
+            None => false,
+        };
+        let counter = if sent { &self.relayed } else { &self.dropped };
+        counter.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+/// Sends the latest scene to a client that subscribes to `/sim/scene` (on the scene's channel:
+/// the clients subscribed before get it again, which changes nothing they draw).
+struct SceneOnSubscribe(Arc<Tap>);
+
+impl ServerListener for SceneOnSubscribe {
+    fn on_subscribe(&self, _client: Client, channel: ChannelView) {
+        if channel.topic() != crate::TOPIC_SCENE {
+            return;
+        }
+        let Some((data, log_time)) = self
+            .0
+            .scene
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+        else {
+            return;
+        };
+        let mirror = self
+            .0
+            .mirrors
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .values()
+            .find(|m| m.topic() == crate::TOPIC_SCENE)
+            .cloned();
+        if let Some(channel) = mirror {
+            self.0.queue(Queued {
+                channel,
+                data,
+                log_time,
+            });
+        }
     }
 }
 
@@ -224,12 +278,21 @@ pub struct LiveServer {
 }
 
 impl LiveServer {
-    /// Starts a server on `addr` serving the channels of the log context `ctx`.
-    pub fn start(ctx: &Arc<Context>, addr: SocketAddr, name: &str) -> Result<Self, LogError> {
+    /// Starts a server on `addr` serving the channels of the log context `ctx`. `scene`: the
+    /// latest `/sim/scene` message logged before (its encoding and stamp), for the clients that
+    /// subscribe to the scene before the log writes another.
+    pub fn start(
+        ctx: &Arc<Context>,
+        addr: SocketAddr,
+        name: &str,
+        scene: Option<(Vec<u8>, u64)>,
+    ) -> Result<Self, LogError> {
         let (tap, rx, server_ctx) = Tap::new(RELAY_QUEUE);
+        *tap.scene.lock().unwrap_or_else(|p| p.into_inner()) = scene;
         // Registering the tap mirrors the log's channels on the server's context.
         ctx.add_sink(tap.clone());
-        let handle = match start_server(&server_ctx, addr, name, |s| s) {
+        let listener = Arc::new(SceneOnSubscribe(tap.clone()));
+        let handle = match start_server(&server_ctx, addr, name, |s| s.listener(listener)) {
             Ok(h) => h,
             Err(e) => {
                 ctx.remove_sink(tap.id);

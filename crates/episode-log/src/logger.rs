@@ -348,9 +348,9 @@ pub struct McapLogger {
     scene_sent: Option<SentScene>,
 }
 
-/// A scene written to `/sim/scene`: its stamp and the [`Scene`] it was made of, or for a scene
-/// read back by [`McapLogger::resume`] its encoding (`scene` is `None` until a scene is found
-/// to encode the same).
+/// A scene written to `/sim/scene`: its stamp, its encoding (for a live server started later)
+/// and the [`Scene`] it was made of (`None` for a scene read back by [`McapLogger::resume`],
+/// until a scene is found to encode the same).
 struct SentScene {
     ns: u64,
     bytes: Vec<u8>,
@@ -594,7 +594,8 @@ impl McapLogger {
     /// Serves this log's topics live on `addr` (Foxglove WebSocket protocol) until the returned
     /// server is stopped or dropped. What is written to the file does not change.
     pub fn serve_live(&self, addr: std::net::SocketAddr) -> Result<crate::LiveServer, LogError> {
-        crate::LiveServer::start(self.sink.context(), addr, "offbpg")
+        let scene = self.scene_sent.as_ref().map(|s| (s.bytes.clone(), s.ns));
+        crate::LiveServer::start(self.sink.context(), addr, "offbpg", scene)
     }
 
     /// The final path (written by [`Self::finish`]).
@@ -758,7 +759,7 @@ impl McapLogger {
         self.sink.write(ns, &msg);
         self.scene_sent = Some(SentScene {
             ns,
-            bytes: Vec::new(),
+            bytes: encode(&msg),
             scene: Some(scene.clone()),
         });
     }

@@ -679,3 +679,23 @@ fn live_with_a_client_that_never_reads_does_not_block_and_counts() {
     );
     drop(c);
 }
+
+#[test]
+fn live_sends_the_scene_written_once_to_a_client_that_subscribes_later() {
+    let dir = TempDir::new("live-scene");
+    let path = dir.0.join("episodes.mcap");
+    let mut log = McapLogger::create(&path, McapLogConfig::new(DT)).unwrap();
+    let server = log.serve_live("127.0.0.1:0".parse().unwrap()).unwrap();
+    // The scene goes out with episode 0, before any client is there.
+    log_episodes(&mut log, 0..3, 2);
+    let mut c = Client::connect(server.addr());
+    c.subscribe(&[TOPIC_SCENE]);
+    let (got, _) = c.collect(1);
+    let stats = server.stop();
+    log.finish().unwrap();
+    let file = ReplayLog::open(&path).unwrap();
+    let in_file = expected(&file, 0, &[TOPIC_SCENE]);
+    assert_eq!(in_file.len(), 1, "the scene once per log");
+    assert_eq!(got, in_file, "the scene, as logged");
+    assert_eq!(stats.relayed, 1);
+}

@@ -261,6 +261,11 @@ fn unreadable(path: &Path, reason: String) -> LogError {
     }
 }
 
+/// An encoded scene, shared by the episodes it is in force for.
+type Payload = Rc<Vec<u8>>;
+/// Transforms messages in log order: (log time, payload).
+type Updates = Vec<(u64, Vec<u8>)>;
+
 /// Reads logged episode `episode` (None: the last) from `path` and poses it at update `frame`
 /// (None: the last), in one pass over the file.
 fn snapshot(
@@ -273,11 +278,11 @@ fn snapshot(
     // None, the latest so far).
     let mut episodes = 0usize;
     let mut any_scene = false;
-    let mut scene_now: Option<Rc<Vec<u8>>> = None;
-    let mut group: Vec<(u64, Vec<u8>)> = Vec::new();
-    let mut group_scene: Option<Rc<Vec<u8>>> = None;
-    let mut chosen: Option<(Option<Rc<Vec<u8>>>, Vec<(u64, Vec<u8>)>)> = None;
-    let mut close = |group: &mut Vec<(u64, Vec<u8>)>, group_scene: &mut Option<Rc<Vec<u8>>>| {
+    let mut scene_now: Option<Payload> = None;
+    let mut group: Updates = Vec::new();
+    let mut group_scene: Option<Payload> = None;
+    let mut chosen: Option<(Option<Payload>, Updates)> = None;
+    let mut close = |group: &mut Updates, group_scene: &mut Option<Payload>| {
         if group.is_empty() {
             return;
         }
@@ -500,8 +505,8 @@ fn add_triangles(solids: &mut Vec<Solid>, pose: &Pose, t: &fm::TriangleListPrimi
         let n = pts.len() as f64;
         let mut c = [0.0; 3];
         for p in pts {
-            for k in 0..3 {
-                c[k] += p[k] / n;
+            for (ck, pk) in c.iter_mut().zip(p) {
+                *ck += pk / n;
             }
         }
         Pose {

@@ -381,8 +381,8 @@ fn obj_vertices(file: &str) -> Vec<[f64; 3]> {
 fn extent(pts: &[[f64; 3]]) -> [(f64, f64); 3] {
     let mut e = [(f64::INFINITY, f64::NEG_INFINITY); 3];
     for p in pts {
-        for k in 0..3 {
-            e[k] = (e[k].0.min(p[k]), e[k].1.max(p[k]));
+        for (ek, pk) in e.iter_mut().zip(p) {
+            *ek = (ek.0.min(*pk), ek.1.max(*pk));
         }
     }
     e
@@ -438,16 +438,11 @@ fn mesh_geoms_carry_the_compiled_mesh_and_its_groups() {
             })
             .collect();
         let placed_extent = extent(&placed);
-        for k in 0..3 {
-            for (a, b) in [
-                (placed_extent[k].0, file_extent[k].0),
-                (placed_extent[k].1, file_extent[k].1),
-            ] {
-                assert!(
-                    (a - b).abs() < 1e-5,
-                    "{geom} axis {k}: {placed_extent:?} vs {file_extent:?}"
-                );
-            }
+        for (p, f) in placed_extent.iter().zip(&file_extent) {
+            assert!(
+                (p.0 - f.0).abs() < 1e-5 && (p.1 - f.1).abs() < 1e-5,
+                "{geom}: {placed_extent:?} vs {file_extent:?}"
+            );
         }
     }
     // The palm's collision box: group 3, collides.

@@ -37,7 +37,7 @@ fn log_err(path: &Path, source: LogError) -> TrainError {
 /// `arm_joints` and `keyframe` unset, `compat` off; `log_primitives_only` off): left out of the
 /// log's config record, so that the log of a run configured before they existed stays
 /// byte-identical when it is resumed.
-fn unset_arm_setting(key: &str, v: &serde_json::Value) -> bool {
+fn unset_new_setting(key: &str, v: &serde_json::Value) -> bool {
     match key {
         "arm_joints" | "keyframe" => v.is_null(),
         "compat" | "log_primitives_only" => *v == serde_json::Value::Bool(false),
@@ -65,7 +65,7 @@ fn log_config(
     // configuration as JSON.
     let mut meta = BTreeMap::new();
     for (k, v) in config.leaves() {
-        if k == "threads" || unset_arm_setting(&k, &v) {
+        if k == "threads" || unset_new_setting(&k, &v) {
             continue;
         }
         let s = match v {
@@ -81,10 +81,10 @@ fn log_config(
     })?;
     if let Some(run) = json.get_mut("run").and_then(|r| r.as_object_mut()) {
         run.remove("threads");
-        run.retain(|k, v| !unset_arm_setting(k, v));
+        run.retain(|k, v| !unset_new_setting(k, v));
     }
     if let Some(task) = json.get_mut("task").and_then(|t| t.as_object_mut()) {
-        task.retain(|k, v| !unset_arm_setting(k, v));
+        task.retain(|k, v| !unset_new_setting(k, v));
     }
     meta.insert(CONFIG_JSON_KEY.into(), json.to_string());
     // The model's hash: with the configuration, the run's identity (see crate::log_identity).

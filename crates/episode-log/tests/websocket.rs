@@ -45,6 +45,7 @@ fn scene() -> Scene {
         joints: vec!["hinge".into()],
         parents: vec![0, 0],
         fixed: Vec::new(),
+        meshes: Vec::new(),
         bodies: vec!["world".into(), "arm".into()],
         geoms: vec![Geom {
             name: "tip".into(),
@@ -54,6 +55,10 @@ fn scene() -> Scene {
             pos: [0.1, 0.0, 0.0],
             quat: [1.0, 0.0, 0.0, 0.0],
             rgba: [0.9, 0.2, 0.2, 1.0],
+            group: 0,
+            contype: 1,
+            conaffinity: 1,
+            mesh: None,
         }],
     }
 }
@@ -673,4 +678,24 @@ fn live_with_a_client_that_never_reads_does_not_block_and_counts() {
         "every transform message is relayed or counted as dropped"
     );
     drop(c);
+}
+
+#[test]
+fn live_sends_the_scene_written_once_to_a_client_that_subscribes_later() {
+    let dir = TempDir::new("live-scene");
+    let path = dir.0.join("episodes.mcap");
+    let mut log = McapLogger::create(&path, McapLogConfig::new(DT)).unwrap();
+    let server = log.serve_live("127.0.0.1:0".parse().unwrap()).unwrap();
+    // The scene goes out with episode 0, before any client is there.
+    log_episodes(&mut log, 0..3, 2);
+    let mut c = Client::connect(server.addr());
+    c.subscribe(&[TOPIC_SCENE]);
+    let (got, _) = c.collect(1);
+    let stats = server.stop();
+    log.finish().unwrap();
+    let file = ReplayLog::open(&path).unwrap();
+    let in_file = expected(&file, 0, &[TOPIC_SCENE]);
+    assert_eq!(in_file.len(), 1, "the scene once per log");
+    assert_eq!(got, in_file, "the scene, as logged");
+    assert_eq!(stats.relayed, 1);
 }

@@ -58,6 +58,12 @@ pub struct TrainArgs {
     #[arg(help_heading = heading::LIVE)]
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = episode_log::live::DEFAULT_ADDR)]
     pub live: Option<String>,
+    /// Clients served at once by --live: each client costs the server a copy of every message
+    /// whether it reads or not, so later ones are told so and receive nothing.
+    #[arg(help_heading = heading::LIVE)]
+    #[arg(long, value_name = "N", requires = "live", default_value_t = episode_log::live::DEFAULT_MAX_CLIENTS,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=episode_log::live::MAX_CLIENTS as u64))]
+    pub live_max_clients: usize,
 }
 
 impl TrainArgs {
@@ -97,7 +103,10 @@ pub use train::run::default_threads;
 pub fn run(args: TrainArgs, ui: &Ui) -> anyhow::Result<ExitCode> {
     // Flags are checked before the folder is even locked.
     let live = match &args.live {
-        Some(a) => Some(episode_log::live::parse_addr("--live", a)?),
+        Some(a) => Some(episode_log::LiveOptions {
+            addr: episode_log::live::parse_addr("--live", a)?,
+            max_clients: args.live_max_clients,
+        }),
         None => None,
     };
     let stop = signals::install();

@@ -73,7 +73,7 @@ pub mod sink;
 mod tests;
 
 pub use error::{LogError, StepLabel};
-pub use live::{LiveServer, LiveStats};
+pub use live::{LiveOptions, LiveServer, LiveStats};
 pub use logger::{
     EpisodeSummary, IterationSummary, LogFormat, LogLevel, McapLogConfig, McapLogStats, McapLogger,
     StepRecord, DEFAULT_STEP_EVERY,

@@ -19,14 +19,23 @@
 //! not visible through the SDK's API (0.30), so [`LiveStats::dropped`] counts the messages the
 //! trainer could not hand to the server; a client that reads too slowly for the server may
 //! lose more.
+//!
+//! Handing one message to the server costs the relay thread a copy and a queue operation for
+//! every subscribed client, whether the client reads or not, so the number of clients served
+//! at once is capped ([`LiveOptions::max_clients`], [`DEFAULT_MAX_CLIENTS`]): the SDK cannot
+//! refuse a connection, so a client beyond the cap is connected and sees the topics, but its
+//! subscriptions are taken back at once (it gets a warning status saying why) and it receives
+//! no messages; it is counted in [`LiveStats::refused`]. A client's fate is settled by its first
+//! subscription and holds until it has none left (it disconnects or unsubscribes everything).
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, Weak};
 use std::thread::JoinHandle;
 
+use foxglove::websocket::{ChannelView, Client, ServerListener, Status};
 use foxglove::{
     ChannelBuilder, ChannelId, Context, FoxgloveError, Metadata, PartialMetadata, RawChannel, Sink,
     SinkId, WebSocketServerHandle,
@@ -42,6 +51,31 @@ pub const RELAY_QUEUE: usize = 4096;
 
 /// Messages the SDK's server queues per client before dropping the oldest.
 pub const DEFAULT_BACKLOG: usize = 4096;
+
+/// Clients `train --live` serves at once unless told otherwise (`--live-max-clients`).
+pub const DEFAULT_MAX_CLIENTS: usize = 4;
+
+/// Largest `--live-max-clients`.
+pub const MAX_CLIENTS: usize = 1024;
+
+/// Where and to how many clients a live server serves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LiveOptions {
+    /// Address to bind (port 0: the system picks one).
+    pub addr: SocketAddr,
+    /// Clients served at once (1 to [`MAX_CLIENTS`]); later ones receive nothing.
+    pub max_clients: usize,
+}
+
+impl LiveOptions {
+    /// `addr` with the default cap on clients.
+    pub fn new(addr: SocketAddr) -> Self {
+        Self {
+            addr,
+            max_clients: DEFAULT_MAX_CLIENTS,
+        }
+    }
+}
 
 /// Parses `host:port`, naming the flag in the error.
 pub fn parse_addr(flag: &'static str, addr: &str) -> Result<SocketAddr, LogError> {
@@ -97,6 +131,94 @@ pub struct LiveStats {
     /// Messages dropped because the relay queue was full (the server fell behind). The SDK's
     /// own per-client drops are not included: see the [module docs](self).
     pub dropped: u64,
+    /// Clients that subscribed while [`LiveOptions::max_clients`] others were served, and so
+    /// received nothing.
+    pub refused: u64,
+}
+
+/// The server's listener that keeps at most `max` clients subscribed (see the
+/// [module docs](self)).
+struct Gate {
+    max: usize,
+    /// The server's context (the server itself holds it weakly too).
+    ctx: Weak<Context>,
+    clients: Mutex<Clients>,
+    refused: AtomicU64,
+}
+
+/// Subscriptions per client (by its sink), served or refused.
+#[derive(Default)]
+struct Clients {
+    served: HashMap<SinkId, usize>,
+    refused: HashMap<SinkId, usize>,
+}
+
+impl Gate {
+    fn new(max: usize, ctx: &Arc<Context>) -> Self {
+        Self {
+            max: max.max(1),
+            ctx: Arc::downgrade(ctx),
+            clients: Mutex::new(Clients::default()),
+            refused: AtomicU64::new(0),
+        }
+    }
+}
+
+impl ServerListener for Gate {
+    /// Called by the SDK after it subscribed the client's sink to `channel`: a client beyond
+    /// the cap is unsubscribed again (our lock is not held then, and the SDK holds none).
+    fn on_subscribe(&self, client: Client, channel: ChannelView) {
+        let Some(sink) = client.sink_id() else {
+            return;
+        };
+        let first_refusal = {
+            let mut c = self.clients.lock().unwrap_or_else(|p| p.into_inner());
+            if let Some(n) = c.served.get_mut(&sink) {
+                *n += 1;
+                return;
+            }
+            if let Some(n) = c.refused.get_mut(&sink) {
+                *n += 1;
+                false
+            } else if c.served.len() < self.max {
+                c.served.insert(sink, 1);
+                return;
+            } else {
+                c.refused.insert(sink, 1);
+                true
+            }
+        };
+        if let Some(ctx) = self.ctx.upgrade() {
+            ctx.unsubscribe_channels(sink, &[channel.id()]);
+        }
+        if first_refusal {
+            self.refused.fetch_add(1, Ordering::Relaxed);
+            client.send_status(Status::warning(format!(
+                "offbpg serves at most {} live clients at once (--live-max-clients) and that \
+                 many are connected: this one receives no messages; reconnect when one has left",
+                self.max
+            )));
+        }
+    }
+
+    /// Also called when a client disconnects, and possibly under the SDK's context lock (a
+    /// channel removed): only our own bookkeeping is done here.
+    fn on_unsubscribe(&self, client: Client, _channel: ChannelView) {
+        let Some(sink) = client.sink_id() else {
+            return;
+        };
+        let mut guard = self.clients.lock().unwrap_or_else(|p| p.into_inner());
+        let c = &mut *guard;
+        for map in [&mut c.served, &mut c.refused] {
+            if let Some(n) = map.get_mut(&sink) {
+                *n = n.saturating_sub(1);
+                if *n == 0 {
+                    map.remove(&sink);
+                }
+                return;
+            }
+        }
+    }
 }
 
 /// One message on its way to the server.
@@ -219,17 +341,22 @@ pub struct LiveServer {
     handle: Option<WebSocketServerHandle>,
     log_ctx: Arc<Context>,
     tap: Arc<Tap>,
+    gate: Arc<Gate>,
     relay: Option<JoinHandle<()>>,
     addr: SocketAddr,
 }
 
 impl LiveServer {
-    /// Starts a server on `addr` serving the channels of the log context `ctx`.
-    pub fn start(ctx: &Arc<Context>, addr: SocketAddr, name: &str) -> Result<Self, LogError> {
+    /// Starts a server on `opts.addr` serving the channels of the log context `ctx` to at most
+    /// `opts.max_clients` clients at once.
+    pub fn start(ctx: &Arc<Context>, opts: LiveOptions, name: &str) -> Result<Self, LogError> {
+        let addr = opts.addr;
         let (tap, rx, server_ctx) = Tap::new(RELAY_QUEUE);
+        let gate = Arc::new(Gate::new(opts.max_clients, &server_ctx));
         // Registering the tap mirrors the log's channels on the server's context.
         ctx.add_sink(tap.clone());
-        let handle = match start_server(&server_ctx, addr, name, |s| s) {
+        let listener = gate.clone();
+        let handle = match start_server(&server_ctx, addr, name, |s| s.listener(listener)) {
             Ok(h) => h,
             Err(e) => {
                 ctx.remove_sink(tap.id);
@@ -257,6 +384,7 @@ impl LiveServer {
             handle: Some(handle),
             log_ctx: ctx.clone(),
             tap,
+            gate,
             relay: Some(relay),
             addr,
         })
@@ -277,6 +405,7 @@ impl LiveServer {
         LiveStats {
             relayed: self.tap.relayed.load(Ordering::Relaxed),
             dropped: self.tap.dropped.load(Ordering::Relaxed),
+            refused: self.gate.refused.load(Ordering::Relaxed),
         }
     }
 

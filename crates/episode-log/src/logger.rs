@@ -518,8 +518,8 @@ impl McapLogger {
 
     /// Serves this log's topics live on `addr` (Foxglove WebSocket protocol) until the returned
     /// server is stopped or dropped. What is written to the file does not change.
-    pub fn serve_live(&self, addr: std::net::SocketAddr) -> Result<crate::LiveServer, LogError> {
-        crate::LiveServer::start(self.sink.context(), addr, "offbpg")
+    pub fn serve_live(&self, opts: crate::LiveOptions) -> Result<crate::LiveServer, LogError> {
+        crate::LiveServer::start(self.sink.context(), opts, "offbpg")
     }
 
     /// The final path (written by [`Self::finish`]).

@@ -1017,7 +1017,9 @@ fn live_server_leaves_the_file_unchanged() {
     let scene = two_body_scene();
     let mut log = McapLogger::create(&served, config(1)).unwrap();
     let server = log
-        .serve_live(live::parse_addr("--live", "127.0.0.1:0").unwrap())
+        .serve_live(live::LiveOptions::new(
+            live::parse_addr("--live", "127.0.0.1:0").unwrap(),
+        ))
         .unwrap();
     assert_ne!(server.addr().port(), 0);
     assert_eq!(server.clients(), 0);

@@ -8,8 +8,9 @@ use std::time::{Duration, Instant};
 
 use episode_log::replay::LoggedMessage;
 use episode_log::{
-    EpisodeSummary, Geom, GeomKind, McapLogConfig, McapLogger, Pose, ReplayLog, ReplayOptions,
-    ReplayServer, Scene, StepRecord, TOPIC_EPISODE, TOPIC_JOINTS, TOPIC_SCENE, TOPIC_TRANSFORMS,
+    EpisodeSummary, Geom, GeomKind, LiveOptions, McapLogConfig, McapLogger, Pose, ReplayLog,
+    ReplayOptions, ReplayServer, Scene, StepRecord, TOPIC_EPISODE, TOPIC_JOINTS, TOPIC_SCENE,
+    TOPIC_TRANSFORMS,
 };
 use foxglove::websocket::PlaybackStatus;
 use foxglove::ws_protocol::client::{
@@ -136,6 +137,8 @@ enum Got {
     },
     State(PlaybackState),
     Time,
+    /// A status message's text.
+    Status(String),
 }
 
 impl Client {
@@ -248,6 +251,7 @@ impl Client {
                     }
                     None
                 }
+                ServerMessage::Status(s) => Some(Got::Status(s.message)),
                 _ => None,
             },
             Message::Binary(b) => match ServerMessage::parse_binary(&b).unwrap() {
@@ -277,6 +281,12 @@ impl Client {
             })
             .collect();
         let text = Subscribe::new(subs).to_string();
+        self.ws.send(Message::text(text)).unwrap();
+    }
+
+    fn unsubscribe_all(&mut self) {
+        let ids: Vec<u32> = self.subs.drain().map(|(id, _)| id).collect();
+        let text = serde_json::json!({"op": "unsubscribe", "subscriptionIds": ids}).to_string();
         self.ws.send(Message::text(text)).unwrap();
     }
 
@@ -614,7 +624,9 @@ fn live_serves_what_is_logged_while_it_is_written() {
     cfg.step_every = 1;
     let path = dir.0.join("episodes.mcap");
     let mut log = McapLogger::create(&path, cfg).unwrap();
-    let server = log.serve_live("127.0.0.1:0".parse().unwrap()).unwrap();
+    let server = log
+        .serve_live(LiveOptions::new("127.0.0.1:0".parse().unwrap()))
+        .unwrap();
     let mut c = Client::connect(server.addr());
     c.subscribe(&[TOPIC_EPISODE, TOPIC_TRANSFORMS]);
     // The subscription reaches the server asynchronously: log until the first message arrives.
@@ -647,7 +659,9 @@ fn live_with_a_client_that_never_reads_does_not_block_and_counts() {
     let dir = TempDir::new("stalled");
     let path = dir.0.join("episodes.mcap");
     let mut log = McapLogger::create(&path, McapLogConfig::new(DT)).unwrap();
-    let server = log.serve_live("127.0.0.1:0".parse().unwrap()).unwrap();
+    let server = log
+        .serve_live(LiveOptions::new("127.0.0.1:0".parse().unwrap()))
+        .unwrap();
     let mut c = Client::connect(server.addr());
     c.subscribe(&[TOPIC_TRANSFORMS]);
     let deadline = Instant::now() + Duration::from_secs(10);
@@ -673,4 +687,97 @@ fn live_with_a_client_that_never_reads_does_not_block_and_counts() {
         "every transform message is relayed or counted as dropped"
     );
     drop(c);
+}
+
+/// A client that subscribes to every topic of `addr` and never reads again.
+fn stalled_client(addr: SocketAddr) -> Client {
+    let mut c = Client::connect(addr);
+    let topics: Vec<String> = c.channels.keys().cloned().collect();
+    let topics: Vec<&str> = topics.iter().map(String::as_str).collect();
+    c.subscribe(&topics);
+    c
+}
+
+#[test]
+fn live_serves_at_most_max_clients_and_stalled_ones_leave_the_log_unchanged() {
+    let dir = TempDir::new("capped");
+    let plain = dir.0.join("plain.mcap");
+    let served = dir.0.join("served.mcap");
+    let mut log = McapLogger::create(&plain, McapLogConfig::new(DT)).unwrap();
+    log_episodes(&mut log, 0..300, 50);
+    log.finish().unwrap();
+
+    let mut log = McapLogger::create(&served, McapLogConfig::new(DT)).unwrap();
+    let opts = LiveOptions {
+        addr: "127.0.0.1:0".parse().unwrap(),
+        max_clients: 2,
+    };
+    let server = log.serve_live(opts).unwrap();
+    // Two stalled clients take the two places: the server relays to them once their
+    // subscriptions arrive (logging one episode at a time until it does).
+    let stalled: Vec<Client> = (0..2).map(|_| stalled_client(server.addr())).collect();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut e = 0;
+    while server.stats().relayed == 0 {
+        assert!(Instant::now() < deadline, "the subscriptions never arrived");
+        log_episodes(&mut log, e..e + 1, 50);
+        e += 1;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Twenty more stalled clients, and one that reads: all beyond the cap.
+    let extra: Vec<Client> = (0..20).map(|_| stalled_client(server.addr())).collect();
+    let mut reader = Client::connect(server.addr());
+    reader.subscribe(&[TOPIC_EPISODE, TOPIC_TRANSFORMS]);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut warning = None;
+    while warning.is_none() && Instant::now() < deadline {
+        match reader.next() {
+            Some(Got::Status(s)) => warning = Some(s),
+            Some(Got::Data { topic, .. }) => panic!("a client beyond the cap got {topic}"),
+            _ => {}
+        }
+    }
+    let warning = warning.expect("no status to the refused client");
+    assert!(warning.contains("at most 2 live clients"), "{warning}");
+    while server.stats().refused < 21 {
+        assert!(Instant::now() < deadline, "refused {:?}", server.stats());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Most of the log, with 22 stalled clients connected.
+    log_episodes(&mut log, e..200, 50);
+    let (got, _) = reader.collect_for(1, Duration::from_millis(500));
+    assert!(
+        got.is_empty(),
+        "the refused client got {} messages",
+        got.len()
+    );
+    // The two served clients leave: a new client takes a place (the refused one stays
+    // refused until it has no subscription left).
+    drop(stalled);
+    let mut late = Client::connect(server.addr());
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut e = 200;
+    loop {
+        late.subscribe(&[TOPIC_EPISODE]);
+        log_episodes(&mut log, e..e + 1, 50);
+        e += 1;
+        let (got, _) = late.collect_for(1, Duration::from_millis(200));
+        if !got.is_empty() {
+            break;
+        }
+        assert!(e < 300 && Instant::now() < deadline, "no place freed");
+        // Refused meanwhile (the served ones had not left yet): unsubscribe and try again.
+        late.unsubscribe_all();
+    }
+    log_episodes(&mut log, e..300, 50);
+    let stats = server.stop();
+    log.finish().unwrap();
+    assert!(stats.refused >= 21, "{stats:?}");
+    assert!(stats.relayed > 0, "{stats:?}");
+    assert_eq!(
+        std::fs::read(&served).unwrap(),
+        std::fs::read(&plain).unwrap(),
+        "the log is the same with stalled clients"
+    );
+    drop(extra);
 }

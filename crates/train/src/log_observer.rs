@@ -150,10 +150,10 @@ impl LogObserver {
     /// Serves the log's topics live on `addr` while training (see `episode_log::live`).
     pub fn serve_live(
         &self,
-        addr: std::net::SocketAddr,
+        opts: episode_log::LiveOptions,
     ) -> Result<episode_log::LiveServer, TrainError> {
         self.logger
-            .serve_live(addr)
+            .serve_live(opts)
             .map_err(|e| log_err(&self.path, e))
     }
 

@@ -18,7 +18,6 @@
 
 pub mod signals;
 
-use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
@@ -96,7 +95,7 @@ pub struct Ended {
 /// `Ok(None)`: a resumed run that had already finished (nothing done).
 pub fn train_folder(
     start: Start,
-    live: Option<SocketAddr>,
+    live: Option<episode_log::LiveOptions>,
     stop: &AtomicBool,
     rep: &mut dyn Reporter,
 ) -> Result<Option<Ended>, TrainError> {
@@ -479,7 +478,7 @@ fn train_in(
     swap: Option<(PathBuf, PathBuf)>,
     previous: Option<(Checkpoint, PathBuf, bool)>,
     model: Option<ModelStamp>,
-    live: Option<SocketAddr>,
+    live: Option<episode_log::LiveOptions>,
 ) -> Result<(RunEnd, episode_log::McapLogStats), TrainError> {
     let config = trainer.config().clone();
     let start_ns = trainer.state().log_clock_ns;
@@ -520,8 +519,8 @@ fn train_in(
         ),
     };
     let server = match live {
-        Some(addr) => {
-            let server = log.serve_live(addr)?;
+        Some(opts) => {
+            let server = log.serve_live(opts)?;
             rep.result(&format!(
                 "live: serving ws://{} (Foxglove or Lichtblick: Open connection)",
                 server.addr()
@@ -564,10 +563,16 @@ fn train_in(
     rep.finish();
     if let Some(server) = server {
         let live = server.stop();
-        let line = format!(
+        let mut line = format!(
             "live: {} messages handed to the server, {} dropped (the server fell behind)",
             live.relayed, live.dropped
         );
+        if live.refused > 0 {
+            line.push_str(&format!(
+                "; {} clients beyond --live-max-clients received nothing",
+                live.refused
+            ));
+        }
         if live.dropped > 0 {
             rep.warning(&line);
         } else {

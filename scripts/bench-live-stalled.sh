@@ -4,7 +4,8 @@
 # stalled_clients.rs), alternating, REPEATS rounds; with MAX set, a third run per round with
 # N stalled clients and `--live-max-clients MAX` (e.g. 1024 to serve all of them, as before
 # the cap). The training time of each run is its summary.json `wall_seconds`. Prints the ratios
-# stalled/no-client of the medians and writes runs.csv and ratio.json to OUT. Every run's
+# stalled/no-client of the medians and writes runs.csv (with how many clients had subscribed
+# when the run ended) and ratio.json to OUT. Every run's
 # episodes.mcap must be byte-identical to the no-client run's (checked; the script fails if not).
 #
 #   scripts/bench-live-stalled.sh OUT [REPEATS] [N] [MAX] [extra train flags...]
@@ -28,7 +29,7 @@ bin=target/release/offbpg
 clients=target/release/examples/stalled_clients
 mkdir -p "$out"
 csv="$out/runs.csv"
-echo "round,mode,clients,wall_seconds" >"$csv"
+echo "round,mode,clients,wall_seconds,subscribed" >"$csv"
 modes=(none stalled)
 [ -n "$max" ] && modes+=(uncapped)
 # A free port for each run: bind port 0, read what the system chose, release it.
@@ -48,14 +49,14 @@ for i in $(seq 1 "$repeats"); do
     if [ -n "$pid" ]; then
       kill "$pid" 2>/dev/null || true
       wait "$pid" 2>/dev/null || true
-      grep -q "^subscribed $n\$" "$out/clients-$mode.txt" ||
-        { echo "error: the $n clients did not all subscribe (see $out/clients-$mode.txt)" >&2; exit 1; }
     fi
+    subscribed=$(sed -n 's/^subscribed \([0-9]*\) of .*/\1/p' "$out/clients-$mode.txt" 2>/dev/null || true)
+    [ "$mode" = none ] && subscribed=0
     secs=$(sed -n 's/.*"wall_seconds": *\([0-9.eE+-]*\).*/\1/p' "$run/summary.json")
     [ "$mode" = none ] || cmp -s "$out/run-none/episodes.mcap" "$run/episodes.mcap" ||
       { echo "error: the $mode run's episodes.mcap differs from the no-client run's" >&2; exit 1; }
-    echo "$i,$mode,$([ "$mode" = none ] && echo 0 || echo "$n"),$secs" >>"$csv"
-    echo "round $i $mode: ${secs} s" >&2
+    echo "$i,$mode,$([ "$mode" = none ] && echo 0 || echo "$n"),$secs,${subscribed:-0}" >>"$csv"
+    echo "round $i $mode: ${secs} s ($([ "$mode" = none ] && echo "no client" || cat "$out/clients-$mode.txt"))" >&2
   done
 done
 awk -F, -v out="$out/ratio.json" -v flags="${flags[*]}" -v n="$repeats" -v clients="$n" -v max="$max" '

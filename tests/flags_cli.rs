@@ -46,6 +46,7 @@ fn train_and_compare_list_the_same_training_flags() {
         "resume",
         "force",
         "live",
+        "live-max-clients",
         "log-every",
         "log-max-mib",
         "log-step-every",

@@ -6,7 +6,8 @@
 //! ```
 //!
 //! Connects (retrying while the server is not up yet, for at most 30 s), prints
-//! `subscribed N` once every client has subscribed, then holds the sockets open without reading
+//! `subscribed M of N in S s` once every client has subscribed or failed (a failure is printed
+//! on stderr: the run may have ended meanwhile), then holds the sockets open without reading
 //! until standard input closes or SECONDS (default 600) have passed.
 
 use std::io::Read;
@@ -22,12 +23,12 @@ fn fail(msg: String) -> ! {
 }
 
 /// One client: handshake, wait for the advertisement, subscribe to every channel.
-fn stalled(addr: SocketAddr, deadline: Instant) -> WebSocket<TcpStream> {
+fn stalled(addr: SocketAddr, deadline: Instant) -> Result<WebSocket<TcpStream>, String> {
     let stream = loop {
         match TcpStream::connect(addr) {
             Ok(s) => break s,
             Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
-            Err(e) => fail(format!("cannot connect to {addr}: {e}")),
+            Err(e) => return Err(format!("cannot connect to {addr}: {e}")),
         }
     };
     let mut req = format!("ws://{addr}")
@@ -39,16 +40,16 @@ fn stalled(addr: SocketAddr, deadline: Instant) -> WebSocket<TcpStream> {
     );
     stream
         .set_read_timeout(Some(Duration::from_secs(10)))
-        .unwrap_or_else(|e| fail(format!("socket: {e}")));
-    let (mut ws, _) = tungstenite::client(req, stream)
-        .unwrap_or_else(|e| fail(format!("handshake with {addr}: {e}")));
+        .map_err(|e| format!("socket: {e}"))?;
+    let (mut ws, _) =
+        tungstenite::client(req, stream).map_err(|e| format!("handshake with {addr}: {e}"))?;
     let channels: Vec<u64> = loop {
         let msg = ws
             .read()
-            .unwrap_or_else(|e| fail(format!("no advertisement from {addr}: {e}")));
+            .map_err(|e| format!("no advertisement from {addr}: {e}"))?;
         let Message::Text(t) = msg else { continue };
         let v: serde_json::Value = serde_json::from_str(t.as_str())
-            .unwrap_or_else(|e| fail(format!("not JSON from {addr}: {e}")));
+            .map_err(|e| format!("not JSON from {addr}: {e}"))?;
         if v["op"] == "advertise" {
             break v["channels"]
                 .as_array()
@@ -63,8 +64,8 @@ fn stalled(addr: SocketAddr, deadline: Instant) -> WebSocket<TcpStream> {
         .collect();
     let text = serde_json::json!({"op": "subscribe", "subscriptions": subs}).to_string();
     ws.send(Message::text(text))
-        .unwrap_or_else(|e| fail(format!("subscribe: {e}")));
-    ws
+        .map_err(|e| format!("subscribe: {e}"))?;
+    Ok(ws)
 }
 
 fn main() {
@@ -84,9 +85,20 @@ fn main() {
         Some(Ok(s)) if (1..=86_400).contains(&s) => s,
         Some(_) => fail(format!("SECONDS: expected 1 to 86400, got '{}'", args[2])),
     };
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let clients: Vec<WebSocket<TcpStream>> = (0..n).map(|_| stalled(addr, deadline)).collect();
-    println!("subscribed {}", clients.len());
+    let t0 = Instant::now();
+    let deadline = t0 + Duration::from_secs(30);
+    let mut clients: Vec<WebSocket<TcpStream>> = Vec::new();
+    for _ in 0..n {
+        match stalled(addr, deadline) {
+            Ok(ws) => clients.push(ws),
+            Err(e) => eprintln!("error: {e}"),
+        }
+    }
+    println!(
+        "subscribed {} of {n} in {:.2} s",
+        clients.len(),
+        t0.elapsed().as_secs_f64()
+    );
     // Hold the sockets, never reading, until stdin closes or the time is up.
     let (tx, rx) = std::sync::mpsc::channel::<()>();
     std::thread::spawn(move || {

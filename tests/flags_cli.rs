@@ -51,6 +51,7 @@ fn train_and_compare_list_the_same_training_flags() {
         "log-max-mib",
         "log-step-every",
         "log-observations",
+        "log-joints-every",
         "quiet",
         "help",
     ]

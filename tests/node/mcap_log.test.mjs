@@ -89,8 +89,11 @@ test("a reacher training log reads and decodes with @mcap/core", async (t) => {
   // One transform message per step plus one at each reset.
   assert.equal(counts.get("/sim/transforms"), summary.env_steps + summary.rollouts);
 
-  // Joint states: one per step, the MJCF's joints by name.
-  assert.equal(counts.get("/sim/joints"), summary.env_steps);
+  // Joint states: at every 2nd step of an episode and at its last (--log-joints-every 2, the
+  // default), the MJCF's joints by name.
+  const lengths = byTopic.get("/rl/episode").map((e) => Number(e.obj.length));
+  assert.equal(lengths.reduce((a, b) => a + b, 0), summary.env_steps);
+  assert.equal(counts.get("/sim/joints"), lengths.reduce((n, len) => n + Math.ceil(len / 2), 0));
   for (const { obj } of byTopic.get("/sim/joints")) {
     assert.deepEqual(obj.joints.map((j) => j.name), ["joint0", "joint1", "target_x", "target_y"]);
     assert.ok(obj.joints.every((j) => Number.isFinite(j.position) && Number.isFinite(j.velocity)));

@@ -48,8 +48,8 @@ fn stalled(addr: SocketAddr, deadline: Instant) -> Result<WebSocket<TcpStream>, 
             .read()
             .map_err(|e| format!("no advertisement from {addr}: {e}"))?;
         let Message::Text(t) = msg else { continue };
-        let v: serde_json::Value = serde_json::from_str(t.as_str())
-            .map_err(|e| format!("not JSON from {addr}: {e}"))?;
+        let v: serde_json::Value =
+            serde_json::from_str(t.as_str()).map_err(|e| format!("not JSON from {addr}: {e}"))?;
         if v["op"] == "advertise" {
             break v["channels"]
                 .as_array()

@@ -23,7 +23,7 @@
 //! |---|---|---|
 //! | `/sim/transforms` | `foxglove.FrameTransforms` | reset, every `step_every`-th and the last step of a logged episode |
 //! | `/sim/scene` | `foxglove.SceneUpdate` | start of every logged episode |
-//! | `/sim/joints` | `foxglove.JointStates` | with the transforms, if the scene names joints |
+//! | `/sim/joints` | `foxglove.JointStates` | every `joints_every`-th and the last step of a logged episode (with the transforms if not set), if the scene names joints |
 //! | `/rl/step` | `steps.Steps` | end of every logged episode: all its steps, packed |
 //! | `/rl/episode` | `offbpg.Episode` | end of every episode |
 //! | `/train/iteration` | `offbpg.Iteration` | every [`McapLogger::log_iteration`] |
@@ -76,7 +76,7 @@ pub use error::{LogError, StepLabel};
 pub use live::{LiveOptions, LiveServer, LiveStats};
 pub use logger::{
     EpisodeSummary, IterationSummary, LogFormat, LogLevel, McapLogConfig, McapLogStats, McapLogger,
-    StepRecord, DEFAULT_STEP_EVERY,
+    StepRecord, DEFAULT_JOINTS_EVERY, DEFAULT_STEP_EVERY,
 };
 pub use messages::foxglove_quat;
 pub use render::{render_scene, RenderOptions, SceneImage};

@@ -99,6 +99,12 @@ pub enum LogFormat {
 /// percentile.
 pub const DEFAULT_STEP_EVERY: u64 = 1;
 
+/// The joint-state rate `train` logs at unless told otherwise (`--log-joints-every`): every 2nd
+/// step. Joint states are the largest topic of a log and are only plotted; at this rate the
+/// reacher's log at `--log-every 1` goes under 4.4 MiB per 1000 episodes with every pose kept
+/// (`docs/mcap.md`).
+pub const DEFAULT_JOINTS_EVERY: u64 = 2;
+
 /// Settings of a log, validated by [`McapLogger::create`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct McapLogConfig {
@@ -122,6 +128,10 @@ pub struct McapLogConfig {
     /// Transforms and joint states of a logged episode at every `step_every`-th step and at its
     /// last step (≥ 1; [`LogFormat::Packed`] only).
     pub step_every: u64,
+    /// Joint states of a logged episode at every `joints_every`-th step and at its last, when
+    /// not at the poses' rate (`None`: with the poses; [`LogFormat::Packed`] only). Joint
+    /// states are the largest channel and are only plotted, while poses are drawn.
+    pub joints_every: Option<u64>,
     /// Keep each step's observation in `/rl/step` ([`LogFormat::Packed`]; the joint states and
     /// transforms carry the state, so it is left out by default).
     pub keep_observations: bool,
@@ -147,6 +157,7 @@ impl McapLogConfig {
             max_bytes: None,
             format: LogFormat::Packed,
             step_every: DEFAULT_STEP_EVERY,
+            joints_every: None,
             keep_observations: false,
         }
     }
@@ -155,15 +166,25 @@ impl McapLogConfig {
     /// format, which has none).
     pub fn format_record(&self) -> Option<BTreeMap<String, String>> {
         (self.format == LogFormat::Packed).then(|| {
-            BTreeMap::from([
+            let mut r = BTreeMap::from([
                 ("format".to_string(), "2".to_string()),
                 ("step_every".to_string(), self.step_every.to_string()),
                 (
                     "observations".to_string(),
                     self.keep_observations.to_string(),
                 ),
-            ])
+            ]);
+            // Only when it differs: a log without it has joint states with the poses.
+            if self.joints_rate() != self.step_every {
+                r.insert("joints_every".to_string(), self.joints_rate().to_string());
+            }
+            r
         })
+    }
+
+    /// Joint states at every this many steps (see [`Self::joints_every`]).
+    pub fn joints_rate(&self) -> u64 {
+        self.joints_every.unwrap_or(self.step_every)
     }
 
     /// Takes the format of a log from its `log_format` record (`None`: the first format).
@@ -189,6 +210,15 @@ impl McapLogConfig {
             .ok()
             .filter(|&k| k >= 1)
             .ok_or_else(|| format!("its step_every {:?} is not a count >= 1", r["step_every"]))?;
+        self.joints_every = match r.get("joints_every") {
+            None => None,
+            Some(j) => Some(
+                j.parse()
+                    .ok()
+                    .filter(|&k: &u64| k >= 1)
+                    .ok_or_else(|| format!("its joints_every {j:?} is not a count >= 1"))?,
+            ),
+        };
         self.keep_observations = match get("observations")?.as_str() {
             "true" => true,
             "false" => false,
@@ -228,6 +258,13 @@ impl McapLogConfig {
         if self.step_every == 0 {
             return Err(LogError::InvalidConfig {
                 field: "step_every",
+                value: "0".into(),
+                reason: "must be >= 1",
+            });
+        }
+        if self.joints_every == Some(0) {
+            return Err(LogError::InvalidConfig {
+                field: "joints_every",
                 value: "0".into(),
                 reason: "must be >= 1",
             });
@@ -290,14 +327,10 @@ struct PackedSteps {
     actions: Vec<f32>,
     rewards: Vec<f64>,
     observations: Vec<f32>,
-    /// The latest step, not written yet: its stamp, poses (if finite) and joint values.
-    pending: Option<PendingStep>,
-}
-
-struct PendingStep {
-    ns: u64,
-    poses: Option<Vec<Pose>>,
-    joints: Option<[Vec<f64>; 3]>,
+    /// The latest step's poses (if finite), with its stamp, not written yet.
+    pending: Option<(u64, Option<Vec<Pose>>)>,
+    /// The latest step's joint values, with its stamp, not written yet.
+    pending_joints: Option<(u64, [Vec<f64>; 3])>,
 }
 
 /// Writes one MCAP episode log. See the [crate docs](crate).
@@ -673,9 +706,10 @@ impl McapLogger {
     /// transform) and reported once per episode on `/log`.
     pub fn step(&mut self, record: &StepRecord<'_>) -> Result<(), LogError> {
         let dt = self.cfg.step_dt_ns;
-        let (format, step_every, keep_obs) = (
+        let (format, step_every, joints_every, keep_obs) = (
             self.cfg.format,
             self.cfg.step_every,
+            self.cfg.joints_rate(),
             self.cfg.keep_observations,
         );
         let o = self
@@ -748,20 +782,25 @@ impl McapLogger {
                 p.observations
                     .extend(record.observation.iter().map(on_grid));
             }
-            p.pending = Some(PendingStep {
-                ns,
-                poses: poses_ok.then(|| record.poses.to_vec()),
-                joints: with_joints.then(|| {
+            p.pending = Some((ns, poses_ok.then(|| record.poses.to_vec())));
+            p.pending_joints = with_joints.then(|| {
+                (
+                    ns,
                     [
                         record.joint_positions.to_vec(),
                         record.joint_velocities.to_vec(),
                         record.joint_efforts.to_vec(),
-                    ]
-                }),
+                    ],
+                )
             });
-            if (record.t as u64 + 1).is_multiple_of(step_every) {
-                Self::write_pending(&mut self.sink, o);
-            }
+            let n = record.t as u64 + 1;
+            // Joint states before poses at the same step, as the first format wrote them.
+            Self::write_pending(
+                &mut self.sink,
+                o,
+                n.is_multiple_of(joints_every),
+                n.is_multiple_of(step_every),
+            );
             return Ok(());
         }
         if with_joints {
@@ -791,19 +830,19 @@ impl McapLogger {
     }
 
     /// Writes the joint states and transforms of the latest step of a [`LogFormat::Packed`]
-    /// episode if they are not written yet.
-    fn write_pending(sink: &mut Sink, o: &mut OpenEpisode) {
-        let Some(step) = o.packed.pending.take() else {
-            return;
-        };
-        if let Some([pos, vel, eff]) = &step.joints {
-            let msg = messages::joint_states(step.ns, &o.joints, pos, vel, eff);
-            sink.write(step.ns, &msg);
+    /// episode if they are not written yet (`joints`, `poses`: which of the two).
+    fn write_pending(sink: &mut Sink, o: &mut OpenEpisode, joints: bool, poses: bool) {
+        if joints {
+            if let Some((ns, [pos, vel, eff])) = o.packed.pending_joints.take() {
+                let msg = messages::joint_states(ns, &o.joints, &pos, &vel, &eff);
+                sink.write(ns, &msg);
+            }
         }
-        if let Some(poses) = &step.poses {
-            let msg =
-                messages::frame_transforms(step.ns, ROOT_FRAME, &o.frames, poses, &mut o.sent);
-            sink.write(step.ns, &msg);
+        if poses {
+            if let Some((ns, Some(p))) = o.packed.pending.take() {
+                let msg = messages::frame_transforms(ns, ROOT_FRAME, &o.frames, &p, &mut o.sent);
+                sink.write(ns, &msg);
+            }
         }
     }
 
@@ -813,7 +852,7 @@ impl McapLogger {
         if self.cfg.format != LogFormat::Packed || !o.logged || o.steps == 0 {
             return;
         }
-        Self::write_pending(&mut self.sink, o);
+        Self::write_pending(&mut self.sink, o, true, true);
         let p = std::mem::take(&mut o.packed);
         let ns = o.start_ns + o.steps as u64 * self.cfg.step_dt_ns;
         let msg = messages::Steps {

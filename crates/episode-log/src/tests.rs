@@ -2053,3 +2053,215 @@ fn a_log_of_the_first_format_continues_in_it() {
         "resumed first-format log differs"
     );
 }
+
+/// Where a log's bytes go: per channel, the messages, their payload bytes, the payload
+/// compressed on its own (each chunk's messages of that channel as one zstd frame, at the
+/// level of `LEVEL`, default 0 = zstd's default) and the message index records' bytes; then
+/// the file's other records. `OFFBPG_MCAP=DIR/episodes.mcap cargo test -p episode-log --release
+/// bytes_per_channel -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn bytes_per_channel() {
+    let Ok(path) = std::env::var("OFFBPG_MCAP") else {
+        eprintln!("set OFFBPG_MCAP to a log");
+        return;
+    };
+    let level: i32 = std::env::var("LEVEL")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let bytes = std::fs::read(&path).unwrap();
+    #[derive(Default)]
+    struct Row {
+        messages: u64,
+        payload: u64,
+        alone: u64,
+        index: u64,
+    }
+    let mut topic_of: BTreeMap<u16, String> = BTreeMap::new();
+    let mut rows: BTreeMap<String, Row> = BTreeMap::new();
+    let (mut chunks, mut chunk_bytes, mut other) = (0u64, 0u64, BTreeMap::<&str, u64>::new());
+    let mut joint_msgs = 0u64;
+    let mut last_joint: BTreeMap<String, (Option<f64>, Option<f64>, Option<f64>)> = BTreeMap::new();
+    let mut rest = &bytes[8..];
+    while rest.len() >= 9 {
+        let op = rest[0];
+        let len = u64::from_le_bytes(rest[1..9].try_into().unwrap()) as usize;
+        let body = &rest[9..9 + len];
+        let size = 9 + len as u64;
+        match mcap::parse_record(op, body).unwrap() {
+            Record::Channel(c) => {
+                topic_of.insert(c.id, c.topic.clone());
+                *other.entry("channel").or_default() += size;
+            }
+            Record::MessageIndex(mi) => {
+                rows.entry(topic_of[&mi.channel_id].clone())
+                    .or_default()
+                    .index += size;
+            }
+            Record::Chunk { header, data } => {
+                chunks += 1;
+                chunk_bytes += size;
+                let mut per: BTreeMap<u16, Vec<u8>> = BTreeMap::new();
+                // What-if settings for /sim/joints: JOINTS_EVERY=K keeps every K-th message,
+                // JOINTS_MOVED=1 keeps a joint only when its values changed since the last
+                // message that carried it (an approximation: a joint whose values equal those it had when last carried, even in
+                // an earlier episode, is left out).
+                let joints_every: u64 = std::env::var("JOINTS_EVERY")
+                    .ok()
+                    .and_then(|s| s.parse().ok())
+                    .unwrap_or(1);
+                let joints_moved = std::env::var("JOINTS_MOVED").is_ok();
+                for r in recover::chunk_records(&header, &data).unwrap() {
+                    let r = match r {
+                        Record::Message { header: h, data: d }
+                            if topic_of.get(&h.channel_id).map(String::as_str)
+                                == Some(TOPIC_JOINTS) =>
+                        {
+                            use foxglove::{Decode, Encode};
+                            joint_msgs += 1;
+                            if !(joint_msgs - 1).is_multiple_of(joints_every) {
+                                continue;
+                            }
+                            let mut m = foxglove::messages::JointStates::decode(&d[..]).unwrap();
+                            if joints_moved {
+                                m.joints.retain(|j| {
+                                    let v = (j.position, j.velocity, j.effort);
+                                    let keep = last_joint.get(&j.name) != Some(&v);
+                                    last_joint.insert(j.name.clone(), v);
+                                    keep
+                                });
+                            }
+                            let mut buf = Vec::new();
+                            m.encode(&mut buf).unwrap();
+                            Record::Message {
+                                header: h,
+                                data: buf.into(),
+                            }
+                        }
+                        r => r,
+                    };
+                    if let Record::Channel(c) = &r {
+                        topic_of.insert(c.id, c.topic.clone());
+                    }
+                    if let Record::Message { header: h, data: d } = r {
+                        let row = rows.entry(topic_of[&h.channel_id].clone()).or_default();
+                        row.messages += 1;
+                        row.payload += d.len() as u64;
+                        // The record as the chunk holds it: header fields, then the payload.
+                        let buf = per.entry(h.channel_id).or_default();
+                        buf.extend_from_slice(&h.channel_id.to_le_bytes());
+                        buf.extend_from_slice(&h.sequence.to_le_bytes());
+                        buf.extend_from_slice(&h.log_time.to_le_bytes());
+                        buf.extend_from_slice(&h.publish_time.to_le_bytes());
+                        buf.extend_from_slice(&d);
+                    }
+                }
+                for (id, buf) in per {
+                    rows.get_mut(&topic_of[&id]).unwrap().alone +=
+                        zstd::bulk::compress(&buf, level).unwrap().len() as u64;
+                }
+            }
+            Record::Footer(_) => {
+                *other.entry("footer").or_default() += size;
+                break;
+            }
+            r => {
+                let name = match r {
+                    Record::Schema { .. } => "schema",
+                    Record::Metadata(_) => "metadata",
+                    Record::ChunkIndex(_) => "chunk index",
+                    Record::Statistics(_) => "statistics",
+                    Record::MetadataIndex(_) => "metadata index",
+                    Record::SummaryOffset(_) => "summary offset",
+                    Record::DataEnd(_) => "data end",
+                    Record::Header(_) => "header",
+                    _ => "other",
+                };
+                *other.entry(name).or_default() += size;
+            }
+        }
+        rest = &rest[9 + len..];
+    }
+    let total = bytes.len() as u64;
+    eprintln!("{path}: {total} B, {chunks} chunks ({chunk_bytes} B)");
+    eprintln!("| channel | messages | payload B | compressed alone B | index B | index share |");
+    eprintln!("|---|---:|---:|---:|---:|---:|");
+    for (topic, r) in &rows {
+        eprintln!(
+            "| `{topic}` | {} | {} | {} | {} | {:.1} % |",
+            r.messages,
+            r.payload,
+            r.alone,
+            r.index,
+            100.0 * r.index as f64 / total as f64
+        );
+    }
+    let index: u64 = rows.values().map(|r| r.index).sum();
+    eprintln!(
+        "message indexes {index} B ({:.1} %), chunks {chunk_bytes} B ({:.1} %), other records {other:?}",
+        100.0 * index as f64 / total as f64,
+        100.0 * chunk_bytes as f64 / total as f64
+    );
+}
+
+#[test]
+fn joint_states_at_a_rate_of_their_own_named_in_the_format_record_and_kept_on_resume() {
+    let dir = TempDir::new("joints-rate");
+    let (n, len) = (4u64, 7usize);
+    let mut cfg = config(1);
+    cfg.joints_every = Some(3);
+    let full = dir.path().join("full.mcap");
+    let mut log = McapLogger::create(&full, cfg.clone()).unwrap();
+    chain_episodes(&mut log, 0..n, len);
+    log.finish().unwrap();
+    let bytes = std::fs::read(&full).unwrap();
+    let msgs = read_messages(&bytes);
+    let period = len as u64 * DT + GAP;
+    // Poses at the reset and every step; joint states at steps 3, 6 and the last (7).
+    for (topic, per_episode) in [
+        (TOPIC_TRANSFORMS, (0..=7).collect::<Vec<u64>>()),
+        (TOPIC_JOINTS, vec![3, 6, 7]),
+    ] {
+        let times: Vec<u64> = msgs
+            .iter()
+            .filter(|m| m.topic == topic)
+            .map(|m| m.log_time)
+            .collect();
+        let want: Vec<u64> = (0..n)
+            .flat_map(|e| per_episode.iter().map(move |s| e * period + s * DT))
+            .collect();
+        assert_eq!(times, want, "{topic}");
+    }
+    // Each joint state carries the values of its own step.
+    let joints: Vec<&Value> = msgs
+        .iter()
+        .filter(|m| m.topic == TOPIC_JOINTS)
+        .map(|m| &m.json)
+        .collect();
+    let pos = joints[0]["joints"][0]["position"].as_f64().unwrap();
+    assert!((pos - 0.9).abs() < 1e-5, "step 3 of episode 0: {pos}");
+    let rec = cfg.format_record().unwrap();
+    assert_eq!(rec["joints_every"], "3");
+    // At the poses' rate the record is the one logs had before this setting.
+    let mut same = config(1);
+    same.joints_every = Some(same.step_every);
+    assert!(!same.format_record().unwrap().contains_key("joints_every"));
+
+    // Resumed with other settings given, the log goes on at its own joint rate, byte for byte.
+    let first = dir.path().join("first.mcap");
+    let mut log = McapLogger::create(&first, cfg.clone()).unwrap();
+    chain_episodes(&mut log, 0..2, len);
+    let clock = log.next_episode_ns();
+    log.finish().unwrap();
+    let path = dir.path().join("resumed.mcap");
+    let mut other = config(1);
+    other.start_time_ns = clock;
+    let mut log = McapLogger::resume(&path, other, &first, true).unwrap();
+    chain_episodes(&mut log, 2..n, len);
+    log.finish().unwrap();
+    assert!(
+        std::fs::read(&path).unwrap() == bytes,
+        "resumed at its own joint rate"
+    );
+}

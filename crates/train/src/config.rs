@@ -81,10 +81,30 @@ pub struct RunSettings {
     /// Keep each step's observation in the log's `/rl/step` (joints and poses carry it).
     #[serde(default)]
     pub log_observations: bool,
+    /// Joint states of a logged episode at every K-th step and at its last. Written to the
+    /// configuration only when it is not the default, so that a default run's configuration
+    /// reads as before; a resumed log keeps the rate its `log_format` record names.
+    #[serde(
+        default = "default_log_joints_every",
+        skip_serializing_if = "is_default_log_joints_every"
+    )]
+    pub log_joints_every: usize,
 }
 
 fn default_log_step_every() -> usize {
     episode_log::DEFAULT_STEP_EVERY as usize
+}
+
+/// Run settings that the configuration leaves out at their default (so that a default run's
+/// configuration, and the `config` record of its log, read as before the setting existed).
+pub const LEFT_OUT_AT_DEFAULT: [&str; 1] = ["log_joints_every"];
+
+fn default_log_joints_every() -> usize {
+    episode_log::DEFAULT_JOINTS_EVERY as usize
+}
+
+fn is_default_log_joints_every(k: &usize) -> bool {
+    *k == default_log_joints_every()
 }
 
 /// How and when the mean policy is evaluated, and the threshold it is judged against.
@@ -125,6 +145,7 @@ impl RunSettings {
         bounds::count("--budget", self.budget, 1, MAX_BUDGET)?;
         bounds::count("--log-every", self.log_every, 1, usize::MAX)?;
         bounds::count("--log-step-every", self.log_step_every, 1, usize::MAX)?;
+        bounds::count("--log-joints-every", self.log_joints_every, 1, usize::MAX)?;
         if let Some(m) = self.log_max_mib {
             bounds::count("--log-max-mib", m as usize, 1, MAX_LOG_MIB as usize)?;
         }
@@ -218,6 +239,10 @@ pub struct LogArgs {
     /// Keep every step's observation in the log (joint states and poses carry the state).
     #[arg(long)]
     pub log_observations: bool,
+    /// Within a logged episode, log joint states at every K-th step and at the last (they are
+    /// plotted, not drawn, and the largest topic) [default: 2].
+    #[arg(long, value_name = "K")]
+    pub log_joints_every: Option<usize>,
 }
 
 /// The flags of [`EvalSettings`] (`train` and `compare`).
@@ -400,6 +425,14 @@ impl TrainConfig {
             serde_json::to_value(&*self).map_err(|e| TrainError::invalid("config", "", e))?;
         let mut set = Vec::new();
         for (k, value) in values {
+            // Left out of the configuration at its default, so not a leaf to find.
+            if LEFT_OUT_AT_DEFAULT.contains(&k.as_str()) {
+                if let Some(obj) = v.get_mut("run").and_then(Value::as_object_mut) {
+                    obj.insert(k.clone(), value.clone());
+                    set.push(k.clone());
+                    continue;
+                }
+            }
             if set_leaf(&mut v, k, value) {
                 set.push(k.clone());
             } else if strict {
@@ -490,7 +523,10 @@ mod tests {
         let args = <LogArgs as clap::Args>::augment_args(args);
         for a in args.get_arguments() {
             let id = a.get_id().as_str();
-            assert!(all.contains_key(id), "flag --{id} has no leaf");
+            assert!(
+                all.contains_key(id) || LEFT_OUT_AT_DEFAULT.contains(&id),
+                "flag --{id} has no leaf"
+            );
         }
     }
 

@@ -59,6 +59,7 @@ fn log_config(
     cfg.max_bytes = config.run.log_max_mib.map(|m| m.saturating_mul(1 << 20));
     cfg.step_every = config.run.log_step_every as u64;
     cfg.keep_observations = config.run.log_observations;
+    cfg.joints_every = Some(config.run.log_joints_every as u64);
     cfg.start_time_ns = start_ns;
     // Every leaf by name (the flat form Foxglove's metadata panel shows), and the whole
     // configuration as JSON.

@@ -36,6 +36,7 @@ impl TrainConfig {
                 log_max_mib: None,
                 log_step_every: episode_log::DEFAULT_STEP_EVERY as usize,
                 log_observations: false,
+                log_joints_every: episode_log::DEFAULT_JOINTS_EVERY as usize,
             },
             eval: EvalSettings {
                 eval_episodes: d.eval_episodes,

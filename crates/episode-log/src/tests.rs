@@ -2082,7 +2082,9 @@ fn bytes_per_channel() {
     let mut rows: BTreeMap<String, Row> = BTreeMap::new();
     let (mut chunks, mut chunk_bytes, mut other) = (0u64, 0u64, BTreeMap::<&str, u64>::new());
     let mut joint_msgs = 0u64;
-    let mut last_joint: BTreeMap<String, (Option<f64>, Option<f64>, Option<f64>)> = BTreeMap::new();
+    // Position, velocity and effort of each joint when last carried.
+    type Values = (Option<f64>, Option<f64>, Option<f64>);
+    let mut last_joint: BTreeMap<String, Values> = BTreeMap::new();
     let mut rest = &bytes[8..];
     while rest.len() >= 9 {
         let op = rest[0];

@@ -60,6 +60,7 @@ fn log_config(
     cfg.max_bytes = config.run.log_max_mib.map(|m| m.saturating_mul(1 << 20));
     cfg.step_every = config.run.log_step_every as u64;
     cfg.keep_observations = config.run.log_observations;
+    cfg.joints_every = Some(config.run.log_joints_every as u64);
     cfg.start_time_ns = start_ns;
     // Every leaf by name (the flat form Foxglove's metadata panel shows), and the whole
     // configuration as JSON.
@@ -152,10 +153,10 @@ impl LogObserver {
     /// Serves the log's topics live on `addr` while training (see `episode_log::live`).
     pub fn serve_live(
         &self,
-        addr: std::net::SocketAddr,
+        opts: episode_log::LiveOptions,
     ) -> Result<episode_log::LiveServer, TrainError> {
         self.logger
-            .serve_live(addr)
+            .serve_live(opts)
             .map_err(|e| log_err(&self.path, e))
     }
 

@@ -38,6 +38,7 @@ impl TrainConfig {
                 log_step_every: episode_log::DEFAULT_STEP_EVERY as usize,
                 log_observations: false,
                 log_primitives_only: false,
+                log_joints_every: episode_log::DEFAULT_JOINTS_EVERY as usize,
             },
             eval: EvalSettings {
                 eval_episodes: d.eval_episodes,

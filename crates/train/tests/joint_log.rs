@@ -29,6 +29,8 @@ fn logged_joint_states_are_the_simulators_for_every_task() {
     ] {
         let mut cfg = TrainConfig::defaults(env, Method::Mc).unwrap();
         cfg.set("log_every", 1).unwrap();
+        // every step's joint states, to compare each with the simulator's
+        cfg.set("log_joints_every", 1).unwrap();
         let task = SimTask::load(
             env,
             model,

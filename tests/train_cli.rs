@@ -375,29 +375,17 @@ fn log_max_mib_keeps_the_log_near_its_cap() {
 
 #[test]
 fn the_start_designs_train_end_to_end_on_the_pendulum_and_the_reacher() {
+    let start_model = &[
+        "--bq-model",
+        "2",
+        "--start-kernel",
+        "1",
+        "--start-pool",
+        "3",
+    ][..];
     for (env, flags) in [
-        (
-            "pendulum",
-            &[
-                "--bq-model",
-                "2",
-                "--start-kernel",
-                "1",
-                "--start-pool",
-                "3",
-            ][..],
-        ),
-        (
-            "reacher",
-            &[
-                "--bq-model",
-                "2",
-                "--start-kernel",
-                "1",
-                "--start-pool",
-                "3",
-            ][..],
-        ),
+        ("pendulum", start_model),
+        ("reacher", start_model),
         ("reacher", &["--method", "bpg", "--stratified-starts"][..]),
     ] {
         let out = scratch(&format!("starts-{env}-{}", flags.len()));

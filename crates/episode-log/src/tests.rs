@@ -1879,6 +1879,20 @@ fn chain_episodes(log: &mut McapLogger, range: std::ops::Range<u64>, len: usize)
     }
 }
 
+/// The stamps of `topic` in `msgs` are steps `per_episode` (0: the reset) of each of `n`
+/// episodes of `period` ns.
+fn assert_stamps(msgs: &[Msg], topic: &str, per_episode: &[u64], n: u64, period: u64) {
+    let times: Vec<u64> = msgs
+        .iter()
+        .filter(|m| m.topic == topic)
+        .map(|m| m.log_time)
+        .collect();
+    let want: Vec<u64> = (0..n)
+        .flat_map(|e| per_episode.iter().map(move |s| e * period + s * DT))
+        .collect();
+    assert_eq!(times, want, "{topic}");
+}
+
 #[test]
 fn packed_steps_parent_relative_poses_at_every_kth_step_and_a_fixed_body_sent_once() {
     let dir = TempDir::new("packed");
@@ -1893,20 +1907,8 @@ fn packed_steps_parent_relative_poses_at_every_kth_step_and_a_fixed_body_sent_on
     let msgs = read_messages(&bytes);
     let period = len as u64 * DT + GAP;
     // Poses and joints at the reset (transforms only), steps 3 and 6, and the last step (7).
-    for (topic, per_episode) in [
-        (TOPIC_TRANSFORMS, [0, 3, 6, 7].as_slice()),
-        (TOPIC_JOINTS, &[3, 6, 7]),
-    ] {
-        let times: Vec<u64> = msgs
-            .iter()
-            .filter(|m| m.topic == topic)
-            .map(|m| m.log_time)
-            .collect();
-        let want: Vec<u64> = (0..n)
-            .flat_map(|e| per_episode.iter().map(move |s| e * period + s * DT))
-            .collect();
-        assert_eq!(times, want, "{topic}");
-    }
+    assert_stamps(&msgs, TOPIC_TRANSFORMS, &[0, 3, 6, 7], n, period);
+    assert_stamps(&msgs, TOPIC_JOINTS, &[3, 6, 7], n, period);
     let mut tip_sent = 0;
     let mut latest: BTreeMap<String, (String, Pose)> = BTreeMap::new();
     for m in msgs.iter().filter(|m| m.topic == TOPIC_TRANSFORMS) {
@@ -2548,20 +2550,14 @@ fn joint_states_at_a_rate_of_their_own_named_in_the_format_record_and_kept_on_re
     let msgs = read_messages(&bytes);
     let period = len as u64 * DT + GAP;
     // Poses at the reset and every step; joint states at steps 3, 6 and the last (7).
-    for (topic, per_episode) in [
-        (TOPIC_TRANSFORMS, (0..=7).collect::<Vec<u64>>()),
-        (TOPIC_JOINTS, vec![3, 6, 7]),
-    ] {
-        let times: Vec<u64> = msgs
-            .iter()
-            .filter(|m| m.topic == topic)
-            .map(|m| m.log_time)
-            .collect();
-        let want: Vec<u64> = (0..n)
-            .flat_map(|e| per_episode.iter().map(move |s| e * period + s * DT))
-            .collect();
-        assert_eq!(times, want, "{topic}");
-    }
+    assert_stamps(
+        &msgs,
+        TOPIC_TRANSFORMS,
+        &(0..=7).collect::<Vec<u64>>(),
+        n,
+        period,
+    );
+    assert_stamps(&msgs, TOPIC_JOINTS, &[3, 6, 7], n, period);
     // Each joint state carries the values of its own step.
     let joints: Vec<&Value> = msgs
         .iter()

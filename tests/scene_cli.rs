@@ -9,6 +9,31 @@ use foxglove::messages as fm;
 use foxglove::Decode;
 use sim::{GeomKind, Task, TaskKind};
 
+/// `render-scene LOG --episode last --out SVG`, which must succeed: its output and the SVG's
+/// text.
+fn render_last(log: &std::path::Path, svg: &std::path::Path) -> (std::process::Output, String) {
+    let o = run(&[
+        "render-scene",
+        log.to_str().unwrap(),
+        "--episode",
+        "last",
+        "--out",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(svg).unwrap();
+    (o, text)
+}
+
+/// The primitives (cylinders, spheres, cubes) of every entity of `scene`.
+fn primitive_count(scene: &fm::SceneUpdate) -> usize {
+    scene
+        .entities
+        .iter()
+        .map(|e| e.cylinders.len() + e.spheres.len() + e.cubes.len())
+        .sum()
+}
+
 /// `v` rotated by the unit quaternion `q` (w, x, y, z).
 fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
     let (w, u) = (q[0], [q[1], q[2], q[3]]);
@@ -261,21 +286,8 @@ fn a_logged_arm7_episode_has_every_geom_and_the_target_and_renders() {
 
     // render-scene draws it: one shape per primitive in each of the two views.
     let svg = dir.join("arm7.svg");
-    let o = run(&[
-        "render-scene",
-        log.to_str().unwrap(),
-        "--episode",
-        "last",
-        "--out",
-        svg.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let text = std::fs::read_to_string(&svg).unwrap();
-    let primitives: usize = scene
-        .entities
-        .iter()
-        .map(|e| e.cylinders.len() + e.spheres.len() + e.cubes.len())
-        .sum();
+    let (_, text) = render_last(&log, &svg);
+    let primitives = primitive_count(&scene);
     let shapes = text.matches("<polygon").count() + text.matches("<ellipse").count();
     assert_eq!(
         shapes,
@@ -460,21 +472,8 @@ fn a_mesh_arms_log_holds_its_meshes_once_as_tagged_triangle_lists_and_renders_th
 
     // render-scene draws every triangle in both views.
     let svg = dir.join("gripper.svg");
-    let o = run(&[
-        "render-scene",
-        log.to_str().unwrap(),
-        "--episode",
-        "last",
-        "--out",
-        svg.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let text = std::fs::read_to_string(&svg).unwrap();
-    let primitives: usize = scene
-        .entities
-        .iter()
-        .map(|e| e.cylinders.len() + e.spheres.len() + e.cubes.len())
-        .sum();
+    let (o, text) = render_last(&log, &svg);
+    let primitives = primitive_count(scene);
     let triangles: usize = meshes.iter().map(|m| m.faces.len()).sum();
     assert_eq!(triangles, 32 + 12);
     let shapes = text.matches("<polygon").count() + text.matches("<ellipse").count();

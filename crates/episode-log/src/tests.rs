@@ -1081,6 +1081,23 @@ fn live_server_leaves_the_file_unchanged() {
     assert!(err.to_string().contains("--live = localhost"), "{err}");
 }
 
+/// The `len` steps of episode `e` in the pattern of [`log_episodes`], with observation `obs(t)`.
+fn log_steps(log: &mut McapLogger, e: u64, len: usize, obs: &dyn Fn(usize) -> Vec<f64>) {
+    for t in 0..len {
+        log.step(&StepRecord {
+            t,
+            observation: &obs(t),
+            action: &[0.5, -0.5],
+            reward: -0.1 * t as f64,
+            poses: &poses(e, t + 1),
+            joint_positions: &[0.1 * t as f64],
+            joint_velocities: &[e as f64],
+            joint_efforts: &[-0.5],
+        })
+        .unwrap();
+    }
+}
+
 /// Episodes `range` of [`write_log`]'s pattern (with joints), the chunk ended after every
 /// iteration summary (as the trainer does at every update).
 fn log_episodes(log: &mut McapLogger, range: std::ops::Range<u64>, len: usize) {
@@ -1088,20 +1105,7 @@ fn log_episodes(log: &mut McapLogger, range: std::ops::Range<u64>, len: usize) {
     scene.joints = vec!["hinge".into()];
     for e in range {
         log.begin_episode(e, &scene, Some(&poses(e, 0))).unwrap();
-        for t in 0..len {
-            let obs = [t as f64, e as f64, 0.25];
-            log.step(&StepRecord {
-                t,
-                observation: &obs,
-                action: &[0.5, -0.5],
-                reward: -0.1 * t as f64,
-                poses: &poses(e, t + 1),
-                joint_positions: &[0.1 * t as f64],
-                joint_velocities: &[e as f64],
-                joint_efforts: &[-0.5],
-            })
-            .unwrap();
-        }
+        log_steps(log, e, len, &|t| vec![t as f64, e as f64, 0.25]);
         if e % 5 == 3 {
             log.warn(&format!("episode {e} diverged")).unwrap();
         }
@@ -2125,19 +2129,7 @@ fn mesh_scene() -> Scene {
 fn mesh_episodes(log: &mut McapLogger, range: std::ops::Range<u64>, len: usize, scene: &Scene) {
     for e in range {
         log.begin_episode(e, scene, Some(&poses(e, 0))).unwrap();
-        for t in 0..len {
-            log.step(&StepRecord {
-                t,
-                observation: &[t as f64],
-                action: &[0.5, -0.5],
-                reward: -0.1 * t as f64,
-                poses: &poses(e, t + 1),
-                joint_positions: &[0.1 * t as f64],
-                joint_velocities: &[e as f64],
-                joint_efforts: &[-0.5],
-            })
-            .unwrap();
-        }
+        log_steps(log, e, len, &|t| vec![t as f64]);
         log.end_episode(&summary(e, len)).unwrap();
         if e % 2 == 1 {
             log.end_chunk().unwrap();

@@ -498,8 +498,12 @@ fn a_diverging_model_fails_loudly_and_a_misbuilt_one_is_refused() {
             .len()
     );
     let curve = std::fs::read_to_string(out.join("curve.csv")).unwrap();
-    // ...,diverged_episodes,eval_diverged,eval_starts: both evaluation episodes diverged
-    assert!(curve.lines().nth(1).unwrap().ends_with(",0,2,2"), "{curve}");
+    // ...,diverged_episodes,eval_diverged,eval_starts,bq_return: both evaluation episodes
+    // diverged (before any batch, so no return estimate)
+    assert!(
+        curve.lines().nth(1).unwrap().ends_with(",0,2,2,"),
+        "{curve}"
+    );
     let bytes = std::fs::read(out.join("episodes.mcap")).unwrap();
     let warned = mcap::MessageStream::new(&bytes)
         .unwrap()

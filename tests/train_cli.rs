@@ -33,8 +33,10 @@ fn tiny(out: &Path) -> Vec<String> {
 
 #[test]
 fn bad_flags_fail_and_write_nothing() {
-    let cases: [(&[&str], &str); 10] = [
+    let cases: [(&[&str], &str); 12] = [
         (&["--env", "cartpole"], "cartpole"),
+        (&["--max-samples", "20"], "--max-samples"),
+        (&["--method", "mc", "--stop-error", "1"], "--stop-error"),
         (&["--start-kernel", "0.5"], "--bq-model 2"),
         (
             &["--bq-model", "2", "--start-kernel", "1", "--shared-starts"],
@@ -109,7 +111,7 @@ fn tiny_run_writes_five_files_and_a_readable_mcap_then_refuses_to_overwrite() {
     let curve = std::fs::read_to_string(out.join("curve.csv")).unwrap();
     assert_eq!(
         curve.lines().next().unwrap(),
-        "rollouts,env_steps,eval_return,bq_variance,diverged_episodes,eval_diverged,eval_starts"
+        "rollouts,env_steps,eval_return,bq_variance,diverged_episodes,eval_diverged,eval_starts,bq_return"
     );
     assert_eq!(curve.lines().count(), 4);
 
@@ -402,4 +404,49 @@ fn the_start_designs_train_end_to_end_on_the_pendulum_and_the_reacher() {
         }
         let _ = std::fs::remove_dir_all(&out);
     }
+}
+
+#[test]
+fn a_batch_sized_by_the_posterior_trains_end_to_end_and_reports_the_return_estimate() {
+    let out = scratch("stop-error");
+    let mut args = tiny(&out);
+    let at = args.iter().position(|a| a == "--budget").unwrap();
+    args[at + 1] = "40".into();
+    args.extend(
+        [
+            "--stop-error",
+            "0.3",
+            "--max-samples",
+            "15",
+            "--eval-every",
+            "1",
+        ]
+        .map(String::from),
+    );
+    let o = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let config = json(&out.join("config.json"));
+    assert_eq!(config["method"]["bq"]["stop_error"], 0.3, "{config}");
+    assert_eq!(config["method"]["bq"]["max_samples"], 15, "{config}");
+    // batches of 5, 10 or 15 rollouts, and a finite return estimate after every update
+    let curve = std::fs::read_to_string(out.join("curve.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = curve
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    let rollouts: Vec<usize> = rows.iter().map(|r| r[0].parse().unwrap()).collect();
+    for w in rollouts.windows(2) {
+        let n = w[1] - w[0];
+        assert!(n > 0 && n % 5 == 0 && n <= 15, "{curve}");
+    }
+    assert!(
+        rows[0][7].is_empty(),
+        "no estimate before the first batch: {curve}"
+    );
+    for r in &rows[1..] {
+        let j: f64 = r[7].parse().unwrap();
+        assert!(j.is_finite() && (0.0..=1000.0).contains(&j), "{curve}");
+    }
+    let _ = std::fs::remove_dir_all(&out);
 }

@@ -27,6 +27,10 @@ pub struct CurvePoint {
     pub eval_starts: usize,
     /// BQ variance of the last gradient estimate (Bayesian methods).
     pub bq_variance: Option<f64>,
+    /// The posterior mean of the policy's return from the batch before this evaluation
+    /// (Bayesian methods; absent in older checkpoints).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bq_return: Option<f64>,
     /// Learning episodes that diverged so far.
     #[serde(default)]
     pub diverged_episodes: usize,

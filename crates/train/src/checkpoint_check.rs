@@ -238,7 +238,7 @@ fn check_estimator(
 /// runs between the screen's and the full set's episodes; ars's normaliser has counted every
 /// learning step.
 fn check_counters(c: &TrainConfig, s: &crate::checkpoint::TrainState) -> Result<(), String> {
-    let batch = c.batch() as u64;
+    let batch = c.method.get().max_batch() as u64;
     if s.rollouts as u64 > s.iteration as u64 * batch {
         return Err(format!(
             "rollouts {} exceed iteration {} × batch {batch} (an update uses at most a batch)",
@@ -382,7 +382,10 @@ pub fn validate(ckpt: &Checkpoint, task: &dyn Task) -> Result<(), String> {
             ));
         }
         last = p.rollouts;
-        if !p.eval_return.is_finite() || p.bq_variance.is_some_and(|v| !v.is_finite()) {
+        if !p.eval_return.is_finite()
+            || p.bq_variance.is_some_and(|v| !v.is_finite())
+            || p.bq_return.is_some_and(|v| !v.is_finite())
+        {
             return Err(format!("curve point {i} is not finite"));
         }
     }
@@ -390,7 +393,7 @@ pub fn validate(ckpt: &Checkpoint, task: &dyn Task) -> Result<(), String> {
         return Err("the curve is empty after updates".into());
     }
     check_counters(c, s)?;
-    let batch = c.batch();
+    let batch = c.method.get().max_batch();
     let mut prev = None;
     for (k, (i, o)) in s.pending.iter().enumerate() {
         if *i >= batch || prev.is_some_and(|p| p >= *i) {

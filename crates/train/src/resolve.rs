@@ -84,6 +84,13 @@ impl TrainConfig {
         let models = m.bq().is_some_and(|b| b.models_starts());
         let paired = m.batch_settings().is_some_and(|b| b.paired_starts);
         let (shared, stratified) = (self.run.shared_starts, self.run.stratified_starts);
+        if stratified && m.stop_error().is_some() {
+            return Err(TrainError::invalid(
+                "--stop-error",
+                "with --stratified-starts",
+                "a batch that stops early uses only the first of its strata",
+            ));
+        }
         if stratified && (shared || paired) {
             return Err(TrainError::invalid(
                 "--stratified-starts",

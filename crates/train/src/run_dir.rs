@@ -111,26 +111,29 @@ pub fn read_json<T: DeserializeOwned>(path: &Path, what: &'static str) -> Result
     })
 }
 
-/// `curve.csv`: `rollouts,env_steps,eval_return,bq_variance,diverged_episodes,eval_diverged,eval_starts`
-/// (`bq_variance` empty without BQ; `eval_starts`: the held-out starts the return is over, the
+/// `curve.csv`: `rollouts,env_steps,eval_return,bq_variance,diverged_episodes,eval_diverged,eval_starts,bq_return`
+/// (`bq_variance` and `bq_return`, the posterior mean of the return from the last batch, empty
+/// without BQ; `eval_starts`: the held-out starts the return is over, the
 /// full set or the screen; `diverged_episodes` counts the learning episodes that
 /// diverged so far, `eval_diverged` the episodes of this evaluation that did; an evaluation
 /// with any is a failure).
 pub fn curve_csv(curve: &[CurvePoint]) -> String {
     let mut s = String::from(
-        "rollouts,env_steps,eval_return,bq_variance,diverged_episodes,eval_diverged,eval_starts\n",
+        "rollouts,env_steps,eval_return,bq_variance,diverged_episodes,eval_diverged,eval_starts,bq_return\n",
     );
     for p in curve {
         let v = p.bq_variance.map(|v| format!("{v}")).unwrap_or_default();
+        let j = p.bq_return.map(|v| format!("{v}")).unwrap_or_default();
         s.push_str(&format!(
-            "{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{}\n",
             p.rollouts,
             p.env_steps,
             p.eval_return,
             v,
             p.diverged_episodes,
             p.eval_diverged,
-            p.eval_starts
+            p.eval_starts,
+            j
         ));
     }
     s

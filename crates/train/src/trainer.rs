@@ -47,6 +47,8 @@ pub struct IterationReport {
     pub env_steps: u64,
     pub eval_return: Option<f64>,
     pub bq_variance: Option<f64>,
+    /// The posterior mean of the policy's return from the batch (Bayesian methods).
+    pub bq_return: Option<f64>,
     pub gradient_norm: f64,
     /// Log time at the end of the batch (ns).
     pub time_ns: u64,
@@ -296,14 +298,14 @@ impl<'t> Trainer<'t> {
     ) -> Result<RunEnd, TrainError> {
         if self.state.curve.is_empty() {
             let (ret, starts, diverged) = self.evaluation(false)?;
-            self.record_eval(ret, starts, None, diverged, obs);
+            self.record_eval(ret, starts, (None, None), diverged, obs);
             if self.threshold_stop() {
                 self.state.finished = true;
             }
         }
         while !self.state.finished {
             let remaining = self.config.run.budget.saturating_sub(self.state.rollouts);
-            let count = self.config.batch().min(remaining);
+            let count = self.config.method.get().max_batch().min(remaining);
             let min_batch = self.config.method.get().min_batch();
             if count < min_batch {
                 self.state.finished = true;
@@ -336,7 +338,7 @@ impl<'t> Trainer<'t> {
         &mut self,
         eval_return: f64,
         eval_starts: usize,
-        bq_variance: Option<f64>,
+        (bq_variance, bq_return): (Option<f64>, Option<f64>),
         eval_diverged: usize,
         obs: &mut dyn Observer,
     ) {
@@ -348,6 +350,7 @@ impl<'t> Trainer<'t> {
             eval_return,
             eval_starts,
             bq_variance,
+            bq_return,
             diverged_episodes: s.diverged_episodes,
             eval_diverged,
         });
@@ -518,28 +521,24 @@ impl<'t> Trainer<'t> {
         Ok(o)
     }
 
-    fn iterate(
+    /// Run the slots `0..used` of `plan` that have no outcome yet, in parallel, and report each
+    /// finished episode to `obs` in plan order. On an error or a stop request the outcomes so
+    /// far become the checkpoint's pending ones.
+    fn run_slots(
         &mut self,
-        count: usize,
+        plan: &[Planned],
+        used: usize,
+        starts: &[u64],
+        slots: &mut Vec<Option<Outcome>>,
         obs: &mut dyn Observer,
         stop: &AtomicBool,
     ) -> Result<RunEnd, TrainError> {
-        let starts = self.batch_starts(count)?;
-        let plan =
-            self.estimator
-                .plan(&ctx(&self.state, &self.config, self.task, count, &starts))?;
         let first = self.state.rollouts as u64;
         let needs = self.estimator.needs();
         let dt = self.task.dt();
-        let mut slots: Vec<Option<Outcome>> = vec![None; plan.len()];
-        for (i, o) in std::mem::take(&mut self.state.pending) {
-            if i < slots.len() {
-                slots[i] = Some(o);
-            }
-        }
-        let todo: Vec<(usize, EpisodeSpec)> = (0..plan.len())
+        let todo: Vec<(usize, EpisodeSpec)> = (0..used)
             .filter(|i| slots[*i].is_none())
-            .map(|i| (i, self.spec(&plan[i], i, &starts, first + i as u64)))
+            .map(|i| (i, self.spec(&plan[i], i, starts, first + i as u64)))
             .collect();
         let task = self.task;
         let results: Vec<(usize, Option<Result<Episode, TrainError>>)> = self.pool.install(|| {
@@ -588,27 +587,67 @@ impl<'t> Trainer<'t> {
                     obs.episode(&info, &ep)?;
                     self.state.clock_ns += (ep.length as f64 * dt * 1e9).round() as u64;
                     slots[i] =
-                        Some(self.outcome(&ep, needs, Self::start_seed(&plan[i], i, &starts))?);
+                        Some(self.outcome(&ep, needs, Self::start_seed(&plan[i], i, starts))?);
                 }
             }
         }
         if let Some(e) = first_err {
-            self.state.pending = keep_pending(slots);
+            self.state.pending = keep_pending(std::mem::take(slots));
             return Err(e);
         }
         if interrupted {
-            self.state.pending = keep_pending(slots);
+            self.state.pending = keep_pending(std::mem::take(slots));
             return Ok(RunEnd::Interrupted);
         }
-        let outcomes: Vec<Outcome> = slots
-            .into_iter()
-            .map(|o| o.expect("all slots filled"))
-            .collect();
-        let est: Estimate = self.estimator.estimate(
-            &ctx(&self.state, &self.config, self.task, count, &starts),
-            &plan,
-            &outcomes,
-        )?;
+        Ok(RunEnd::Finished)
+    }
+
+    /// One iteration of at most `count` rollouts. The plan names all `count`; with
+    /// `--stop-error` they run `--samples` at a time, and the iteration stops sampling at the
+    /// first prefix whose posterior is sure of the gradient. The decision is a function of the
+    /// prefix's outcomes alone, so a resumed iteration takes the same prefix.
+    fn iterate(
+        &mut self,
+        count: usize,
+        obs: &mut dyn Observer,
+        stop: &AtomicBool,
+    ) -> Result<RunEnd, TrainError> {
+        let starts = self.batch_starts(count)?;
+        let plan =
+            self.estimator
+                .plan(&ctx(&self.state, &self.config, self.task, count, &starts))?;
+        let mut slots: Vec<Option<Outcome>> = vec![None; plan.len()];
+        for (i, o) in std::mem::take(&mut self.state.pending) {
+            if i < slots.len() {
+                slots[i] = Some(o);
+            }
+        }
+        let stop_error = self.config.method.get().stop_error();
+        let chunk = self.config.batch().max(1);
+        let mut used = match stop_error {
+            Some(_) => chunk.min(plan.len()),
+            None => plan.len(),
+        };
+        let (est, outcomes) = loop {
+            if self.run_slots(&plan, used, &starts, &mut slots, obs, stop)? == RunEnd::Interrupted {
+                return Ok(RunEnd::Interrupted);
+            }
+            let outcomes: Vec<Outcome> = slots[..used]
+                .iter()
+                .map(|o| o.clone().expect("all slots filled"))
+                .collect();
+            let est: Estimate = self.estimator.estimate(
+                &ctx(&self.state, &self.config, self.task, used, &starts),
+                &plan[..used],
+                &outcomes,
+            )?;
+            let sure = stop_error.is_some_and(|f| est.is_sure(f));
+            if used == plan.len() || sure {
+                break (est, outcomes);
+            }
+            used = (used + chunk).min(plan.len());
+        };
+        let plan = &plan[..used];
         if est.gradient.iter().any(|v| !v.is_finite()) {
             return Err(TrainError::NonFinite {
                 what: "gradient estimate",
@@ -642,7 +681,7 @@ impl<'t> Trainer<'t> {
             || last
         {
             let (r, starts, diverged) = self.evaluation(last)?;
-            self.record_eval(r, starts, est.bq_variance, diverged, obs);
+            self.record_eval(r, starts, (est.bq_variance, est.return_mean), diverged, obs);
             Some(r)
         } else {
             None
@@ -657,6 +696,7 @@ impl<'t> Trainer<'t> {
             env_steps: self.state.env_steps,
             eval_return,
             bq_variance: est.bq_variance,
+            bq_return: est.return_mean,
             gradient_norm,
             time_ns: self.state.clock_ns,
         })?;

@@ -246,6 +246,7 @@ mod tests {
             gradient: g.clone(),
             bq_variance: None,
             error_sq: None,
+            return_mean: None,
             direct: false,
         };
         for kl in [0.01, 0.2] {
@@ -296,6 +297,7 @@ mod tests {
             gradient: g,
             bq_variance: Some(0.5),
             error_sq: Some(0.0),
+            return_mean: None,
             direct: false,
         };
         let fixed = step(UpdateRule::Natural, &est, 1.0, 0.1);
@@ -378,6 +380,7 @@ mod tests {
             gradient: g,
             bq_variance: None,
             error_sq: None,
+            return_mean: None,
             direct: false,
         };
         let mut path = Vec::new();

@@ -283,3 +283,120 @@ fn start_settings_that_disagree_are_refused_by_flag() {
     strat.set("shared_starts", true).unwrap();
     refused(&strat, "--stratified-starts");
 }
+
+/// `config` with `--stop-error fraction` (and `--max-samples` where given), evaluated after
+/// every update so that the curve shows each batch's size.
+fn stopping(m: Method, fraction: f64, max: Option<usize>, threads: usize) -> TrainConfig {
+    let mut c = config(m, Exploration::Parameter, threads);
+    c.set("eval_every", 1).unwrap();
+    c.set("stop_error", fraction).unwrap();
+    if let Some(n) = max {
+        c.set("max_samples", n).unwrap();
+    }
+    c
+}
+
+/// A fraction at which the point mass's batches of each method sometimes stop at `--samples`
+/// and sometimes grow (Off-BPG's design leaves less error at equal size, so it needs a
+/// smaller fraction).
+const MIXED: [(Method, f64); 2] = [(Method::Bpg, 0.5), (Method::OffBpg, 0.2)];
+
+/// The rollouts of each batch of a run evaluated after every update.
+fn batch_sizes(s: &TrainState) -> Vec<usize> {
+    s.curve
+        .windows(2)
+        .map(|w| w[1].rollouts - w[0].rollouts)
+        .collect()
+}
+
+#[test]
+fn a_batch_stops_sampling_once_the_posterior_is_sure_of_the_gradient() {
+    let task = PointMass::default();
+    let mut plain = config(Method::Bpg, Exploration::Parameter, 1);
+    plain.set("eval_every", 1).unwrap();
+    // Always sure after the first --samples: the run is the run with fixed batches.
+    let sure = run_full(stopping(Method::Bpg, 1000.0, None, 1), &task);
+    assert_eq!(
+        fingerprint(&sure),
+        fingerprint(&run_full(plain.clone(), &task))
+    );
+    // Never sure: every batch grows to --max-samples, as a run with that many samples per
+    // update (the passive plan draws each episode from its own stream).
+    let never = run_full(stopping(Method::Bpg, 1e-12, Some(12), 1), &task);
+    plain.set("samples", 12).unwrap();
+    assert_eq!(fingerprint(&never), fingerprint(&run_full(plain, &task)));
+    assert!(batch_sizes(&never).iter().all(|&n| n == 12));
+    // In between, the batch size follows the posterior: whole --samples steps, some batches
+    // stop at the first and some grow.
+    for (m, f) in MIXED {
+        let s = run_full(stopping(m, f, None, 1), &task);
+        let sizes = batch_sizes(&s);
+        assert_eq!(s.rollouts, 60, "{m}");
+        assert!(
+            sizes.iter().all(|n| n % 6 == 0 && *n <= 24),
+            "{m}: {sizes:?}"
+        );
+        assert!(sizes.contains(&6), "{m}: {sizes:?}");
+        assert!(sizes.iter().any(|&n| n > 6), "{m}: {sizes:?}");
+    }
+}
+
+#[test]
+fn a_batch_sized_by_the_posterior_is_the_same_for_any_thread_count_and_on_resume() {
+    let task = PointMass::default();
+    for (m, f) in MIXED {
+        let full = run_full(stopping(m, f, None, 2), &task);
+        assert_eq!(
+            fingerprint(&run_full(stopping(m, f, None, 1), &task)),
+            fingerprint(&full),
+            "{m}"
+        );
+        // stop at several points, inside the first --samples of a batch and in its growth
+        for after in [8, 13, 20, 27] {
+            let flag = AtomicBool::new(false);
+            let stopper = stop_after(after, &flag);
+            let ckpt_json = {
+                let mut t = Trainer::new(stopping(m, f, None, 1), &stopper).unwrap();
+                assert_eq!(
+                    t.run(&mut NoObserver, &flag).unwrap(),
+                    RunEnd::Interrupted,
+                    "{m} {after}"
+                );
+                serde_json::to_string(&t.checkpoint()).unwrap()
+            };
+            let ckpt: Checkpoint = serde_json::from_str(&ckpt_json).unwrap();
+            let mut t = Trainer::from_checkpoint(ckpt, &task, 2).unwrap();
+            t.run(&mut NoObserver, &AtomicBool::new(false)).unwrap();
+            assert_eq!(fingerprint(t.state()), fingerprint(&full), "{m} {after}");
+        }
+    }
+}
+
+#[test]
+fn stop_error_settings_that_disagree_are_refused_by_flag() {
+    let refused = |c: &TrainConfig, flag: &str| {
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains(flag), "{err}");
+    };
+    let mut c = config(Method::OffBpg, Exploration::Parameter, 1);
+    c.set("max_samples", 12).unwrap();
+    refused(&c, "--max-samples");
+    c.set("stop_error", 0.5).unwrap();
+    c.validate().unwrap();
+    c.set("max_samples", 4).unwrap();
+    refused(&c, "--max-samples");
+    let mut reuse = stopping(Method::Bpg, 0.5, None, 1);
+    reuse.set("reuse", 10).unwrap();
+    refused(&reuse, "--stop-error");
+    let mut strat = stopping(Method::Bpg, 0.5, None, 1);
+    strat.set("stratified_starts", true).unwrap();
+    refused(&strat, "--stop-error");
+    let mut odd = stopping(Method::Bpg, 0.5, None, 1);
+    odd.set("samples", 5).unwrap();
+    odd.set("paired_starts", true).unwrap();
+    refused(&odd, "--samples");
+    odd.set("samples", 6).unwrap();
+    odd.validate().unwrap();
+    // only the BPG methods have a posterior to stop on
+    assert!(!config(Method::Mc, Exploration::Parameter, 1).set_if_applies("stop_error", 0.5));
+}

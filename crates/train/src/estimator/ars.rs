@@ -195,6 +195,7 @@ impl Estimator for Ars {
             natural: None,
             bq_variance: None,
             error_sq: None,
+            return_mean: None,
             direct: true,
         })
     }

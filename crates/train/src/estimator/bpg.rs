@@ -69,6 +69,12 @@ impl MethodConfig for OffBpgSettings {
     fn batch_settings(&self) -> Option<&BatchSettings> {
         Some(&self.batch)
     }
+    fn max_batch(&self) -> usize {
+        self.bq.max_batch(self.batch.samples)
+    }
+    fn stop_error(&self) -> Option<f64> {
+        (self.bq.stop_error > 0.0).then_some(self.bq.stop_error)
+    }
     fn bq(&self) -> Option<&BqSettings> {
         Some(&self.bq)
     }
@@ -87,6 +93,11 @@ impl MethodConfig for OffBpgSettings {
         self.bq.validate()?;
         self.reuse.validate(self.batch.exploration)?;
         no_pairs_with_reuse(&self.batch, &self.reuse)?;
+        self.bq.validate_batch(
+            self.batch.samples,
+            self.batch.paired_starts,
+            self.reuse.reuse,
+        )?;
         self.sampler.validate()?;
         if self.sampler.pick_shape == PickShape::ThreeLevel
             && self.batch.exploration != Exploration::Parameter
@@ -148,6 +159,12 @@ impl MethodConfig for BpgSettings {
     fn batch_settings(&self) -> Option<&BatchSettings> {
         Some(&self.batch)
     }
+    fn max_batch(&self) -> usize {
+        self.bq.max_batch(self.batch.samples)
+    }
+    fn stop_error(&self) -> Option<f64> {
+        (self.bq.stop_error > 0.0).then_some(self.bq.stop_error)
+    }
     fn bq(&self) -> Option<&BqSettings> {
         Some(&self.bq)
     }
@@ -162,7 +179,12 @@ impl MethodConfig for BpgSettings {
         self.update.validate()?;
         self.bq.validate()?;
         self.reuse.validate(self.batch.exploration)?;
-        no_pairs_with_reuse(&self.batch, &self.reuse)
+        no_pairs_with_reuse(&self.batch, &self.reuse)?;
+        self.bq.validate_batch(
+            self.batch.samples,
+            self.batch.paired_starts,
+            self.reuse.reuse,
+        )
     }
     fn build(&self) -> Box<dyn Estimator> {
         let (model, noise) = (self.bq.model(), self.bq.bq_noise);
@@ -388,6 +410,12 @@ impl Bpg {
     pub fn with_pairs(mut self, on: bool) -> Self {
         self.paired = on;
         self
+    }
+
+    /// The posterior mean of the return, [`bq::return_mean`] with this method's noise.
+    fn return_mean(&self, uw: &[Vec<f64>], outcomes: &[Outcome]) -> Result<f64, TrainError> {
+        let raw: Vec<f64> = outcomes.iter().map(|o| o.ret).collect();
+        bq::return_mean(uw, &raw, self.noise_rel)
     }
 
     /// Pick `count` points one after another on a growing design.
@@ -632,13 +660,19 @@ impl Estimator for Bpg {
             let c = q.weights(&r).map_err(super::gp)?;
             let var = q.variance();
             let err = q.amplitude(&r) * n as f64 * var.max(0.0);
-            return Ok(combine(&batch, &c, Some(var), Some(err)));
+            return Ok(Estimate {
+                return_mean: Some(self.return_mean(&batch.uw, outcomes)?),
+                ..combine(&batch, &c, Some(var), Some(err))
+            });
         }
         let (c, var, err) = bq::weights_with_error(self.model, &batch.uw, &r, self.noise_rel)?;
         if self.needs().features {
             self.last.features = outcomes.iter().map(|o| o.features.clone()).collect();
         }
-        Ok(combine(&batch, &c, Some(var), Some(err)))
+        Ok(Estimate {
+            return_mean: Some(self.return_mean(&batch.uw, outcomes)?),
+            ..combine(&batch, &c, Some(var), Some(err))
+        })
     }
 
     fn save_state(&self) -> Result<EstimatorState, TrainError> {

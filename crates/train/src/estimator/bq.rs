@@ -14,8 +14,9 @@ use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
 use serde::{Deserialize, Serialize};
 
-use crate::bounds::{self, MAX_BQ_NOISE, MAX_START_SCALE};
+use crate::bounds::{self, MAX_BQ_NOISE, MAX_SAMPLES, MAX_SCALE, MAX_START_SCALE};
 use crate::error::TrainError;
+use crate::stats;
 
 /// The Bayesian-quadrature model of a BPG method (off-bpg, bpg).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -37,11 +38,24 @@ pub struct BqSettings {
     /// is the same at every start).
     #[serde(default)]
     pub start_gradient_lengthscale: f64,
+    /// Stop sampling an iteration once the posterior's expected squared error of the
+    /// gradient is at most this fraction of its squared norm, both in the Fisher metric
+    /// (e ≤ f gᵀG⁻¹g); the batch grows by `--samples` rollouts at a time up to `max_samples`
+    /// (0: off, every batch has `--samples`; absent in configs written before it existed).
+    #[serde(default)]
+    pub stop_error: f64,
+    /// The most rollouts an iteration takes with `stop_error` (0: four times `--samples`).
+    #[serde(default)]
+    pub max_samples: usize,
 }
 
 fn default_start_weight() -> f64 {
     1.0
 }
+
+/// How many times `--samples` an iteration may grow to with `--stop-error` and no
+/// `--max-samples`.
+pub const DEFAULT_GROWTH: usize = 4;
 
 impl Default for BqSettings {
     fn default() -> Self {
@@ -51,6 +65,8 @@ impl Default for BqSettings {
             start_kernel: 0.0,
             start_weight: default_start_weight(),
             start_gradient_lengthscale: 0.0,
+            stop_error: 0.0,
+            max_samples: 0,
         }
     }
 }
@@ -98,6 +114,62 @@ impl BqSettings {
                 "the start-state quadrature is BPG Model 2: add --bq-model 2",
             ));
         }
+        if self.stop_error != 0.0 {
+            bounds::positive("--stop-error", self.stop_error, MAX_SCALE)?;
+        } else if self.max_samples != 0 {
+            return Err(TrainError::invalid(
+                "--max-samples",
+                self.max_samples,
+                "applies with --stop-error",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The most rollouts an iteration takes, for batches of `samples`: `samples` without
+    /// `--stop-error`, else `--max-samples` or [`DEFAULT_GROWTH`] times `samples`.
+    pub fn max_batch(&self, samples: usize) -> usize {
+        match (self.stop_error > 0.0, self.max_samples) {
+            (false, _) => samples,
+            (true, 0) => (DEFAULT_GROWTH * samples).min(MAX_SAMPLES),
+            (true, m) => m,
+        }
+    }
+
+    /// The batch bounds of `--stop-error`: at least `samples` and at most [`MAX_SAMPLES`]
+    /// rollouts, grown in whole mirrored pairs with `paired`, and not with `reuse` (whose
+    /// window mixes batches, so a part of a batch is no posterior of its own).
+    pub fn validate_batch(
+        &self,
+        samples: usize,
+        paired: bool,
+        reuse: usize,
+    ) -> Result<(), TrainError> {
+        if self.stop_error == 0.0 {
+            return Ok(());
+        }
+        if self.max_samples != 0 {
+            bounds::count(
+                "--max-samples",
+                self.max_samples,
+                samples.max(1),
+                MAX_SAMPLES,
+            )?;
+        }
+        if reuse > 0 {
+            return Err(TrainError::invalid(
+                "--stop-error",
+                "with --reuse",
+                "a batch that stops early needs its own posterior; the reuse window mixes batches",
+            ));
+        }
+        if paired && samples % 2 == 1 {
+            return Err(TrainError::invalid(
+                "--samples",
+                samples,
+                "--stop-error with --paired-starts grows the batch in whole pairs: use an even --samples",
+            ));
+        }
         Ok(())
     }
 
@@ -132,6 +204,15 @@ pub struct BqArgs {
     /// (same units) on the gradient term [default: off, one gradient for every start].
     #[arg(long, value_name = "SCALE")]
     pub start_gradient_lengthscale: Option<f64>,
+    /// Size each batch by the posterior: after every --samples rollouts, stop sampling the
+    /// iteration once the posterior's expected squared error of the gradient is at most this
+    /// fraction of its squared norm, both in the Fisher metric; steps the model is sure of
+    /// take fewer rollouts (not with --reuse or --stratified-starts) [default: off].
+    #[arg(long, value_name = "FRACTION")]
+    pub stop_error: Option<f64>,
+    /// The most rollouts one iteration takes with --stop-error [default: 4 × --samples].
+    #[arg(long, value_name = "N")]
+    pub max_samples: Option<usize>,
 }
 
 /// Which model.
@@ -268,6 +349,28 @@ pub fn weights_with_error(
     }
 }
 
+/// The posterior mean of the policy's expected return J = ∫ R p from the returns `raw` at the
+/// whitened scores `uw`, under Model 2's GP on the return (k = 1 + ũᵀũ', noise `noise_rel`
+/// times 1 + d). The scores average to zero under the policy, so ∫ k(x, x_i) p(x) dx = 1 and
+/// E[J | D] = m + s 1ᵀ(K + σ²I)⁻¹ R̃, with R̃ = (R − m)/s the batch's standardised returns: the
+/// batch mean, less what the scores of the samples explain (a design that put its samples where
+/// the return is high does not pass that off as the policy's return).
+pub fn return_mean(uw: &[Vec<f64>], raw: &[f64], noise_rel: f64) -> Result<f64, TrainError> {
+    let m = raw.len();
+    if m == 0 || uw.len() != m {
+        return Ok(f64::NAN);
+    }
+    let (mean, sd) = (stats::mean(raw), stats::std_dev(raw));
+    if !(sd > 1e-12 * (1.0 + mean.abs())) {
+        return Ok(mean);
+    }
+    let r: Vec<f64> = raw.iter().map(|x| (x - mean) / sd).collect();
+    let d = uw[0].len();
+    let chol = factor(gram(BqModel::Two, uw), BqModel::Two.noise(noise_rel, d))?;
+    let cy = chol.solve(&DVector::from_column_slice(&r));
+    Ok(mean + sd * cy.sum())
+}
+
 /// The BQ variance (Model 1, or Model 2's mean diagonal) of a design, without returns.
 pub fn design_variance(model: BqModel, uw: &[Vec<f64>], noise_rel: f64) -> Result<f64, TrainError> {
     let zeros = vec![0.0; uw.len()];
@@ -277,6 +380,32 @@ pub fn design_variance(model: BqModel, uw: &[Vec<f64>], noise_rel: f64) -> Resul
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_return_estimate_takes_out_what_the_scores_explain() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        // A return linear in the whitened score, R = 3 + 2 ε₁ − ((ε₂² − 1)/√2): its
+        // expectation under the policy is 3. A design that samples only ε₁ > 0 has a batch
+        // mean well above 3; the estimate is not fooled.
+        let eps: Vec<[f64; 2]> = (0..12)
+            .map(|_| [rng.random_range(0.2..2.0), rng.random_range(-2.0..2.0)])
+            .collect();
+        let uw: Vec<Vec<f64>> = eps.iter().map(|e| policy::parameter_whitened(e)).collect();
+        let ret: Vec<f64> = uw.iter().map(|u| 3.0 + 2.0 * u[0] - u[3]).collect();
+        let batch_mean = ret.iter().sum::<f64>() / 12.0;
+        assert!(batch_mean > 4.0, "{batch_mean}");
+        let j = return_mean(&uw, &ret, 1e-8).unwrap();
+        assert!((j - 3.0).abs() < 1e-3, "{j}");
+        // In the units of the returns: an affine change of R moves the estimate with it.
+        let scaled: Vec<f64> = ret.iter().map(|r| 10.0 * r - 7.0).collect();
+        let js = return_mean(&uw, &scaled, 1e-8).unwrap();
+        assert!((js - (10.0 * j - 7.0)).abs() < 1e-6, "{js}");
+        // Equal returns are their own estimate, and the noise shrinks toward the batch mean.
+        assert_eq!(return_mean(&uw, &[1.5; 12], 1e-2).unwrap(), 1.5);
+        let shrunk = return_mean(&uw, &ret, 1e6).unwrap();
+        assert!((shrunk - batch_mean).abs() < 1e-3 * batch_mean, "{shrunk}");
+    }
 
     #[test]
     fn variance_starts_at_prior_and_shrinks_as_samples_are_added() {

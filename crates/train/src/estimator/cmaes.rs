@@ -510,6 +510,7 @@ impl Estimator for CmaEs {
             natural: None,
             bq_variance: None,
             error_sq: None,
+            return_mean: None,
             direct: true,
         })
     }

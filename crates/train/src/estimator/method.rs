@@ -21,6 +21,17 @@ pub trait MethodConfig {
     fn batch(&self) -> usize {
         self.batch_settings().map_or(0, |b| b.samples)
     }
+    /// The most rollouts one iteration takes: its batch grows to it, `batch()` at a time, with
+    /// [`MethodConfig::stop_error`].
+    fn max_batch(&self) -> usize {
+        self.batch()
+    }
+    /// `--stop-error`: the iteration stops sampling once the posterior's expected squared
+    /// error of the gradient is at most this fraction of its squared norm (None: every batch
+    /// has `batch()` rollouts).
+    fn stop_error(&self) -> Option<f64> {
+        None
+    }
     /// Where the exploration noise enters.
     fn exploration(&self) -> Exploration {
         self.batch_settings()

@@ -195,8 +195,25 @@ pub struct Estimate {
     /// The posterior's expected squared error of the gradient in the Fisher metric,
     /// E[|∇η − g|²_{G⁻¹} | D], in the units of g (Bayesian estimators; used by `natural-bq`).
     pub error_sq: Option<f64>,
+    /// The posterior mean of the policy's expected return, in the task's return units
+    /// (Bayesian estimators): the batch's returns corrected for where the design put its
+    /// samples ([`bq::return_mean`]).
+    pub return_mean: Option<f64>,
     /// `gradient` is already the update (ARS).
     pub direct: bool,
+}
+
+impl Estimate {
+    /// The posterior is sure of the gradient to within `fraction`: its expected squared error
+    /// is at most `fraction` times the squared norm, e ≤ f gᵀG⁻¹g, both in the Fisher metric
+    /// (false without a posterior or a metric, and for a zero gradient).
+    pub fn is_sure(&self, fraction: f64) -> bool {
+        let (Some(e), Some(nat)) = (self.error_sq, &self.natural) else {
+            return false;
+        };
+        let q: f64 = self.gradient.iter().zip(nat).map(|(a, b)| a * b).sum();
+        e.is_finite() && q.is_finite() && q > 0.0 && e <= fraction * q
+    }
 }
 
 /// The context of one plan.
@@ -527,6 +544,7 @@ pub(crate) fn combine(
         natural: Some(natural),
         bq_variance,
         error_sq,
+        return_mean: None,
         direct: false,
     }
 }

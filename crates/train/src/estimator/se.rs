@@ -414,6 +414,7 @@ impl Estimator for OffBpgSe {
             natural: Some(natural),
             bq_variance,
             error_sq,
+            return_mean: None,
             direct: false,
         })
     }

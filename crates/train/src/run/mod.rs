@@ -429,6 +429,9 @@ impl Observer for Progress<'_> {
         if let Some(e) = r.eval_return {
             msg.push_str(&format!("eval {e:.2}"));
         }
+        if let Some(j) = r.bq_return {
+            msg.push_str(&format!("  BQ return {j:.2}"));
+        }
         if let Some(v) = r.bq_variance {
             msg.push_str(&format!("  BQ var {v:.3e}"));
         }

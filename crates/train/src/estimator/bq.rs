@@ -361,7 +361,7 @@ pub fn return_mean(uw: &[Vec<f64>], raw: &[f64], noise_rel: f64) -> Result<f64, 
         return Ok(f64::NAN);
     }
     let (mean, sd) = (stats::mean(raw), stats::std_dev(raw));
-    if !(sd > 1e-12 * (1.0 + mean.abs())) {
+    if sd.is_nan() || sd <= 1e-12 * (1.0 + mean.abs()) {
         return Ok(mean);
     }
     let r: Vec<f64> = raw.iter().map(|x| (x - mean) / sd).collect();

@@ -44,6 +44,7 @@ fn estimate(task: &SimTask, c: &TrainConfig, p: &PolicyState, seed: u64, m: usiz
         seed,
         horizon: task.horizon(),
         start_seeds: &[],
+        start_block: 0,
         task: None,
     };
     let plan = e.plan(&ctx).expect("plan");

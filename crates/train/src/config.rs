@@ -71,6 +71,11 @@ pub struct RunSettings {
     /// Every episode of a batch starts from the same start state (common random numbers:
     /// the returns of a batch then differ only through the exploration).
     pub shared_starts: bool,
+    /// With `shared_starts`, each block of this many consecutive episodes shares a start of
+    /// its own, and each block's returns are centred on their own mean before the estimate
+    /// (0: the whole batch shares one start; absent in configs written before it existed).
+    #[serde(default)]
+    pub start_block: usize,
     /// The batch's start states are stratified: drawn 4 per slot, split into as many cells
     /// as slots by median cuts, one taken at random from each (absent in configs written
     /// before it existed: off).
@@ -225,6 +230,12 @@ pub struct RunArgs {
     /// All episodes of a batch start from the same start state (common random numbers).
     #[arg(long)]
     pub shared_starts: bool,
+    /// With --shared-starts: each block of K consecutive episodes shares a start of its own,
+    /// and every block's returns are centred on the block's mean, so that an update averages
+    /// over several starts while each comparison stays within one (with --stop-error, K =
+    /// --samples makes every growth step a block) [default: the whole batch, one start].
+    #[arg(long, value_name = "K")]
+    pub start_block: Option<usize>,
     /// Stratify the batch's start states over the start distribution: 4 draws per episode,
     /// split into one cell per episode by median cuts, one draw taken at random from each
     /// (each draw is still a draw from the distribution on average; not with --shared-starts).

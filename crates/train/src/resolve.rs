@@ -32,6 +32,7 @@ impl TrainConfig {
                 budget: d.budget,
                 threads: 2,
                 shared_starts: false,
+                start_block: 0,
                 stratified_starts: false,
                 log_every: 10,
                 log_max_mib: None,
@@ -84,6 +85,28 @@ impl TrainConfig {
         let models = m.bq().is_some_and(|b| b.models_starts());
         let paired = m.batch_settings().is_some_and(|b| b.paired_starts);
         let (shared, stratified) = (self.run.shared_starts, self.run.stratified_starts);
+        if self.run.start_block != 0 {
+            if !shared {
+                return Err(TrainError::invalid(
+                    "--start-block",
+                    self.run.start_block,
+                    "blocks of shared starts need --shared-starts",
+                ));
+            }
+            if paired {
+                return Err(TrainError::invalid(
+                    "--start-block",
+                    "with --paired-starts",
+                    "choose one way of giving a batch its start states",
+                ));
+            }
+            crate::bounds::count(
+                "--start-block",
+                self.run.start_block,
+                2,
+                crate::bounds::MAX_SAMPLES,
+            )?;
+        }
         if stratified && m.stop_error().is_some() {
             return Err(TrainError::invalid(
                 "--stop-error",

@@ -49,6 +49,7 @@ fn batch_estimate_with(
         seed,
         horizon: 1,
         start_seeds: &[],
+        start_block: 0,
         task: None,
     };
     let plan = e.plan(&ctx).unwrap();

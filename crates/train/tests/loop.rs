@@ -400,3 +400,40 @@ fn stop_error_settings_that_disagree_are_refused_by_flag() {
     // only the BPG methods have a posterior to stop on
     assert!(!config(Method::Mc, Exploration::Parameter, 1).set_if_applies("stop_error", 0.5));
 }
+
+#[test]
+fn blocks_of_shared_starts_give_each_block_its_own_start() {
+    for m in [Method::OffBpg, Method::Bpg, Method::Mc] {
+        let mut c = config(m, Exploration::Parameter, 1);
+        c.set("shared_starts", true).unwrap();
+        c.set("start_block", 3).unwrap();
+        let b = first_batch(c.clone());
+        let s: Vec<u64> = b.iter().map(|x| x.0).collect();
+        assert!(s[0] == s[1] && s[1] == s[2], "{m}: {s:?}");
+        assert!(s[3] == s[4] && s[4] == s[5], "{m}: {s:?}");
+        assert_ne!(s[0], s[3], "{m}: {s:?}");
+        // the first block keeps the start the whole batch shared before
+        let mut whole = c.clone();
+        whole.set("start_block", 0).unwrap();
+        assert_eq!(first_batch(whole)[0].0, s[0], "{m}");
+        // the same for any thread count, and it learns
+        let task = PointMass::default();
+        let one = run_full(c.clone(), &task);
+        c.set("threads", 2).unwrap();
+        assert_eq!(fingerprint(&one), fingerprint(&run_full(c, &task)), "{m}");
+    }
+    let refused = |c: &TrainConfig, flag: &str| {
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains(flag), "{err}");
+    };
+    let mut c = config(Method::Bpg, Exploration::Parameter, 1);
+    c.set("start_block", 3).unwrap();
+    refused(&c, "--shared-starts");
+    c.set("shared_starts", true).unwrap();
+    c.validate().unwrap();
+    c.set("start_block", 1).unwrap();
+    refused(&c, "--start-block");
+    c.set("start_block", 2).unwrap();
+    c.set("paired_starts", true).unwrap();
+    refused(&c, "--start-block");
+}

@@ -650,7 +650,7 @@ impl Estimator for Bpg {
         outcomes: &[Outcome],
     ) -> Result<Estimate, TrainError> {
         let batch = score_batch(ctx.policy, plan, outcomes, super::ACTION_DAMPING)?;
-        let r = batch_returns(outcomes);
+        let r = batch_returns(outcomes, ctx.start_block);
         if self.starts.is_some() {
             let n = batch.uw.first().map_or(0, Vec::len);
             let mut q = self.start_model(ctx, n)?;

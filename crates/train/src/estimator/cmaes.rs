@@ -561,6 +561,7 @@ mod tests {
             seed,
             horizon: 1,
             start_seeds: &[],
+            start_block: 0,
             task: None,
         }
     }

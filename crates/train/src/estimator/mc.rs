@@ -198,7 +198,7 @@ impl Estimator for MonteCarlo {
         outcomes: &[Outcome],
     ) -> Result<Estimate, TrainError> {
         let batch = score_batch(ctx.policy, plan, outcomes, super::ACTION_DAMPING)?;
-        let r = batch_returns(outcomes);
+        let r = batch_returns(outcomes, ctx.start_block);
         let m = r.len().max(1) as f64;
         let c: Vec<f64> = r.iter().map(|v| v / m).collect();
         Ok(combine(&batch, &c, None, None))

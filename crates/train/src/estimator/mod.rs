@@ -233,6 +233,9 @@ pub struct PlanCtx<'a> {
     pub start_seeds: &'a [u64],
     /// The task, for the start states of candidate seeds (None where unknown).
     pub task: Option<&'a dyn crate::task::Task>,
+    /// Blocks of this many consecutive episodes share a start (`--start-block`), and the
+    /// estimators centre each block's returns on its own mean (0: no blocks).
+    pub start_block: usize,
 }
 
 impl std::fmt::Debug for PlanCtx<'_> {
@@ -244,6 +247,7 @@ impl std::fmt::Debug for PlanCtx<'_> {
             .field("seed", &self.seed)
             .field("horizon", &self.horizon)
             .field("start_seeds", &self.start_seeds)
+            .field("start_block", &self.start_block)
             .field("task", &self.task.map(|t| t.name().to_string()))
             .finish_non_exhaustive()
     }
@@ -550,8 +554,18 @@ pub(crate) fn combine(
 }
 
 /// Standardised returns of a batch.
-pub(crate) fn batch_returns(outcomes: &[Outcome]) -> Vec<f64> {
-    standardise(&outcomes.iter().map(|o| o.ret).collect::<Vec<_>>())
+/// Standardised returns of a batch: centred on the batch's mean, or with blocks of shared
+/// starts (`block` ≥ 2) on each block's own, so that what a block's start adds to all of its
+/// returns does not enter the estimate; then scaled to unit standard deviation.
+pub(crate) fn batch_returns(outcomes: &[Outcome], block: usize) -> Vec<f64> {
+    let mut r: Vec<f64> = outcomes.iter().map(|o| o.ret).collect();
+    if block >= 2 {
+        for chunk in r.chunks_mut(block) {
+            let m = chunk.iter().sum::<f64>() / chunk.len() as f64;
+            chunk.iter_mut().for_each(|v| *v -= m);
+        }
+    }
+    standardise(&r)
 }
 
 /// Damping of the action-space Fisher used by the estimators (relative to its mean diagonal).
@@ -561,6 +575,27 @@ pub(crate) const ACTION_DAMPING: f64 = 1e-3;
 mod tests {
     use super::*;
     use crate::config::{Method, TrainConfig};
+
+    #[test]
+    fn blocks_of_shared_starts_centre_their_returns_on_their_own_mean() {
+        let o = |r: f64| Outcome {
+            ret: r,
+            ..Outcome::default()
+        };
+        // two blocks whose starts differ by 100: within each, the same spread
+        let batch: Vec<Outcome> = [1.0, 2.0, 3.0, 101.0, 102.0, 103.0].map(o).to_vec();
+        let r = batch_returns(&batch, 3);
+        assert_eq!(&r[..3], &r[3..], "{r:?}");
+        assert!(r[0] < 0.0 && r[1].abs() < 1e-12 && r[2] > 0.0, "{r:?}");
+        let sd = (r.iter().map(|v| v * v).sum::<f64>() / 6.0).sqrt();
+        assert!((sd - 1.0).abs() < 1e-12, "{sd}");
+        // without blocks the start's offset is most of the spread
+        let whole = batch_returns(&batch, 0);
+        assert!(whole[3] > 0.0 && whole[2] < 0.0, "{whole:?}");
+        // a last, shorter block is centred on its own
+        let r = batch_returns(&batch[..5], 3);
+        assert!((r[3] + r[4]).abs() < 1e-12, "{r:?}");
+    }
 
     const DIMS: StateDims = StateDims {
         n_weights: 3,
@@ -600,6 +635,7 @@ mod tests {
             seed: 7,
             horizon: DIMS.horizon,
             start_seeds: &[],
+            start_block: 0,
             task: None,
         }
     }

@@ -468,6 +468,7 @@ mod tests {
             seed: 3,
             horizon: 1,
             start_seeds: &[],
+            start_block: 0,
             task: None,
         };
         let plan = e.plan(&ctx).unwrap();

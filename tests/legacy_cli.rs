@@ -41,9 +41,19 @@ fn resume_fixture(name: &str, threads: &str) {
         EXPECTED_LOG_FNV1A64,
         "{name}: the resumed log is not the uninterrupted run's"
     );
+    // The fixture's curve was written before curve.csv had its last column, `bq_return`: the
+    // columns it has must match, and the return estimate is there for the points the resumed
+    // run recorded itself (those the old run recorded have none).
     let curve = std::fs::read_to_string(dir.join("curve.csv")).unwrap();
     let expected = std::fs::read_to_string(fixtures().join("v2-expected-curve.csv")).unwrap();
-    assert_eq!(curve, expected, "{name}: curve.csv");
+    let (old, estimates): (Vec<&str>, Vec<&str>) = curve
+        .lines()
+        .map(|l| l.rsplit_once(',').unwrap())
+        .unzip();
+    assert_eq!(old.join("\n") + "\n", expected, "{name}: curve.csv");
+    assert_eq!(estimates[0], "bq_return", "{name}");
+    let last: f64 = estimates.last().unwrap().parse().unwrap();
+    assert!(last.is_finite(), "{name}: {curve}");
     // The checkpoint is rewritten in the current version; the flat config.json still reads.
     let ckpt = common::json(&dir.join("checkpoint.json"));
     assert_eq!(ckpt["version"], train::checkpoint::CHECKPOINT_VERSION);

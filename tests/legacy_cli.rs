@@ -46,10 +46,8 @@ fn resume_fixture(name: &str, threads: &str) {
     // run recorded itself (those the old run recorded have none).
     let curve = std::fs::read_to_string(dir.join("curve.csv")).unwrap();
     let expected = std::fs::read_to_string(fixtures().join("v2-expected-curve.csv")).unwrap();
-    let (old, estimates): (Vec<&str>, Vec<&str>) = curve
-        .lines()
-        .map(|l| l.rsplit_once(',').unwrap())
-        .unzip();
+    let (old, estimates): (Vec<&str>, Vec<&str>) =
+        curve.lines().map(|l| l.rsplit_once(',').unwrap()).unzip();
     assert_eq!(old.join("\n") + "\n", expected, "{name}: curve.csv");
     assert_eq!(estimates[0], "bq_return", "{name}");
     let last: f64 = estimates.last().unwrap().parse().unwrap();

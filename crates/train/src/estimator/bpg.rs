@@ -69,12 +69,6 @@ impl MethodConfig for OffBpgSettings {
     fn batch_settings(&self) -> Option<&BatchSettings> {
         Some(&self.batch)
     }
-    fn max_batch(&self) -> usize {
-        self.bq.max_batch(self.batch.samples)
-    }
-    fn stop_error(&self) -> Option<f64> {
-        (self.bq.stop_error > 0.0).then_some(self.bq.stop_error)
-    }
     fn bq(&self) -> Option<&BqSettings> {
         Some(&self.bq)
     }
@@ -158,12 +152,6 @@ pub struct BpgSettings {
 impl MethodConfig for BpgSettings {
     fn batch_settings(&self) -> Option<&BatchSettings> {
         Some(&self.batch)
-    }
-    fn max_batch(&self) -> usize {
-        self.bq.max_batch(self.batch.samples)
-    }
-    fn stop_error(&self) -> Option<f64> {
-        (self.bq.stop_error > 0.0).then_some(self.bq.stop_error)
     }
     fn bq(&self) -> Option<&BqSettings> {
         Some(&self.bq)

@@ -24,13 +24,15 @@ pub trait MethodConfig {
     /// The most rollouts one iteration takes: its batch grows to it, `batch()` at a time, with
     /// [`MethodConfig::stop_error`].
     fn max_batch(&self) -> usize {
-        self.batch()
+        self.bq()
+            .map_or(self.batch(), |b| b.max_batch(self.batch()))
     }
-    /// `--stop-error`: the iteration stops sampling once the posterior's expected squared
-    /// error of the gradient is at most this fraction of its squared norm (None: every batch
-    /// has `batch()` rollouts).
+    /// `--stop-error` of a BPG method: the iteration stops sampling once the posterior's
+    /// expected squared error of the gradient is at most this fraction of its squared norm
+    /// (None: every batch has `batch()` rollouts).
     fn stop_error(&self) -> Option<f64> {
-        None
+        self.bq()
+            .and_then(|b| (b.stop_error > 0.0).then_some(b.stop_error))
     }
     /// Where the exploration noise enters.
     fn exploration(&self) -> Exploration {

@@ -18,10 +18,16 @@ pub fn std_dev(x: &[f64]) -> f64 {
     (x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / x.len() as f64).sqrt()
 }
 
-/// Standardised returns of a batch, `(r - mean) / std`: a baseline and a scale in one
-///. A batch whose returns are all equal (or of one episode) carries no
-/// direction and maps to zeros.
+/// Standardised returns of a batch, `(r - mean) / std`: a baseline and a scale in one. A
+/// batch whose returns are all equal (or of one episode) carries no direction and maps to
+/// zeros.
 pub fn standardise(returns: &[f64]) -> Vec<f64> {
+    standardise_with_scale(returns).0
+}
+
+/// [`standardise`], with the baseline and the scale it used: `(r̃, mean, scale)`, the scale
+/// infinite for a batch of equal returns (so that r = mean + scale · r̃ undoes it elsewhere).
+pub fn standardise_with_scale(returns: &[f64]) -> (Vec<f64>, f64, f64) {
     let m = mean(returns);
     let s = std_dev(returns);
     let scale = if s > 1e-12 * (1.0 + m.abs()) {
@@ -29,7 +35,7 @@ pub fn standardise(returns: &[f64]) -> Vec<f64> {
     } else {
         f64::INFINITY
     };
-    returns.iter().map(|r| (r - m) / scale).collect()
+    (returns.iter().map(|r| (r - m) / scale).collect(), m, scale)
 }
 
 /// The q-quantile (0 ≤ q ≤ 1) by linear interpolation between order statistics (the

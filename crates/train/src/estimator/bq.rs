@@ -360,11 +360,10 @@ pub fn return_mean(uw: &[Vec<f64>], raw: &[f64], noise_rel: f64) -> Result<f64, 
     if m == 0 || uw.len() != m {
         return Ok(f64::NAN);
     }
-    let (mean, sd) = (stats::mean(raw), stats::std_dev(raw));
-    if sd.is_nan() || sd <= 1e-12 * (1.0 + mean.abs()) {
+    let (r, mean, sd) = stats::standardise_with_scale(raw);
+    if !sd.is_finite() {
         return Ok(mean);
     }
-    let r: Vec<f64> = raw.iter().map(|x| (x - mean) / sd).collect();
     let d = uw[0].len();
     let chol = factor(gram(BqModel::Two, uw), BqModel::Two.noise(noise_rel, d))?;
     let cy = chol.solve(&DVector::from_column_slice(&r));

@@ -152,6 +152,16 @@ impl TaskSettings {
 }
 
 impl RunSettings {
+    /// The size of the blocks of shared starts (`--start-block` with `--shared-starts`; 0:
+    /// no blocks, the batch's starts are one shared start or the episodes' own).
+    pub fn start_block(&self) -> usize {
+        if self.shared_starts {
+            self.start_block
+        } else {
+            0
+        }
+    }
+
     /// Both bounds of every count.
     pub fn validate(&self) -> Result<(), TrainError> {
         bounds::check_threads(self.threads)?;

@@ -457,7 +457,7 @@ impl<'t> Trainer<'t> {
         if self.config.run.stratified_starts {
             return crate::starts::stratified_seeds(self.task, seed, first, count);
         }
-        let (shared, block) = (self.config.run.shared_starts, self.start_block());
+        let (shared, block) = (self.config.run.shared_starts, self.config.run.start_block());
         Ok((0..count as u64)
             .map(|k| {
                 let at = match (shared, block as u64) {
@@ -468,11 +468,6 @@ impl<'t> Trainer<'t> {
                 stream_seed(seed, Purpose::Start, at)
             })
             .collect())
-    }
-
-    /// The size of the blocks of shared starts (0: none, or one start for the whole batch).
-    fn start_block(&self) -> usize {
-        ctx(&self.state, &self.config, self.task, 0, &[]).start_block
     }
 
     /// The start seed of slot `slot`: the plan's choice, else its pair's first slot's start
@@ -743,11 +738,7 @@ fn ctx<'a>(
         horizon: task.horizon(),
         start_seeds,
         task: Some(task),
-        start_block: if config.run.shared_starts {
-            config.run.start_block
-        } else {
-            0
-        },
+        start_block: config.run.start_block(),
     }
 }
 

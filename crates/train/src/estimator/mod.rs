@@ -553,7 +553,6 @@ pub(crate) fn combine(
     }
 }
 
-/// Standardised returns of a batch.
 /// Standardised returns of a batch: centred on the batch's mean, or with blocks of shared
 /// starts (`block` ≥ 2) on each block's own, so that what a block's start adds to all of its
 /// returns does not enter the estimate; then scaled to unit standard deviation.

@@ -639,10 +639,19 @@ impl<'t> Trainer<'t> {
             if self.run_slots(&plan, used, &starts, &mut slots, obs, stop)? == RunEnd::Interrupted {
                 return Ok(RunEnd::Interrupted);
             }
-            let outcomes: Vec<Outcome> = slots[..used]
-                .iter()
-                .map(|o| o.clone().expect("all slots filled"))
-                .collect();
+            // The last round (every batch without --stop-error) moves the outcomes out; a
+            // round that may grow again copies its prefix, as the slots stay for the next.
+            let outcomes: Vec<Outcome> = if used == slots.len() {
+                std::mem::take(&mut slots)
+                    .into_iter()
+                    .map(|o| o.expect("all slots filled"))
+                    .collect()
+            } else {
+                slots[..used]
+                    .iter()
+                    .map(|o| o.clone().expect("all slots filled"))
+                    .collect()
+            };
             let est: Estimate = self.estimator.estimate(
                 &ctx(&self.state, &self.config, self.task, used, &starts),
                 &plan[..used],

@@ -639,7 +639,7 @@ impl Estimator for Bpg {
     ) -> Result<Estimate, TrainError> {
         let batch = score_batch(ctx.policy, plan, outcomes, super::ACTION_DAMPING)?;
         let r = batch_returns(outcomes, ctx.start_block);
-        if self.starts.is_some() {
+        let (c, var, err) = if self.starts.is_some() {
             let n = batch.uw.first().map_or(0, Vec::len);
             let mut q = self.start_model(ctx, n)?;
             for (u, o) in batch.uw.iter().zip(outcomes) {
@@ -647,16 +647,14 @@ impl Estimator for Bpg {
             }
             let c = q.weights(&r).map_err(super::gp)?;
             let var = q.variance();
-            let err = q.amplitude(&r) * n as f64 * var.max(0.0);
-            return Ok(Estimate {
-                return_mean: Some(self.return_mean(&batch.uw, outcomes)?),
-                ..combine(&batch, &c, Some(var), Some(err))
-            });
-        }
-        let (c, var, err) = bq::weights_with_error(self.model, &batch.uw, &r, self.noise_rel)?;
-        if self.needs().features {
-            self.last.features = outcomes.iter().map(|o| o.features.clone()).collect();
-        }
+            (c, var, q.amplitude(&r) * n as f64 * var.max(0.0))
+        } else {
+            let fit = bq::weights_with_error(self.model, &batch.uw, &r, self.noise_rel)?;
+            if self.needs().features {
+                self.last.features = outcomes.iter().map(|o| o.features.clone()).collect();
+            }
+            fit
+        };
         Ok(Estimate {
             return_mean: Some(self.return_mean(&batch.uw, outcomes)?),
             ..combine(&batch, &c, Some(var), Some(err))

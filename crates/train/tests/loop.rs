@@ -253,13 +253,15 @@ fn start_designs_run_each_episode_from_the_start_they_chose() {
     );
 }
 
+/// `c` fails validation with an error that names `flag`.
+fn refused(c: &TrainConfig, flag: &str) {
+    let err = c.validate().unwrap_err().to_string();
+    assert!(err.contains(flag), "{err}");
+}
+
 #[test]
 fn start_settings_that_disagree_are_refused_by_flag() {
     let mut c = config(Method::OffBpg, Exploration::Parameter, 1);
-    let refused = |c: &TrainConfig, flag: &str| {
-        let err = c.validate().unwrap_err().to_string();
-        assert!(err.contains(flag), "{err}");
-    };
     c.set("start_kernel", 0.5).unwrap();
     refused(&c, "--bq-model 2");
     c.set("bq_model", 2).unwrap();
@@ -374,10 +376,6 @@ fn a_batch_sized_by_the_posterior_is_the_same_for_any_thread_count_and_on_resume
 
 #[test]
 fn stop_error_settings_that_disagree_are_refused_by_flag() {
-    let refused = |c: &TrainConfig, flag: &str| {
-        let err = c.validate().unwrap_err().to_string();
-        assert!(err.contains(flag), "{err}");
-    };
     let mut c = config(Method::OffBpg, Exploration::Parameter, 1);
     c.set("max_samples", 12).unwrap();
     refused(&c, "--max-samples");
@@ -422,10 +420,6 @@ fn blocks_of_shared_starts_give_each_block_its_own_start() {
         c.set("threads", 2).unwrap();
         assert_eq!(fingerprint(&one), fingerprint(&run_full(c, &task)), "{m}");
     }
-    let refused = |c: &TrainConfig, flag: &str| {
-        let err = c.validate().unwrap_err().to_string();
-        assert!(err.contains(flag), "{err}");
-    };
     let mut c = config(Method::Bpg, Exploration::Parameter, 1);
     c.set("start_block", 3).unwrap();
     refused(&c, "--shared-starts");

@@ -843,17 +843,13 @@ mod tests {
     fn acquisition_gradient_equals_finite_differences() {
         let (bq, _) = setup(7);
         let empty = at(&setup(0).0, &[0.3, -0.2], &[0.5, 0.9]);
-        let h = 1e-6;
         for obj in [&bq, &empty] {
             for x in [[0.9, -1.1], [0.1, 0.4], [-0.7, 1.6], [1.5, 0.0]] {
                 let mut g = [0.0; 2];
                 let v = obj.variance_after_grad(&x, &mut g);
                 assert!((v - obj.variance_after(&x)).abs() < 1e-14);
-                for j in 0..2 {
-                    let (mut xp, mut xm) = (x, x);
-                    xp[j] += h;
-                    xm[j] -= h;
-                    let fd = (obj.variance_after(&xp) - obj.variance_after(&xm)) / (2.0 * h);
+                let fds = crate::testutil::central_differences(&x, 1e-6, |x| obj.variance_after(x));
+                for (j, fd) in fds.into_iter().enumerate() {
                     let tol = 1e-6 * (1.0 + g[j].abs());
                     assert!(
                         (fd - g[j]).abs() < tol,

@@ -54,6 +54,9 @@ pub mod start;
 pub mod three_level;
 pub mod whitened;
 
+#[cfg(test)]
+mod testutil;
+
 pub use error::GpError;
 pub use fisher::{FisherPoint, LinearFisher, ParameterSpaceScore, QuadraticFisher, ScoreMap};
 pub use gradient_bq::{fit_se, GradientBq, SeFit, SeHyperSpec};

@@ -666,12 +666,8 @@ mod tests {
                     "{} vs {v}",
                     with.variance()
                 );
-                let h = 1e-6;
-                for j in 0..d {
-                    let (mut ep, mut em) = (e.clone(), e.clone());
-                    ep[j] += h;
-                    em[j] -= h;
-                    let fd = (q.variance_after(&ep) - q.variance_after(&em)) / (2.0 * h);
+                let fds = crate::testutil::central_differences(&e, 1e-6, |x| q.variance_after(x));
+                for (j, fd) in fds.into_iter().enumerate() {
                     assert!(
                         (fd - g[j]).abs() < 1e-6 * (1.0 + fd.abs()),
                         "{fd} vs {}",

@@ -237,12 +237,8 @@ mod tests {
         let x: Vec<f64> = measure.sample(&mut rng).iter().copied().collect();
         let mut g = vec![0.0; d];
         fast.variance_after_grad(&x, &mut g);
-        let h = 1e-6;
-        for j in 0..d {
-            let (mut xp, mut xm) = (x.clone(), x.clone());
-            xp[j] += h;
-            xm[j] -= h;
-            let fd = (fast.variance_after(&xp) - fast.variance_after(&xm)) / (2.0 * h);
+        let fds = crate::testutil::central_differences(&x, 1e-6, |x| fast.variance_after(x));
+        for (j, fd) in fds.into_iter().enumerate() {
             assert!(
                 (fd - g[j]).abs() < 1e-5 * (1.0 + fd.abs()),
                 "{j}: {fd} vs {}",

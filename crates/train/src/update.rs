@@ -131,9 +131,8 @@ pub fn step(rule: UpdateRule, est: &Estimate, step_size: f64, kl: f64) -> Vec<f6
         return est.gradient.clone();
     }
     let g = &est.gradient;
-    match (rule, &est.natural) {
-        (UpdateRule::Natural | UpdateRule::NaturalBq, Some(nat)) => {
-            let quad: f64 = g.iter().zip(nat).map(|(a, b)| a * b).sum();
+    match (rule, &est.natural, est.fisher_norm_sq()) {
+        (UpdateRule::Natural | UpdateRule::NaturalBq, Some(nat), Some(quad)) => {
             if !(quad.is_finite() && quad > 1e-300) {
                 return vec![0.0; g.len()];
             }

@@ -208,11 +208,16 @@ impl Estimate {
     /// is at most `fraction` times the squared norm, e ≤ f gᵀG⁻¹g, both in the Fisher metric
     /// (false without a posterior or a metric, and for a zero gradient).
     pub fn is_sure(&self, fraction: f64) -> bool {
-        let (Some(e), Some(nat)) = (self.error_sq, &self.natural) else {
+        let (Some(e), Some(q)) = (self.error_sq, self.fisher_norm_sq()) else {
             return false;
         };
-        let q: f64 = self.gradient.iter().zip(nat).map(|(a, b)| a * b).sum();
         e.is_finite() && q.is_finite() && q > 0.0 && e <= fraction * q
+    }
+
+    /// The squared Fisher norm of the gradient, gᵀG⁻¹g (None without a metric).
+    pub fn fisher_norm_sq(&self) -> Option<f64> {
+        let nat = self.natural.as_ref()?;
+        Some(self.gradient.iter().zip(nat).map(|(a, b)| a * b).sum())
     }
 }
 

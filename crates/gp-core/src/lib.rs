@@ -28,6 +28,8 @@
 //! - [`start`]: BQ over the product measure N(ε) × p(start state): [`StartModel2`], BPG Model 2
 //!   with a start-state baseline and start factor, closed form for a uniform box
 //!   ([`StartMeasure`], [`StartKernel`]), and the sampler's objective at a chosen start.
+//! - [`herd`]: [`StartHerd`], one start state per batch chosen among draws by the quadrature
+//!   variance of the integral over the start distribution (kernel herding).
 //! - [`whitened`]: [`WhitenedModel1`], BPG Model 1 of parameter-space exploration on whitened
 //!   scores, O(M n + M²) per sampler evaluation.
 //! - [`gradient_bq`]: BQ of the policy gradient ∇_m ∫ f dN(m, S) with an SE kernel over
@@ -44,6 +46,7 @@
 pub mod error;
 pub mod fisher;
 pub mod gradient_bq;
+pub mod herd;
 pub mod hyper;
 pub mod kernel;
 pub mod measure;
@@ -60,6 +63,7 @@ mod testutil;
 pub use error::GpError;
 pub use fisher::{FisherPoint, LinearFisher, ParameterSpaceScore, QuadraticFisher, ScoreMap};
 pub use gradient_bq::{fit_se, GradientBq, SeFit, SeHyperSpec};
+pub use herd::StartHerd;
 pub use hyper::{Fitted, Hyper, HyperSpec};
 pub use kernel::{Kernel, KernelMean, SeUnderGaussian, SquaredExponential};
 pub use measure::GaussianMeasure;

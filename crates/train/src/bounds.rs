@@ -73,6 +73,8 @@ pub const MAX_BQ_NOISE: f64 = 1e6;
 pub const MAX_START_SCALE: f64 = 1e6;
 /// Most candidate start states per active pick.
 pub const MAX_START_POOL: usize = 256;
+/// Largest `--herd-starts` window (each choice factors a Gram matrix of this size per batch).
+pub const MAX_HERD_WINDOW: usize = 256;
 /// Largest threshold magnitude.
 pub const MAX_THRESHOLD: f64 = 1e12;
 /// Largest log cap (MiB).

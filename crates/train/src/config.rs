@@ -16,7 +16,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
-use crate::bounds::{self, MAX_BUDGET, MAX_EVAL_EPISODES, MAX_LOG_MIB, MAX_THRESHOLD};
+use crate::bounds::{
+    self, MAX_BUDGET, MAX_EVAL_EPISODES, MAX_HERD_WINDOW, MAX_LOG_MIB, MAX_THRESHOLD,
+};
 use crate::error::TrainError;
 pub use crate::estimator::registry::{Method, MethodArgs, MethodSettings};
 pub use crate::vocab::{Exploration, StdRule, UpdateRule};
@@ -81,6 +83,16 @@ pub struct RunSettings {
     /// before it existed: off).
     #[serde(default)]
     pub stratified_starts: bool,
+    /// With `shared_starts`, each batch's start is chosen among draws from the start
+    /// distribution to shrink most the quadrature variance of the start integral over the
+    /// last this many batch starts (kernel herding; 0: drawn; absent in configs written
+    /// before it existed: 0).
+    #[serde(default)]
+    pub herd_starts: usize,
+    /// The herd's kernel length-scale, in units of the start distribution's spread
+    /// √(Σ_j Var s_j).
+    #[serde(default = "default_herd_lengthscale")]
+    pub herd_lengthscale: f64,
     /// Log the steps of every K-th learning episode to MCAP (episode summaries always).
     pub log_every: usize,
     /// Soft cap on the MCAP log (MiB): past 1/2, 3/4, 7/8, ... of it, `log_every` doubles.
@@ -102,6 +114,13 @@ pub struct RunSettings {
         skip_serializing_if = "is_default_log_joints_every"
     )]
     pub log_joints_every: usize,
+}
+
+/// The herd's length-scale where a configuration does not name one.
+pub const DEFAULT_HERD_LENGTHSCALE: f64 = 0.5;
+
+fn default_herd_lengthscale() -> f64 {
+    DEFAULT_HERD_LENGTHSCALE
 }
 
 fn default_log_step_every() -> usize {
@@ -169,6 +188,16 @@ impl RunSettings {
         bounds::count("--log-every", self.log_every, 1, usize::MAX)?;
         bounds::count("--log-step-every", self.log_step_every, 1, usize::MAX)?;
         bounds::count("--log-joints-every", self.log_joints_every, 1, usize::MAX)?;
+        if self.herd_starts != 0 {
+            bounds::count("--herd-starts", self.herd_starts, 2, MAX_HERD_WINDOW)?;
+        }
+        if !(self.herd_lengthscale.is_finite() && self.herd_lengthscale > 0.0) {
+            return Err(TrainError::invalid(
+                "--herd-lengthscale",
+                self.herd_lengthscale,
+                "must be a finite number > 0",
+            ));
+        }
         if let Some(m) = self.log_max_mib {
             bounds::count("--log-max-mib", m as usize, 1, MAX_LOG_MIB as usize)?;
         }
@@ -251,6 +280,16 @@ pub struct RunArgs {
     /// (each draw is still a draw from the distribution on average; not with --shared-starts).
     #[arg(long)]
     pub stratified_starts: bool,
+    /// With --shared-starts: choose each batch's start among 32 draws from the task, the one
+    /// that shrinks most the Bayesian-quadrature variance of the integral over the start
+    /// distribution given the last W-1 batch starts (kernel herding: consecutive batches cover
+    /// the starts evenly; the choice needs no returns) [default: off, drawn].
+    #[arg(long, value_name = "W")]
+    pub herd_starts: Option<usize>,
+    /// --herd-starts: the kernel's length-scale in units of the start distribution's spread
+    /// [default: 0.5].
+    #[arg(long, value_name = "L")]
+    pub herd_lengthscale: Option<f64>,
 }
 
 /// The log flags of [`RunSettings`] (`train` only: `compare` writes no episode log).

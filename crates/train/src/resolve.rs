@@ -34,6 +34,8 @@ impl TrainConfig {
                 shared_starts: false,
                 start_block: 0,
                 stratified_starts: false,
+                herd_starts: 0,
+                herd_lengthscale: crate::config::DEFAULT_HERD_LENGTHSCALE,
                 log_every: 10,
                 log_max_mib: None,
                 log_step_every: episode_log::DEFAULT_STEP_EVERY as usize,
@@ -106,6 +108,22 @@ impl TrainConfig {
                 2,
                 crate::bounds::MAX_SAMPLES,
             )?;
+        }
+        if self.run.herd_starts != 0 {
+            if !shared {
+                return Err(TrainError::invalid(
+                    "--herd-starts",
+                    self.run.herd_starts,
+                    "herding chooses the start a batch shares: it needs --shared-starts",
+                ));
+            }
+            if self.run.start_block != 0 {
+                return Err(TrainError::invalid(
+                    "--herd-starts",
+                    "with --start-block",
+                    "choose one way of giving a batch its start states",
+                ));
+            }
         }
         if stratified && m.stop_error().is_some() {
             return Err(TrainError::invalid(

@@ -28,6 +28,9 @@ pub enum Purpose {
     /// The fixed sample of start states a start kernel's means are taken over (independent of
     /// the run seed).
     StartMeasure = 8,
+    /// The candidates a herded batch start is chosen from (`--herd-starts`), `index` =
+    /// iteration × [`crate::starts::HERD_CANDIDATES`] + candidate.
+    HerdPool = 9,
 }
 
 /// Run seeds reserved for tuning. Every default of this crate was chosen on run seeds 0–19;

@@ -1,10 +1,11 @@
-//! Start states as part of the design: the stratified passive batch (`--stratified-starts`)
-//! and the start terms of the start-state quadrature (`--start-kernel`): its measure over the
-//! task's start distribution and its length-scales.
+//! Start states as part of the design: the stratified passive batch (`--stratified-starts`),
+//! herded batch starts (`--herd-starts`) and the start terms of the start-state quadrature
+//! (`--start-kernel`): its measure over the task's start distribution and its length-scales.
 
-use gp_core::{StartFactor, StartKernel, StartMeasure};
+use gp_core::{StartFactor, StartHerd, StartKernel, StartMeasure};
 use rand::Rng;
 
+use crate::config::RunSettings;
 use crate::error::TrainError;
 use crate::estimator::bq::BqSettings;
 use crate::seeds::{stream, stream_seed, Purpose};
@@ -82,10 +83,13 @@ fn split(points: &[Vec<f64>], mut idx: Vec<usize>, groups: usize, out: &mut Vec<
     split(points, right, groups - left, out);
 }
 
-/// The start terms of `bq` on `task`: the task's box where its start distribution is one,
-/// else a fixed sample of [`MEASURE_SAMPLE`] starts (the same for every run seed); the
-/// length-scales in units of the distribution's spread, √(Σ_j Var s_j).
-pub fn start_factor(task: &dyn Task, bq: &BqSettings) -> Result<StartFactor, TrainError> {
+/// The task's start distribution as a measure: its box where it is one, else a fixed sample
+/// of [`MEASURE_SAMPLE`] starts (the same for every run seed); and its spread √(Σ_j Var s_j),
+/// the unit of the start kernels' length-scales. `flag` is the flag an error names.
+pub fn start_measure(
+    task: &dyn Task,
+    flag: &'static str,
+) -> Result<(StartMeasure, f64), TrainError> {
     let measure = match task.start_box() {
         Some((lo, hi)) => StartMeasure::uniform_box(lo, hi),
         None => StartMeasure::sample(
@@ -94,15 +98,22 @@ pub fn start_factor(task: &dyn Task, bq: &BqSettings) -> Result<StartFactor, Tra
                 .collect::<Result<Vec<_>, _>>()?,
         ),
     }
-    .map_err(|e| TrainError::invalid("--start-kernel", task.name(), e.to_string()))?;
+    .map_err(|e| TrainError::invalid(flag, task.name(), e.to_string()))?;
     let spread = measure.total_variance().sqrt();
     if !(spread.is_finite() && spread > 0.0) {
         return Err(TrainError::invalid(
-            "--start-kernel",
+            flag,
             task.name(),
             "the task's start states do not vary: there is nothing for a start model to explain",
         ));
     }
+    Ok((measure, spread))
+}
+
+/// The start terms of `bq` on `task`: the measure of [`start_measure`], the length-scales in
+/// units of its spread.
+pub fn start_factor(task: &dyn Task, bq: &BqSettings) -> Result<StartFactor, TrainError> {
+    let (measure, spread) = start_measure(task, "--start-kernel")?;
     let kernel = |scale: f64| {
         StartKernel::new(scale * spread)
             .map_err(|e| TrainError::invalid("--start-kernel", scale, e.to_string()))
@@ -117,6 +128,59 @@ pub fn start_factor(task: &dyn Task, bq: &BqSettings) -> Result<StartFactor, Tra
         },
         measure,
     })
+}
+
+/// Draws from the task that each herded batch start is chosen among (`--herd-starts`).
+pub const HERD_CANDIDATES: usize = 32;
+
+/// The start seeds of a run's herded batches (`--herd-starts`), one per iteration. The choice
+/// of iteration i depends only on the run seed and the choices before it, so the sequence is
+/// rebuilt from the first iteration wherever a run resumes.
+pub struct HerdedStarts {
+    herd: StartHerd,
+    seed: u64,
+    chosen: Vec<u64>,
+}
+
+impl HerdedStarts {
+    /// The herd of `run` on `task`, or None where `run` does not herd its starts.
+    pub fn of(task: &dyn Task, run: &RunSettings) -> Result<Option<Self>, TrainError> {
+        if run.herd_starts == 0 || !run.shared_starts {
+            return Ok(None);
+        }
+        let (measure, spread) = start_measure(task, "--herd-starts")?;
+        let kernel = StartKernel::new(run.herd_lengthscale * spread).map_err(|e| {
+            TrainError::invalid("--herd-lengthscale", run.herd_lengthscale, e.to_string())
+        })?;
+        let herd = StartHerd::new(kernel, measure, run.herd_starts)
+            .map_err(|e| TrainError::invalid("--herd-starts", run.herd_starts, e.to_string()))?;
+        Ok(Some(HerdedStarts {
+            herd,
+            seed: run.seed,
+            chosen: Vec::new(),
+        }))
+    }
+
+    /// The start seed of iteration `iteration`'s batch.
+    pub fn seed_at(&mut self, task: &dyn Task, iteration: usize) -> Result<u64, TrainError> {
+        while self.chosen.len() <= iteration {
+            let i = self.chosen.len() as u64;
+            let k = HERD_CANDIDATES as u64;
+            let seeds: Vec<u64> = (0..k)
+                .map(|j| stream_seed(self.seed, Purpose::HerdPool, i * k + j))
+                .collect();
+            let points = seeds
+                .iter()
+                .map(|&s| start_of(task, s))
+                .collect::<Result<Vec<_>, _>>()?;
+            let at = self
+                .herd
+                .choose(&points)
+                .map_err(|e| TrainError::invalid("--herd-starts", task.name(), e.to_string()))?;
+            self.chosen.push(seeds[at]);
+        }
+        Ok(self.chosen[iteration])
+    }
 }
 
 #[cfg(test)]
@@ -181,5 +245,56 @@ mod tests {
         let spread = (1.0f64 / 3.0).sqrt();
         assert!((f.baseline.lengthscale() - 0.5 * spread).abs() < 1e-12);
         assert!((f.gradient.unwrap().lengthscale() - 2.0 * spread).abs() < 1e-12);
+    }
+
+    #[test]
+    fn herded_batch_starts_cover_each_window_more_evenly_than_drawn_ones() {
+        // U(±1): summed over every window of 8 consecutive batches, the squared errors of the
+        // herded starts' mean and second moment (against 0 and 1/3) are under half of those
+        // of the drawn shared starts.
+        let task = PointMass::default();
+        let mut run = crate::TrainConfig::defaults("pendulum", crate::Method::Bpg)
+            .unwrap()
+            .run;
+        run.seed = 5;
+        run.shared_starts = true;
+        run.herd_starts = 8;
+        let mut herd = HerdedStarts::of(&task, &run).unwrap().unwrap();
+        let x = |s: u64| start_of(&task, s).unwrap()[0];
+        let herded: Vec<f64> = (0..200)
+            .map(|i| x(herd.seed_at(&task, i).unwrap()))
+            .collect();
+        // each is one of its iteration's candidates
+        for (i, v) in herded.iter().enumerate().take(5) {
+            let k = HERD_CANDIDATES as u64;
+            assert!((0..k).any(|j| x(stream_seed(5, Purpose::HerdPool, i as u64 * k + j)) == *v));
+        }
+        let drawn: Vec<f64> = (0..200)
+            .map(|i| x(stream_seed(5, Purpose::Start, 6 * i)))
+            .collect();
+        let error = |v: &[f64]| {
+            v.windows(8)
+                .map(|w| {
+                    let m1 = w.iter().sum::<f64>() / 8.0;
+                    let m2 = w.iter().map(|a| a * a).sum::<f64>() / 8.0;
+                    m1 * m1 + (m2 - 1.0 / 3.0).powi(2)
+                })
+                .sum::<f64>()
+        };
+        assert!(
+            error(&herded) < 0.5 * error(&drawn),
+            "herded {} drawn {}",
+            error(&herded),
+            error(&drawn)
+        );
+        // rebuilt from the start, the sequence is the same (what a resumed run does)
+        let mut again = HerdedStarts::of(&task, &run).unwrap().unwrap();
+        assert_eq!(
+            again.seed_at(&task, 150).unwrap(),
+            herd.seed_at(&task, 150).unwrap()
+        );
+        // no herd without shared starts, or at 0
+        run.shared_starts = false;
+        assert!(HerdedStarts::of(&task, &run).unwrap().is_none());
     }
 }

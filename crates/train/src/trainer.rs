@@ -127,6 +127,9 @@ pub struct Trainer<'t> {
     /// User arms: the reference scores the summary records (not part of the checkpoint: they
     /// follow from the task).
     reference: Option<sim::arm::ReferenceScores>,
+    /// `--herd-starts`: the batch starts chosen so far (rebuilt on resume: they follow from the
+    /// run seed).
+    herd: Option<crate::starts::HerdedStarts>,
 }
 
 fn build_pool(threads: usize) -> Result<rayon::ThreadPool, TrainError> {
@@ -146,6 +149,7 @@ impl<'t> Trainer<'t> {
         let estimator = config.method.build();
         let estimator_state = estimator.save_state()?;
         let pool = build_pool(config.run.threads)?;
+        let herd = crate::starts::HerdedStarts::of(task, &config.run)?;
         Ok(Trainer {
             state: TrainState {
                 iteration: 0,
@@ -172,6 +176,7 @@ impl<'t> Trainer<'t> {
             estimator,
             pool,
             reference: None,
+            herd,
         })
     }
 
@@ -451,11 +456,15 @@ impl<'t> Trainer<'t> {
     }
 
     /// The start seed of each slot of the next batch of `count`, before the plan chooses any:
-    /// one of its own, the batch's first (shared starts), or stratified.
-    fn batch_starts(&self, count: usize) -> Result<Vec<u64>, TrainError> {
+    /// one of its own, the batch's first (shared starts), the herd's choice, or stratified.
+    fn batch_starts(&mut self, count: usize) -> Result<Vec<u64>, TrainError> {
         let (seed, first) = (self.config.run.seed, self.state.rollouts as u64);
         if self.config.run.stratified_starts {
             return crate::starts::stratified_seeds(self.task, seed, first, count);
+        }
+        if let Some(herd) = &mut self.herd {
+            let start = herd.seed_at(self.task, self.state.iteration)?;
+            return Ok(vec![start; count]);
         }
         let (shared, block) = (self.config.run.shared_starts, self.config.run.start_block());
         Ok((0..count as u64)

@@ -75,7 +75,7 @@ const CASES: [(Method, Exploration); 6] = [
 ];
 
 /// The start designs on top of [`CASES`]: the start-state quadrature (bpg, and off-bpg choosing
-/// among 4 candidate starts per pick) and a stratified passive batch.
+/// among 4 candidate starts per pick), a stratified passive batch and herded batch starts.
 fn start_cases(threads: usize) -> Vec<(String, TrainConfig)> {
     let start_model = |m: Method| {
         let mut c = config(m, Exploration::Parameter, threads);
@@ -87,11 +87,15 @@ fn start_cases(threads: usize) -> Vec<(String, TrainConfig)> {
     pool.set("start_pool", 4).unwrap();
     let mut stratified = config(Method::Bpg, Exploration::Parameter, threads);
     stratified.set("stratified_starts", true).unwrap();
+    let mut herded = config(Method::OffBpg, Exploration::Parameter, threads);
+    herded.set("shared_starts", true).unwrap();
+    herded.set("herd_starts", 4).unwrap();
     vec![
         ("bpg --start-kernel".into(), start_model(Method::Bpg)),
         ("off-bpg --start-kernel".into(), start_model(Method::OffBpg)),
         ("off-bpg --start-pool 4".into(), pool),
         ("bpg --stratified-starts".into(), stratified),
+        ("off-bpg --herd-starts 4".into(), herded),
     ]
 }
 
@@ -430,4 +434,49 @@ fn blocks_of_shared_starts_give_each_block_its_own_start() {
     c.set("start_block", 2).unwrap();
     c.set("paired_starts", true).unwrap();
     refused(&c, "--start-block");
+}
+
+#[test]
+fn herded_batches_share_the_start_the_herd_chose() {
+    let mut c = config(Method::Bpg, Exploration::Parameter, 1);
+    c.set("shared_starts", true).unwrap();
+    c.set("herd_starts", 4).unwrap();
+    c.set("eval_every", 100).unwrap();
+    let seen = std::sync::Mutex::new(Vec::new());
+    let task = Hooked::new(|spec: &train::task::EpisodeSpec| {
+        seen.lock().unwrap().push(spec.start_seed);
+    });
+    run_full(c.clone(), &task);
+    let eval: Vec<u64> = (0..3)
+        .map(|i| train::seeds::stream_seed(0, train::seeds::Purpose::Eval, i))
+        .collect();
+    let learning: Vec<u64> = std::mem::take(&mut *seen.lock().unwrap())
+        .into_iter()
+        .filter(|s| !eval.contains(s))
+        .collect();
+    assert_eq!(learning.len(), 60);
+    let plain = PointMass::default();
+    let mut herd = train::starts::HerdedStarts::of(&plain, &c.run)
+        .unwrap()
+        .unwrap();
+    for (i, batch) in learning.chunks(6).enumerate() {
+        assert!(batch.iter().all(|s| *s == batch[0]), "batch {i}: {batch:?}");
+        assert_eq!(batch[0], herd.seed_at(&plain, i).unwrap(), "batch {i}");
+    }
+    // without the herd the batch shares a drawn start instead
+    let mut drawn = c.clone();
+    drawn.set("herd_starts", 0).unwrap();
+    assert_ne!(first_batch(drawn)[0].0, first_batch(c.clone())[0].0);
+    // refusals name the flag
+    c.set("shared_starts", false).unwrap();
+    refused(&c, "--herd-starts");
+    c.set("shared_starts", true).unwrap();
+    c.set("start_block", 3).unwrap();
+    refused(&c, "--herd-starts");
+    c.set("start_block", 0).unwrap();
+    c.set("herd_starts", 1).unwrap();
+    refused(&c, "--herd-starts");
+    c.set("herd_starts", 4).unwrap();
+    c.set("herd_lengthscale", -1.0).unwrap();
+    refused(&c, "--herd-lengthscale");
 }

@@ -45,6 +45,7 @@ fn estimate(task: &SimTask, c: &TrainConfig, p: &PolicyState, seed: u64, m: usiz
         horizon: task.horizon(),
         start_seeds: &[],
         start_block: 0,
+        shared_starts: false,
         task: None,
     };
     let plan = e.plan(&ctx).expect("plan");

@@ -181,6 +181,16 @@ impl RunSettings {
         }
     }
 
+    /// The window of herded batch starts (`--herd-starts` with `--shared-starts`; 0: the
+    /// batch's starts are drawn).
+    pub fn herd_window(&self) -> usize {
+        if self.shared_starts {
+            self.herd_starts
+        } else {
+            0
+        }
+    }
+
     /// Both bounds of every count.
     pub fn validate(&self) -> Result<(), TrainError> {
         bounds::check_threads(self.threads)?;

@@ -5,7 +5,6 @@
 use gp_core::{StartFactor, StartHerd, StartKernel, StartMeasure};
 use rand::Rng;
 
-use crate::config::RunSettings;
 use crate::error::TrainError;
 use crate::estimator::bq::BqSettings;
 use crate::seeds::{stream, stream_seed, Purpose};
@@ -143,20 +142,26 @@ pub struct HerdedStarts {
 }
 
 impl HerdedStarts {
-    /// The herd of `run` on `task`, or None where `run` does not herd its starts.
-    pub fn of(task: &dyn Task, run: &RunSettings) -> Result<Option<Self>, TrainError> {
-        if run.herd_starts == 0 || !run.shared_starts {
+    /// The herd of a run on `task` with seed `seed`, choosing each start given the last
+    /// `window − 1` (`--herd-starts`, 0: None, the starts are drawn) with the kernel's
+    /// length-scale `lengthscale` × the start distribution's spread (`--herd-lengthscale`).
+    pub fn of(
+        task: &dyn Task,
+        window: usize,
+        lengthscale: f64,
+        seed: u64,
+    ) -> Result<Option<Self>, TrainError> {
+        if window == 0 {
             return Ok(None);
         }
         let (measure, spread) = start_measure(task, "--herd-starts")?;
-        let kernel = StartKernel::new(run.herd_lengthscale * spread).map_err(|e| {
-            TrainError::invalid("--herd-lengthscale", run.herd_lengthscale, e.to_string())
-        })?;
-        let herd = StartHerd::new(kernel, measure, run.herd_starts)
-            .map_err(|e| TrainError::invalid("--herd-starts", run.herd_starts, e.to_string()))?;
+        let kernel = StartKernel::new(lengthscale * spread)
+            .map_err(|e| TrainError::invalid("--herd-lengthscale", lengthscale, e.to_string()))?;
+        let herd = StartHerd::new(kernel, measure, window)
+            .map_err(|e| TrainError::invalid("--herd-starts", window, e.to_string()))?;
         Ok(Some(HerdedStarts {
             herd,
-            seed: run.seed,
+            seed,
             chosen: Vec::new(),
         }))
     }
@@ -253,13 +258,7 @@ mod tests {
         // herded starts' mean and second moment (against 0 and 1/3) are under half of those
         // of the drawn shared starts.
         let task = PointMass::default();
-        let mut run = crate::TrainConfig::defaults("pendulum", crate::Method::Bpg)
-            .unwrap()
-            .run;
-        run.seed = 5;
-        run.shared_starts = true;
-        run.herd_starts = 8;
-        let mut herd = HerdedStarts::of(&task, &run).unwrap().unwrap();
+        let mut herd = HerdedStarts::of(&task, 8, 0.5, 5).unwrap().unwrap();
         let x = |s: u64| start_of(&task, s).unwrap()[0];
         let herded: Vec<f64> = (0..200)
             .map(|i| x(herd.seed_at(&task, i).unwrap()))
@@ -288,13 +287,12 @@ mod tests {
             error(&drawn)
         );
         // rebuilt from the start, the sequence is the same (what a resumed run does)
-        let mut again = HerdedStarts::of(&task, &run).unwrap().unwrap();
+        let mut again = HerdedStarts::of(&task, 8, 0.5, 5).unwrap().unwrap();
         assert_eq!(
             again.seed_at(&task, 150).unwrap(),
             herd.seed_at(&task, 150).unwrap()
         );
-        // no herd without shared starts, or at 0
-        run.shared_starts = false;
-        assert!(HerdedStarts::of(&task, &run).unwrap().is_none());
+        // no herd at 0
+        assert!(HerdedStarts::of(&task, 0, 0.5, 5).unwrap().is_none());
     }
 }

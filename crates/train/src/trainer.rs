@@ -149,7 +149,13 @@ impl<'t> Trainer<'t> {
         let estimator = config.method.build();
         let estimator_state = estimator.save_state()?;
         let pool = build_pool(config.run.threads)?;
-        let herd = crate::starts::HerdedStarts::of(task, &config.run)?;
+        let run = &config.run;
+        let herd = crate::starts::HerdedStarts::of(
+            task,
+            run.herd_window(),
+            run.herd_lengthscale,
+            run.seed,
+        )?;
         Ok(Trainer {
             state: TrainState {
                 iteration: 0,
@@ -757,6 +763,7 @@ fn ctx<'a>(
         start_seeds,
         task: Some(task),
         start_block: config.run.start_block(),
+        shared_starts: config.run.shared_starts,
     }
 }
 

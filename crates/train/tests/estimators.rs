@@ -50,6 +50,7 @@ fn batch_estimate_with(
         horizon: 1,
         start_seeds: &[],
         start_block: 0,
+        shared_starts: false,
         task: None,
     };
     let plan = e.plan(&ctx).unwrap();

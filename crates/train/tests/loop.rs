@@ -456,9 +456,11 @@ fn herded_batches_share_the_start_the_herd_chose() {
         .collect();
     assert_eq!(learning.len(), 60);
     let plain = PointMass::default();
-    let mut herd = train::starts::HerdedStarts::of(&plain, &c.run)
-        .unwrap()
-        .unwrap();
+    let run = &c.run;
+    let mut herd =
+        train::starts::HerdedStarts::of(&plain, run.herd_window(), run.herd_lengthscale, run.seed)
+            .unwrap()
+            .unwrap();
     for (i, batch) in learning.chunks(6).enumerate() {
         assert!(batch.iter().all(|s| *s == batch[0]), "batch {i}: {batch:?}");
         assert_eq!(batch[0], herd.seed_at(&plain, i).unwrap(), "batch {i}");

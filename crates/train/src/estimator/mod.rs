@@ -241,6 +241,9 @@ pub struct PlanCtx<'a> {
     /// Blocks of this many consecutive episodes share a start (`--start-block`), and the
     /// estimators centre each block's returns on its own mean (0: no blocks).
     pub start_block: usize,
+    /// The episodes of a batch share one start (`--shared-starts`): rollouts reused from past
+    /// batches, each from another start, enter centred on their own batch's mean.
+    pub shared_starts: bool,
 }
 
 impl std::fmt::Debug for PlanCtx<'_> {
@@ -253,6 +256,7 @@ impl std::fmt::Debug for PlanCtx<'_> {
             .field("horizon", &self.horizon)
             .field("start_seeds", &self.start_seeds)
             .field("start_block", &self.start_block)
+            .field("shared_starts", &self.shared_starts)
             .field("task", &self.task.map(|t| t.name().to_string()))
             .finish_non_exhaustive()
     }
@@ -640,6 +644,7 @@ mod tests {
             horizon: DIMS.horizon,
             start_seeds: &[],
             start_block: 0,
+            shared_starts: false,
             task: None,
         }
     }
@@ -885,6 +890,7 @@ mod tests {
             weights: w,
             ret: 1.0,
             episode: 0,
+            centre: 0.0,
         };
         let window = |w: Vec<f64>| reuse::Memory {
             entries: vec![past(vec![0.0; 3]), past(w)],
@@ -962,6 +968,7 @@ mod tests {
                 weights: vec![0.0, f64::NAN, 0.0],
                 ret: 1.0,
                 episode: 0,
+                centre: 0.0,
             }],
         });
         let err = save_checked("off-bpg", nan).unwrap_err();

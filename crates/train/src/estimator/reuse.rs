@@ -16,6 +16,10 @@
 //!   design from the reused points, so Algorithm 1 only fills what they leave uncertain; the
 //!   estimate runs BQ on the reused pairs plus the batch, with the returns standardised over all
 //!   of them (a valid baseline and scale for the whole design).
+//! - With `--shared-starts` every batch ran from a start of its own, and the start moves a
+//!   batch's returns by more than its controllers do. Each pair then enters centred on the mean
+//!   return of the batch it ran in ([`Past::centre`]), the current batch on its own: the design
+//!   compares controllers within a start, never across starts, as one shared-start batch does.
 //!
 //! The memory is the estimator's checkpointed state: a resumed run selects the same points.
 
@@ -78,6 +82,10 @@ pub struct Past {
     pub ret: f64,
     /// Global learning-episode index (orders by recency).
     pub episode: u64,
+    /// What its return is centred on where `bpg` and `off-bpg` reuse it: the mean return of its
+    /// batch when the batch shared one start, else 0 (`off-bpg-se` reuses the raw return).
+    #[serde(default)]
+    pub centre: f64,
 }
 
 /// How many past rollouts are kept to choose the N most useful from.
@@ -127,7 +135,7 @@ impl Memory {
     pub fn check_finite(&self) -> Result<(), String> {
         for (i, p) in self.entries.iter().enumerate() {
             finite(&format!("reuse entry {i} weights"), &p.weights)?;
-            if !p.ret.is_finite() {
+            if !(p.ret.is_finite() && p.centre.is_finite()) {
                 return Err(format!("reuse entry {i} return is not finite"));
             }
         }
@@ -154,8 +162,10 @@ impl Memory {
         self.check_finite()
     }
 
-    /// The past pairs of a batch that has just been run.
+    /// The past pairs of a batch that has just been run, each with the centre of its batch
+    /// ([`batch_centre`]).
     pub fn batch(ctx: &PlanCtx<'_>, plan: &[Planned], outcomes: &[Outcome]) -> Vec<Past> {
+        let centre = batch_centre(ctx, outcomes);
         plan.iter()
             .zip(outcomes)
             .enumerate()
@@ -163,8 +173,19 @@ impl Memory {
                 weights: p.weights.clone(),
                 ret: o.ret,
                 episode: ctx.first_episode + i as u64,
+                centre,
             })
             .collect()
+    }
+}
+
+/// What the returns of a batch are centred on before they join reused ones: their mean when
+/// the batch shares one start (`--shared-starts`), so that the start's offset cancels, else 0.
+pub fn batch_centre(ctx: &PlanCtx<'_>, outcomes: &[Outcome]) -> f64 {
+    if ctx.shared_starts && !outcomes.is_empty() {
+        outcomes.iter().map(|o| o.ret).sum::<f64>() / outcomes.len() as f64
+    } else {
+        0.0
     }
 }
 
@@ -226,7 +247,7 @@ impl ReuseBpg {
             .into_iter()
             .map(|i| {
                 let p = &self.memory.entries[i];
-                (standardised(policy, &p.weights), p.ret)
+                (standardised(policy, &p.weights), p.ret - p.centre)
             })
             .collect()
     }
@@ -281,9 +302,10 @@ impl Estimator for ReuseBpg {
             eps.push(e);
             rets.push(r);
         }
+        let centre = batch_centre(ctx, outcomes);
         for (pl, o) in plan.iter().zip(outcomes) {
             eps.push(pl.eps.clone());
-            rets.push(o.ret);
+            rets.push(o.ret - centre);
         }
         let batch = ScoreBatch {
             u: eps.iter().map(|e| parameter_score(e, &s)).collect(),
@@ -324,6 +346,7 @@ mod tests {
             weights: w.to_vec(),
             ret: ep as f64,
             episode: ep,
+            centre: 0.0,
         }
     }
 
@@ -354,5 +377,65 @@ mod tests {
         p.log_std = vec![0.25f64.ln(), 1.0f64.ln()];
         assert_eq!(standardised(&p, &w), vec![0.0, -1.0]);
         assert_eq!(fisher_usefulness(&p, &past(&w, 0)), -0.5);
+    }
+}
+
+#[cfg(test)]
+mod centring_tests {
+    use super::*;
+
+    fn ctx(p: &PolicyState, iteration: usize, shared_starts: bool) -> PlanCtx<'_> {
+        PlanCtx {
+            policy: p,
+            iteration,
+            count: 5,
+            first_episode: 5 * iteration as u64,
+            seed: 3,
+            horizon: 1,
+            start_seeds: &[],
+            task: None,
+            start_block: 0,
+            shared_starts,
+        }
+    }
+
+    /// Two iterations of passive BPG reusing 5 rollouts; the first batch's returns are moved by
+    /// `offset` (another start); returns the second update's gradient.
+    fn second_gradient(offset: f64, shared_starts: bool) -> Vec<f64> {
+        let mut e = ReuseBpg::new(BqModel::One, 0.01, None, 5);
+        let bowl = |w: &[f64]| -w.iter().map(|x| (x - 0.4).powi(2)).sum::<f64>();
+        let mut p = PolicyState::parameter(1, 3, 0.5);
+        let mut last = Vec::new();
+        for (it, shift) in [(0, offset), (1, 0.0)] {
+            let c = ctx(&p, it, shared_starts);
+            let plan = e.plan(&c).unwrap();
+            let out: Vec<Outcome> = plan
+                .iter()
+                .map(|pl| Outcome {
+                    ret: bowl(&pl.weights) + shift,
+                    ..Outcome::default()
+                })
+                .collect();
+            last = e.estimate(&c, &plan, &out).unwrap().gradient;
+            p.mean = vec![0.1, -0.05, 0.2];
+        }
+        last
+    }
+
+    #[test]
+    fn shared_start_batches_are_reused_centred_on_their_own_mean() {
+        // With shared starts a past batch's start offset cancels out of the update that reuses
+        // it; without, the offset of 100 dominates that update.
+        let plain = second_gradient(0.0, true);
+        let moved = second_gradient(100.0, true);
+        for (a, b) in plain.iter().zip(&moved) {
+            assert!(
+                (a - b).abs() < 1e-9 * (1.0 + a.abs()),
+                "{plain:?} {moved:?}"
+            );
+        }
+        let raw = second_gradient(100.0, false);
+        let gap: f64 = raw.iter().zip(&plain).map(|(a, b)| (a - b).abs()).sum();
+        assert!(gap > 0.1, "{raw:?} {plain:?}");
     }
 }

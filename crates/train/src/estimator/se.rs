@@ -469,6 +469,7 @@ mod tests {
             horizon: 1,
             start_seeds: &[],
             start_block: 0,
+            shared_starts: false,
             task: None,
         };
         let plan = e.plan(&ctx).unwrap();

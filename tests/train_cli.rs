@@ -450,3 +450,52 @@ fn a_batch_sized_by_the_posterior_trains_end_to_end_and_reports_the_return_estim
     }
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn the_reacher_s_fine_bar_shares_starts_by_default_and_each_flag_still_wins() {
+    // (flags, shared starts, off-bpg's random radii) as config.json records them.
+    let cases: [(&[&str], bool, bool); 5] = [
+        (&[], false, false),
+        (&["--threshold", "-3.75"], true, true),
+        (
+            &["--threshold", "-3.75", "--shared-starts=false"],
+            false,
+            true,
+        ),
+        (
+            &["--threshold", "-3.75", "--random-radii=false"],
+            true,
+            false,
+        ),
+        (&["--threshold", "-6", "--shared-starts"], true, false),
+    ];
+    for (i, (flags, shared, radii)) in cases.into_iter().enumerate() {
+        let out = scratch(&format!("fine-bar-{i}"));
+        let mut args = tiny(&out);
+        let at = args.iter().position(|a| a == "--env").unwrap();
+        args[at + 1] = "reacher".into();
+        args.extend(["--method", "off-bpg"].map(String::from));
+        args.extend(flags.iter().map(|s| s.to_string()));
+        let o = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(o.status.success(), "{flags:?}: {}", stderr(&o));
+        let config = json(&out.join("config.json"));
+        assert_eq!(
+            config["run"]["shared_starts"], shared,
+            "{flags:?}: {config}"
+        );
+        assert_eq!(
+            config["method"]["random_radii"], radii,
+            "{flags:?}: {config}"
+        );
+        let _ = std::fs::remove_dir_all(&out);
+    }
+    let out = scratch("fine-bar-bad");
+    let o = run(&[
+        "train",
+        "--shared-starts=yes",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success() && stderr(&o).contains("--shared-starts"));
+    assert!(!out.exists());
+}

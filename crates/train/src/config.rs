@@ -276,9 +276,12 @@ pub struct RunArgs {
     /// Learning-rollout budget [default: per task, pendulum 200, reacher and arms 2000].
     #[arg(long, value_name = "ROLLOUTS")]
     pub budget: Option<usize>,
-    /// All episodes of a batch start from the same start state (common random numbers).
-    #[arg(long)]
-    pub shared_starts: bool,
+    /// All episodes of a batch start from the same start state (common random numbers);
+    /// =false gives every episode its own [default: per bar, on for the reacher above −5,
+    /// else off].
+    #[arg(long, value_name = "BOOL", num_args = 0..=1, require_equals = true,
+          default_missing_value = "true")]
+    pub shared_starts: Option<bool>,
     /// With --shared-starts: each block of K consecutive episodes shares a start of its own,
     /// and every block's returns are centred on the block's mean, so that an update averages
     /// over several starts while each comparison stays within one (with --stop-error, K =
@@ -390,6 +393,16 @@ impl TrainingArgs {
     /// a resumed run, started from any folder, must load the same file.
     pub fn given(&self) -> Result<Map<String, Value>, TrainError> {
         let mut flags = given(self);
+        // The switches that can be turned off again ([`crate::tasks::FineBar`]): an explicit
+        // false is a flag given too.
+        for (key, value) in [
+            ("shared_starts", self.run.shared_starts),
+            ("random_radii", self.method.off_bpg.random_radii),
+        ] {
+            if value == Some(false) {
+                flags.insert(key.into(), Value::Bool(false));
+            }
+        }
         if let Some(m) = &self.task.model {
             flags.insert(
                 "model".into(),

@@ -56,6 +56,37 @@ impl TrainConfig {
         })
     }
 
+    /// Lay the task's defaults for a fine bar ([`tasks::FineBar`]) over this configuration
+    /// where `flags` set a threshold above the bar's cut, except the settings that `flags`
+    /// set themselves. Returns the names of the settings it changed.
+    pub fn apply_fine_bar(
+        &mut self,
+        flags: &serde_json::Map<String, serde_json::Value>,
+    ) -> Result<Vec<&'static str>, TrainError> {
+        let Some(bar) = tasks::task(&self.task.env)?.fine_bar else {
+            return Ok(Vec::new());
+        };
+        if !(flags.contains_key("threshold") && self.eval.threshold > bar.above) {
+            return Ok(Vec::new());
+        }
+        let given = |keys: &[&str]| keys.iter().any(|k| flags.contains_key(*k));
+        let mut changed = Vec::new();
+        if !given(&["shared_starts", "stratified_starts"])
+            && self.run.shared_starts != bar.shared_starts
+        {
+            self.run.shared_starts = bar.shared_starts;
+            changed.push("shared_starts");
+        }
+        let radii = self.leaves().get("random_radii").and_then(|v| v.as_bool());
+        if !given(&["random_radii", "pick_shape", "exploration"])
+            && radii.is_some_and(|r| r != bar.random_radii)
+        {
+            self.set("random_radii", bar.random_radii)?;
+            changed.push("random_radii");
+        }
+        Ok(changed)
+    }
+
     /// Check every value, the environment name included; the error names the flag and the value.
     pub fn validate(&self) -> Result<(), TrainError> {
         tasks::task(&self.task.env)?;
@@ -174,5 +205,68 @@ impl TrainConfig {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimator::registry::Method;
+    use serde_json::{json, Map, Value};
+
+    fn at(env: &str, method: Method, flags: Value) -> (TrainConfig, Vec<&'static str>) {
+        let flags: Map<String, Value> = flags.as_object().unwrap().clone();
+        let mut c = TrainConfig::defaults(env, method).unwrap();
+        c.overlay(&flags, true).unwrap();
+        let changed = c.apply_fine_bar(&flags).unwrap();
+        c.validate().unwrap();
+        (c, changed)
+    }
+
+    fn radii(c: &TrainConfig) -> Option<bool> {
+        c.leaves().get("random_radii").and_then(Value::as_bool)
+    }
+
+    #[test]
+    fn a_fine_bar_lays_its_defaults_under_the_flags() {
+        let (c, changed) = at("reacher", Method::OffBpg, json!({"threshold": -3.75}));
+        assert!(
+            c.run.shared_starts && radii(&c) == Some(true),
+            "{changed:?}"
+        );
+        assert_eq!(changed, ["shared_starts", "random_radii"]);
+        // bpg has no radii to set
+        let (c, changed) = at("reacher", Method::Bpg, json!({"threshold": -4.0}));
+        assert!(c.run.shared_starts && radii(&c).is_none());
+        assert_eq!(changed, ["shared_starts"]);
+        // below the cut, without a threshold, or on a task without a fine bar: nothing
+        for (env, flags) in [
+            ("reacher", json!({"threshold": -5.0})),
+            ("reacher", json!({})),
+            ("pendulum", json!({"threshold": 990.0})),
+            ("arm7", json!({"threshold": -20.0})),
+        ] {
+            let (c, changed) = at(env, Method::OffBpg, flags.clone());
+            assert!(changed.is_empty() && !c.run.shared_starts, "{env} {flags}");
+        }
+        // a flag given wins, and so does one that excludes the default
+        let (c, _) = at(
+            "reacher",
+            Method::OffBpg,
+            json!({"threshold": -3.75, "shared_starts": false, "random_radii": false}),
+        );
+        assert!(!c.run.shared_starts && radii(&c) == Some(false));
+        let (c, changed) = at(
+            "reacher",
+            Method::Bpg,
+            json!({"threshold": -3.75, "stratified_starts": true}),
+        );
+        assert!(!c.run.shared_starts && c.run.stratified_starts && changed.is_empty());
+        let (c, changed) = at(
+            "reacher",
+            Method::OffBpg,
+            json!({"threshold": -3.75, "pick_shape": "three-level"}),
+        );
+        assert!(radii(&c) == Some(false) && changed == ["shared_starts"]);
     }
 }

@@ -14,6 +14,22 @@ pub struct TaskSpec {
     pub defaults: EnvDefaults,
     /// Method-specific adjustments on this task, applied after the estimator's own defaults.
     pub tune: fn(&mut MethodSettings),
+    /// The defaults that a harder bar than the task's own calls for, if any.
+    pub fine_bar: Option<FineBar>,
+}
+
+/// Defaults that replace a task's own where `--threshold` asks for more than `above`: the best
+/// configuration near the threshold differs from the best far below it. Each flag the user
+/// gives still wins (`--shared-starts=false` turns the shared starts off again), and so does
+/// a flag that excludes one of these (`--stratified-starts`, `--pick-shape`, `--exploration`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FineBar {
+    /// Thresholds above this take these defaults.
+    pub above: f64,
+    /// One start state per batch (`--shared-starts`).
+    pub shared_starts: bool,
+    /// Off-BPG's picks keep their signs and draw their magnitudes (`--random-radii`).
+    pub random_radii: bool,
 }
 
 /// arm7's threshold: it closes the same fraction of the gap between doing nothing and the
@@ -76,6 +92,15 @@ pub static TASKS: [TaskSpec; 4] = [
                 s.update.kl = 0.05;
             }
         },
+        // Near Gymnasium's −3.75 one start per batch and random radii are the best of every
+        // tuned configuration for off-bpg and bpg (tuning seeds 0–39); at the default −6 they
+        // cost off-bpg a third more rollouts (tuning seeds 10–39: median 85 against 60). Only
+        // the two bars are measured; the cut lies between them.
+        fine_bar: Some(FineBar {
+            above: -5.0,
+            shared_starts: true,
+            random_radii: true,
+        }),
     },
     TaskSpec {
         name: "pendulum",
@@ -104,12 +129,14 @@ pub static TASKS: [TaskSpec; 4] = [
                 s.update.init_std = 1.0;
             }
         },
+        fine_bar: None,
     },
     TaskSpec {
         name: "arm7",
         features: "joint-servo",
         defaults: reach_defaults(ARM7_THRESHOLD),
         tune: |_| {},
+        fine_bar: None,
     },
     // A user's arm (`--model`, `--tip-site`): the threshold is derived from its reference
     // controller when the run is configured (`sim_task::derive_threshold`; the 0 here is
@@ -124,6 +151,7 @@ pub static TASKS: [TaskSpec; 4] = [
             ..reach_defaults(0.0)
         },
         tune: |_| {},
+        fine_bar: None,
     },
 ];
 

@@ -50,7 +50,7 @@ pub struct OffBpgSettings {
     pub reuse: ReuseSettings,
     pub sampler: SamplerSettings,
     /// Keep the signs of each pick and draw its magnitudes |ε_j| from |N(0, 1)| (parameter
-    /// exploration, without reuse).
+    /// exploration).
     pub random_radii: bool,
 }
 
@@ -59,10 +59,12 @@ pub struct OffBpgSettings {
 #[command(next_help_heading = "Off-BPG")]
 pub struct OffBpgArgs {
     /// Keep the signs of each active pick and draw its magnitudes |ε_j| from |N(0, 1)| (the
-    /// corners of a 1σ trust region carry no information about the stds; parameter exploration
-    /// without --reuse).
-    #[arg(long)]
-    pub random_radii: bool,
+    /// corners of a 1σ trust region carry no information about the stds; parameter
+    /// exploration); =false keeps the sampler's magnitudes [default: per bar, on for the
+    /// reacher above −5, else off].
+    #[arg(long, value_name = "BOOL", num_args = 0..=1, require_equals = true,
+          default_missing_value = "true")]
+    pub random_radii: Option<bool>,
 }
 
 impl MethodConfig for OffBpgSettings {
@@ -102,13 +104,11 @@ impl MethodConfig for OffBpgSettings {
                 "three-level picks are controllers: they need parameter exploration",
             ));
         }
-        if self.random_radii
-            && (self.batch.exploration != Exploration::Parameter || self.reuse.reuse > 0)
-        {
+        if self.random_radii && self.batch.exploration != Exploration::Parameter {
             return Err(TrainError::invalid(
                 "--random-radii",
                 "off-bpg",
-                "random radii need parameter exploration without --reuse",
+                "random radii need parameter exploration",
             ));
         }
         if self.random_radii && self.sampler.pick_shape == PickShape::ThreeLevel {
@@ -123,12 +123,10 @@ impl MethodConfig for OffBpgSettings {
     fn build(&self) -> Box<dyn Estimator> {
         let (model, noise) = (self.bq.model(), self.bq.bq_noise);
         if self.reuse.reuse > 0 {
-            return Box::new(ReuseBpg::new(
-                model,
-                noise,
-                Some(self.sampler),
-                self.reuse.reuse,
-            ));
+            return Box::new(
+                ReuseBpg::new(model, noise, Some(self.sampler), self.reuse.reuse)
+                    .with_random_radii(self.random_radii),
+            );
         }
         Box::new(
             Bpg::active(self.batch.exploration, model, noise, self.sampler)

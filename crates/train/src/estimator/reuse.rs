@@ -215,6 +215,7 @@ pub struct ReuseBpg {
     noise_rel: f64,
     active: Option<SamplerSettings>,
     reuse: usize,
+    random_radii: bool,
     memory: Memory,
 }
 
@@ -231,8 +232,16 @@ impl ReuseBpg {
             noise_rel,
             active,
             reuse,
+            random_radii: false,
             memory: Memory::default(),
         }
+    }
+
+    /// Off-BPG's picks keep their signs and take magnitudes drawn from |N(0, 1)|
+    /// (`--random-radii`), after the design has chosen them beside the reused points.
+    pub fn with_random_radii(mut self, on: bool) -> Self {
+        self.random_radii = on;
+        self
     }
 
     /// The stored window.
@@ -262,8 +271,11 @@ impl ReuseBpg {
         let noise = self.model.noise(self.noise_rel, 2 * n);
         let design: Vec<Vec<f64>> = self.reused(p).into_iter().map(|(e, _)| e).collect();
         let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
-        let picks =
+        let mut picks =
             pick_parameter_sequence(self.model, noise, n, &design, ctx.count, s, false, &mut rng)?;
+        if self.random_radii {
+            super::bpg::random_radii(&mut picks, &mut rng);
+        }
         Ok(active_parameter_plan(p, picks))
     }
 }
@@ -420,6 +432,37 @@ mod centring_tests {
             p.mean = vec![0.1, -0.05, 0.2];
         }
         last
+    }
+
+    #[test]
+    fn active_picks_beside_reused_points_can_take_random_radii() {
+        let s = SamplerSettings {
+            trust_region: 1.0,
+            sampler_starts: 2,
+            sampler_steps: 20,
+            sampler_tolerance: 0.0,
+            sampler_memory: 0,
+            pick_shape: Default::default(),
+            start_pool: 1,
+        };
+        let p = PolicyState::parameter(1, 3, 0.5);
+        let c = ctx(&p, 0, true);
+        let corners = ReuseBpg::new(BqModel::One, 0.01, Some(s), 5)
+            .plan(&c)
+            .unwrap();
+        let random = ReuseBpg::new(BqModel::One, 0.01, Some(s), 5)
+            .with_random_radii(true)
+            .plan(&c)
+            .unwrap();
+        // the same design's signs, with other magnitudes
+        let mut moved = 0.0;
+        for (a, b) in corners.iter().zip(&random) {
+            for (x, y) in a.eps.iter().zip(&b.eps) {
+                assert_eq!(x.signum(), y.signum(), "{:?} {:?}", a.eps, b.eps);
+                moved += (x.abs() - y.abs()).abs();
+            }
+        }
+        assert!(moved > 0.5, "{moved}");
     }
 
     #[test]

@@ -71,8 +71,12 @@ impl TrainConfig {
         }
         let given = |keys: &[&str]| keys.iter().any(|k| flags.contains_key(*k));
         let mut changed = Vec::new();
-        if !given(&["shared_starts", "stratified_starts"])
-            && self.run.shared_starts != bar.shared_starts
+        if !given(&[
+            "shared_starts",
+            "stratified_starts",
+            "paired_starts",
+            "start_kernel",
+        ]) && self.run.shared_starts != bar.shared_starts
         {
             self.run.shared_starts = bar.shared_starts;
             changed.push("shared_starts");
@@ -262,6 +266,12 @@ mod tests {
             json!({"threshold": -3.75, "stratified_starts": true}),
         );
         assert!(!c.run.shared_starts && c.run.stratified_starts && changed.is_empty());
+        let (c, changed) = at(
+            "reacher",
+            Method::OffBpg,
+            json!({"threshold": -3.75, "bq_model": 2, "start_kernel": 1.0}),
+        );
+        assert!(!c.run.shared_starts && changed == ["random_radii"]);
         let (c, changed) = at(
             "reacher",
             Method::OffBpg,

@@ -21,7 +21,8 @@ pub struct TaskSpec {
 /// Defaults that replace a task's own where `--threshold` asks for more than `above`: the best
 /// configuration near the threshold differs from the best far below it. Each flag the user
 /// gives still wins (`--shared-starts=false` turns the shared starts off again), and so does
-/// a flag that excludes one of these (`--stratified-starts`, `--pick-shape`, `--exploration`).
+/// a flag that chooses the starts another way or excludes random radii
+/// (`--stratified-starts`, `--paired-starts`, `--start-kernel`; `--pick-shape`, `--exploration`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FineBar {
     /// Thresholds above this take these defaults.

@@ -25,7 +25,8 @@ use super::bq::{self, BqModel, BqSettings};
 use super::method::MethodConfig;
 use super::reuse::{ReuseBpg, ReuseSettings};
 use super::sampler::{
-    pick_parameter_sequence, pick_sequence, pick_start_sequence, PickShape, SamplerSettings,
+    pick_parameter_sequence, pick_sequence, pick_start_sequence, random_radii, PickShape,
+    SamplerSettings,
 };
 use super::{
     active_parameter_plan, batch_returns, combine, pair_up, passive_plan, save_checked,
@@ -216,16 +217,6 @@ pub fn bpg_defaults(d: &EnvDefaults) -> BpgSettings {
         update: UpdateSettings::of_task(d),
         bq: BqSettings::default(),
         reuse: ReuseSettings::default(),
-    }
-}
-
-/// Replace every |ε_j| of the picks by |z| with z ~ N(0, 1), keeping the signs (a zero keeps
-/// the sign +).
-pub fn random_radii(picks: &mut [Vec<f64>], rng: &mut rand_chacha::ChaCha8Rng) {
-    use rand_distr::{Distribution, StandardNormal};
-    for e in picks.iter_mut().flat_map(|p| p.iter_mut()) {
-        let z: f64 = StandardNormal.sample(rng);
-        *e = if *e < 0.0 { -z.abs() } else { z.abs() };
     }
 }
 

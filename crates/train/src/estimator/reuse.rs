@@ -26,7 +26,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::bq::{self, BqModel};
-use super::sampler::{pick_parameter_sequence, SamplerSettings};
+use super::sampler::{pick_parameter_sequence, random_radii, SamplerSettings};
 use super::ScoreBatch;
 use super::{
     active_parameter_plan, combine, finite, passive_plan, save_checked, state_error, wrong_kind,
@@ -274,7 +274,7 @@ impl ReuseBpg {
         let mut picks =
             pick_parameter_sequence(self.model, noise, n, &design, ctx.count, s, false, &mut rng)?;
         if self.random_radii {
-            super::bpg::random_radii(&mut picks, &mut rng);
+            random_radii(&mut picks, &mut rng);
         }
         Ok(active_parameter_plan(p, picks))
     }

@@ -294,3 +294,13 @@ pub(super) fn pick_start_sequence(
     }
     Ok(out)
 }
+
+/// Replace every |ε_j| of the picks by |z| with z ~ N(0, 1), keeping the signs (a zero keeps
+/// the sign +).
+pub fn random_radii(picks: &mut [Vec<f64>], rng: &mut rand_chacha::ChaCha8Rng) {
+    use rand_distr::{Distribution, StandardNormal};
+    for e in picks.iter_mut().flat_map(|p| p.iter_mut()) {
+        let z: f64 = StandardNormal.sample(rng);
+        *e = if *e < 0.0 { -z.abs() } else { z.abs() };
+    }
+}

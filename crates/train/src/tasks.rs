@@ -125,10 +125,16 @@ pub static TASKS: [TaskSpec; 4] = [
         },
         // off-bpg-se: an initial exploration std of 1 (the balancing gains are of order 3,
         // far from m = 0).
-        tune: |m| {
-            if let MethodSettings::OffBpgSe(s) = m {
-                s.update.init_std = 1.0;
+        // off-bpg: batches of 4 and a KL bound of 2 per update (tuning seeds 0–59: median 78
+        // against 97.5 on seeds 0–29 and 64 against 72.5 on 30–59, fewer rollouts on 33 seeds
+        // and more on 26); bpg's own sweep found nothing better than the task's 5 and 1.
+        tune: |m| match m {
+            MethodSettings::OffBpgSe(s) => s.update.init_std = 1.0,
+            MethodSettings::OffBpg(s) => {
+                s.batch.samples = 4;
+                s.update.kl = 2.0;
             }
+            _ => {}
         },
         fine_bar: None,
     },

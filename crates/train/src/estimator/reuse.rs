@@ -35,7 +35,7 @@ use super::{
 use crate::bounds::{self, MAX_SAMPLES};
 use crate::error::TrainError;
 use crate::seeds::{stream, Purpose};
-use crate::stats::standardise;
+use crate::stats::{mean, standardise};
 use crate::vocab::Exploration;
 use policy::PolicyState;
 use policy::{parameter_score, parameter_whitened, FisherOp};
@@ -182,8 +182,8 @@ impl Memory {
 /// What the returns of a batch are centred on before they join reused ones: their mean when
 /// the batch shares one start (`--shared-starts`), so that the start's offset cancels, else 0.
 pub fn batch_centre(ctx: &PlanCtx<'_>, outcomes: &[Outcome]) -> f64 {
-    if ctx.shared_starts && !outcomes.is_empty() {
-        outcomes.iter().map(|o| o.ret).sum::<f64>() / outcomes.len() as f64
+    if ctx.shared_starts {
+        mean(&outcomes.iter().map(|o| o.ret).collect::<Vec<_>>())
     } else {
         0.0
     }

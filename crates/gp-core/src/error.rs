@@ -53,3 +53,38 @@ pub enum GpError {
         count: usize,
     },
 }
+
+/// The size check of every model's inputs: `got` entries where `expected` are needed.
+pub(crate) fn check_len(what: &'static str, expected: usize, got: usize) -> Result<(), GpError> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(GpError::DimensionMismatch {
+            what,
+            expected,
+            got,
+        })
+    }
+}
+
+/// The value check of every model's inputs: no NaN or infinity among `values`.
+pub(crate) fn check_finite<'a>(
+    what: &'static str,
+    values: impl IntoIterator<Item = &'a f64>,
+) -> Result<(), GpError> {
+    if values.into_iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(GpError::NonFinite { what })
+    }
+}
+
+/// Both checks of an input vector: `expected` entries, every one finite.
+pub(crate) fn check_vector(
+    what: &'static str,
+    values: &[f64],
+    expected: usize,
+) -> Result<(), GpError> {
+    check_len(what, expected, values.len())?;
+    check_finite(what, values)
+}

@@ -11,6 +11,7 @@
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
+use crate::error::check_finite;
 use crate::kernel::{check_positive, Kernel, KernelMean};
 use crate::GpError;
 
@@ -125,11 +126,7 @@ impl<S: ScoreMap> FisherCore<S> {
                 got: g.nrows(),
             });
         }
-        if g.iter().any(|v| !v.is_finite()) {
-            return Err(GpError::NonFinite {
-                what: "Fisher information",
-            });
-        }
+        check_finite("Fisher information", g.iter())?;
         let chol = Cholesky::new(g.clone()).ok_or(GpError::FisherNotPositiveDefinite { dim: n })?;
         Ok(Self {
             score,

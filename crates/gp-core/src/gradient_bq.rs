@@ -31,6 +31,7 @@
 
 use nalgebra::{Cholesky, DMatrix, DVector};
 
+use crate::error::{check_len, check_vector};
 use crate::kernel::check_positive;
 use crate::posterior::{backward_cols, forward_cols, GpPosterior};
 use crate::sampler::VarianceObjective;
@@ -74,20 +75,8 @@ impl GradientBq {
         trace_weights: DVector<f64>,
     ) -> Result<Self, GpError> {
         let d = kernel.lengthscales().len();
-        if measure.dim() != d {
-            return Err(GpError::DimensionMismatch {
-                what: "GradientBq measure",
-                expected: d,
-                got: measure.dim(),
-            });
-        }
-        if trace_weights.len() != d {
-            return Err(GpError::DimensionMismatch {
-                what: "GradientBq trace weights",
-                expected: d,
-                got: trace_weights.len(),
-            });
-        }
+        check_len("GradientBq measure", d, measure.dim())?;
+        check_len("GradientBq trace weights", d, trace_weights.len())?;
         if let Some(&w) = trace_weights
             .iter()
             .find(|w| !(w.is_finite() && **w >= 0.0))
@@ -243,19 +232,7 @@ impl GradientBq {
     }
 
     fn check_targets(&self, y: &DVector<f64>) -> Result<(), GpError> {
-        if y.len() != self.len() {
-            return Err(GpError::DimensionMismatch {
-                what: "GradientBq targets",
-                expected: self.len(),
-                got: y.len(),
-            });
-        }
-        if y.iter().any(|v| !v.is_finite()) {
-            return Err(GpError::NonFinite {
-                what: "GradientBq targets",
-            });
-        }
-        Ok(())
+        check_vector("GradientBq targets", y.as_slice(), self.len())
     }
 
     /// Posterior mean of η: zᵀ C y.
@@ -345,19 +322,7 @@ impl GradientBq {
     }
 
     fn check_x(&self, x: &[f64]) -> Result<(), GpError> {
-        if x.len() != self.dim() {
-            return Err(GpError::DimensionMismatch {
-                what: "GradientBq candidate",
-                expected: self.dim(),
-                got: x.len(),
-            });
-        }
-        if x.iter().any(|v| !v.is_finite()) {
-            return Err(GpError::NonFinite {
-                what: "GradientBq candidate",
-            });
-        }
-        Ok(())
+        check_vector("GradientBq candidate", x, self.dim())
     }
 
     fn after(&self, x: &[f64], grad: Option<&mut [f64]>) -> f64 {
@@ -502,8 +467,7 @@ impl SeHyperSpec {
                 reason: "must be > 0 (infinity: no prior)",
             });
         }
-        check_positive("bracket", self.bracket)?;
-        Ok(())
+        check_positive("bracket", self.bracket)
     }
 }
 
@@ -621,20 +585,8 @@ pub fn fit_se(
     spec.validate()?;
     let m = inputs.len();
     let d = start_lengthscales.len();
-    if y.len() != m {
-        return Err(GpError::DimensionMismatch {
-            what: "fit_se targets",
-            expected: m,
-            got: y.len(),
-        });
-    }
-    if prior_center.len() != d {
-        return Err(GpError::DimensionMismatch {
-            what: "fit_se prior centre",
-            expected: d,
-            got: prior_center.len(),
-        });
-    }
+    check_len("fit_se targets", m, y.len())?;
+    check_len("fit_se prior centre", d, prior_center.len())?;
     if let Some(x) = inputs.iter().find(|x| x.len() != d) {
         return Err(GpError::DimensionMismatch {
             what: "fit_se input",

@@ -23,6 +23,7 @@ use std::collections::VecDeque;
 
 use nalgebra::{DMatrix, DVector};
 
+use crate::error::check_vector;
 use crate::start::{StartKernel, StartMeasure};
 use crate::GpError;
 
@@ -92,18 +93,7 @@ impl StartHerd {
         }
         let dim = self.measure.dim();
         for c in candidates {
-            if c.len() != dim {
-                return Err(GpError::DimensionMismatch {
-                    what: "herd candidate",
-                    expected: dim,
-                    got: c.len(),
-                });
-            }
-            if c.iter().any(|v| !v.is_finite()) {
-                return Err(GpError::NonFinite {
-                    what: "herd candidate",
-                });
-            }
+            check_vector("herd candidate", c, dim)?;
         }
         let nodes: Vec<&[f64]> = self.nodes().collect();
         let z = DVector::from_iterator(

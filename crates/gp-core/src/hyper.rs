@@ -14,6 +14,7 @@
 
 use nalgebra::{Cholesky, DMatrix};
 
+use crate::error::{check_finite, check_len};
 use crate::GpError;
 
 /// One hyperparameter: a fixed value, or fitted by maximum marginal likelihood.
@@ -183,18 +184,8 @@ pub fn fit(
 ) -> Result<Fitted, GpError> {
     spec.validate()?;
     let m = k_unit.nrows();
-    if targets.nrows() != m {
-        return Err(GpError::DimensionMismatch {
-            what: "hyperparameter targets",
-            expected: m,
-            got: targets.nrows(),
-        });
-    }
-    if targets.iter().any(|v| !v.is_finite()) {
-        return Err(GpError::NonFinite {
-            what: "hyperparameter targets",
-        });
-    }
+    check_len("hyperparameter targets", m, targets.nrows())?;
+    check_finite("hyperparameter targets", targets.iter())?;
     let p = targets.ncols().max(1) as f64;
     let yy: f64 = targets.iter().map(|v| v * v).sum();
     let needs_scale = matches!(spec.amplitude, Hyper::Fit);

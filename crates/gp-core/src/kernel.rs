@@ -8,6 +8,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use crate::error::check_len;
 use crate::{GaussianMeasure, GpError};
 
 /// A positive-definite covariance function k(x, x').
@@ -136,14 +137,11 @@ impl SquaredExponential {
     }
 
     fn check_measure(&self, m: &GaussianMeasure) -> Result<(), GpError> {
-        if m.dim() != self.lengthscales.len() {
-            return Err(GpError::DimensionMismatch {
-                what: "measure for SquaredExponential",
-                expected: self.lengthscales.len(),
-                got: m.dim(),
-            });
-        }
-        Ok(())
+        check_len(
+            "measure for SquaredExponential",
+            self.lengthscales.len(),
+            m.dim(),
+        )
     }
 
     /// Kernel mean z(x) = ∫ k(x', x) N(x'; μ, diag σ²) dx'

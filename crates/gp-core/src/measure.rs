@@ -6,6 +6,7 @@ use nalgebra::DVector;
 use rand::Rng;
 use rand_distr::StandardNormal;
 
+use crate::error::check_len;
 use crate::GpError;
 
 /// N(mean, diag(std²)) in any dimension.
@@ -18,13 +19,7 @@ pub struct GaussianMeasure {
 impl GaussianMeasure {
     /// A measure with the given mean and per-coordinate standard deviations (finite, > 0).
     pub fn new(mean: DVector<f64>, std: DVector<f64>) -> Result<Self, GpError> {
-        if mean.len() != std.len() {
-            return Err(GpError::DimensionMismatch {
-                what: "GaussianMeasure std",
-                expected: mean.len(),
-                got: std.len(),
-            });
-        }
+        check_len("GaussianMeasure std", mean.len(), std.len())?;
         if mean.is_empty() {
             return Err(GpError::DimensionMismatch {
                 what: "GaussianMeasure mean",

@@ -6,6 +6,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use crate::error::{check_len, check_vector};
 use crate::kernel::Kernel;
 use crate::GpError;
 
@@ -171,17 +172,7 @@ impl<K: Kernel> GpPosterior<K> {
     }
 
     fn check_input(&self, x: &[f64]) -> Result<(), GpError> {
-        if x.len() != self.kernel.dim() {
-            return Err(GpError::DimensionMismatch {
-                what: "GP input",
-                expected: self.kernel.dim(),
-                got: x.len(),
-            });
-        }
-        if x.iter().any(|v| !v.is_finite()) {
-            return Err(GpError::NonFinite { what: "GP input" });
-        }
-        Ok(())
+        check_vector("GP input", x, self.kernel.dim())
     }
 
     /// Factorise K + σ_n² I for `inputs` from scratch.
@@ -352,14 +343,7 @@ impl<K: Kernel> GpPosterior<K> {
     }
 
     fn check_targets(&self, y: &DVector<f64>) -> Result<(), GpError> {
-        if y.len() != self.len() {
-            return Err(GpError::DimensionMismatch {
-                what: "GP targets",
-                expected: self.len(),
-                got: y.len(),
-            });
-        }
-        Ok(())
+        check_len("GP targets", self.len(), y.len())
     }
 
     /// Posterior mean k_X(x)ᵀ C y (seed eq. 1).

@@ -14,6 +14,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use crate::error::check_len;
 use crate::fisher::{LinearFisher, QuadraticFisher, ScoreMap};
 use crate::hyper::{self, Fitted, HyperSpec};
 use crate::kernel::{KernelMean, SeUnderGaussian};
@@ -161,14 +162,7 @@ impl<K: KernelMean> Quadrature<K> {
     }
 
     fn check_targets(&self, n: usize) -> Result<(), GpError> {
-        if n != self.len() {
-            return Err(GpError::DimensionMismatch {
-                what: "quadrature targets",
-                expected: self.len(),
-                got: n,
-            });
-        }
-        Ok(())
+        check_len("quadrature targets", self.len(), n)
     }
 
     /// Posterior mean of the integral of a scalar integrand, Z C y (length q, seed eq. 3).
@@ -229,14 +223,7 @@ impl<K: KernelMean> Quadrature<K> {
 
     fn check_x(&self, x: &[f64]) -> Result<(), GpError> {
         let d = self.gp.kernel().dim();
-        if x.len() != d {
-            return Err(GpError::DimensionMismatch {
-                what: "quadrature candidate",
-                expected: d,
-                got: x.len(),
-            });
-        }
-        Ok(())
+        check_len("quadrature candidate", d, x.len())
     }
 
     /// Trace of the posterior covariance after adding `x` (with the model's noise).

@@ -17,6 +17,7 @@
 use nalgebra::DVector;
 use rand::Rng;
 
+use crate::error::check_len;
 use crate::{GaussianMeasure, GpError};
 
 /// Something whose variance after adding a candidate can be evaluated and differentiated.
@@ -150,13 +151,7 @@ impl ActiveSampler {
         R: Rng + ?Sized,
     {
         let d = obj.dim();
-        if measure.dim() != d {
-            return Err(GpError::DimensionMismatch {
-                what: "sampler measure",
-                expected: d,
-                got: measure.dim(),
-            });
-        }
+        check_len("sampler measure", d, measure.dim())?;
         let r = self.cfg.trust_radius;
         let mu = measure.mean();
         let sd = measure.std();

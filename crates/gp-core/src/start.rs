@@ -34,6 +34,7 @@
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
+use crate::error::check_len;
 use crate::kernel::check_positive;
 use crate::sampler::VarianceObjective;
 use crate::whitened::whitened_score;
@@ -321,21 +322,8 @@ impl StartModel2 {
     }
 
     fn check(&self, u: &[f64], s: &[f64]) -> Result<(), GpError> {
-        if u.len() != self.n {
-            return Err(GpError::DimensionMismatch {
-                what: "whitened score",
-                expected: self.n,
-                got: u.len(),
-            });
-        }
-        if s.len() != self.factor.measure.dim() {
-            return Err(GpError::DimensionMismatch {
-                what: "start state",
-                expected: self.factor.measure.dim(),
-                got: s.len(),
-            });
-        }
-        Ok(())
+        check_len("whitened score", self.n, u.len())?;
+        check_len("start state", self.factor.measure.dim(), s.len())
     }
 
     /// Add a rollout (whitened score ũ, start s); refactors the Gram matrix (O(M³), M is a
@@ -388,13 +376,7 @@ impl StartModel2 {
 
     /// The start the next candidates are scored at.
     pub fn set_start(&mut self, s: &[f64]) -> Result<(), GpError> {
-        if s.len() != self.factor.measure.dim() {
-            return Err(GpError::DimensionMismatch {
-                what: "start state",
-                expected: self.factor.measure.dim(),
-                got: s.len(),
-            });
-        }
+        check_len("start state", self.factor.measure.dim(), s.len())?;
         self.cand = s.to_vec();
         self.cand_m = self.factor.gradient_mean(s);
         self.cand_b = self
@@ -409,13 +391,7 @@ impl StartModel2 {
     /// E[∇η | D] as weights on the design's scores, c_i = m_g(s_i) (C R̃)_i, for returns R̃
     /// (one per rollout).
     pub fn weights(&self, returns: &[f64]) -> Result<Vec<f64>, GpError> {
-        if returns.len() != self.len() {
-            return Err(GpError::DimensionMismatch {
-                what: "returns",
-                expected: self.len(),
-                got: returns.len(),
-            });
-        }
+        check_len("returns", self.len(), returns.len())?;
         let Some(chol) = &self.chol else {
             return Ok(Vec::new());
         };

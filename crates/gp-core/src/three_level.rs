@@ -28,6 +28,7 @@ use nalgebra::DVector;
 use rand::seq::SliceRandom;
 use rand::Rng;
 
+use crate::error::check_len;
 use crate::sampler::{Pick, VarianceObjective};
 use crate::GpError;
 
@@ -101,13 +102,7 @@ impl ThreeLevelSampler {
         T: VarianceObjective + ?Sized,
         R: Rng + ?Sized,
     {
-        if obj.dim() != self.d {
-            return Err(GpError::DimensionMismatch {
-                what: "three-level sampler",
-                expected: self.d,
-                got: obj.dim(),
-            });
-        }
+        check_len("three-level sampler", self.d, obj.dim())?;
         let v0 = obj.variance();
         let mut evals = 0usize;
         let mut best: Option<(Vec<f64>, f64)> = None;

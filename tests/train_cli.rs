@@ -489,6 +489,25 @@ fn the_reacher_s_fine_bar_shares_starts_by_default_and_each_flag_still_wins() {
         );
         let _ = std::fs::remove_dir_all(&out);
     }
+    // bpg's KL bound: its own at the default bar, the task's near −3.75, a flag's anywhere.
+    let cases: [(&[&str], f64); 3] = [
+        (&[], 0.3),
+        (&["--threshold", "-3.75"], 0.1),
+        (&["--threshold", "-3.75", "--kl", "0.2"], 0.2),
+    ];
+    for (i, (flags, kl)) in cases.into_iter().enumerate() {
+        let out = scratch(&format!("fine-bar-bpg-{i}"));
+        let mut args = tiny(&out);
+        let at = args.iter().position(|a| a == "--env").unwrap();
+        args[at + 1] = "reacher".into();
+        args.extend(["--method", "bpg"].map(String::from));
+        args.extend(flags.iter().map(|s| s.to_string()));
+        let o = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(o.status.success(), "{flags:?}: {}", stderr(&o));
+        let config = json(&out.join("config.json"));
+        assert_eq!(config["method"]["update"]["kl"], kl, "{flags:?}: {config}");
+        let _ = std::fs::remove_dir_all(&out);
+    }
     let out = scratch("fine-bar-bad");
     let o = run(&[
         "train",

@@ -62,7 +62,7 @@ impl TrainConfig {
     pub fn apply_fine_bar(
         &mut self,
         flags: &serde_json::Map<String, serde_json::Value>,
-    ) -> Result<Vec<&'static str>, TrainError> {
+    ) -> Result<Vec<String>, TrainError> {
         let Some(bar) = tasks::task(&self.task.env)?.fine_bar else {
             return Ok(Vec::new());
         };
@@ -79,15 +79,30 @@ impl TrainConfig {
         ]) && self.run.shared_starts != bar.shared_starts
         {
             self.run.shared_starts = bar.shared_starts;
-            changed.push("shared_starts");
+            changed.push("shared_starts".to_string());
         }
         let radii = self.leaves().get("random_radii").and_then(|v| v.as_bool());
         if !given(&["random_radii", "pick_shape", "exploration"])
             && radii.is_some_and(|r| r != bar.random_radii)
         {
             self.set("random_radii", bar.random_radii)?;
-            changed.push("random_radii");
+            changed.push("random_radii".to_string());
         }
+        // The bar's method settings, then the flags again over every leaf they moved.
+        let before = self.leaves();
+        (bar.tune)(&mut self.method);
+        let mut again = serde_json::Map::new();
+        for (k, v) in self.leaves() {
+            if before.get(&k) != Some(&v) {
+                match flags.get(&k) {
+                    Some(given) => {
+                        again.insert(k, given.clone());
+                    }
+                    None => changed.push(k),
+                }
+            }
+        }
+        self.overlay(&again, true)?;
         Ok(changed)
     }
 
@@ -218,7 +233,7 @@ mod tests {
     use crate::estimator::registry::Method;
     use serde_json::{json, Map, Value};
 
-    fn at(env: &str, method: Method, flags: Value) -> (TrainConfig, Vec<&'static str>) {
+    fn at(env: &str, method: Method, flags: Value) -> (TrainConfig, Vec<String>) {
         let flags: Map<String, Value> = flags.as_object().unwrap().clone();
         let mut c = TrainConfig::defaults(env, method).unwrap();
         c.overlay(&flags, true).unwrap();
@@ -239,10 +254,23 @@ mod tests {
             "{changed:?}"
         );
         assert_eq!(changed, ["shared_starts", "random_radii"]);
-        // bpg has no radii to set
+        // bpg has no radii to set, and its KL bound of the default bar goes back to 0.1
+        let kl = |c: &TrainConfig| c.leaves().get("kl").and_then(Value::as_f64);
+        assert_eq!(kl(&at("reacher", Method::Bpg, json!({})).0), Some(0.3));
         let (c, changed) = at("reacher", Method::Bpg, json!({"threshold": -4.0}));
-        assert!(c.run.shared_starts && radii(&c).is_none());
-        assert_eq!(changed, ["shared_starts"]);
+        assert!(c.run.shared_starts && radii(&c).is_none() && kl(&c) == Some(0.1));
+        assert_eq!(changed, ["shared_starts", "kl"]);
+        let (c, changed) = at(
+            "reacher",
+            Method::Bpg,
+            json!({"threshold": -4.0, "kl": 0.2}),
+        );
+        assert!(
+            kl(&c) == Some(0.2) && changed == ["shared_starts"],
+            "{changed:?}"
+        );
+        let (c, _) = at("reacher", Method::OffBpg, json!({"threshold": -4.0}));
+        assert_eq!(kl(&c), Some(0.1));
         // below the cut, without a threshold, or on a task without a fine bar: nothing
         for (env, flags) in [
             ("reacher", json!({"threshold": -5.0})),
@@ -265,7 +293,7 @@ mod tests {
             Method::Bpg,
             json!({"threshold": -3.75, "stratified_starts": true}),
         );
-        assert!(!c.run.shared_starts && c.run.stratified_starts && changed.is_empty());
+        assert!(!c.run.shared_starts && c.run.stratified_starts && changed == ["kl"]);
         let (c, changed) = at(
             "reacher",
             Method::OffBpg,

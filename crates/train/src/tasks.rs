@@ -23,7 +23,7 @@ pub struct TaskSpec {
 /// gives still wins (`--shared-starts=false` turns the shared starts off again), and so does
 /// a flag that chooses the starts another way or excludes random radii
 /// (`--stratified-starts`, `--paired-starts`, `--start-kernel`; `--pick-shape`, `--exploration`).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Clone, Copy)]
 pub struct FineBar {
     /// Thresholds above this take these defaults.
     pub above: f64,
@@ -31,6 +31,8 @@ pub struct FineBar {
     pub shared_starts: bool,
     /// Off-BPG's picks keep their signs and draw their magnitudes (`--random-radii`).
     pub random_radii: bool,
+    /// Method settings near the bar, laid over the task's own [`TaskSpec::tune`].
+    pub tune: fn(&mut MethodSettings),
 }
 
 /// arm7's threshold: it closes the same fraction of the gap between doing nothing and the
@@ -88,19 +90,28 @@ pub static TASKS: [TaskSpec; 4] = [
         },
         // off-bpg-se: a KL bound of 0.05 per update (0.1 reaches -6 about as fast on seeds
         // 0-9 but is slower on seeds 10-19 and random-walks more on the plateau).
-        tune: |m| {
-            if let MethodSettings::OffBpgSe(s) = m {
-                s.update.kl = 0.05;
-            }
+        // bpg: a KL bound of 0.3 (tuning seeds 10–39: median 80 against 97.5 at 0.1; 40–69:
+        // 85 against 87.5; 0.5 gave 80 and 90).
+        tune: |m| match m {
+            MethodSettings::OffBpgSe(s) => s.update.kl = 0.05,
+            MethodSettings::Bpg(s) => s.update.kl = 0.3,
+            _ => {}
         },
         // Near Gymnasium's −3.75 one start per batch and random radii are the best of every
         // tuned configuration for off-bpg and bpg (tuning seeds 0–39); at the default −6 they
-        // cost off-bpg a third more rollouts (tuning seeds 10–39: median 85 against 60). Only
-        // the two bars are measured; the cut lies between them.
+        // cost off-bpg a third more rollouts (tuning seeds 10–39: median 85 against 60). bpg's
+        // KL bound is the task's 0.1 there (0.15 gave 565 against 567.5 on tuning seeds
+        // 10–39, 0.2 reached the bar on 2 of 4 seeds). Only the two bars are measured; the cut
+        // lies between them.
         fine_bar: Some(FineBar {
             above: -5.0,
             shared_starts: true,
             random_radii: true,
+            tune: |m| {
+                if let MethodSettings::Bpg(s) = m {
+                    s.update.kl = 0.1;
+                }
+            },
         }),
     },
     TaskSpec {

@@ -162,10 +162,14 @@ impl Memory {
         self.check_finite()
     }
 
-    /// The past pairs of a batch that has just been run, each with the centre of its batch
-    /// ([`batch_centre`]).
-    pub fn batch(ctx: &PlanCtx<'_>, plan: &[Planned], outcomes: &[Outcome]) -> Vec<Past> {
-        let centre = batch_centre(ctx, outcomes);
+    /// The past pairs of a batch that has just been run, each with `centre`, the centre of its
+    /// batch ([`batch_centre`]).
+    pub fn batch(
+        ctx: &PlanCtx<'_>,
+        plan: &[Planned],
+        outcomes: &[Outcome],
+        centre: f64,
+    ) -> Vec<Past> {
         plan.iter()
             .zip(outcomes)
             .enumerate()
@@ -327,7 +331,7 @@ impl Estimator for ReuseBpg {
         let r = standardise(&rets);
         let (c, var, err) = bq::weights_with_error(self.model, &batch.uw, &r, self.noise_rel)?;
         self.memory.extend(
-            Memory::batch(ctx, plan, outcomes),
+            Memory::batch(ctx, plan, outcomes, centre),
             pool_capacity(self.reuse),
         );
         Ok(combine(&batch, &c, Some(var), Some(err)))

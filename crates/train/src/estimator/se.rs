@@ -33,7 +33,7 @@ use serde::{Deserialize, Serialize};
 
 use super::method::MethodConfig;
 use super::reuse::ReuseSettings;
-use super::reuse::{pool_capacity, Memory, Past};
+use super::reuse::{batch_centre, pool_capacity, Memory, Past};
 use super::sampler::{build_sampler, SamplerSettings};
 use super::BatchSettings;
 use super::{
@@ -405,7 +405,7 @@ impl Estimator for OffBpgSe {
             self.state.noise_ratio = f.noise_var / f.amplitude;
         }
         self.state.memory.extend(
-            Memory::batch(ctx, plan, outcomes),
+            Memory::batch(ctx, plan, outcomes, batch_centre(ctx, outcomes)),
             pool_capacity(self.settings.reuse),
         );
         let natural = FisherOp::parameter(&p.std()).solve(&gradient);

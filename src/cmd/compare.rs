@@ -74,7 +74,7 @@ pub struct CompareArgs {
     #[arg(long, default_value_t = 10, help_heading = "Runs")]
     pub seeds: usize,
     /// First seed. Seeds 0–99 are reserved for tuning (every default was chosen on seeds
-    /// 0–19); the default, 100, starts the evaluation seeds.
+    /// inside 0–99); the default, 100, starts the evaluation seeds.
     #[arg(long, default_value_t = train::seeds::FIRST_EVALUATION_SEED, help_heading = "Runs")]
     pub first_seed: u64,
     /// What the seeds are for: tuning (inside 0–99) or evaluation (disjoint from them; an

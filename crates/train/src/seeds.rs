@@ -33,9 +33,10 @@ pub enum Purpose {
     HerdPool = 9,
 }
 
-/// Run seeds reserved for tuning. Every default of this crate was chosen on run seeds 0–19;
-/// the whole range 0..100 is kept for tuning, and every published comparison uses run seeds
-/// from [`FIRST_EVALUATION_SEED`] on, which no default has seen.
+/// Run seeds reserved for tuning. Every default of this crate was chosen on run seeds inside
+/// 0..100 (most on 0–19, the later ones on 0–69: each says which in [`crate::tasks`]); every
+/// published comparison uses run seeds from [`FIRST_EVALUATION_SEED`] on, which no default has
+/// seen.
 pub const TUNING_SEEDS: std::ops::Range<u64> = 0..100;
 
 /// The first run seed of the published comparisons (evaluation seeds 100, 101, ...).

@@ -354,16 +354,18 @@ impl Estimator for OffBpgSe {
         let n = p.n_weights();
         let mut inputs: Vec<DVector<f64>> = Vec::new();
         let mut rets: Vec<f64> = Vec::new();
-        // With shared starts every batch, past or new, is centred on its own mean, so that
-        // another batch's start does not move the fit ([`batch_centre`]).
+        // Raw returns, also with shared starts: the SE model regresses the return on the
+        // weights across the batches of a window, and the differences between the batches'
+        // means are much of what it learns from. Centring each batch on its own mean, as the
+        // Fisher-kernel reuse does, took the reacher at −3.75 (evaluation seeds 100–109) from
+        // 2/10 runs reaching it to 0/10 (median final −4.53 against −4.04; commit ad934cd).
         for past in self.reused(p) {
             inputs.push(DVector::from_column_slice(&past.weights));
-            rets.push(past.ret - past.centre);
+            rets.push(past.ret);
         }
-        let offset = batch_centre(ctx, outcomes);
         for (pl, o) in plan.iter().zip(outcomes) {
             inputs.push(DVector::from_column_slice(&pl.weights));
-            rets.push(o.ret - offset);
+            rets.push(o.ret);
         }
         let y = DVector::from_vec(standardise(&rets));
         let centre = if self.settings.track_std {
@@ -408,7 +410,7 @@ impl Estimator for OffBpgSe {
             self.state.noise_ratio = f.noise_var / f.amplitude;
         }
         self.state.memory.extend(
-            Memory::batch(ctx, plan, outcomes, offset),
+            Memory::batch(ctx, plan, outcomes, batch_centre(ctx, outcomes)),
             pool_capacity(self.settings.reuse),
         );
         let natural = FisherOp::parameter(&p.std()).solve(&gradient);
@@ -496,64 +498,6 @@ mod tests {
             .collect();
         let est = e.estimate(&ctx, &plan, &outs).unwrap();
         (est.gradient, outs.iter().map(|o| o.ret).collect())
-    }
-
-    /// Two updates of off-bpg-se reusing the first batch of 12, whose returns are moved by
-    /// `offset` (another start); returns the second update's gradient.
-    fn second_gradient(offset: f64, shared_starts: bool) -> Vec<f64> {
-        let mut c = TrainConfig::defaults("pendulum", Method::OffBpgSe).unwrap();
-        c.set("reuse", 12).unwrap();
-        let crate::MethodSettings::OffBpgSe(s) = &c.method else {
-            unreachable!()
-        };
-        let mut e = OffBpgSe::new(s.params());
-        let bowl = |w: &[f64]| -w.iter().map(|x| (x - 0.4).powi(2)).sum::<f64>();
-        let mut p = policy();
-        let mut last = Vec::new();
-        for (it, shift) in [(0, offset), (1, 0.0)] {
-            let ctx = PlanCtx {
-                policy: &p,
-                iteration: it,
-                count: 12,
-                first_episode: 12 * it as u64,
-                seed: 3,
-                horizon: 1,
-                start_seeds: &[],
-                start_block: 0,
-                shared_starts,
-                task: None,
-            };
-            let plan = e.plan(&ctx).unwrap();
-            let outs: Vec<Outcome> = plan
-                .iter()
-                .map(|q| Outcome {
-                    ret: bowl(&q.weights) + shift,
-                    length: 1,
-                    ..Outcome::default()
-                })
-                .collect();
-            last = e.estimate(&ctx, &plan, &outs).unwrap().gradient;
-            p.mean = vec![0.3, -0.1, 0.25];
-        }
-        last
-    }
-
-    #[test]
-    fn shared_start_batches_are_reused_centred_on_their_own_mean() {
-        // With shared starts a past batch's start offset cancels out of the update that reuses
-        // it; without, the offset of 100 moves that update.
-        let plain = second_gradient(0.0, true);
-        let moved = second_gradient(100.0, true);
-        for (a, b) in plain.iter().zip(&moved) {
-            assert!(
-                (a - b).abs() < 1e-6 * (1.0 + a.abs()),
-                "{plain:?} {moved:?}"
-            );
-        }
-        let plain = second_gradient(0.0, false);
-        let moved = second_gradient(100.0, false);
-        let diff: f64 = plain.iter().zip(&moved).map(|(a, b)| (a - b).abs()).sum();
-        assert!(diff > 1e-2, "{plain:?} {moved:?}");
     }
 
     fn rel_err(a: &[f64], b: &[f64]) -> f64 {

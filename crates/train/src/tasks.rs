@@ -101,8 +101,9 @@ pub static TASKS: [TaskSpec; 4] = [
         // tuned configuration for off-bpg and bpg (tuning seeds 0–39); at the default −6 they
         // cost off-bpg a third more rollouts (tuning seeds 10–39: median 85 against 60). bpg's
         // KL bound is the task's 0.1 there (0.15 gave 565 against 567.5 on tuning seeds
-        // 10–39, 0.2 reached the bar on 2 of 4 seeds). Only the two bars are measured; the cut
-        // lies between them.
+        // 10–39, 0.2 reached the bar on 2 of 4 seeds). The cut holds from both sides on tuning
+        // seeds 10–39: at −5.5 the −6 settings need 85 (off-bpg) and 127.5 (bpg) against 130
+        // and 155 with these, at −4.5 these need 212.5 and 217.5 against 10/30 reached and 310.
         fine_bar: Some(FineBar {
             above: -5.0,
             shared_starts: true,

@@ -469,16 +469,22 @@ fn the_reacher_s_fine_bar_shares_starts_by_default_and_each_flag_still_wins() {
         ),
         (&["--threshold", "-6", "--shared-starts"], true, false),
     ];
-    for (i, (flags, shared, radii)) in cases.into_iter().enumerate() {
-        let out = scratch(&format!("fine-bar-{i}"));
+    // The config.json of a tiny reacher run of `method` with `flags`.
+    let config_of = |name: &str, method: &str, flags: &[&str]| {
+        let out = scratch(name);
         let mut args = tiny(&out);
         let at = args.iter().position(|a| a == "--env").unwrap();
         args[at + 1] = "reacher".into();
-        args.extend(["--method", "off-bpg"].map(String::from));
+        args.extend(["--method", method].map(String::from));
         args.extend(flags.iter().map(|s| s.to_string()));
         let o = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
         assert!(o.status.success(), "{flags:?}: {}", stderr(&o));
         let config = json(&out.join("config.json"));
+        let _ = std::fs::remove_dir_all(&out);
+        config
+    };
+    for (i, (flags, shared, radii)) in cases.into_iter().enumerate() {
+        let config = config_of(&format!("fine-bar-{i}"), "off-bpg", flags);
         assert_eq!(
             config["run"]["shared_starts"], shared,
             "{flags:?}: {config}"
@@ -487,7 +493,6 @@ fn the_reacher_s_fine_bar_shares_starts_by_default_and_each_flag_still_wins() {
             config["method"]["random_radii"], radii,
             "{flags:?}: {config}"
         );
-        let _ = std::fs::remove_dir_all(&out);
     }
     // bpg's KL bound: its own at the default bar, the task's near −3.75, a flag's anywhere.
     let cases: [(&[&str], f64); 3] = [
@@ -496,17 +501,8 @@ fn the_reacher_s_fine_bar_shares_starts_by_default_and_each_flag_still_wins() {
         (&["--threshold", "-3.75", "--kl", "0.2"], 0.2),
     ];
     for (i, (flags, kl)) in cases.into_iter().enumerate() {
-        let out = scratch(&format!("fine-bar-bpg-{i}"));
-        let mut args = tiny(&out);
-        let at = args.iter().position(|a| a == "--env").unwrap();
-        args[at + 1] = "reacher".into();
-        args.extend(["--method", "bpg"].map(String::from));
-        args.extend(flags.iter().map(|s| s.to_string()));
-        let o = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
-        assert!(o.status.success(), "{flags:?}: {}", stderr(&o));
-        let config = json(&out.join("config.json"));
+        let config = config_of(&format!("fine-bar-bpg-{i}"), "bpg", flags);
         assert_eq!(config["method"]["update"]["kl"], kl, "{flags:?}: {config}");
-        let _ = std::fs::remove_dir_all(&out);
     }
     let out = scratch("fine-bar-bad");
     let o = run(&[

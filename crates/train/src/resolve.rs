@@ -247,6 +247,26 @@ mod tests {
     }
 
     #[test]
+    fn each_task_and_method_takes_its_tuned_kl_bound() {
+        let kl = |env, m| {
+            let c = at(env, m, json!({})).0;
+            c.leaves().get("kl").and_then(Value::as_f64)
+        };
+        for (env, m, want) in [
+            ("reacher", Method::OffBpg, 0.1),
+            ("reacher", Method::Bpg, 0.3),
+            ("reacher", Method::OffBpgSe, 0.05),
+            ("pendulum", Method::OffBpg, 2.0),
+            ("pendulum", Method::Bpg, 1.0),
+            ("arm7", Method::OffBpg, 1.0),
+            ("arm7", Method::Bpg, 1.0),
+            ("arm7", Method::Mc, 1.0),
+        ] {
+            assert_eq!(kl(env, m), Some(want), "{env} {m:?}");
+        }
+    }
+
+    #[test]
     fn a_fine_bar_lays_its_defaults_under_the_flags() {
         let (c, changed) = at("reacher", Method::OffBpg, json!({"threshold": -3.75}));
         assert!(

@@ -41,7 +41,8 @@ pub struct FineBar {
 /// (zero −89.216, reference −16.190 over seeds 0..1000) that is −33.3.
 pub const ARM7_THRESHOLD: f64 = -33.3;
 
-/// The defaults of the reach tasks (untuned: the reacher's rates) with `threshold`.
+/// The defaults of the reach tasks (untuned, the reacher's rates, unless a task sets its own)
+/// with `threshold`.
 const fn reach_defaults(threshold: f64) -> EnvDefaults {
     EnvDefaults {
         policy: policy::ControllerClass::Linear,
@@ -150,17 +151,25 @@ pub static TASKS: [TaskSpec; 4] = [
         },
         fine_bar: None,
     },
+    // arm7: a KL bound of 1 per update for off-bpg, bpg and mc (tuning seeds 10–39, medians
+    // at 0.1 / 0.3 / 0.5 / 1 / 2: off-bpg 575 (10–29) / 385 (10–29) / 325 / 315 / 335, bpg
+    // 725 (10–29) / 525 (10–29) / 492.5 / 437.5 / 552.5 (28/30); mc with the mirrored
+    // orthogonal design 677.5 at 0.1 and 360 at 1 on seeds 10–29). Batches of 10 instead of 5
+    // do not help either method at 1 (off-bpg 325 against 320, bpg 450 against 412.5, 10–29).
     TaskSpec {
         name: "arm7",
         features: "joint-servo",
-        defaults: reach_defaults(ARM7_THRESHOLD),
+        defaults: EnvDefaults {
+            kl: 1.0,
+            ..reach_defaults(ARM7_THRESHOLD)
+        },
         tune: |_| {},
         fine_bar: None,
     },
     // A user's arm (`--model`, `--tip-site`): the threshold is derived from its reference
     // controller when the run is configured (`sim_task::derive_threshold`; the 0 here is
     // replaced unless --threshold is given). Normalised actions make one KL bound fit every
-    // arm: 0.3 per update, against arm7's 0.1 (off-bpg seed 0 of the three test arms of
+    // arm: 0.3 per update, against the 0.1 arm7 had then (off-bpg seed 0 of the three test arms of
     // models/arms/: 840, 425 and 90 rollouts to threshold, against 965, 725 and 145 with 0.1).
     TaskSpec {
         name: "reach",

@@ -261,6 +261,7 @@ mod tests {
             ("arm7", Method::OffBpg, 1.0),
             ("arm7", Method::Bpg, 1.0),
             ("arm7", Method::Mc, 1.0),
+            ("arm7", Method::OffBpgSe, 0.1),
         ] {
             assert_eq!(kl(env, m), Some(want), "{env} {m:?}");
         }

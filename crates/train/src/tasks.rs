@@ -156,6 +156,8 @@ pub static TASKS: [TaskSpec; 4] = [
     // 725 (10–29) / 525 (10–29) / 492.5 / 437.5 / 552.5 (28/30); mc with the mirrored
     // orthogonal design 677.5 at 0.1 and 360 at 1 on seeds 10–29). Batches of 10 instead of 5
     // do not help either method at 1 (off-bpg 325 against 320, bpg 450 against 412.5, 10–29).
+    // off-bpg-se keeps 0.1: at 1 it reached the bar on neither of the two tuning seeds (13, 14)
+    // that finished in 15 minutes, as at 0.1 it reaches it on 1 of 10.
     TaskSpec {
         name: "arm7",
         features: "joint-servo",
@@ -163,7 +165,11 @@ pub static TASKS: [TaskSpec; 4] = [
             kl: 1.0,
             ..reach_defaults(ARM7_THRESHOLD)
         },
-        tune: |_| {},
+        tune: |m| {
+            if let MethodSettings::OffBpgSe(s) = m {
+                s.update.kl = 0.1;
+            }
+        },
         fine_bar: None,
     },
     // A user's arm (`--model`, `--tip-site`): the threshold is derived from its reference

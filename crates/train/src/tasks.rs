@@ -152,7 +152,7 @@ pub static TASKS: [TaskSpec; 4] = [
         fine_bar: None,
     },
     // arm7: a KL bound of 1 per update for off-bpg, bpg and mc (tuning seeds 10–39, medians
-    // at 0.1 / 0.3 / 0.5 / 1 / 2: off-bpg 575 (10–29) / 385 (10–29) / 325 / 315 / 335, bpg
+    // at 0.1 / 0.3 / 0.5 / 1 / 2: off-bpg 575 (10–29) / 385 (10–29) / 327.5 / 315 / 335, bpg
     // 725 (10–29) / 525 (10–29) / 492.5 / 437.5 / 552.5 (28/30); mc with the mirrored
     // orthogonal design 677.5 at 0.1 and 360 at 1 on seeds 10–29). Batches of 10 instead of 5
     // do not help either method at 1 (off-bpg 325 against 320, bpg 450 against 412.5, 10–29).

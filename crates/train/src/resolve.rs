@@ -247,11 +247,20 @@ mod tests {
     }
 
     #[test]
-    fn each_task_and_method_takes_its_tuned_kl_bound() {
-        let kl = |env, m| {
+    fn each_task_and_method_takes_its_tuned_step_settings() {
+        let leaf = |env, m, key| {
             let c = at(env, m, json!({})).0;
-            c.leaves().get("kl").and_then(Value::as_f64)
+            c.leaves().get(key).and_then(Value::as_f64)
         };
+        let kl = |env, m| leaf(env, m, "kl");
+        for (env, m, want) in [
+            ("arm7", Method::OffBpg, 0.3),
+            ("arm7", Method::Bpg, 0.5),
+            ("arm7", Method::Mc, 0.3),
+            ("pendulum", Method::OffBpgSe, 1.0),
+        ] {
+            assert_eq!(leaf(env, m, "init_std"), Some(want), "{env} {m:?}");
+        }
         for (env, m, want) in [
             ("reacher", Method::OffBpg, 0.1),
             ("reacher", Method::Bpg, 0.3),

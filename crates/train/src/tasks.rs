@@ -158,6 +158,10 @@ pub static TASKS: [TaskSpec; 4] = [
     // do not help either method at 1 (off-bpg 325 against 320, bpg 450 against 412.5, 10–29).
     // off-bpg-se keeps 0.1: at 1 it reached the bar on neither of the two tuning seeds (13, 14)
     // that finished in 15 minutes, as at 0.1 it reaches it on 1 of 10.
+    // bpg: an initial std of 0.5 (at KL 1, tuning seeds 10–39: median 362.5 against 437.5,
+    // fewer rollouts on 21 seeds and more on 7; 0.2 and 0.7 are slower on seeds 10–29). For
+    // off-bpg 0.5 is a draw (300 against 315, fewer on 13 seeds and more on 15), so it keeps
+    // the task's 0.3.
     TaskSpec {
         name: "arm7",
         features: "joint-servo",
@@ -165,10 +169,10 @@ pub static TASKS: [TaskSpec; 4] = [
             kl: 1.0,
             ..reach_defaults(ARM7_THRESHOLD)
         },
-        tune: |m| {
-            if let MethodSettings::OffBpgSe(s) = m {
-                s.update.kl = 0.1;
-            }
+        tune: |m| match m {
+            MethodSettings::OffBpgSe(s) => s.update.kl = 0.1,
+            MethodSettings::Bpg(s) => s.update.init_std = 0.5,
+            _ => {}
         },
         fine_bar: None,
     },

@@ -111,7 +111,8 @@ pub struct UpdateArgs {
     /// Step size α of the plain step [default: per task].
     #[arg(long, value_name = "ALPHA")]
     pub step_size: Option<f64>,
-    /// Initial exploration std (s or σ) [default: per task].
+    /// Initial exploration std (s or σ) [default: per task and method: pendulum 0.5
+    /// (off-bpg-se 1), reacher 0.3, arm7 0.3 (bpg 0.5), reach 0.3].
     #[arg(long, value_name = "STD")]
     pub init_std: Option<f64>,
     /// Floor of every exploration std [default: 0.001].

@@ -422,3 +422,29 @@ fn merge_is_a_transaction_and_run_summaries_that_do_not_fit_are_refused() {
         std::fs::remove_dir_all(d).unwrap();
     }
 }
+
+/// One worker runs one run at a time: the runs' own wall times add up to no more than the whole
+/// comparison took. (A worker that waited for a trainer's pool by running other runs on its
+/// stack would count them in its own run's time, and hold more runs in flight than --threads.)
+#[test]
+fn a_worker_runs_one_run_at_a_time_and_each_run_times_itself_alone() {
+    let out = scratch("compare", "one-at-a-time");
+    let started = std::time::Instant::now();
+    let o = compare(&["--threads", "1"], &out);
+    let elapsed = started.elapsed().as_secs_f64();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let runs = finished_runs(&out);
+    assert_eq!(runs.len(), 6, "{runs:?}");
+    let summed: f64 = runs
+        .iter()
+        .map(|r| {
+            json(&out.join("runs").join(r))["summary"]["wall_seconds"]
+                .as_f64()
+                .unwrap()
+        })
+        .sum();
+    assert!(
+        summed <= elapsed,
+        "the runs' wall times add up to {summed:.3} s within a comparison of {elapsed:.3} s"
+    );
+}

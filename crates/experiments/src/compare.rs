@@ -22,9 +22,9 @@ use std::fmt;
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Mutex;
 
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::ExperimentError;
@@ -358,10 +358,6 @@ pub fn run_folder(
     done: &(dyn Fn(&RunResult) + Sync),
     stop: &AtomicBool,
 ) -> Result<FolderRun, ExperimentError> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| ExperimentError::invalid("--threads", threads, e))?;
     let held: Vec<&TrainConfig> = cfg
         .spec
         .runs
@@ -372,35 +368,58 @@ pub fn run_folder(
         .collect();
     // (result, reused)
     type One = Option<(RunResult, bool)>;
-    let out: Vec<Result<One, ExperimentError>> = pool.install(|| {
-        held.par_iter()
-            .map(|&c| -> Result<One, ExperimentError> {
-                let rec = record_path(dir, c);
-                if rec.exists() {
-                    let r = read_record(&rec, c)?;
-                    done(&r);
-                    return Ok(Some((r, true)));
-                }
-                if stop.load(Ordering::SeqCst) {
-                    return Ok(None);
-                }
-                let ck = checkpoint_path(dir, c);
-                let mut t = train::run::resume_or_start(c, task, &ck)?;
-                if !train::run::run_to_end(&mut t, &ck, stop)? {
-                    return Ok(None);
-                }
-                let record = RunRecord {
-                    config: c.clone(),
-                    summary: t.summary(),
-                    curve: t.state().curve.clone(),
-                };
-                run_dir::write_json(&rec, &record)?;
-                train::run::drop_checkpoint(&ck)?;
-                let r = RunResult::from_record(record);
-                done(&r);
-                Ok(Some((r, false)))
-            })
-            .collect()
+    let one = |c: &TrainConfig| -> Result<One, ExperimentError> {
+        let rec = record_path(dir, c);
+        if rec.exists() {
+            let r = read_record(&rec, c)?;
+            done(&r);
+            return Ok(Some((r, true)));
+        }
+        if stop.load(Ordering::SeqCst) {
+            return Ok(None);
+        }
+        let ck = checkpoint_path(dir, c);
+        let mut t = train::run::resume_or_start(c, task, &ck)?;
+        if !train::run::run_to_end(&mut t, &ck, stop)? {
+            return Ok(None);
+        }
+        let record = RunRecord {
+            config: c.clone(),
+            summary: t.summary(),
+            curve: t.state().curve.clone(),
+        };
+        run_dir::write_json(&rec, &record)?;
+        train::run::drop_checkpoint(&ck)?;
+        let r = RunResult::from_record(record);
+        done(&r);
+        Ok(Some((r, false)))
+    };
+    // Plain threads, not a rayon pool: a rayon worker that waits for the trainer's own pool
+    // steals other runs meanwhile, so more than `threads` runs would be in flight at once and
+    // a run's `wall_seconds` would hold the runs it stole.
+    let workers = match threads {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    }
+    .min(held.len())
+    .max(1);
+    let next = AtomicUsize::new(0);
+    let slots: Vec<Mutex<Option<Result<One, ExperimentError>>>> =
+        held.iter().map(|_| Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::SeqCst);
+                let Some(&c) = held.get(i) else { break };
+                let r = one(c);
+                *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+            });
+        }
+    });
+    let out = slots.into_iter().map(|m| {
+        m.into_inner()
+            .unwrap_or_else(|e| e.into_inner())
+            .expect("every run of the shard was taken by a worker")
     });
     let mut results = Vec::new();
     let mut unfinished = 0;

@@ -23,7 +23,6 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 use serde::{Deserialize, Serialize};
 
@@ -404,23 +403,27 @@ pub fn run_folder(
     .min(held.len())
     .max(1);
     let next = AtomicUsize::new(0);
-    let slots: Vec<Mutex<Option<Result<One, ExperimentError>>>> =
-        held.iter().map(|_| Mutex::new(None)).collect();
-    std::thread::scope(|scope| {
-        for _ in 0..workers {
-            scope.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::SeqCst);
-                let Some(&c) = held.get(i) else { break };
-                let r = one(c);
-                *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
-            });
-        }
+    let mut taken: Vec<(usize, Result<One, ExperimentError>)> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..workers)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut mine = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, Ordering::SeqCst);
+                        let Some(&c) = held.get(i) else { break mine };
+                        mine.push((i, one(c)));
+                    }
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .flat_map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+            .collect()
     });
-    let out = slots.into_iter().map(|m| {
-        m.into_inner()
-            .unwrap_or_else(|e| e.into_inner())
-            .expect("every run of the shard was taken by a worker")
-    });
+    // In spec order, as the shard lists them.
+    taken.sort_by_key(|(i, _)| *i);
+    let out = taken.into_iter().map(|(_, r)| r);
     let mut results = Vec::new();
     let mut unfinished = 0;
     let mut reused = 0;

@@ -77,7 +77,7 @@ impl TrainArgs {
         let mut flags = self.training.given()?;
         flags.extend(train::config::given(&self.log));
         c.overlay(&flags, true)?;
-        c.apply_fine_bar(&flags)?;
+        c.apply_flag_dependent_defaults(&flags)?;
         c.validate()?;
         train::sim_task::derive_threshold(&mut c, &flags)?;
         Ok(c)

@@ -46,7 +46,7 @@ pub fn runs(
             c.run.seed = first_seed + k as u64;
             c.run.threads = 1;
             applied.extend(c.overlay(flags, false)?);
-            c.apply_fine_bar(flags)?;
+            c.apply_flag_dependent_defaults(flags)?;
             c.validate()?;
             configs.push(c);
         }

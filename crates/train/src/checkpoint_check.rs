@@ -13,7 +13,7 @@ pub use crate::checkpoint::{fnv1a64, ModelStamp};
 use crate::checkpoint::{
     Checkpoint, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, OLDEST_CHECKPOINT_VERSION,
 };
-use crate::config::{Exploration, Method, TrainConfig};
+use crate::config::{Exploration, TrainConfig};
 use crate::durable::is_segment_name;
 use crate::estimator::{EstimatorState, Outcome, StateDims};
 use crate::task::Task;
@@ -152,11 +152,16 @@ fn check_policy(p: &PolicyState, config: &TrainConfig, task: &dyn Task) -> Resul
         }
         (Some(_), None) => {
             return Err(format!(
-                "policy has a feature normaliser, which only ars uses (method {})",
+            "policy has a feature normaliser, which method {} uses only with --normalise-features",
+            config.method()
+        ))
+        }
+        (None, Some(_)) => {
+            return Err(format!(
+                "policy has no feature normaliser, which this run's {} needs",
                 config.method()
             ))
         }
-        (None, Some(_)) => return Err("policy has no feature normaliser, which ars needs".into()),
     }
     Ok(())
 }
@@ -207,7 +212,8 @@ fn check_outcome(
     if config.exploration() == Exploration::Action && (o.score.is_empty() || o.fisher.is_empty()) {
         return Err(format!("{} and fisher are missing", what("score")));
     }
-    if config.method() == Method::Ars && (o.feat_sum.is_empty() || o.feat_sq.is_empty()) {
+    if config.method.get().normalises_features() && (o.feat_sum.is_empty() || o.feat_sq.is_empty())
+    {
         return Err(format!("{} and feat_sq are missing", what("feat_sum")));
     }
     Ok(())

@@ -56,6 +56,29 @@ impl TrainConfig {
         })
     }
 
+    /// The defaults that depend on the flags, laid under them: a task's default feature
+    /// normaliser gives way to a flag that excludes it, then a fine bar's defaults
+    /// ([`TrainConfig::apply_fine_bar`]). Returns the names of the settings it changed.
+    pub fn apply_flag_dependent_defaults(
+        &mut self,
+        flags: &serde_json::Map<String, serde_json::Value>,
+    ) -> Result<Vec<String>, TrainError> {
+        let mut changed = Vec::new();
+        let reuse = self.leaves().get("reuse").and_then(|v| v.as_u64());
+        let excluded = self.method.get().batch_settings().is_some_and(|b| {
+            b.normalise_features
+                && (b.exploration != crate::vocab::Exploration::Parameter
+                    || !b.policy.is_linear()
+                    || reuse > Some(0))
+        });
+        if excluded && !flags.contains_key("normalise_features") {
+            self.set("normalise_features", false)?;
+            changed.push("normalise_features".to_string());
+        }
+        changed.extend(self.apply_fine_bar(flags)?);
+        Ok(changed)
+    }
+
     /// Lay the task's defaults for a fine bar ([`tasks::FineBar`]) over this configuration
     /// where `flags` set a threshold above the bar's cut, except the settings that `flags`
     /// set themselves. Returns the names of the settings it changed.
@@ -237,7 +260,7 @@ mod tests {
         let flags: Map<String, Value> = flags.as_object().unwrap().clone();
         let mut c = TrainConfig::defaults(env, method).unwrap();
         c.overlay(&flags, true).unwrap();
-        let changed = c.apply_fine_bar(&flags).unwrap();
+        let changed = c.apply_flag_dependent_defaults(&flags).unwrap();
         c.validate().unwrap();
         (c, changed)
     }
@@ -258,15 +281,20 @@ mod tests {
             ("arm7", Method::Bpg, 0.5),
             ("arm7", Method::Mc, 0.3),
             ("pendulum", Method::OffBpgSe, 1.0),
+            ("pendulum", Method::Bpg, 0.7),
+            ("pendulum", Method::OffBpg, 0.5),
         ] {
             assert_eq!(leaf(env, m, "init_std"), Some(want), "{env} {m:?}");
         }
+        assert_eq!(leaf("pendulum", Method::OffBpg, "trust_region"), Some(0.75));
+        assert_eq!(leaf("reacher", Method::OffBpg, "trust_region"), Some(1.0));
         for (env, m, want) in [
             ("reacher", Method::OffBpg, 0.1),
             ("reacher", Method::Bpg, 0.3),
             ("reacher", Method::OffBpgSe, 0.05),
             ("pendulum", Method::OffBpg, 2.0),
-            ("pendulum", Method::Bpg, 1.0),
+            ("pendulum", Method::Bpg, 0.5),
+            ("pendulum", Method::Mc, 1.0),
             ("arm7", Method::OffBpg, 1.0),
             ("arm7", Method::Bpg, 1.0),
             ("arm7", Method::Mc, 1.0),
@@ -336,5 +364,47 @@ mod tests {
             json!({"threshold": -3.75, "pick_shape": "three-level"}),
         );
         assert!(radii(&c) == Some(false) && changed == ["shared_starts"]);
+    }
+
+    #[test]
+    fn the_pendulums_feature_normaliser_gives_way_to_flags_that_exclude_it() {
+        let norm = |c: &TrainConfig| {
+            c.leaves()
+                .get("normalise_features")
+                .and_then(Value::as_bool)
+        };
+        for m in [Method::OffBpg, Method::Bpg, Method::Mc] {
+            let (c, changed) = at("pendulum", m, json!({}));
+            assert!(norm(&c) == Some(true) && changed.is_empty(), "{m:?}");
+            assert_eq!(norm(&at("reacher", m, json!({})).0), Some(false), "{m:?}");
+            let (c, changed) = at("pendulum", m, json!({"exploration": "action"}));
+            assert!(
+                norm(&c) == Some(false) && changed == ["normalise_features"],
+                "{m:?}"
+            );
+        }
+        for flags in [json!({"reuse": 5}), json!({"policy": "tanh-servo"})] {
+            let (c, changed) = at("pendulum", Method::OffBpg, flags.clone());
+            assert!(
+                norm(&c) == Some(false) && changed == ["normalise_features"],
+                "{flags}"
+            );
+        }
+        // given, the flag is kept, and the combination is refused by name
+        let flags = json!({"reuse": 5, "normalise_features": true});
+        let flags = flags.as_object().unwrap();
+        let mut c = TrainConfig::defaults("pendulum", Method::OffBpg).unwrap();
+        c.overlay(flags, true).unwrap();
+        assert!(c.apply_flag_dependent_defaults(flags).unwrap().is_empty());
+        let err = c.validate().unwrap_err().to_string();
+        assert!(
+            err.contains("--normalise-features") && err.contains("--reuse"),
+            "{err}"
+        );
+        // off-bpg-se reuses past rollouts by default, so it keeps raw features
+        assert_eq!(
+            norm(&at("pendulum", Method::OffBpgSe, json!({})).0),
+            Some(false)
+        );
     }
 }

@@ -140,13 +140,29 @@ pub static TASKS: [TaskSpec; 4] = [
         // far from m = 0).
         // off-bpg: batches of 4 and a KL bound of 2 per update (tuning seeds 0–59: median 78
         // against 97.5 on seeds 0–29 and 64 against 72.5 on 30–59, fewer rollouts on 33 seeds
-        // and more on 26); bpg's own sweep found nothing better than the task's 5 and 1.
+        // and more on 26).
+        // Normalised features for off-bpg, bpg and mc: the raw observations differ in scale
+        // by an order of magnitude (the pole angle's std is about 0.07 while the velocities'
+        // are 0.25), so one initial std cannot fit every gain. With them (tuning seeds 0–29 /
+        // 30–59, medians): off-bpg with a trust region of 0.75 needs 36 / 28 rollouts against
+        // 78 / 72.5 raw (at 2, its raw default, 11/30 reach the bar); bpg with a KL bound of
+        // 0.5 and an initial std of 0.7 62.5 / 75 against 127.5 / 127.5 raw; mc at its
+        // defaults 75 / 115 against 122.5 / 145 raw, and with the mirrored orthogonal design
+        // 67.5 / 55 against 100 / 125 (a KL bound of 0.5 gave 52.5 / 65).
         tune: |m| match m {
             MethodSettings::OffBpgSe(s) => s.update.init_std = 1.0,
             MethodSettings::OffBpg(s) => {
                 s.batch.samples = 4;
+                s.batch.normalise_features = true;
                 s.update.kl = 2.0;
+                s.sampler.trust_region = 0.75;
             }
+            MethodSettings::Bpg(s) => {
+                s.batch.normalise_features = true;
+                s.update.kl = 0.5;
+                s.update.init_std = 0.7;
+            }
+            MethodSettings::Mc(s) => s.batch.normalise_features = true,
             _ => {}
         },
         fine_bar: None,

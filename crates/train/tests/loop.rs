@@ -10,6 +10,8 @@ use train::{Checkpoint, Exploration, Method, RunEnd, TrainConfig, TrainState, Tr
 
 fn config(method: Method, exploration: Exploration, threads: usize) -> TrainConfig {
     let mut c = TrainConfig::defaults("pendulum", method).unwrap();
+    // the pendulum's normaliser is a case of its own (start_cases)
+    c.set_if_applies("normalise_features", false);
     c.set_if_applies("exploration", exploration);
     c.set_if_applies("threads", threads);
     c.set_if_applies("seed", 7);
@@ -75,7 +77,8 @@ const CASES: [(Method, Exploration); 6] = [
 ];
 
 /// The start designs on top of [`CASES`]: the start-state quadrature (bpg, and off-bpg choosing
-/// among 4 candidate starts per pick), a stratified passive batch and herded batch starts.
+/// among 4 candidate starts per pick), a stratified passive batch and herded batch starts; and
+/// normalised features (off-bpg, mc).
 fn start_cases(threads: usize) -> Vec<(String, TrainConfig)> {
     let start_model = |m: Method| {
         let mut c = config(m, Exploration::Parameter, threads);
@@ -90,12 +93,22 @@ fn start_cases(threads: usize) -> Vec<(String, TrainConfig)> {
     let mut herded = config(Method::OffBpg, Exploration::Parameter, threads);
     herded.set("shared_starts", true).unwrap();
     herded.set("herd_starts", 4).unwrap();
+    let normalised = |m: Method| {
+        let mut c = config(m, Exploration::Parameter, threads);
+        c.set("normalise_features", true).unwrap();
+        c
+    };
     vec![
         ("bpg --start-kernel".into(), start_model(Method::Bpg)),
         ("off-bpg --start-kernel".into(), start_model(Method::OffBpg)),
         ("off-bpg --start-pool 4".into(), pool),
         ("bpg --stratified-starts".into(), stratified),
         ("off-bpg --herd-starts 4".into(), herded),
+        (
+            "off-bpg --normalise-features".into(),
+            normalised(Method::OffBpg),
+        ),
+        ("mc --normalise-features".into(), normalised(Method::Mc)),
     ]
 }
 
@@ -255,6 +268,37 @@ fn start_designs_run_each_episode_from_the_start_they_chose() {
         seeds(&cases[3].1),
         train::starts::stratified_seeds(&task, 7, 0, 6).unwrap()
     );
+}
+
+#[test]
+fn normalised_features_fold_the_running_normaliser_into_every_controller() {
+    let mut c = config(Method::OffBpg, Exploration::Parameter, 1);
+    c.set("normalise_features", true).unwrap();
+    c.set("keep_going", false).unwrap();
+    c.set("budget", 18).unwrap();
+    let seen = std::sync::Mutex::new(Vec::new());
+    let task = Hooked::new(|spec: &train::task::EpisodeSpec| {
+        seen.lock().unwrap().push(spec.weights.clone());
+    });
+    let s = run_full(c, &task);
+    let norm = s.policy.normaliser.as_ref().expect("a normaliser");
+    // every learning step is in it, and no evaluation step
+    assert_eq!(norm.count, s.env_steps as f64);
+    // the last evaluation ran the mean through the final normaliser, which moved it
+    let last = seen.lock().unwrap().last().unwrap().clone();
+    assert_eq!(bits(&last), bits(&s.policy.eval_controller()));
+    assert_eq!(
+        bits(&s.policy.eval_controller()),
+        bits(&norm.fold(&s.policy.mean, s.policy.action_dim))
+    );
+    assert_ne!(bits(&last), bits(&s.policy.mean));
+    // the same run without it differs
+    let mut raw = config(Method::OffBpg, Exploration::Parameter, 1);
+    raw.set("keep_going", false).unwrap();
+    raw.set("budget", 18).unwrap();
+    let r = run_full(raw, &PointMass::default());
+    assert!(r.policy.normaliser.is_none());
+    assert_ne!(bits(&r.policy.mean), bits(&s.policy.mean));
 }
 
 /// `c` fails validation with an error that names `flag`.

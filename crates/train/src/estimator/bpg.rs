@@ -88,8 +88,7 @@ impl MethodConfig for OffBpgSettings {
         self.batch.validate()?;
         self.update.validate()?;
         self.bq.validate()?;
-        self.reuse.validate(self.batch.exploration)?;
-        no_pairs_with_reuse(&self.batch, &self.reuse)?;
+        self.reuse.validate(&self.batch)?;
         self.bq.validate_batch(
             self.batch.samples,
             self.batch.paired_starts,
@@ -165,8 +164,7 @@ impl MethodConfig for BpgSettings {
         self.batch.validate()?;
         self.update.validate()?;
         self.bq.validate()?;
-        self.reuse.validate(self.batch.exploration)?;
-        no_pairs_with_reuse(&self.batch, &self.reuse)?;
+        self.reuse.validate(&self.batch)?;
         self.bq.validate_batch(
             self.batch.samples,
             self.batch.paired_starts,
@@ -187,17 +185,6 @@ impl MethodConfig for BpgSettings {
 }
 
 /// `--paired-starts` plans the current batch only; the reuse window's plan is its own.
-fn no_pairs_with_reuse(batch: &BatchSettings, reuse: &ReuseSettings) -> Result<(), TrainError> {
-    if batch.paired_starts && reuse.reuse > 0 {
-        return Err(TrainError::invalid(
-            "--paired-starts",
-            "with --reuse",
-            "paired starts plan one batch at a time: use one or the other",
-        ));
-    }
-    Ok(())
-}
-
 /// The defaults of `off-bpg` on a task.
 pub fn off_bpg_defaults(d: &EnvDefaults) -> OffBpgSettings {
     OffBpgSettings {

@@ -242,6 +242,8 @@ mod tests {
     #[test]
     fn the_design_needs_parameter_exploration_and_reads_from_older_configs() {
         let mut c = crate::TrainConfig::defaults("pendulum", crate::Method::Mc).unwrap();
+        // the pendulum's normaliser needs parameter exploration
+        c.set("normalise_features", false).unwrap();
         c.set("design", McDesign::MirroredOrthogonal).unwrap();
         c.validate().unwrap();
         c.set("exploration", Exploration::Action).unwrap();

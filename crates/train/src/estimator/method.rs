@@ -52,10 +52,10 @@ pub trait MethodConfig {
     fn min_batch(&self) -> usize {
         1
     }
-    /// The method normalises the features itself (ARS V2): the policy carries a normaliser
-    /// and stays linear.
+    /// The controllers act on normalised features (ARS V2's normaliser, or a gradient
+    /// method's `--normalise-features`): the policy carries the normaliser and stays linear.
     fn normalises_features(&self) -> bool {
-        false
+        self.batch_settings().is_some_and(|b| b.normalise_features)
     }
     /// The Bayesian quadrature of a BPG method (off-bpg, bpg).
     fn bq(&self) -> Option<&super::bq::BqSettings> {

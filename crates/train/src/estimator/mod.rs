@@ -50,6 +50,12 @@ pub struct BatchSettings {
     /// (absent in configs written before it existed: off).
     #[serde(default)]
     pub paired_starts: bool,
+    /// Controllers act on normalised features, each shifted and scaled by the running mean
+    /// and std of every learning step seen so far (ARS V2's normaliser; the weights and
+    /// their exploration live in the normalised units). Linear controllers in parameter
+    /// exploration only (absent in configs written before it existed: off).
+    #[serde(default)]
+    pub normalise_features: bool,
 }
 
 impl BatchSettings {
@@ -60,6 +66,7 @@ impl BatchSettings {
             exploration: Exploration::Parameter,
             policy: d.policy,
             paired_starts: false,
+            normalise_features: false,
         }
     }
 
@@ -85,6 +92,20 @@ impl BatchSettings {
                 "--paired-starts",
                 self.exploration.name(),
                 "mirrored pairs are pairs of controllers: they need parameter exploration",
+            ));
+        }
+        if self.normalise_features && self.exploration != Exploration::Parameter {
+            return Err(TrainError::invalid(
+                "--normalise-features",
+                self.exploration.name(),
+                "the normaliser is folded into the controller's weights: it needs parameter exploration",
+            ));
+        }
+        if self.normalise_features && !self.policy.is_linear() {
+            return Err(TrainError::invalid(
+                "--normalise-features",
+                self.policy,
+                "the normaliser folds into linear controllers only",
             ));
         }
         Ok(())
@@ -127,6 +148,14 @@ pub struct BatchArgs {
     /// without --reuse).
     #[arg(long)]
     pub paired_starts: bool,
+    /// Normalise the controller's features by the running mean and std of every learning
+    /// step so far, as ARS does (the mean and stds are then in normalised units; raw
+    /// features such as the pendulum's differ in scale by an order of magnitude); linear
+    /// controllers in parameter exploration, without --reuse; =false turns it off
+    /// [default: per task and method, on for off-bpg, bpg and mc on the pendulum].
+    #[arg(long, value_name = "BOOL", num_args = 0..=1, require_equals = true,
+          default_missing_value = "true")]
+    pub normalise_features: Option<bool>,
 }
 
 /// One planned episode.
@@ -613,6 +642,8 @@ mod tests {
 
     fn config(method: Method, reuse: usize) -> TrainConfig {
         let mut c = TrainConfig::defaults("pendulum", method).unwrap();
+        // the pendulum's feature normaliser has tests of its own (tests/loop.rs, resolve)
+        c.set_if_applies("normalise_features", false);
         // Each method takes the settings it has.
         let flags = serde_json::json!({
             "exploration": "parameter", "reuse": reuse, "samples": 4, "ars_directions": 2,

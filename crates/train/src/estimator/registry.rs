@@ -8,7 +8,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use policy::PolicyState;
+use policy::{Normaliser, PolicyState};
 use serde::{Deserialize, Serialize};
 
 use super::ars::{ArsArgs, ArsSettings};
@@ -192,10 +192,10 @@ impl MethodSettings {
         bias: Option<usize>,
     ) -> PolicyState {
         let s = self.get();
-        if s.normalises_features() {
-            return PolicyState::ars(action_dim, feature_dim, bias);
-        }
         let Some(update) = s.update() else {
+            if s.normalises_features() {
+                return PolicyState::ars(action_dim, feature_dim, bias);
+            }
             // A method whose estimate is the step keeps its own search distribution (CMA-ES's
             // σ and C): the policy is the mean alone, without exploration stds.
             let mut p = PolicyState::parameter_class(s.policy(), action_dim, feature_dim, 1.0);
@@ -203,12 +203,16 @@ impl MethodSettings {
             return p;
         };
         let init_std = update.init_std;
-        match s.exploration() {
+        let mut p = match s.exploration() {
             Exploration::Parameter => {
                 PolicyState::parameter_class(s.policy(), action_dim, feature_dim, init_std)
             }
             Exploration::Action => PolicyState::action(action_dim, feature_dim, init_std),
+        };
+        if s.normalises_features() {
+            p.normaliser = Some(Normaliser::new(feature_dim, bias));
         }
+        p
     }
 }
 
@@ -310,6 +314,8 @@ mod tests {
         // off-bpg-se runs in parameter exploration only.
         for m in Method::ALL {
             let mut c = TrainConfig::defaults("pendulum", m).unwrap();
+            // the pendulum's normaliser needs parameter exploration
+            c.set_if_applies("normalise_features", false);
             let has = c.set("exploration", Exploration::Action).is_ok();
             assert_eq!(has, !matches!(m, Method::Ars | Method::CmaEs), "{m}");
             if has {

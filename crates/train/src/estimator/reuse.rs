@@ -30,7 +30,8 @@ use super::sampler::{pick_parameter_sequence, random_radii, SamplerSettings};
 use super::ScoreBatch;
 use super::{
     active_parameter_plan, combine, finite, passive_plan, save_checked, state_error, wrong_kind,
-    Estimate, Estimator, EstimatorState, Needs, Outcome, PlanCtx, Planned, StateDims,
+    BatchSettings, Estimate, Estimator, EstimatorState, Needs, Outcome, PlanCtx, Planned,
+    StateDims,
 };
 use crate::bounds::{self, MAX_SAMPLES};
 use crate::error::TrainError;
@@ -49,14 +50,34 @@ pub struct ReuseSettings {
 }
 
 impl ReuseSettings {
-    /// At most [`MAX_SAMPLES`] past rollouts, and only where the samples are controllers.
-    pub fn validate(&self, exploration: Exploration) -> Result<(), TrainError> {
+    /// At most [`MAX_SAMPLES`] past rollouts, only where the samples are controllers, whose
+    /// weights keep their meaning (no feature normaliser), planned one batch at a time (no
+    /// mirrored pairs).
+    pub fn validate(&self, batch: &BatchSettings) -> Result<(), TrainError> {
         bounds::at_most("--reuse", self.reuse, MAX_SAMPLES)?;
-        if self.reuse > 0 && exploration != Exploration::Parameter {
+        if self.reuse == 0 {
+            return Ok(());
+        }
+        if batch.exploration != Exploration::Parameter {
             return Err(TrainError::invalid(
                 "--reuse",
                 self.reuse,
                 "past rollouts can only be reused in parameter exploration",
+            ));
+        }
+        if batch.paired_starts {
+            return Err(TrainError::invalid(
+                "--paired-starts",
+                "with --reuse",
+                "paired starts plan one batch at a time: use one or the other",
+            ));
+        }
+        if batch.normalise_features {
+            return Err(TrainError::invalid(
+                "--normalise-features",
+                format!("with --reuse {}", self.reuse),
+                "the normaliser changes what a past rollout's weights mean: add --reuse 0 or \
+                 --normalise-features=false",
             ));
         }
         Ok(())

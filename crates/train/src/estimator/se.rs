@@ -118,7 +118,7 @@ impl MethodConfig for SeSettings {
             ));
         }
         self.update.validate()?;
-        self.reuse.validate(self.batch.exploration)?;
+        self.reuse.validate(&self.batch)?;
         self.sampler.validate()
     }
     fn build(&self) -> Box<dyn Estimator> {
@@ -592,6 +592,8 @@ mod tests {
 
     fn config(method: Method, reuse: usize, threads: usize) -> TrainConfig {
         let mut c = TrainConfig::defaults("pendulum", method).unwrap();
+        // the pendulum's feature normaliser has tests of its own (tests/loop.rs, resolve)
+        c.set_if_applies("normalise_features", false);
         c.set("exploration", Exploration::Parameter).unwrap();
         c.set("threads", threads).unwrap();
         c.set("seed", 7).unwrap();

@@ -33,8 +33,12 @@ fn tiny(out: &Path) -> Vec<String> {
 
 #[test]
 fn bad_flags_fail_and_write_nothing() {
-    let cases: [(&[&str], &str); 12] = [
+    let cases: [(&[&str], &str); 13] = [
         (&["--env", "cartpole"], "cartpole"),
+        (
+            &["--env", "pendulum", "--normalise-features", "--reuse", "4"],
+            "--normalise-features",
+        ),
         (&["--max-samples", "20"], "--max-samples"),
         (&["--method", "mc", "--stop-error", "1"], "--stop-error"),
         (&["--start-kernel", "0.5"], "--bq-model 2"),
@@ -449,6 +453,40 @@ fn a_batch_sized_by_the_posterior_trains_end_to_end_and_reports_the_return_estim
         assert!(j.is_finite() && (0.0..=1000.0).contains(&j), "{curve}");
     }
     let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn the_pendulum_normalises_features_by_default_and_a_flag_turns_it_off() {
+    // (method, flags, the normaliser as config.json records it, one in the checkpoint)
+    let cases: [(&str, &[&str], bool); 5] = [
+        ("off-bpg", &[], true),
+        ("off-bpg", &["--normalise-features=false"], false),
+        ("bpg", &["--exploration", "action"], false),
+        ("mc", &[], true),
+        ("off-bpg-se", &[], false),
+    ];
+    for (i, (method, flags, on)) in cases.into_iter().enumerate() {
+        let out = scratch(&format!("normalise-{i}"));
+        let mut args = tiny(&out);
+        args.extend(["--method", method].map(String::from));
+        args.extend(flags.iter().map(|s| s.to_string()));
+        let o = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(o.status.success(), "{method} {flags:?}: {}", stderr(&o));
+        let config = json(&out.join("config.json"));
+        let batch = &config["method"]["batch"];
+        assert_eq!(
+            batch["normalise_features"], on,
+            "{method} {flags:?}: {config}"
+        );
+        let ckpt = json(&out.join("checkpoint.json"));
+        let norm = &ckpt["state"]["policy"]["normaliser"];
+        assert_eq!(!norm.is_null(), on, "{method} {flags:?}: {norm}");
+        if on {
+            let steps = ckpt["state"]["env_steps"].as_f64();
+            assert_eq!(norm["count"].as_f64(), steps, "{method}");
+        }
+        let _ = std::fs::remove_dir_all(&out);
+    }
 }
 
 #[test]

@@ -393,11 +393,12 @@ impl TrainingArgs {
     /// a resumed run, started from any folder, must load the same file.
     pub fn given(&self) -> Result<Map<String, Value>, TrainError> {
         let mut flags = given(self);
-        // The switches that can be turned off again ([`crate::tasks::FineBar`]): an explicit
-        // false is a flag given too.
+        // The switches that can be turned off again ([`crate::tasks::FineBar`], a task's
+        // feature normaliser): an explicit false is a flag given too.
         for (key, value) in [
             ("shared_starts", self.run.shared_starts),
             ("random_radii", self.method.off_bpg.random_radii),
+            ("normalise_features", self.method.batch.normalise_features),
         ] {
             if value == Some(false) {
                 flags.insert(key.into(), Value::Bool(false));

@@ -99,8 +99,8 @@ impl SamplerSettings {
 #[derive(Debug, Clone, Default, clap::Args, Serialize)]
 #[command(next_help_heading = "Active sampler (off-bpg, off-bpg-se)")]
 pub struct SamplerArgs {
-    /// Trust region of the picks: |ε_j| ≤ r standard deviations [default: pendulum 2, reacher
-    /// and arms 1, off-bpg-se 3].
+    /// Trust region of the picks: |ε_j| ≤ r standard deviations [default: pendulum 2 (off-bpg
+    /// 0.75, on its normalised features), reacher and arms 1, off-bpg-se 3].
     #[arg(long, value_name = "R")]
     pub trust_region: Option<f64>,
     /// Random starts per pick [default: 8].

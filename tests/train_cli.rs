@@ -448,9 +448,11 @@ fn a_batch_sized_by_the_posterior_trains_end_to_end_and_reports_the_return_estim
         rows[0][7].is_empty(),
         "no estimate before the first batch: {curve}"
     );
+    // The posterior mean of a GP is not bounded by the returns it saw (it extrapolates a
+    // little below the pendulum's 0 at a batch of short episodes), but it stays near them.
     for r in &rows[1..] {
         let j: f64 = r[7].parse().unwrap();
-        assert!(j.is_finite() && (0.0..=1000.0).contains(&j), "{curve}");
+        assert!(j.is_finite() && (-100.0..=1100.0).contains(&j), "{curve}");
     }
     let _ = std::fs::remove_dir_all(&out);
 }

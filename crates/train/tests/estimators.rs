@@ -36,8 +36,10 @@ fn batch_estimate_with(
     };
     let p = policy();
     let mut c = TrainConfig::defaults("pendulum", method).unwrap();
-    // The GP's noise and the sampler's starts, where the method has them.
-    let flags = serde_json::json!({ "bq_noise": noise_rel, "sampler_starts": 4 });
+    // The GP's noise, the sampler's starts and the box of its picks (2σ, the pendulum's on raw
+    // features; its default on normalised ones is smaller), where the method has them.
+    let flags =
+        serde_json::json!({ "bq_noise": noise_rel, "sampler_starts": 4, "trust_region": 2.0 });
     c.overlay(flags.as_object().unwrap(), false).unwrap();
     c.overlay(more.as_object().unwrap(), false).unwrap();
     let mut e = c.method.build();

@@ -460,26 +460,38 @@ fn a_batch_sized_by_the_posterior_trains_end_to_end_and_reports_the_return_estim
 #[test]
 fn the_pendulum_normalises_features_by_default_and_a_flag_turns_it_off() {
     // (method, flags, the normaliser as config.json records it, one in the checkpoint)
-    let cases: [(&str, &[&str], bool); 5] = [
+    let cases: [(&str, &[&str], bool); 7] = [
         ("off-bpg", &[], true),
         ("off-bpg", &["--normalise-features=false"], false),
         ("bpg", &["--exploration", "action"], false),
         ("mc", &[], true),
         ("off-bpg-se", &[], false),
+        ("cma-es", &["--cma-population", "4"], true),
+        (
+            "cma-es",
+            &["--cma-population", "4", "--normalise-features=false"],
+            false,
+        ),
     ];
     for (i, (method, flags, on)) in cases.into_iter().enumerate() {
         let out = scratch(&format!("normalise-{i}"));
         let mut args = tiny(&out);
+        if method == "cma-es" {
+            // cma-es sizes its own generations
+            let at = args.iter().position(|a| a == "--samples").unwrap();
+            args.drain(at..at + 2);
+        }
         args.extend(["--method", method].map(String::from));
         args.extend(flags.iter().map(|s| s.to_string()));
         let o = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
         assert!(o.status.success(), "{method} {flags:?}: {}", stderr(&o));
         let config = json(&out.join("config.json"));
-        let batch = &config["method"]["batch"];
-        assert_eq!(
-            batch["normalise_features"], on,
-            "{method} {flags:?}: {config}"
-        );
+        let settings = &config["method"];
+        let leaf = match &settings["batch"] {
+            serde_json::Value::Null => &settings["normalise_features"],
+            batch => &batch["normalise_features"],
+        };
+        assert_eq!(*leaf, on, "{method} {flags:?}: {config}");
         let ckpt = json(&out.join("checkpoint.json"));
         let norm = &ckpt["state"]["policy"]["normaliser"];
         assert_eq!(!norm.is_null(), on, "{method} {flags:?}: {norm}");

@@ -401,10 +401,20 @@ mod tests {
             err.contains("--normalise-features") && err.contains("--reuse"),
             "{err}"
         );
-        // off-bpg-se reuses past rollouts by default, so it keeps raw features
+        // off-bpg-se reuses past rollouts by default, so it keeps raw features; cma-es has no
+        // exploration or reuse to exclude them; ars always normalises and has no such leaf
         assert_eq!(
             norm(&at("pendulum", Method::OffBpgSe, json!({})).0),
             Some(false)
         );
+        assert_eq!(
+            norm(&at("pendulum", Method::CmaEs, json!({})).0),
+            Some(true)
+        );
+        assert_eq!(
+            norm(&at("reacher", Method::CmaEs, json!({})).0),
+            Some(false)
+        );
+        assert_eq!(norm(&at("pendulum", Method::Ars, json!({})).0), None);
     }
 }

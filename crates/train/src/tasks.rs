@@ -148,7 +148,8 @@ pub static TASKS: [TaskSpec; 4] = [
         // 78 / 72.5 raw (at 2, its raw default, 11/30 reach the bar); bpg with a KL bound of
         // 0.5 and an initial std of 0.7 62.5 / 75 against 127.5 / 127.5 raw; mc at its
         // defaults 75 / 115 against 122.5 / 145 raw, and with the mirrored orthogonal design
-        // 67.5 / 55 against 100 / 125 (a KL bound of 0.5 gave 52.5 / 65).
+        // 67.5 / 55 against 100 / 125 (a KL bound of 0.5 gave 52.5 / 65); cma-es 88 / 76
+        // (29/30 on both) against 7/30 reaching the bar raw (σ₀ 0.3 and 1 were draws).
         tune: |m| match m {
             MethodSettings::OffBpgSe(s) => s.update.init_std = 1.0,
             MethodSettings::OffBpg(s) => {
@@ -163,6 +164,7 @@ pub static TASKS: [TaskSpec; 4] = [
                 s.update.init_std = 0.7;
             }
             MethodSettings::Mc(s) => s.batch.normalise_features = true,
+            MethodSettings::CmaEs(s) => s.normalise_features = true,
             _ => {}
         },
         fine_bar: None,

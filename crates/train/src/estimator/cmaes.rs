@@ -56,6 +56,10 @@ pub struct CmaEsSettings {
     pub cma_sigma: f64,
     /// Candidates per generation λ (0: the default 4 + ⌊3 ln n⌋ for n weights).
     pub cma_population: usize,
+    /// The candidates act on normalised features (`--normalise-features`, as ARS's do; absent
+    /// in configs written before it existed: off).
+    #[serde(default)]
+    pub normalise_features: bool,
 }
 
 impl CmaEsSettings {
@@ -64,6 +68,7 @@ impl CmaEsSettings {
         CmaEsSettings {
             cma_sigma: d.init_std,
             cma_population: 0,
+            normalise_features: false,
         }
     }
 }
@@ -83,6 +88,9 @@ impl MethodConfig for CmaEsSettings {
     }
     fn update_mut(&mut self) -> Option<&mut UpdateSettings> {
         None
+    }
+    fn normalises_features(&self) -> bool {
+        self.normalise_features
     }
     /// λ: a generation is not cut short. With the default population λ is not known here, and
     /// a last generation of the budget smaller than λ (at least 2) updates as a generation of
@@ -546,7 +554,8 @@ mod tests {
 
     /// The policy the registry gives cma-es for one action on `n` features: the mean alone.
     fn policy(n: usize) -> PolicyState {
-        let c = TrainConfig::defaults("pendulum", Method::CmaEs).unwrap();
+        let mut c = TrainConfig::defaults("pendulum", Method::CmaEs).unwrap();
+        c.set("normalise_features", false).unwrap();
         let p = c.method.initial_policy(1, n, None);
         assert!(p.log_std.is_empty() && p.normaliser.is_none());
         p
@@ -911,6 +920,9 @@ mod tests {
             panic!("cma-es saved `{}` state", full.estimator.kind());
         };
         assert_eq!((s.generation, s.p_sigma.len(), s.cov.len()), (9, 3, 9));
+        // the pendulum's defaults normalise the features: every learning step is counted
+        let norm = full.policy.normaliser.as_ref().expect("a normaliser");
+        assert_eq!(norm.count, full.env_steps as f64);
         let first = full.curve.first().unwrap().eval_return;
         let best = full
             .curve

@@ -150,9 +150,10 @@ pub struct BatchArgs {
     pub paired_starts: bool,
     /// Normalise the controller's features by the running mean and std of every learning
     /// step so far, as ARS does (the mean and stds are then in normalised units; raw
-    /// features such as the pendulum's differ in scale by an order of magnitude); linear
-    /// controllers in parameter exploration, without --reuse; =false turns it off
-    /// [default: per task and method, on for off-bpg, bpg and mc on the pendulum].
+    /// features such as the pendulum's differ in scale by an order of magnitude); off-bpg,
+    /// bpg, mc, off-bpg-se and cma-es; linear controllers in parameter exploration, without
+    /// --reuse; =false turns it off [default: per task and method, on for off-bpg, bpg, mc
+    /// and cma-es on the pendulum].
     #[arg(long, value_name = "BOOL", num_args = 0..=1, require_equals = true,
           default_missing_value = "true")]
     pub normalise_features: Option<bool>,

@@ -193,6 +193,7 @@ impl MethodSettings {
     ) -> PolicyState {
         let s = self.get();
         let Some(update) = s.update() else {
+            // ars, and cma-es with normalised features: a linear mean and a normaliser.
             if s.normalises_features() {
                 return PolicyState::ars(action_dim, feature_dim, bias);
             }

@@ -151,10 +151,10 @@ fn check_policy(p: &PolicyState, config: &TrainConfig, task: &dyn Task) -> Resul
             }
         }
         (Some(_), None) => {
+            let m = config.method();
             return Err(format!(
-            "policy has a feature normaliser, which method {} uses only with --normalise-features",
-            config.method()
-        ))
+                "policy has a feature normaliser, which {m} uses only with --normalise-features"
+            ));
         }
         (None, Some(_)) => {
             return Err(format!(

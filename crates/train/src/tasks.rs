@@ -141,7 +141,7 @@ pub static TASKS: [TaskSpec; 4] = [
         // off-bpg: batches of 4 and a KL bound of 2 per update (tuning seeds 0–59: median 78
         // against 97.5 on seeds 0–29 and 64 against 72.5 on 30–59, fewer rollouts on 33 seeds
         // and more on 26).
-        // Normalised features for off-bpg, bpg and mc: the raw observations differ in scale
+        // Normalised features for off-bpg, bpg, mc and cma-es: the raw observations differ in scale
         // by an order of magnitude (the pole angle's std is about 0.07 while the velocities'
         // are 0.25), so one initial std cannot fit every gain. With them (tuning seeds 0–29 /
         // 30–59, medians): off-bpg with a trust region of 0.75 needs 36 / 28 rollouts against

@@ -184,7 +184,6 @@ impl MethodConfig for BpgSettings {
     }
 }
 
-/// `--paired-starts` plans the current batch only; the reuse window's plan is its own.
 /// The defaults of `off-bpg` on a task.
 pub fn off_bpg_defaults(d: &EnvDefaults) -> OffBpgSettings {
     OffBpgSettings {

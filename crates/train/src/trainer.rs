@@ -521,7 +521,8 @@ impl<'t> Trainer<'t> {
             o.score = p.path_score(&ep.features, &ep.noise);
             o.fisher = policy::feature_gram(&ep.features, f);
         }
-        if needs.feature_stats || p.normaliser.is_some() {
+        // the feature normaliser's statistics (ars, --normalise-features)
+        if p.normaliser.is_some() {
             let mut sum = vec![0.0; f];
             let mut sq = vec![0.0; f];
             for t in 0..ep.features.len() / f.max(1) {

@@ -127,10 +127,8 @@ impl Estimator for Ars {
     }
 
     fn needs(&self) -> Needs {
-        Needs {
-            feature_stats: true,
-            ..Needs::default()
-        }
+        // its normaliser's statistics are the policy's, which the trainer keeps
+        Needs::default()
     }
 
     /// Episodes 2k and 2k+1 are W + νδ_k and W − νδ_k; a batch of `count` rollouts uses

@@ -584,7 +584,6 @@ impl Estimator for Bpg {
         let action = self.exploration == Exploration::Action;
         Needs {
             score: action,
-            feature_stats: false,
             features: action && self.active.is_some(),
             start: self.starts.is_some(),
         }

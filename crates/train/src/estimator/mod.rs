@@ -207,7 +207,6 @@ pub struct Outcome {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Needs {
     pub score: bool,
-    pub feature_stats: bool,
     pub features: bool,
     /// The start state's vector ([`Outcome::start`]).
     pub start: bool,

@@ -64,12 +64,13 @@ impl TrainConfig {
         flags: &serde_json::Map<String, serde_json::Value>,
     ) -> Result<Vec<String>, TrainError> {
         let mut changed = Vec::new();
-        let reuse = self.leaves().get("reuse").and_then(|v| v.as_u64());
+        let reuse = self
+            .leaves()
+            .get("reuse")
+            .and_then(|v| v.as_u64())
+            .unwrap_or(0);
         let excluded = self.method.get().batch_settings().is_some_and(|b| {
-            b.normalise_features
-                && (b.exploration != crate::vocab::Exploration::Parameter
-                    || !b.policy.is_linear()
-                    || reuse > Some(0))
+            b.normalise_features && b.normaliser_conflict(reuse as usize).is_some()
         });
         if excluded && !flags.contains_key("normalise_features") {
             self.set("normalise_features", false)?;

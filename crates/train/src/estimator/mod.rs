@@ -94,21 +94,35 @@ impl BatchSettings {
                 "mirrored pairs are pairs of controllers: they need parameter exploration",
             ));
         }
-        if self.normalise_features && self.exploration != Exploration::Parameter {
-            return Err(TrainError::invalid(
-                "--normalise-features",
-                self.exploration.name(),
+        match self.normaliser_conflict(0) {
+            Some(e) if self.normalise_features => Err(e),
+            _ => Ok(()),
+        }
+    }
+
+    /// Why a feature normaliser cannot run with this batch and `reuse` past rollouts, if it
+    /// cannot: it folds into linear controllers' weights, which must keep their meaning.
+    pub fn normaliser_conflict(&self, reuse: usize) -> Option<TrainError> {
+        let (value, reason) = if self.exploration != Exploration::Parameter {
+            (
+                self.exploration.name().to_string(),
                 "the normaliser is folded into the controller's weights: it needs parameter exploration",
-            ));
-        }
-        if self.normalise_features && !self.policy.is_linear() {
-            return Err(TrainError::invalid(
-                "--normalise-features",
-                self.policy,
+            )
+        } else if !self.policy.is_linear() {
+            (
+                self.policy.to_string(),
                 "the normaliser folds into linear controllers only",
-            ));
-        }
-        Ok(())
+            )
+        } else if reuse > 0 {
+            (
+                format!("with --reuse {reuse}"),
+                "the normaliser changes what a past rollout's weights mean: add --reuse 0 or \
+                 --normalise-features=false",
+            )
+        } else {
+            return None;
+        };
+        Some(TrainError::invalid("--normalise-features", value, reason))
     }
 
     /// Refuse anything but parameter exploration (methods whose samples are controllers).

@@ -72,15 +72,10 @@ impl ReuseSettings {
                 "paired starts plan one batch at a time: use one or the other",
             ));
         }
-        if batch.normalise_features {
-            return Err(TrainError::invalid(
-                "--normalise-features",
-                format!("with --reuse {}", self.reuse),
-                "the normaliser changes what a past rollout's weights mean: add --reuse 0 or \
-                 --normalise-features=false",
-            ));
+        match batch.normaliser_conflict(self.reuse) {
+            Some(e) if batch.normalise_features => Err(e),
+            _ => Ok(()),
         }
-        Ok(())
     }
 }
 

@@ -618,6 +618,11 @@ fn corrupt_checkpoints_are_refused_by_name_and_never_panic() {
             &[],
             Box::new(|c| c["state"]["estimator"]["lengthscales"] = serde_json::json!([1.0, 2.0])),
         ),
+        (
+            "bpg",
+            &["--momentum", "0.5"],
+            Box::new(|c| c["state"]["momentum"] = serde_json::json!([1.0, 2.0])),
+        ),
     ];
     for (method, extra, edit) in &cases {
         let _ = std::fs::remove_dir_all(&dir);

@@ -33,7 +33,7 @@ fn tiny(out: &Path) -> Vec<String> {
 
 #[test]
 fn bad_flags_fail_and_write_nothing() {
-    let cases: [(&[&str], &str); 13] = [
+    let cases: [(&[&str], &str); 15] = [
         (&["--env", "cartpole"], "cartpole"),
         (
             &["--env", "pendulum", "--normalise-features", "--reuse", "4"],
@@ -53,6 +53,8 @@ fn bad_flags_fail_and_write_nothing() {
         (&["--exploration", "joint"], "--exploration"),
         (&["--sampler-tolerance=-0.1"], "--sampler-tolerance"),
         (&["--sampler-memory", "1000"], "--sampler-memory"),
+        (&["--momentum", "1"], "--momentum"),
+        (&["--method", "ars", "--momentum", "0.5"], "--momentum"),
     ];
     for (i, (flags, needle)) in cases.iter().enumerate() {
         let out = scratch(&format!("bad{i}"));

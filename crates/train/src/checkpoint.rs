@@ -75,6 +75,10 @@ pub struct TrainState {
     /// checkpoints).
     #[serde(default)]
     pub std_path: Vec<f64>,
+    /// The momentum's averages of g and G⁻¹g, g's first (`--momentum`; empty otherwise and in
+    /// older checkpoints).
+    #[serde(default)]
+    pub momentum: Vec<f64>,
 }
 
 /// Checkpoint file content.

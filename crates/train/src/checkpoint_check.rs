@@ -330,6 +330,10 @@ pub fn validate(ckpt: &Checkpoint, task: &dyn Task) -> Result<(), String> {
     if !s.std_path.is_empty() {
         len_is("std_path", &s.std_path, s.policy.mean.len())?;
     }
+    if !s.momentum.is_empty() {
+        let theta = s.policy.mean.len() + s.policy.log_std.len();
+        len_is("momentum", &s.momentum, 2 * theta)?;
+    }
     for (what, v) in [
         ("iteration", s.iteration as u64),
         ("rollouts", s.rollouts as u64),

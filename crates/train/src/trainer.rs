@@ -176,6 +176,7 @@ impl<'t> Trainer<'t> {
                 wall_seconds: 0.0,
                 last_deep_eval: None,
                 std_path: Vec::new(),
+                momentum: Vec::new(),
             },
             config,
             task,
@@ -691,7 +692,12 @@ impl<'t> Trainer<'t> {
         let saved = self.estimator.save_state()?;
         let gradient_norm = est.gradient.iter().map(|v| v * v).sum::<f64>().sqrt();
         match self.config.method.update() {
-            Some(u) => u.apply(&mut self.state.policy, &est, &mut self.state.std_path),
+            Some(u) => u.apply(
+                &mut self.state.policy,
+                &est,
+                &mut self.state.std_path,
+                &mut self.state.momentum,
+            ),
             // The estimate is the step (ARS; its policy has no stds to floor).
             None => update::apply_direct(&mut self.state.policy, &est),
         }

@@ -44,6 +44,11 @@ pub struct UpdateSettings {
     /// How the std is learned when it is: from the estimate's std components (`score`) or by
     /// the mean steps' path length (`path`).
     pub std_rule: StdRule,
+    /// Momentum β of the natural step: the step follows an exponential average, with weight
+    /// β on the past, of the batches' unit natural gradients ([`with_momentum`]); 0 takes each
+    /// batch's own direction.
+    #[serde(default)]
+    pub momentum: f64,
 }
 
 impl UpdateSettings {
@@ -58,6 +63,7 @@ impl UpdateSettings {
             min_std: 1e-3,
             fixed_std: false,
             std_rule: StdRule::Score,
+            momentum: 0.0,
         }
     }
 
@@ -67,6 +73,13 @@ impl UpdateSettings {
         bounds::positive("--kl", self.kl, MAX_KL)?;
         bounds::positive("--init-std", self.init_std, MAX_SCALE)?;
         bounds::positive("--min-std", self.min_std, MAX_SCALE)?;
+        if !(0.0..1.0).contains(&self.momentum) {
+            return Err(TrainError::invalid(
+                "--momentum",
+                self.momentum,
+                "must be at least 0 and below 1",
+            ));
+        }
         if self.min_std > self.init_std {
             return Err(TrainError::invalid(
                 "--min-std",
@@ -77,8 +90,22 @@ impl UpdateSettings {
         Ok(())
     }
 
-    /// Apply an estimate to the policy with these settings (see [`apply`]).
-    pub fn apply(&self, policy: &mut PolicyState, est: &Estimate, path: &mut Vec<f64>) {
+    /// Apply an estimate to the policy with these settings (see [`apply`]); `memory` is the
+    /// momentum's average ([`with_momentum`]).
+    pub fn apply(
+        &self,
+        policy: &mut PolicyState,
+        est: &Estimate,
+        path: &mut Vec<f64>,
+        memory: &mut Vec<f64>,
+    ) {
+        let averaged;
+        let est = if self.momentum > 0.0 && !est.direct {
+            averaged = with_momentum(memory, est, self.momentum);
+            &averaged
+        } else {
+            est
+        };
         apply(
             policy,
             self.rule,
@@ -121,6 +148,11 @@ pub struct UpdateArgs {
     /// Keep the exploration std fixed (only the mean is learned).
     #[arg(long)]
     pub fixed_std: bool,
+    /// Momentum β of the natural step, in [0, 1): the step follows an exponential average of
+    /// the batches' unit natural gradients, with weight β on the past, so that the start
+    /// states of several batches average out of each direction [default: 0].
+    #[arg(long, value_name = "BETA")]
+    pub momentum: Option<f64>,
     /// How the std is learned: score (from the estimate's std components, with the mean) or
     /// path (the whole step to the mean, the std by the mean steps' path length, as CMA-ES's
     /// step-size control) [default: score].
@@ -150,6 +182,36 @@ pub fn step(rule: UpdateRule, est: &Estimate, step_size: f64, kl: f64) -> Vec<f6
         }
         _ => g.iter().map(|v| step_size * v).collect(),
     }
+}
+
+/// The estimate whose gradient and natural gradient are the momentum's averages: each batch's
+/// pair (g, G⁻¹g) enters divided by its Fisher norm √(gᵀG⁻¹g), so every batch weighs the same
+/// whatever the scale of its returns, and `memory` (both averages, g's first) becomes
+/// β·memory + (1 − β)·(g, G⁻¹g)/√(gᵀG⁻¹g). An empty `memory`, or one of another length, starts
+/// at zero, so the first step is the batch's own. The expected squared error is divided by the
+/// same norm. An estimate without a metric or with a zero gradient is returned as it is, and
+/// leaves `memory` alone.
+pub fn with_momentum(memory: &mut Vec<f64>, est: &Estimate, beta: f64) -> Estimate {
+    let (Some(nat), Some(q)) = (&est.natural, est.fisher_norm_sq()) else {
+        return est.clone();
+    };
+    if !(q.is_finite() && q > 1e-300) {
+        return est.clone();
+    }
+    let k = est.gradient.len();
+    if memory.len() != 2 * k {
+        memory.clear();
+        memory.resize(2 * k, 0.0);
+    }
+    let unit = q.sqrt().recip();
+    for (m, v) in memory.iter_mut().zip(est.gradient.iter().chain(nat)) {
+        *m = beta * *m + (1.0 - beta) * unit * v;
+    }
+    let mut e = est.clone();
+    e.gradient = memory[..k].to_vec();
+    e.natural = Some(memory[k..].to_vec());
+    e.error_sq = est.error_sq.map(|x| x / q);
+    e
 }
 
 /// The estimate restricted to the mean parameters (the first `n` of θ): the std components of
@@ -237,6 +299,90 @@ pub fn apply_direct(policy: &mut PolicyState, est: &Estimate) {
 mod tests {
     use super::*;
     use policy::FisherOp;
+
+    fn estimate(op: &FisherOp, g: &[f64]) -> Estimate {
+        Estimate {
+            natural: Some(op.solve(g)),
+            gradient: g.to_vec(),
+            bq_variance: None,
+            error_sq: Some(2.0),
+            return_mean: None,
+            direct: false,
+        }
+    }
+
+    /// ½ dᵀ G d with G = diag(1/s², 2) (parameter exploration).
+    fn half_quad(d: &[f64], s: &[f64]) -> f64 {
+        let n = s.len();
+        0.5 * (0..n)
+            .map(|j| d[j] * d[j] / (s[j] * s[j]) + 2.0 * d[n + j] * d[n + j])
+            .sum::<f64>()
+    }
+
+    #[test]
+    fn momentum_averages_unit_natural_gradients_and_keeps_the_steps_kl() {
+        let p = PolicyState::parameter(1, 3, 0.4);
+        let op = FisherOp::parameter(&p.std());
+        let g1 = [1.0, -2.0, 0.5, 0.3, 0.1, -0.2];
+        // a second batch: the same signal in the first weight, noise of the other sign elsewhere
+        let g2 = [1.0, 2.0, -0.5, -0.3, 0.1, 0.2];
+        let (e1, e2) = (estimate(&op, &g1), estimate(&op, &g2));
+        let kl = 0.1;
+        let mut memory = Vec::new();
+        // the first step, from an empty memory, is the batch's own
+        let a = with_momentum(&mut memory, &e1, 0.5);
+        assert_eq!(memory.len(), 12);
+        let (own, first) = (
+            step(UpdateRule::Natural, &e1, 1.0, kl),
+            step(UpdateRule::Natural, &a, 1.0, kl),
+        );
+        for (x, y) in own.iter().zip(&first) {
+            assert!((x - y).abs() < 1e-12, "{own:?} vs {first:?}");
+        }
+        // the second: (1 − β)(β u1 + u2), each u the batch's pair over its Fisher norm;
+        // the pair's expected squared error over its own norm
+        let b = with_momentum(&mut memory, &e2, 0.5);
+        let q = |e: &Estimate| e.fisher_norm_sq().unwrap();
+        let (q1, q2) = (q(&e1), q(&e2));
+        for j in 0..6 {
+            let want = 0.25 * g1[j] / q1.sqrt() + 0.5 * g2[j] / q2.sqrt();
+            assert!((b.gradient[j] - want).abs() < 1e-12);
+        }
+        assert!((b.error_sq.unwrap() - 2.0 / q2).abs() < 1e-12);
+        // the noise of the other weights partly cancels: the first weight's share of the step
+        // grows against the batch's own step
+        let d = step(UpdateRule::Natural, &b, 1.0, kl);
+        let alone = step(UpdateRule::Natural, &e2, 1.0, kl);
+        let share = |d: &[f64]| d[0].abs() / d.iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!(share(&d) > 1.5 * share(&alone), "{d:?} vs {alone:?}");
+        // in a fixed metric the averaged step keeps the KL bound
+        assert!((half_quad(&d, &p.std()) - kl).abs() < 1e-12);
+        // each batch enters by its direction alone: a batch 10⁴ times as large moves the
+        // average exactly as much
+        let mut scaled = Vec::new();
+        with_momentum(&mut scaled, &e1, 0.5);
+        let big: Vec<f64> = g2.iter().map(|v| 1e4 * v).collect();
+        with_momentum(&mut scaled, &estimate(&op, &big), 0.5);
+        for (x, y) in scaled.iter().zip(&memory) {
+            assert!((x - y).abs() < 1e-12 * x.abs().max(1.0));
+        }
+        // a zero gradient leaves the memory alone
+        let before = memory.clone();
+        with_momentum(&mut memory, &estimate(&op, &[0.0; 6]), 0.5);
+        assert_eq!(memory, before);
+    }
+
+    #[test]
+    fn momentum_outside_zero_to_one_is_refused_by_name() {
+        let mut u = UpdateSettings::of_task(&crate::tasks::task("reacher").unwrap().defaults);
+        for bad in [-0.1, 1.0, f64::NAN] {
+            u.momentum = bad;
+            let e = u.validate().unwrap_err().to_string();
+            assert!(e.contains("--momentum"), "{e}");
+        }
+        u.momentum = 0.9;
+        u.validate().unwrap();
+    }
 
     #[test]
     fn natural_step_has_the_requested_kl() {

@@ -78,7 +78,7 @@ const CASES: [(Method, Exploration); 6] = [
 
 /// The start designs on top of [`CASES`]: the start-state quadrature (bpg, and off-bpg choosing
 /// among 4 candidate starts per pick), a stratified passive batch and herded batch starts; and
-/// normalised features (off-bpg, mc).
+/// normalised features (off-bpg, mc); and the momentum step (off-bpg, bpg).
 fn start_cases(threads: usize) -> Vec<(String, TrainConfig)> {
     let start_model = |m: Method| {
         let mut c = config(m, Exploration::Parameter, threads);
@@ -98,6 +98,11 @@ fn start_cases(threads: usize) -> Vec<(String, TrainConfig)> {
         c.set("normalise_features", true).unwrap();
         c
     };
+    let momentum = |m: Method| {
+        let mut c = config(m, Exploration::Parameter, threads);
+        c.set("momentum", 0.5).unwrap();
+        c
+    };
     vec![
         ("bpg --start-kernel".into(), start_model(Method::Bpg)),
         ("off-bpg --start-kernel".into(), start_model(Method::OffBpg)),
@@ -109,6 +114,8 @@ fn start_cases(threads: usize) -> Vec<(String, TrainConfig)> {
             normalised(Method::OffBpg),
         ),
         ("mc --normalise-features".into(), normalised(Method::Mc)),
+        ("off-bpg --momentum 0.5".into(), momentum(Method::OffBpg)),
+        ("bpg --momentum 0.5".into(), momentum(Method::Bpg)),
     ]
 }
 
@@ -166,6 +173,11 @@ fn interrupted_and_resumed_runs_end_bit_identical() {
             4,
             "{m} {e}: the stop should land inside batch 2"
         );
+        if name.contains("--momentum") {
+            // one update in: the average of that batch's direction is carried over
+            let theta = ckpt.state.policy.mean.len() + ckpt.state.policy.log_std.len();
+            assert_eq!(ckpt.state.momentum.len(), 2 * theta, "{m}");
+        }
         let mut t = Trainer::from_checkpoint(ckpt, &task, 2).unwrap();
         assert_eq!(
             t.run(&mut NoObserver, &AtomicBool::new(false)).unwrap(),

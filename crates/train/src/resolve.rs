@@ -9,11 +9,16 @@ use crate::error::TrainError;
 use crate::estimator::registry::{Method, MethodSettings};
 use crate::tasks;
 
+/// The flags that choose a batch's starts other than by sharing one: a task's or a fine bar's
+/// default `--shared-starts` gives way to them.
+const OTHER_STARTS: &[&str] = &["stratified_starts", "paired_starts", "start_kernel"];
+
 impl TrainConfig {
     /// The default configuration for `env` with `method`, before flags override it.
     pub fn defaults(env: &str, method: Method) -> Result<TrainConfig, TrainError> {
         let task = tasks::task(env)?;
         let d = &task.defaults;
+        let shared_starts = task.shared_starts.contains(&method);
         let mut method = MethodSettings::defaults(method, d);
         (task.tune)(&mut method);
         Ok(TrainConfig {
@@ -31,7 +36,7 @@ impl TrainConfig {
                 seed: 0,
                 budget: d.budget,
                 threads: 2,
-                shared_starts: false,
+                shared_starts,
                 start_block: 0,
                 stratified_starts: false,
                 herd_starts: 0,
@@ -57,7 +62,8 @@ impl TrainConfig {
     }
 
     /// The defaults that depend on the flags, laid under them: a task's default feature
-    /// normaliser gives way to a flag that excludes it, then a fine bar's defaults
+    /// normaliser gives way to a flag that excludes it, and its default shared starts to a flag
+    /// that chooses the starts another way ([`OTHER_STARTS`]), then a fine bar's defaults
     /// ([`TrainConfig::apply_fine_bar`]). Returns the names of the settings it changed.
     pub fn apply_flag_dependent_defaults(
         &mut self,
@@ -75,6 +81,11 @@ impl TrainConfig {
         if excluded && !flags.contains_key("normalise_features") {
             self.set("normalise_features", false)?;
             changed.push("normalise_features".to_string());
+        }
+        let given = |keys: &[&str]| keys.iter().any(|k| flags.contains_key(*k));
+        if self.run.shared_starts && !given(&["shared_starts"]) && given(OTHER_STARTS) {
+            self.run.shared_starts = false;
+            changed.push("shared_starts".to_string());
         }
         changed.extend(self.apply_fine_bar(flags)?);
         Ok(changed)
@@ -95,12 +106,9 @@ impl TrainConfig {
         }
         let given = |keys: &[&str]| keys.iter().any(|k| flags.contains_key(*k));
         let mut changed = Vec::new();
-        if !given(&[
-            "shared_starts",
-            "stratified_starts",
-            "paired_starts",
-            "start_kernel",
-        ]) && self.run.shared_starts != bar.shared_starts
+        if !given(&["shared_starts"])
+            && !given(OTHER_STARTS)
+            && self.run.shared_starts != bar.shared_starts
         {
             self.run.shared_starts = bar.shared_starts;
             changed.push("shared_starts".to_string());
@@ -338,7 +346,12 @@ mod tests {
             ("arm7", json!({"threshold": -20.0})),
         ] {
             let (c, changed) = at(env, Method::OffBpg, flags.clone());
-            assert!(changed.is_empty() && !c.run.shared_starts, "{env} {flags}");
+            // arm7 shares starts at any bar, as its own default
+            let own = env == "arm7";
+            assert!(
+                changed.is_empty() && c.run.shared_starts == own,
+                "{env} {flags}"
+            );
         }
         // a flag given wins, and so does one that excludes the default
         let (c, _) = at(
@@ -365,6 +378,48 @@ mod tests {
             json!({"threshold": -3.75, "pick_shape": "three-level"}),
         );
         assert!(radii(&c) == Some(false) && changed == ["shared_starts"]);
+    }
+
+    #[test]
+    fn arm7_shares_starts_for_the_gradient_methods_and_gives_way_to_other_start_designs() {
+        let shared = |c: &TrainConfig| c.run.shared_starts;
+        for m in [Method::OffBpg, Method::Bpg, Method::Mc] {
+            let (c, changed) = at("arm7", m, json!({}));
+            assert!(shared(&c) && changed.is_empty(), "{m:?}");
+            assert!(!shared(&at("reacher", m, json!({})).0), "{m:?}");
+            for flags in [
+                json!({"stratified_starts": true}),
+                json!({"paired_starts": true}),
+            ] {
+                let (c, changed) = at("arm7", m, flags.clone());
+                assert!(!shared(&c) && changed == ["shared_starts"], "{m:?} {flags}");
+            }
+            let (c, changed) = at("arm7", m, json!({"shared_starts": false}));
+            assert!(!shared(&c) && changed.is_empty(), "{m:?}");
+        }
+        let (c, changed) = at(
+            "arm7",
+            Method::OffBpg,
+            json!({"bq_model": 2, "start_kernel": 0.5}),
+        );
+        assert!(!shared(&c) && changed == ["shared_starts"]);
+        // given with a design it excludes, the flag is kept and the pair refused by name
+        let flags = json!({"shared_starts": true, "stratified_starts": true});
+        let flags = flags.as_object().unwrap();
+        let mut c = TrainConfig::defaults("arm7", Method::Bpg).unwrap();
+        c.overlay(flags, true).unwrap();
+        assert!(c.apply_flag_dependent_defaults(flags).unwrap().is_empty());
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains("--stratified-starts"), "{err}");
+        // the methods not measured with it keep their own starts
+        for m in [Method::OffBpgSe, Method::Ars, Method::CmaEs] {
+            assert!(!shared(&at("arm7", m, json!({})).0), "{m:?}");
+        }
+        // arm7's batches: 7 for off-bpg, 10 for bpg, the task's 5 for mc
+        let samples = |m| at("arm7", m, json!({})).0.leaves()["samples"].clone();
+        assert_eq!(samples(Method::OffBpg), json!(7));
+        assert_eq!(samples(Method::Bpg), json!(10));
+        assert_eq!(samples(Method::Mc), json!(5));
     }
 
     #[test]

@@ -3,7 +3,7 @@
 
 use crate::defaults::EnvDefaults;
 use crate::error::TrainError;
-use crate::estimator::registry::MethodSettings;
+use crate::estimator::registry::{Method, MethodSettings};
 
 /// One task: its name, its controller features and its defaults.
 pub struct TaskSpec {
@@ -16,6 +16,9 @@ pub struct TaskSpec {
     pub tune: fn(&mut MethodSettings),
     /// The defaults that a harder bar than the task's own calls for, if any.
     pub fine_bar: Option<FineBar>,
+    /// The methods that start every episode of a batch from one start state by default
+    /// (`--shared-starts`).
+    pub shared_starts: &'static [Method],
 }
 
 /// Defaults that replace a task's own where `--threshold` asks for more than `above`: the best
@@ -115,6 +118,7 @@ pub static TASKS: [TaskSpec; 4] = [
                 }
             },
         }),
+        shared_starts: &[],
     },
     TaskSpec {
         name: "pendulum",
@@ -168,6 +172,7 @@ pub static TASKS: [TaskSpec; 4] = [
             _ => {}
         },
         fine_bar: None,
+        shared_starts: &[],
     },
     // arm7: a KL bound of 1 per update for off-bpg, bpg and mc (tuning seeds 10–39, medians
     // at 0.1 / 0.3 / 0.5 / 1 / 2: off-bpg 575 (10–29) / 385 (10–29) / 327.5 / 315 / 335, bpg
@@ -189,10 +194,21 @@ pub static TASKS: [TaskSpec; 4] = [
         },
         tune: |m| match m {
             MethodSettings::OffBpgSe(s) => s.update.kl = 0.1,
-            MethodSettings::Bpg(s) => s.update.init_std = 0.5,
+            MethodSettings::OffBpg(s) => s.batch.samples = 7,
+            MethodSettings::Bpg(s) => {
+                s.update.init_std = 0.5;
+                s.batch.samples = 10;
+            }
             _ => {}
         },
         fine_bar: None,
+        // One start per batch, and batches of 7 for off-bpg and 10 for bpg (tuning seeds
+        // 10–39 / 40–69, medians against the settings above with independent starts):
+        // off-bpg 199.5 / 227.5 against 315 / 270, bpg 260 / 280 against 362.5 / 360, mc with
+        // the mirrored orthogonal design 267.5 against 347.5 (10–39). With shared starts
+        // alone off-bpg needs 250 and bpg 280 / 310; batches of 10 gave off-bpg 270 and of 7
+        // bpg 339.5 (10–39).
+        shared_starts: &[Method::OffBpg, Method::Bpg, Method::Mc],
     },
     // A user's arm (`--model`, `--tip-site`): the threshold is derived from its reference
     // controller when the run is configured (`sim_task::derive_threshold`; the 0 here is
@@ -208,6 +224,7 @@ pub static TASKS: [TaskSpec; 4] = [
         },
         tune: |_| {},
         fine_bar: None,
+        shared_starts: &[],
     },
 ];
 

@@ -204,8 +204,8 @@ pub static TASKS: [TaskSpec; 4] = [
         fine_bar: None,
         // One start per batch, and batches of 7 for off-bpg and 10 for bpg (tuning seeds
         // 10–39 / 40–69, medians against the settings above with independent starts):
-        // off-bpg 199.5 / 227.5 against 315 / 270, bpg 260 / 280 against 362.5 / 360, mc with
-        // the mirrored orthogonal design 267.5 against 347.5 (10–39). With shared starts
+        // off-bpg 199.5 / 227.5 against 315 / 270, bpg 260 / 280 against 362.5 / 360, mc 295
+        // against 450 and with the mirrored orthogonal design 267.5 against 347.5 (10–39). With shared starts
         // alone off-bpg needs 250 and bpg 280 / 310; batches of 10 gave off-bpg 270 and of 7
         // bpg 339.5 (10–39).
         shared_starts: &[Method::OffBpg, Method::Bpg, Method::Mc],

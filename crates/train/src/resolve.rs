@@ -383,10 +383,15 @@ mod tests {
     #[test]
     fn arm7_shares_starts_for_the_gradient_methods_and_gives_way_to_other_start_designs() {
         let shared = |c: &TrainConfig| c.run.shared_starts;
-        for m in [Method::OffBpg, Method::Bpg, Method::Mc] {
+        for m in [Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs] {
             let (c, changed) = at("arm7", m, json!({}));
             assert!(shared(&c) && changed.is_empty(), "{m:?}");
             assert!(!shared(&at("reacher", m, json!({})).0), "{m:?}");
+            let (c, changed) = at("arm7", m, json!({"shared_starts": false}));
+            assert!(!shared(&c) && changed.is_empty(), "{m:?}");
+        }
+        // cma-es has no paired design
+        for m in [Method::OffBpg, Method::Bpg, Method::Mc] {
             for flags in [
                 json!({"stratified_starts": true}),
                 json!({"paired_starts": true}),
@@ -394,8 +399,6 @@ mod tests {
                 let (c, changed) = at("arm7", m, flags.clone());
                 assert!(!shared(&c) && changed == ["shared_starts"], "{m:?} {flags}");
             }
-            let (c, changed) = at("arm7", m, json!({"shared_starts": false}));
-            assert!(!shared(&c) && changed.is_empty(), "{m:?}");
         }
         let (c, changed) = at(
             "arm7",
@@ -412,7 +415,7 @@ mod tests {
         let err = c.validate().unwrap_err().to_string();
         assert!(err.contains("--stratified-starts"), "{err}");
         // the methods not measured with it keep their own starts
-        for m in [Method::OffBpgSe, Method::Ars, Method::CmaEs] {
+        for m in [Method::OffBpgSe, Method::Ars] {
             assert!(!shared(&at("arm7", m, json!({})).0), "{m:?}");
         }
         // arm7's batches: 7 for off-bpg, 10 for bpg, the task's 5 for mc

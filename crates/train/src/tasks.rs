@@ -207,8 +207,9 @@ pub static TASKS: [TaskSpec; 4] = [
         // off-bpg 199.5 / 227.5 against 315 / 270, bpg 260 / 280 against 362.5 / 360, mc 295
         // against 450 and with the mirrored orthogonal design 267.5 against 347.5 (10–39). With shared starts
         // alone off-bpg needs 250 and bpg 280 / 310; batches of 10 gave off-bpg 270 and of 7
-        // bpg 339.5 (10–39).
-        shared_starts: &[Method::OffBpg, Method::Bpg, Method::Mc],
+        // bpg 339.5 (10–39). cma-es gains most: 323 (30/30) against 1011.5 (20/30) on 10–39,
+        // one start per generation.
+        shared_starts: &[Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs],
     },
     // A user's arm (`--model`, `--tip-site`): the threshold is derived from its reference
     // controller when the run is configured (`sim_task::derive_threshold`; the 0 here is

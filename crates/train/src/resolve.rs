@@ -304,7 +304,7 @@ mod tests {
             ("pendulum", Method::OffBpg, 2.0),
             ("pendulum", Method::Bpg, 0.5),
             ("pendulum", Method::Mc, 1.0),
-            ("arm7", Method::OffBpg, 1.0),
+            ("arm7", Method::OffBpg, 1.5),
             ("arm7", Method::Bpg, 1.0),
             ("arm7", Method::Mc, 1.0),
             ("arm7", Method::OffBpgSe, 0.1),

@@ -194,7 +194,10 @@ pub static TASKS: [TaskSpec; 4] = [
         },
         tune: |m| match m {
             MethodSettings::OffBpgSe(s) => s.update.kl = 0.1,
-            MethodSettings::OffBpg(s) => s.batch.samples = 7,
+            MethodSettings::OffBpg(s) => {
+                s.batch.samples = 7;
+                s.update.kl = 1.5;
+            }
             MethodSettings::Bpg(s) => {
                 s.update.init_std = 0.5;
                 s.batch.samples = 10;
@@ -207,7 +210,9 @@ pub static TASKS: [TaskSpec; 4] = [
         // off-bpg 199.5 / 227.5 against 315 / 270, bpg 260 / 280 against 362.5 / 360, mc 295
         // against 450 and with the mirrored orthogonal design 267.5 against 347.5 (10–39). With shared starts
         // alone off-bpg needs 250 and bpg 280 / 310; batches of 10 gave off-bpg 270 and of 7
-        // bpg 339.5 (10–39). cma-es gains most: 323 (30/30) against 1011.5 (20/30) on 10–39,
+        // bpg 339.5 (10–39). With them, off-bpg takes a KL bound of 1.5: 185.5 / 210 against
+        // 199.5 / 227.5 (fewer rollouts on 18 / 15 seeds, more on 7 / 9; 2 gave 182 on
+        // 10–39, 0.7 220.5), where bpg's 1.5 is a draw (270 against 260). cma-es gains most: 323 (30/30) against 1011.5 (20/30) on 10–39,
         // one start per generation.
         shared_starts: &[Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs],
     },

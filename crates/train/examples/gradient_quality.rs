@@ -6,10 +6,11 @@
 //!
 //! With a checkpoint as a third argument it measures at that run's policy instead, with one
 //! start state per batch (`--shared-starts`), and splits the error of a batch's direction in
-//! two: the reference is the task's gradient, the mean over 200 start states of each start's
-//! own gradient (400 rollouts each); a batch is compared both with it and with the gradient of
+//! two: the reference is the task's gradient, the mean of 200 start states' own gradient
+//! directions (400 rollouts each); a batch is compared both with it and with the gradient of
 //! the start it ran from. The second shows how well the design fits the start's return; the
-//! first adds which start the batch drew, which no design of ε changes.
+//! first adds which start the batch drew, which no design of ε changes. Each method runs
+//! with and without mirrored pairs (`--paired-starts`).
 //!
 //! `cargo run --release -p train --example gradient_quality -- reacher 5 run/checkpoint.json`
 
@@ -115,7 +116,8 @@ fn at_checkpoint(env: &str, m: usize, path: &str, task: &SimTask) {
     let p = ckpt.state.policy;
     let s = p.std();
     let mc = TrainConfig::defaults(env, Method::Mc).expect("known env");
-    // each start's own gradient, from 200 rollouts on it; start seeds far from any run's
+    // each start's own gradient, from two halves of 200 rollouts on it; start seeds far from
+    // any run's
     let starts: Vec<u64> = (0..200u64).map(|k| 5_000_000 + k).collect();
     let halves_of_start: Vec<(Vec<f64>, Vec<f64>)> = starts
         .par_iter()

@@ -381,7 +381,7 @@ mod tests {
     }
 
     #[test]
-    fn arm7_shares_starts_for_the_gradient_methods_and_gives_way_to_other_start_designs() {
+    fn arm7_shares_starts_by_default_and_gives_way_to_other_start_designs() {
         let shared = |c: &TrainConfig| c.run.shared_starts;
         for m in [Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs] {
             let (c, changed) = at("arm7", m, json!({}));

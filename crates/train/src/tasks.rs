@@ -208,12 +208,13 @@ pub static TASKS: [TaskSpec; 4] = [
         // One start per batch, and batches of 7 for off-bpg and 10 for bpg (tuning seeds
         // 10–39 / 40–69, medians against the settings above with independent starts):
         // off-bpg 199.5 / 227.5 against 315 / 270, bpg 260 / 280 against 362.5 / 360, mc 295
-        // against 450 and with the mirrored orthogonal design 267.5 against 347.5 (10–39). With shared starts
-        // alone off-bpg needs 250 and bpg 280 / 310; batches of 10 gave off-bpg 270 and of 7
-        // bpg 339.5 (10–39). With them, off-bpg takes a KL bound of 1.5: 185.5 / 210 against
-        // 199.5 / 227.5 (fewer rollouts on 18 / 15 seeds, more on 7 / 9; 2 gave 182 on
-        // 10–39, 0.7 220.5), where bpg's 1.5 is a draw (270 against 260). cma-es gains most: 323 (30/30) against 1011.5 (20/30) on 10–39,
-        // one start per generation.
+        // against 450, and mc with the mirrored orthogonal design 267.5 against 347.5
+        // (10–39). With shared starts alone off-bpg needs 250 and bpg 280 / 310; batches of
+        // 10 gave off-bpg 270 and of 7 bpg 339.5 (10–39). With them, off-bpg takes a KL bound
+        // of 1.5: 185.5 / 210 against 199.5 / 227.5 (fewer rollouts on 18 / 15 seeds, more on
+        // 7 / 9; 2 gave 182 on 10–39, 0.7 220.5), where bpg's 1.5 is a draw (270 against
+        // 260). cma-es gains most, with one start per generation: 323 (30/30) against 1011.5
+        // (20/30) on 10–39.
         shared_starts: &[Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs],
     },
     // A user's arm (`--model`, `--tip-site`): the threshold is derived from its reference

@@ -331,8 +331,7 @@ pub fn validate(ckpt: &Checkpoint, task: &dyn Task) -> Result<(), String> {
         len_is("std_path", &s.std_path, s.policy.mean.len())?;
     }
     if !s.momentum.is_empty() {
-        let theta = s.policy.mean.len() + s.policy.log_std.len();
-        len_is("momentum", &s.momentum, 2 * theta)?;
+        len_is("momentum", &s.momentum, 2 * s.policy.theta().len())?;
     }
     for (what, v) in [
         ("iteration", s.iteration as u64),

@@ -13,6 +13,11 @@ use crate::tasks;
 /// default `--shared-starts` gives way to them.
 const OTHER_STARTS: &[&str] = &["stratified_starts", "paired_starts", "start_kernel"];
 
+/// Any of `keys` is among the flags given.
+fn any_given(flags: &serde_json::Map<String, serde_json::Value>, keys: &[&str]) -> bool {
+    keys.iter().any(|k| flags.contains_key(*k))
+}
+
 impl TrainConfig {
     /// The default configuration for `env` with `method`, before flags override it.
     pub fn defaults(env: &str, method: Method) -> Result<TrainConfig, TrainError> {
@@ -82,7 +87,7 @@ impl TrainConfig {
             self.set("normalise_features", false)?;
             changed.push("normalise_features".to_string());
         }
-        let given = |keys: &[&str]| keys.iter().any(|k| flags.contains_key(*k));
+        let given = |keys: &[&str]| any_given(flags, keys);
         if self.run.shared_starts && !given(&["shared_starts"]) && given(OTHER_STARTS) {
             self.run.shared_starts = false;
             changed.push("shared_starts".to_string());
@@ -104,7 +109,7 @@ impl TrainConfig {
         if !(flags.contains_key("threshold") && self.eval.threshold > bar.above) {
             return Ok(Vec::new());
         }
-        let given = |keys: &[&str]| keys.iter().any(|k| flags.contains_key(*k));
+        let given = |keys: &[&str]| any_given(flags, keys);
         let mut changed = Vec::new();
         if !given(&["shared_starts"])
             && !given(OTHER_STARTS)

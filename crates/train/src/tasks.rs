@@ -142,9 +142,12 @@ pub static TASKS: [TaskSpec; 4] = [
         },
         // off-bpg-se: an initial exploration std of 1 (the balancing gains are of order 3,
         // far from m = 0).
-        // off-bpg: batches of 4 and a KL bound of 2 per update (tuning seeds 0–59: median 78
-        // against 97.5 on seeds 0–29 and 64 against 72.5 on 30–59, fewer rollouts on 33 seeds
-        // and more on 26).
+        // off-bpg: a KL bound of 2 per update (tuning seeds 0–59, raw features, with batches
+        // of 4: median 78 against 97.5 on seeds 0–29 and 64 against 72.5 on 30–59, fewer
+        // rollouts on 33 seeds and more on 26). With the normalised features below, the
+        // task's batches of 5 beat those of 4 on the 100 tuning seeds 0–99: median 30 against
+        // 36 on both halves, 99/100 against 98/100 reached, geometric mean of the ratios 0.88
+        // (fewer rollouts on 48 seeds, more on 47); 6 gave 36, 3 57 / 37.5 (halves).
         // Normalised features for off-bpg, bpg, mc and cma-es: the raw observations differ in scale
         // by an order of magnitude (the pole angle's std is about 0.07 while the velocities'
         // are 0.25), so one initial std cannot fit every gain. With them (tuning seeds 0–29 /
@@ -157,7 +160,6 @@ pub static TASKS: [TaskSpec; 4] = [
         tune: |m| match m {
             MethodSettings::OffBpgSe(s) => s.update.init_std = 1.0,
             MethodSettings::OffBpg(s) => {
-                s.batch.samples = 4;
                 s.batch.normalise_features = true;
                 s.update.kl = 2.0;
                 s.sampler.trust_region = 0.75;

@@ -133,8 +133,10 @@ fn assert_same_run(full: &Path, cut: &Path) {
         json(&full.join("summary.json")),
         json(&cut.join("summary.json")),
     );
-    sa["wall_seconds"] = 0.into();
-    sb["wall_seconds"] = 0.into();
+    for k in ["wall_seconds", "method_seconds", "eval_seconds"] {
+        sa[k] = 0.into();
+        sb[k] = 0.into();
+    }
     assert_eq!(sa, sb);
     assert_eq!(
         std::fs::read(full.join("curve.csv")).unwrap(),
@@ -592,6 +594,11 @@ fn corrupt_checkpoints_are_refused_by_name_and_never_panic() {
             Box::new(|c| c["state"]["rollouts"] = 1_000_000.into()),
         ),
         ("mc", &[], Box::new(|c| c["state"]["iteration"] = 0.into())),
+        (
+            "mc",
+            &[],
+            Box::new(|c| c["state"]["eval_seconds"] = (-1.0).into()),
+        ),
         (
             "mc",
             &[],

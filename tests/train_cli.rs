@@ -106,9 +106,21 @@ fn tiny_run_writes_five_files_and_a_readable_mcap_then_refuses_to_overwrite() {
         "threshold",
         "rollouts_to_threshold",
         "wall_seconds",
+        "method_seconds",
+        "eval_seconds",
     ] {
         assert!(summary.get(k).is_some(), "summary.json lacks {k}");
     }
+    // the method's time and the evaluations' are parts of the wall time, and both were spent
+    let secs = |k: &str| summary[k].as_f64().unwrap();
+    assert!(
+        secs("method_seconds") > 0.0 && secs("eval_seconds") > 0.0,
+        "{summary}"
+    );
+    assert!(
+        secs("method_seconds") + secs("eval_seconds") <= secs("wall_seconds"),
+        "{summary}"
+    );
     assert_eq!(summary["rollouts"], 10);
     assert_eq!(summary["env"], "pendulum");
     assert_eq!(summary["method"], "off-bpg");
@@ -232,8 +244,10 @@ fn sigint_then_resume_matches_an_uninterrupted_run() {
     assert_eq!(a["state"]["policy"], b["state"]["policy"]);
     assert_eq!(a["state"]["curve"], b["state"]["curve"]);
     let (mut sa, mut sb) = (read(&full, "summary.json"), read(&cut, "summary.json"));
-    sa["wall_seconds"] = 0.into();
-    sb["wall_seconds"] = 0.into();
+    for k in ["wall_seconds", "method_seconds", "eval_seconds"] {
+        sa[k] = 0.into();
+        sb[k] = 0.into();
+    }
     assert_eq!(sa, sb);
     assert_eq!(
         std::fs::read(full.join("curve.csv")).unwrap(),

@@ -153,13 +153,15 @@ fn report(e: &Ended, ui: &Ui) -> anyhow::Result<ExitCode> {
         None => format!("threshold {} not reached", s.threshold),
     };
     ui.result(&format!(
-        "{} {} seed {}: {} rollouts, {} env steps, final eval return {final_eval}; {reached}; {:.1} s; log {} ({} bytes)",
+        "{} {} seed {}: {} rollouts, {} env steps, final eval return {final_eval}; {reached}; {:.1} s (method {:.1} s, evaluations {:.1} s); log {} ({} bytes)",
         s.env,
         s.method,
         s.seed,
         s.rollouts,
         s.env_steps,
         s.wall_seconds,
+        s.method_seconds,
+        s.eval_seconds,
         e.dir.join(e.log.path.file_name().unwrap_or_default()).display(),
         e.log.bytes,
     ));

@@ -727,6 +727,8 @@ pub(crate) mod tests {
                 active_picks: 0,
                 finished: true,
                 wall_seconds: 0.0,
+                method_seconds: 0.0,
+                eval_seconds: 0.0,
                 reference: None,
             },
             curve: vec![

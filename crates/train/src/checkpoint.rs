@@ -68,6 +68,13 @@ pub struct TrainState {
     pub finished: bool,
     /// Wall-clock seconds spent so far (all segments).
     pub wall_seconds: f64,
+    /// Of `wall_seconds`, those the method spent choosing, estimating and stepping (the
+    /// active picks, the quadrature, the update; 0 in older checkpoints).
+    #[serde(default)]
+    pub method_seconds: f64,
+    /// Of `wall_seconds`, those spent on held-out evaluations (0 in older checkpoints).
+    #[serde(default)]
+    pub eval_seconds: f64,
     /// Learning rollouts at the last evaluation that went past the screen's first stage.
     #[serde(default)]
     pub last_deep_eval: Option<usize>,

@@ -416,8 +416,14 @@ pub fn validate(ckpt: &Checkpoint, task: &dyn Task) -> Result<(), String> {
     if s.finished && !s.pending.is_empty() {
         return Err("a finished run has a pending batch".into());
     }
-    if !s.wall_seconds.is_finite() || s.wall_seconds < 0.0 {
-        return Err(format!("wall_seconds {} is not a duration", s.wall_seconds));
+    for (name, v) in [
+        ("wall_seconds", s.wall_seconds),
+        ("method_seconds", s.method_seconds),
+        ("eval_seconds", s.eval_seconds),
+    ] {
+        if !v.is_finite() || v < 0.0 {
+            return Err(format!("{name} {v} is not a duration"));
+        }
     }
     check_estimator(&s.estimator, c, task)?;
     if let Some(mark) = &ckpt.log {

@@ -111,6 +111,14 @@ pub struct Summary {
     pub active_picks: usize,
     pub finished: bool,
     pub wall_seconds: f64,
+    /// Of `wall_seconds`, the method's own computation: its plans (the active picks), its
+    /// estimates (the quadrature) and its updates. The rest that is not `eval_seconds` went to
+    /// the learning rollouts and their log.
+    #[serde(default)]
+    pub method_seconds: f64,
+    /// Of `wall_seconds`, the held-out evaluations.
+    #[serde(default)]
+    pub eval_seconds: f64,
     /// User arms: the returns of doing nothing and of the reference controller the derived
     /// threshold lies between.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -174,6 +182,8 @@ impl<'t> Trainer<'t> {
                 active_picks: 0,
                 finished: false,
                 wall_seconds: 0.0,
+                method_seconds: 0.0,
+                eval_seconds: 0.0,
                 last_deep_eval: None,
                 std_path: Vec::new(),
                 momentum: Vec::new(),
@@ -291,6 +301,8 @@ impl<'t> Trainer<'t> {
             active_picks: s.active_picks,
             finished: s.finished,
             wall_seconds: s.wall_seconds,
+            method_seconds: s.method_seconds,
+            eval_seconds: s.eval_seconds,
             reference: self.reference,
         }
     }
@@ -309,7 +321,7 @@ impl<'t> Trainer<'t> {
         stop: &AtomicBool,
     ) -> Result<RunEnd, TrainError> {
         if self.state.curve.is_empty() {
-            let (ret, starts, diverged) = self.evaluation(false)?;
+            let (ret, starts, diverged) = self.timed_evaluation(false)?;
             self.record_eval(ret, starts, (None, None), diverged, obs);
             if self.threshold_stop() {
                 self.state.finished = true;
@@ -394,6 +406,14 @@ impl<'t> Trainer<'t> {
     /// A policy that a stage wrongly turns away is evaluated again after the next update, so
     /// the screen can only delay a crossing, and z = 3 makes that rare (a one-sided 3σ event
     /// for a policy at the threshold).
+    /// [`Self::evaluation`], its time added to `eval_seconds`.
+    fn timed_evaluation(&mut self, last: bool) -> Result<(f64, usize, usize), TrainError> {
+        let started = Instant::now();
+        let r = self.evaluation(last);
+        self.state.eval_seconds += started.elapsed().as_secs_f64();
+        r
+    }
+
     fn evaluation(&mut self, last: bool) -> Result<(f64, usize, usize), TrainError> {
         let full = self.config.eval.eval_episodes;
         let screen = self.config.eval.screen_episodes;
@@ -637,9 +657,11 @@ impl<'t> Trainer<'t> {
         stop: &AtomicBool,
     ) -> Result<RunEnd, TrainError> {
         let starts = self.batch_starts(count)?;
+        let planning = Instant::now();
         let plan =
             self.estimator
                 .plan(&ctx(&self.state, &self.config, self.task, count, &starts))?;
+        self.state.method_seconds += planning.elapsed().as_secs_f64();
         let mut slots: Vec<Option<Outcome>> = vec![None; plan.len()];
         for (i, o) in std::mem::take(&mut self.state.pending) {
             if i < slots.len() {
@@ -669,11 +691,13 @@ impl<'t> Trainer<'t> {
                     .map(|o| o.clone().expect("all slots filled"))
                     .collect()
             };
+            let estimating = Instant::now();
             let est: Estimate = self.estimator.estimate(
                 &ctx(&self.state, &self.config, self.task, used, &starts),
                 &plan[..used],
                 &outcomes,
             )?;
+            self.state.method_seconds += estimating.elapsed().as_secs_f64();
             let sure = stop_error.is_some_and(|f| est.is_sure(f));
             if used == plan.len() || sure {
                 break (est, outcomes);
@@ -689,6 +713,7 @@ impl<'t> Trainer<'t> {
         }
         // Saved before anything changes, so that a state that cannot be saved stops the run
         // before this update.
+        let updating = Instant::now();
         let saved = self.estimator.save_state()?;
         let gradient_norm = est.gradient.iter().map(|v| v * v).sum::<f64>().sqrt();
         match self.config.method.update() {
@@ -706,6 +731,7 @@ impl<'t> Trainer<'t> {
                 norm.add(o.length, &o.feat_sum, &o.feat_sq);
             }
         }
+        self.state.method_seconds += updating.elapsed().as_secs_f64();
         self.state.estimator = saved;
         self.state.rollouts += outcomes.len();
         self.state.env_steps += outcomes.iter().map(|o| o.length as u64).sum::<u64>();
@@ -718,7 +744,7 @@ impl<'t> Trainer<'t> {
             .is_multiple_of(self.config.eval.eval_every)
             || last
         {
-            let (r, starts, diverged) = self.evaluation(last)?;
+            let (r, starts, diverged) = self.timed_evaluation(last)?;
             self.record_eval(r, starts, (est.bq_variance, est.return_mean), diverged, obs);
             Some(r)
         } else {

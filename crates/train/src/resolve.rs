@@ -313,6 +313,9 @@ mod tests {
             ("arm7", Method::Bpg, 1.0),
             ("arm7", Method::Mc, 1.0),
             ("arm7", Method::OffBpgSe, 0.1),
+            ("reach", Method::OffBpg, 1.0),
+            ("reach", Method::Bpg, 1.0),
+            ("reach", Method::Mc, 0.3),
         ] {
             assert_eq!(kl(env, m), Some(want), "{env} {m:?}");
         }
@@ -386,7 +389,7 @@ mod tests {
     }
 
     #[test]
-    fn arm7_shares_starts_by_default_and_gives_way_to_other_start_designs() {
+    fn arm7_and_user_arms_share_starts_by_default_and_give_way_to_other_start_designs() {
         let shared = |c: &TrainConfig| c.run.shared_starts;
         for m in [Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs] {
             let (c, changed) = at("arm7", m, json!({}));
@@ -424,10 +427,22 @@ mod tests {
             assert!(!shared(&at("arm7", m, json!({})).0), "{m:?}");
         }
         // arm7's batches: 7 for off-bpg, 10 for bpg, the task's 5 for mc
-        let samples = |m| at("arm7", m, json!({})).0.leaves()["samples"].clone();
-        assert_eq!(samples(Method::OffBpg), json!(7));
-        assert_eq!(samples(Method::Bpg), json!(10));
-        assert_eq!(samples(Method::Mc), json!(5));
+        let samples = |env, m| at(env, m, json!({})).0.leaves()["samples"].clone();
+        assert_eq!(samples("arm7", Method::OffBpg), json!(7));
+        assert_eq!(samples("arm7", Method::Bpg), json!(10));
+        assert_eq!(samples("arm7", Method::Mc), json!(5));
+        // a user's arm: off-bpg and bpg share starts (the peers are not measured there), and
+        // off-bpg's batches are 7
+        for m in [Method::OffBpg, Method::Bpg] {
+            assert!(shared(&at("reach", m, json!({})).0), "{m:?}");
+            let (c, changed) = at("reach", m, json!({"paired_starts": true}));
+            assert!(!shared(&c) && changed == ["shared_starts"], "{m:?}");
+        }
+        for m in [Method::Mc, Method::CmaEs, Method::OffBpgSe, Method::Ars] {
+            assert!(!shared(&at("reach", m, json!({})).0), "{m:?}");
+        }
+        assert_eq!(samples("reach", Method::OffBpg), json!(7));
+        assert_eq!(samples("reach", Method::Bpg), json!(5));
     }
 
     #[test]

@@ -231,9 +231,24 @@ pub static TASKS: [TaskSpec; 4] = [
             kl: 0.3,
             ..reach_defaults(0.0)
         },
-        tune: |_| {},
+        tune: |m| match m {
+            MethodSettings::OffBpg(s) => {
+                s.batch.samples = 7;
+                s.update.kl = 1.0;
+            }
+            MethodSettings::Bpg(s) => s.update.kl = 1.0,
+            _ => {}
+        },
         fine_bar: None,
-        shared_starts: &[],
+        // One start per batch, a KL bound of 1, and batches of 7 for off-bpg, as on arm7, on
+        // all three test arms of models/arms/ (tuning seeds 10–39, medians against a start per
+        // episode at KL 0.3; torque / servo / gripper arm): off-bpg 273 / 199.5 / 98 against
+        // 645 / 317.5 / 150 (fewer rollouts on 28 / 22 / 24 seeds, more on 2 / 8 / 6), bpg
+        // 425 / 275 / 110 against 852.5 / 397.5 / 160 (26 / 19 / 23 fewer, 4 / 11 / 6 more).
+        // Batches of 5 gave off-bpg 295 / 265 / 105; a KL bound of 1.5 280 (torque). bpg's
+        // arm7 settings (batches of 10, initial std 0.5) gave 440 / 515 / 130. mc and cma-es
+        // are not measured on these arms and keep a start per episode.
+        shared_starts: &[Method::OffBpg, Method::Bpg],
     },
 ];
 

@@ -155,7 +155,7 @@ fn a_file_for_current_mujoco_names_the_2_2_equivalent_and_compat_rewrites_it() {
         "--model",
         &arm("servo_arm_current.xml"),
         "--budget",
-        "5",
+        "7",
         "--eval-episodes",
         "2",
         "--threads",

@@ -395,6 +395,14 @@ impl<'t> Trainer<'t> {
         }
     }
 
+    /// [`Self::evaluation`], its time added to `eval_seconds`.
+    fn timed_evaluation(&mut self, last: bool) -> Result<(f64, usize, usize), TrainError> {
+        let started = Instant::now();
+        let r = self.evaluation(last);
+        self.state.eval_seconds += started.elapsed().as_secs_f64();
+        r
+    }
+
     /// One scheduled evaluation on the held-out starts. Without a screen, the full set. With
     /// one, stages of `screen_episodes`, twice that, ... up to the full set, stopping at the
     /// first stage whose mean + `screen_z` standard errors is below the threshold (never when
@@ -406,14 +414,6 @@ impl<'t> Trainer<'t> {
     /// A policy that a stage wrongly turns away is evaluated again after the next update, so
     /// the screen can only delay a crossing, and z = 3 makes that rare (a one-sided 3σ event
     /// for a policy at the threshold).
-    /// [`Self::evaluation`], its time added to `eval_seconds`.
-    fn timed_evaluation(&mut self, last: bool) -> Result<(f64, usize, usize), TrainError> {
-        let started = Instant::now();
-        let r = self.evaluation(last);
-        self.state.eval_seconds += started.elapsed().as_secs_f64();
-        r
-    }
-
     fn evaluation(&mut self, last: bool) -> Result<(f64, usize, usize), TrainError> {
         let full = self.config.eval.eval_episodes;
         let screen = self.config.eval.screen_episodes;

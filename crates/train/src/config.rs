@@ -278,8 +278,8 @@ pub struct RunArgs {
     pub budget: Option<usize>,
     /// All episodes of a batch start from the same start state (common random numbers);
     /// =false gives every episode its own [default: per task, method and bar: on for
-    /// off-bpg, bpg, mc and cma-es on arm7 and for the reacher above −5, for off-bpg and bpg
-    /// on a user's arm (reach), else off].
+    /// off-bpg, bpg, mc and cma-es on arm7 and on a user's arm (reach) and for the reacher
+    /// above −5, else off].
     #[arg(long, value_name = "BOOL", num_args = 0..=1, require_equals = true,
           default_missing_value = "true")]
     pub shared_starts: Option<bool>,

@@ -315,7 +315,8 @@ mod tests {
             ("arm7", Method::OffBpgSe, 0.1),
             ("reach", Method::OffBpg, 1.0),
             ("reach", Method::Bpg, 1.0),
-            ("reach", Method::Mc, 0.3),
+            ("reach", Method::Mc, 1.0),
+            ("reach", Method::OffBpgSe, 0.3),
         ] {
             assert_eq!(kl(env, m), Some(want), "{env} {m:?}");
         }
@@ -431,14 +432,15 @@ mod tests {
         assert_eq!(samples("arm7", Method::OffBpg), json!(7));
         assert_eq!(samples("arm7", Method::Bpg), json!(10));
         assert_eq!(samples("arm7", Method::Mc), json!(5));
-        // a user's arm: off-bpg and bpg share starts (the peers are not measured there), and
-        // off-bpg's batches are 7
-        for m in [Method::OffBpg, Method::Bpg] {
+        // a user's arm: the methods arm7 shares starts for share them (off-bpg-se and ars
+        // are not measured there), and off-bpg's batches are 7
+        for m in [Method::OffBpg, Method::Bpg, Method::Mc] {
             assert!(shared(&at("reach", m, json!({})).0), "{m:?}");
             let (c, changed) = at("reach", m, json!({"paired_starts": true}));
             assert!(!shared(&c) && changed == ["shared_starts"], "{m:?}");
         }
-        for m in [Method::Mc, Method::CmaEs, Method::OffBpgSe, Method::Ars] {
+        assert!(shared(&at("reach", Method::CmaEs, json!({})).0));
+        for m in [Method::OffBpgSe, Method::Ars] {
             assert!(!shared(&at("reach", m, json!({})).0), "{m:?}");
         }
         assert_eq!(samples("reach", Method::OffBpg), json!(7));

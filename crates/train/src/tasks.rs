@@ -237,6 +237,7 @@ pub static TASKS: [TaskSpec; 4] = [
                 s.update.kl = 1.0;
             }
             MethodSettings::Bpg(s) => s.update.kl = 1.0,
+            MethodSettings::Mc(s) => s.update.kl = 1.0,
             _ => {}
         },
         fine_bar: None,
@@ -246,9 +247,12 @@ pub static TASKS: [TaskSpec; 4] = [
         // 645 / 317.5 / 150 (fewer rollouts on 28 / 22 / 24 seeds, more on 2 / 8 / 6), bpg
         // 425 / 275 / 110 against 852.5 / 397.5 / 160 (26 / 19 / 23 fewer, 4 / 11 / 6 more).
         // Batches of 5 gave off-bpg 295 / 265 / 105; a KL bound of 1.5 280 (torque). bpg's
-        // arm7 settings (batches of 10, initial std 0.5) gave 440 / 515 / 130. mc and cma-es
-        // are not measured on these arms and keep a start per episode.
-        shared_starts: &[Method::OffBpg, Method::Bpg],
+        // arm7 settings (batches of 10, initial std 0.5) gave 440 / 515 / 130. The peers gain
+        // as much (tuning seeds 10–29): cma-es with one start per generation 376 / 399.5 (19/20)
+        // / 112 against 976 (14/20) / 6/20 reached / 140, and mc's mirrored orthogonal design
+        // with shared starts and KL 1 340 / 207.5 / 90 against 750 / 370 / 167.5 (425 / 265 /
+        // 137.5 with shared starts at KL 0.3).
+        shared_starts: &[Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs],
     },
 ];
 

@@ -44,6 +44,10 @@ pub struct FineBar {
 /// (zero −89.216, reference −16.190 over seeds 0..1000) that is −33.3.
 pub const ARM7_THRESHOLD: f64 = -33.3;
 
+/// The methods that share each batch's start by default on the arms (arm7 and a user's arm):
+/// the best for each of them on arm7 and on every test arm of models/arms/.
+const ARMS_SHARE_STARTS: &[Method] = &[Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs];
+
 /// The defaults of the reach tasks (untuned, the reacher's rates, unless a task sets its own)
 /// with `threshold`.
 const fn reach_defaults(threshold: f64) -> EnvDefaults {
@@ -217,7 +221,7 @@ pub static TASKS: [TaskSpec; 4] = [
         // 7 / 9; 2 gave 182 on 10–39, 0.7 220.5), where bpg's 1.5 is a draw (270 against
         // 260). cma-es gains most, with one start per generation: 323 (30/30) against 1011.5
         // (20/30) on 10–39.
-        shared_starts: &[Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs],
+        shared_starts: ARMS_SHARE_STARTS,
     },
     // A user's arm (`--model`, `--tip-site`): the threshold is derived from its reference
     // controller when the run is configured (`sim_task::derive_threshold`; the 0 here is
@@ -252,7 +256,7 @@ pub static TASKS: [TaskSpec; 4] = [
         // / 112 against 976 (14/20) / 6/20 reached / 140, and mc's mirrored orthogonal design
         // with shared starts and KL 1 340 / 207.5 / 90 against 750 / 370 / 167.5 (425 / 265 /
         // 137.5 with shared starts at KL 0.3).
-        shared_starts: &[Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs],
+        shared_starts: ARMS_SHARE_STARTS,
     },
 ];
 

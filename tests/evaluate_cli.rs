@@ -64,38 +64,50 @@ fn reference_servo_beats_doing_nothing_and_json_is_thread_count_free() {
 
 #[test]
 fn a_run_folders_final_policy_is_evaluated_on_its_task() {
-    let dir = scratch("offbpg-eval-cli", "run");
-    let out = run(&[
-        "train",
-        "--env",
-        "pendulum",
-        "--method",
-        "bpg",
-        "--budget",
-        "10",
-        "--quiet",
-        "--out",
-        dir.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let v = eval_json(&[
-        "evaluate",
-        "--run",
-        dir.to_str().unwrap(),
-        "--episodes",
-        "5",
-        "--held-out",
-        "--json",
-        "--quiet",
-    ]);
-    assert_eq!(v["env"], "pendulum");
-    // the same 5 held-out starts as the run's own final evaluation
-    let summary = common::json(&dir.join("summary.json"));
-    let final_eval = summary["final_eval_return"].as_f64().unwrap();
-    assert!(
-        (v["mean"].as_f64().unwrap() - final_eval).abs() < 1e-9,
-        "{v} vs {final_eval}"
-    );
+    // A linear controller with a feature normaliser, and a diagonal servo's 6 weights.
+    for (env, policy, episodes) in [
+        ("pendulum", "linear", "5"),
+        ("reacher", "diagonal-servo", "20"),
+    ] {
+        let dir = scratch("offbpg-eval-cli", &format!("run-{env}"));
+        let out = run(&[
+            "train",
+            "--env",
+            env,
+            "--method",
+            "bpg",
+            "--policy",
+            policy,
+            "--budget",
+            "10",
+            "--eval-episodes",
+            episodes,
+            "--screen-episodes",
+            "0",
+            "--quiet",
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let v = eval_json(&[
+            "evaluate",
+            "--run",
+            dir.to_str().unwrap(),
+            "--episodes",
+            episodes,
+            "--held-out",
+            "--json",
+            "--quiet",
+        ]);
+        assert_eq!(v["env"], env);
+        // the same held-out starts as the run's own final evaluation
+        let summary = common::json(&dir.join("summary.json"));
+        let final_eval = summary["final_eval_return"].as_f64().unwrap();
+        assert!(
+            (v["mean"].as_f64().unwrap() - final_eval).abs() < 1e-9,
+            "{env}: {v} vs {final_eval}"
+        );
+    }
 }
 
 #[test]

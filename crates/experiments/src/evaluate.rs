@@ -81,25 +81,28 @@ pub fn mean_std_stderr(returns: &[f64]) -> (f64, f64, f64) {
     (m, v.sqrt(), (v / n).sqrt())
 }
 
-/// Run the controller `weights` (row-major, action × feature, the task's feature map) on
+/// Run the controller `weights` of `class` (for `linear` row-major, action × feature, the
+/// task's feature map; for the other classes their layout, [`policy::ControllerClass`]) on
 /// `episodes` starts from `first` in the family `starts`, over a pool of `threads`; `progress`
 /// is called with the number of episodes finished so far, in chunks.
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     task: &dyn Task,
     weights: &[f64],
+    class: policy::ControllerClass,
     starts: Starts,
     first: u64,
     episodes: usize,
     threads: usize,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<EvalStats, ExperimentError> {
-    let expected = task.action_dim() * task.feature_dim();
+    let expected = class.n_weights(task.action_dim(), task.feature_dim());
     if weights.len() != expected {
         return Err(ExperimentError::invalid(
             "--weights",
             weights.len(),
             format!(
-                "the task's controller has {} rows of {} features = {expected} weights",
+                "the task's {class} controller on {} actions and {} features has {expected} weights",
                 task.action_dim(),
                 task.feature_dim()
             ),
@@ -140,8 +143,7 @@ pub fn evaluate(
             .map(|i| EpisodeSpec {
                 start_seed: starts.reset_seed(first + i as u64),
                 weights: weights.to_vec(),
-                // `offbpg evaluate` takes linear controllers (weights over the features).
-                class: Default::default(),
+                class,
                 noise: None,
                 record: false,
             })
@@ -222,7 +224,7 @@ pub fn run(req: &EvaluateRequest, progress: &dyn Progress) -> Result<Evaluation,
         1,
         train::bounds::MAX_EVALUATE_EPISODES,
     )?;
-    let (env, task, weights) = match &req.controller {
+    let (env, task, weights, class) = match &req.controller {
         Some(Controller::Run(dir)) => {
             let path = dir.join("checkpoint.json");
             // Checked as `--resume` checks it: config.json, the model's hash, every length and
@@ -239,7 +241,8 @@ pub fn run(req: &EvaluateRequest, progress: &dyn Progress) -> Result<Evaluation,
                 }
             }
             let w = ckpt.state.policy.eval_controller();
-            let needed = task.action_dim() * task.feature_dim();
+            let class = ckpt.state.policy.class;
+            let needed = class.n_weights(task.action_dim(), task.feature_dim());
             if w.len() != needed {
                 return Err(ExperimentError::PolicySize {
                     path,
@@ -247,7 +250,7 @@ pub fn run(req: &EvaluateRequest, progress: &dyn Progress) -> Result<Evaluation,
                     needed,
                 });
             }
-            (c.task.env.clone(), task, w)
+            (c.task.env.clone(), task, w, class)
         }
         Some(Controller::Weights {
             rows,
@@ -270,7 +273,7 @@ pub fn run(req: &EvaluateRequest, progress: &dyn Progress) -> Result<Evaluation,
                 sim::tasks::DEFAULT_TIP_SITE,
             )?;
             let w = parse_weights(rows, task.action_dim(), task.feature_dim())?;
-            (env, task, w)
+            (env, task, w, policy::ControllerClass::Linear)
         }
         None => return Err(ExperimentError::NoController),
     };
@@ -278,6 +281,7 @@ pub fn run(req: &EvaluateRequest, progress: &dyn Progress) -> Result<Evaluation,
     let stats = evaluate(
         &task,
         &weights,
+        class,
         req.starts,
         req.first_start,
         req.episodes,
@@ -377,6 +381,8 @@ mod tests {
     use super::*;
     use train::task::toy::Quadratic;
 
+    const LINEAR: policy::ControllerClass = policy::ControllerClass::Linear;
+
     #[test]
     fn weights_parse_by_rows_and_reject_bad_shapes() {
         assert_eq!(
@@ -406,20 +412,20 @@ mod tests {
             noise: 0.5,
         };
         let w = [0.0, 0.0];
-        let a = evaluate(&task, &w, Starts::Plain, 0, 4000, 1, &|_| {}).unwrap();
-        let b = evaluate(&task, &w, Starts::Plain, 0, 4000, 3, &|_| {}).unwrap();
+        let a = evaluate(&task, &w, LINEAR, Starts::Plain, 0, 4000, 1, &|_| {}).unwrap();
+        let b = evaluate(&task, &w, LINEAR, Starts::Plain, 0, 4000, 3, &|_| {}).unwrap();
         assert_eq!(a, b);
         assert!((a.mean + 2.0).abs() < 4.0 * a.stderr, "{a:?}");
         assert!((a.std - 0.5).abs() < 0.05, "{a:?}");
-        let h = evaluate(&task, &w, Starts::HeldOut, 0, 100, 2, &|_| {}).unwrap();
+        let h = evaluate(&task, &w, LINEAR, Starts::HeldOut, 0, 100, 2, &|_| {}).unwrap();
         assert_ne!(
             h.mean,
-            evaluate(&task, &w, Starts::Plain, 0, 100, 2, &|_| {})
+            evaluate(&task, &w, LINEAR, Starts::Plain, 0, 100, 2, &|_| {})
                 .unwrap()
                 .mean
         );
-        assert!(evaluate(&task, &[0.0], Starts::Plain, 0, 10, 1, &|_| {}).is_err());
-        assert!(evaluate(&task, &w, Starts::Plain, 0, 0, 1, &|_| {}).is_err());
+        assert!(evaluate(&task, &[0.0], LINEAR, Starts::Plain, 0, 10, 1, &|_| {}).is_err());
+        assert!(evaluate(&task, &w, LINEAR, Starts::Plain, 0, 0, 1, &|_| {}).is_err());
     }
 
     #[test]

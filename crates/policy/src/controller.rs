@@ -12,6 +12,7 @@
 //! | `tanh-servo` | b_j tanh((W φ)_j / b_j) | A·F |
 //! | `gain-schedule:K` | ((W_0 + Σ_k ψ_k(τ) W_k) φ)_j | A·F·(K + 1) |
 //! | `mlp:H` | (W φ)_j + (V tanh(U φ + c))_j | A·F + H·(F + 1) + A·H |
+//! | `diagonal-servo` | k_j φ_j + d_j φ_{A+j} + c_j φ_{F−1} | 3·A |
 //!
 //! - `tanh-servo` is the linear servo near zero (slope 1) that saturates smoothly at the bound
 //!   instead of being clipped, so gains that would only clip pay less control cost.
@@ -23,9 +24,16 @@
 //!   output V: A × H). W and V start at 0 (the class starts as the zero servo); U starts at a
 //!   fixed, deterministic, non-symmetric value (see [`ControllerClass::initial_mean`]), because a
 //!   hidden layer whose units start equal gets equal gradients and stays symmetric.
+//! - `diagonal-servo` is the joint servo with each joint on its own features: on the joint-servo
+//!   features φ = (q* − q, q̇/10, 1) (F = 2A + 1), action j reads only its joint's position
+//!   error, its joint's velocity and the bias, with gains (k_j, d_j, c_j). It is `linear` with
+//!   the cross-joint gains held at zero: 3A weights instead of A(2A + 1) (6 against 10 on the
+//!   reacher, 21 against 105 on a 7-joint arm), so a batch of a few rollouts spans more of the
+//!   gradient.
 //!
 //! Weight layout (row-major blocks, in this order): `linear`/`tanh-servo`: W;
-//! `gain-schedule:K`: W_0, W_1, …, W_K; `mlp:H`: W, U, c, V.
+//! `gain-schedule:K`: W_0, W_1, …, W_K; `mlp:H`: W, U, c, V; `diagonal-servo`: (k_j, d_j, c_j)
+//! per action j.
 
 use std::fmt;
 use std::str::FromStr;
@@ -47,6 +55,8 @@ pub enum ControllerClass {
     GainSchedule { basis: usize },
     /// a = W φ + V tanh(U φ + c) with `hidden` = H units.
     Mlp { hidden: usize },
+    /// a_j = k_j φ_j + d_j φ_{A+j} + c_j φ_{F−1} on joint-servo features (F = 2A + 1).
+    DiagonalServo,
 }
 
 /// Default number of time bumps of `gain-schedule`.
@@ -56,7 +66,8 @@ pub const DEFAULT_MLP_HIDDEN: usize = 8;
 
 impl ControllerClass {
     /// The names the command line accepts (with the optional `:N`).
-    pub const KNOWN: &'static str = "linear, tanh-servo, gain-schedule[:K], mlp[:H]";
+    pub const KNOWN: &'static str =
+        "linear, tanh-servo, gain-schedule[:K], mlp[:H], diagonal-servo";
 
     /// Number of weights w for `act_dim` actions and `feat_dim` features.
     pub fn n_weights(self, act_dim: usize, feat_dim: usize) -> usize {
@@ -65,10 +76,21 @@ impl ControllerClass {
             ControllerClass::Linear | ControllerClass::TanhServo => af,
             ControllerClass::GainSchedule { basis } => af * (basis + 1),
             ControllerClass::Mlp { hidden } => af + hidden * (feat_dim + 1) + act_dim * hidden,
+            ControllerClass::DiagonalServo => 3 * act_dim,
         }
     }
 
-    /// The weights acting on φ as a plain linear servo W (the first A·F weights of every class).
+    /// The feature count the class needs for `act_dim` actions, if it needs one:
+    /// `diagonal-servo` reads the joint-servo layout, 2A + 1 features.
+    pub fn required_features(self, act_dim: usize) -> Option<usize> {
+        match self {
+            ControllerClass::DiagonalServo => Some(2 * act_dim + 1),
+            _ => None,
+        }
+    }
+
+    /// Whether the class is the plain linear servo a = W φ (every class but `diagonal-servo`
+    /// starts its weights with such a W, see the layout above).
     pub fn is_linear(self) -> bool {
         self == ControllerClass::Linear
     }
@@ -97,6 +119,7 @@ impl ControllerClass {
             ControllerClass::TanhServo => "tanh-servo".into(),
             ControllerClass::GainSchedule { basis } => format!("gain-schedule:{basis}"),
             ControllerClass::Mlp { hidden } => format!("mlp:{hidden}"),
+            ControllerClass::DiagonalServo => "diagonal-servo".into(),
         }
     }
 }
@@ -130,6 +153,7 @@ impl FromStr for ControllerClass {
         match (head, size) {
             ("linear", None) => Ok(ControllerClass::Linear),
             ("tanh-servo", None) => Ok(ControllerClass::TanhServo),
+            ("diagonal-servo", None) => Ok(ControllerClass::DiagonalServo),
             ("gain-schedule", n) => Ok(ControllerClass::GainSchedule {
                 basis: n.unwrap_or(DEFAULT_SCHEDULE_BASIS),
             }),
@@ -167,7 +191,8 @@ pub struct ControlLaw {
 
 impl ControlLaw {
     /// The law of `class` for `act_dim` actions bounded by `bound` (length act_dim, each
-    /// finite and > 0), `feat_dim` features and episodes of `horizon` steps.
+    /// finite and > 0), `feat_dim` features (2·act_dim + 1 for `diagonal-servo`) and episodes of
+    /// `horizon` steps.
     pub fn new(
         class: ControllerClass,
         act_dim: usize,
@@ -185,6 +210,13 @@ impl ControlLaw {
             }
         }
         crate::error::check_len("bound", act_dim, bound.len())?;
+        if let Some(f) = class.required_features(act_dim) {
+            crate::error::check_len(
+                "diagonal-servo's features (joint errors, joint velocities, bias)",
+                f,
+                feat_dim,
+            )?;
+        }
         if let Some(index) = bound.iter().position(|b| !(b.is_finite() && *b > 0.0)) {
             return Err(PolicyError::NonPositiveStd {
                 name: "action bound",
@@ -248,9 +280,16 @@ impl ControlLaw {
         assert_eq!(phi.len(), f, "ControlLaw::act: phi has wrong length");
         assert_eq!(out.len(), a, "ControlLaw::act: out has wrong length");
         let af = a * f;
+        if self.class == ControllerClass::DiagonalServo {
+            for (j, (o, g)) in out.iter_mut().zip(w.chunks_exact(3)).enumerate() {
+                *o = g[0] * phi[j] + g[1] * phi[a + j] + g[2] * phi[f - 1];
+            }
+            return;
+        }
         crate::linear_act(&w[..af], phi, out);
         match self.class {
-            ControllerClass::Linear => {}
+            // diagonal-servo has returned above.
+            ControllerClass::Linear | ControllerClass::DiagonalServo => {}
             ControllerClass::TanhServo => {
                 for (o, b) in out.iter_mut().zip(&self.bound) {
                     *o = b * (*o / b).tanh();
@@ -315,6 +354,7 @@ mod tests {
             ControllerClass::TanhServo,
             ControllerClass::GainSchedule { basis: 4 },
             ControllerClass::Mlp { hidden: 6 },
+            ControllerClass::DiagonalServo,
         ] {
             assert_eq!(c.name().parse::<ControllerClass>().unwrap(), c);
             let json = serde_json::to_string(&c).unwrap();
@@ -327,7 +367,7 @@ mod tests {
                 basis: DEFAULT_SCHEDULE_BASIS
             }
         );
-        for bad in ["mlp:0", "mlp:x", "linear:2", "rbf", ""] {
+        for bad in ["mlp:0", "mlp:x", "linear:2", "diagonal-servo:2", "rbf", ""] {
             let e = bad.parse::<ControllerClass>().unwrap_err().to_string();
             assert!(!e.is_empty(), "{bad}");
         }
@@ -351,10 +391,13 @@ mod tests {
             ControllerClass::Mlp { hidden: 8 }.n_weights(A, F),
             10 + 48 + 16
         );
+        assert_eq!(ControllerClass::DiagonalServo.n_weights(A, F), 6);
+        assert_eq!(ControllerClass::DiagonalServo.n_weights(7, 15), 21);
         for c in [
             ControllerClass::Linear,
             ControllerClass::GainSchedule { basis: 2 },
             ControllerClass::Mlp { hidden: 3 },
+            ControllerClass::DiagonalServo,
         ] {
             assert_eq!(c.initial_mean(A, F).len(), c.n_weights(A, F));
         }
@@ -369,6 +412,46 @@ mod tests {
             ControlLaw::new(ControllerClass::TanhServo, A, F, T, &[1.0, 0.0]),
             Err(PolicyError::NonPositiveStd { index: 1, .. })
         ));
+        // diagonal-servo reads 2A + 1 features: 5 for two actions, not 4 or 6.
+        for f in [4, 6] {
+            assert!(matches!(
+                ControlLaw::new(ControllerClass::DiagonalServo, A, f, T, &[1.0, 1.0]),
+                Err(PolicyError::LengthMismatch { expected: 5, got, .. }) if got == f
+            ));
+        }
+        assert!(ControlLaw::new(ControllerClass::DiagonalServo, A, F, T, &[1.0, 1.0]).is_ok());
+    }
+
+    /// diagonal-servo is the linear servo whose W holds each action's gains on its own joint's
+    /// error and velocity and on the bias, and zeros across joints.
+    #[test]
+    fn diagonal_servo_is_the_linear_servo_without_cross_joint_gains() {
+        for (a, seed) in [(2usize, 21u64), (7, 22)] {
+            let f = 2 * a + 1;
+            let c = ControllerClass::DiagonalServo;
+            let w = random(c.n_weights(a, f), seed, 1.0);
+            let mut full = vec![0.0; a * f];
+            for j in 0..a {
+                full[j * f + j] = w[3 * j];
+                full[j * f + a + j] = w[3 * j + 1];
+                full[j * f + f - 1] = w[3 * j + 2];
+            }
+            let l = ControlLaw::new(c, a, f, T, &vec![1.0; a]).unwrap();
+            for t in [0, T - 1] {
+                let phi = random(f, seed + 10 + t as u64, 1.0);
+                let (mut want, mut got) = (vec![0.0; a], vec![0.0; a]);
+                linear_act(&full, &phi, &mut want);
+                l.act(&w, &phi, t, &mut got);
+                assert_close(&got, &want, 1e-14, "diagonal servo");
+            }
+            // Each action moves with its own joint's features only.
+            let mut phi = vec![0.0; f];
+            phi[a - 1] = 1.0;
+            let mut out = vec![0.0; a];
+            l.act(&w, &phi, 0, &mut out);
+            assert_eq!(out[a - 1], w[3 * (a - 1)]);
+            assert!(out[..a - 1].iter().all(|o| *o == 0.0), "{out:?}");
+        }
     }
 
     #[test]

@@ -187,9 +187,24 @@ pub fn check_controller(
     model: &str,
 ) -> Result<(), TrainError> {
     use policy::ControllerClass as C;
+    if let Some(needed) = class.required_features(action_dim) {
+        if needed != feature_dim {
+            return Err(TrainError::invalid(
+                "--policy",
+                class.name(),
+                format!(
+                    "it reads each action's own error and velocity features and a bias, \
+                     2A + 1 = {needed} features for {action_dim} actions, and on {model} there \
+                     are {feature_dim}: it needs joint-servo or jacobian-transpose features \
+                     (the reacher and the arms)"
+                ),
+            ));
+        }
+    }
     // The count of ControllerClass::n_weights, without overflow.
     let af = action_dim.checked_mul(feature_dim);
     let d = match class {
+        C::DiagonalServo => action_dim.checked_mul(3),
         C::Linear | C::TanhServo => af,
         C::GainSchedule { basis } => af.and_then(|af| af.checked_mul(basis.checked_add(1)?)),
         C::Mlp { hidden } => (|| {
@@ -267,5 +282,31 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("--threads"));
+    }
+
+    #[test]
+    fn a_controller_is_refused_by_the_flag_that_sized_it() {
+        use policy::ControllerClass as C;
+        // The pendulum's one action on its 5 raw features: no joint-servo layout.
+        let e = check_controller(C::DiagonalServo, 1, 5, "pendulum.xml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--policy") && e.contains("diagonal-servo") && e.contains("pendulum.xml"),
+            "{e}"
+        );
+        check_controller(C::DiagonalServo, 7, 15, "arm7").unwrap();
+        check_controller(C::Linear, 7, 15, "arm7").unwrap();
+        let big = check_controller(C::Linear, 1000, 1000, "big.xml")
+            .unwrap_err()
+            .to_string();
+        assert!(big.contains("--model") && big.contains("big.xml"), "{big}");
+        let mlp = check_controller(C::Mlp { hidden: 100_000 }, 2, 5, "r")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            mlp.contains("--policy") && mlp.contains("mlp:100000"),
+            "{mlp}"
+        );
     }
 }

@@ -13,6 +13,23 @@ use crate::tasks;
 /// default `--shared-starts` gives way to them.
 const OTHER_STARTS: &[&str] = &["stratified_starts", "paired_starts", "start_kernel"];
 
+/// Why a task's default controller class gives way to the linear servo under the flags
+/// given, if it does: `diagonal-servo` needs parameter exploration, per-joint features and no
+/// feature normaliser (which folds into linear weights only).
+fn linear_instead(
+    leaves: &std::collections::BTreeMap<String, serde_json::Value>,
+    flags: &serde_json::Map<String, serde_json::Value>,
+    features: &str,
+) -> bool {
+    let class = leaves.get("policy").and_then(|v| v.as_str());
+    if flags.contains_key("policy") || class != Some("diagonal-servo") {
+        return false;
+    }
+    let exploration = leaves.get("exploration").and_then(|v| v.as_str());
+    let normalised = flags.get("normalise_features").and_then(|v| v.as_bool());
+    exploration == Some("action") || features == "raw-bias" || normalised == Some(true)
+}
+
 /// Any of `keys` is among the flags given.
 fn any_given(flags: &serde_json::Map<String, serde_json::Value>, keys: &[&str]) -> bool {
     keys.iter().any(|k| flags.contains_key(*k))
@@ -66,15 +83,21 @@ impl TrainConfig {
         })
     }
 
-    /// The defaults that depend on the flags, laid under them: a task's default feature
-    /// normaliser gives way to a flag that excludes it, and its default shared starts to a flag
-    /// that chooses the starts another way ([`OTHER_STARTS`]), then a fine bar's defaults
-    /// ([`TrainConfig::apply_fine_bar`]). Returns the names of the settings it changed.
+    /// The defaults that depend on the flags, laid under them: a task's default controller
+    /// class gives way to the linear servo where a flag excludes it (action exploration, raw
+    /// features, the feature normaliser), its default feature normaliser to a flag that
+    /// excludes it, and its default shared starts to a flag that chooses the starts another
+    /// way ([`OTHER_STARTS`]), then a fine bar's defaults ([`TrainConfig::apply_fine_bar`]).
+    /// Returns the names of the settings it changed.
     pub fn apply_flag_dependent_defaults(
         &mut self,
         flags: &serde_json::Map<String, serde_json::Value>,
     ) -> Result<Vec<String>, TrainError> {
         let mut changed = Vec::new();
+        if linear_instead(&self.leaves(), flags, &self.task.features) {
+            self.set("policy", policy::ControllerClass::Linear)?;
+            changed.push("policy".to_string());
+        }
         let reuse = self
             .leaves()
             .get("reuse")

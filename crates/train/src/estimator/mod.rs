@@ -149,7 +149,9 @@ pub struct BatchArgs {
     /// (a = Wφ + σ ⊙ ε per step; off-bpg, bpg, mc) [default: parameter].
     #[arg(long, value_name = "parameter|action")]
     pub exploration: Option<Exploration>,
-    /// Controller class on the features: linear (a = W φ), tanh-servo (b·tanh(W φ / b)),
+    /// Controller class on the features: linear (a = W φ), diagonal-servo (each joint's
+    /// action from its own error, its own velocity and a bias: 3 weights per joint, on
+    /// joint-servo or jacobian-transpose features), tanh-servo (b·tanh(W φ / b)),
     /// gain-schedule:K (servo gains scheduled by K RBFs in time, ProMP-style), mlp:H (servo
     /// plus a tanh layer of H units); all but linear need parameter exploration (ars is
     /// linear) [default: linear].

@@ -227,7 +227,11 @@ fn check_estimator(
     task: &dyn Task,
 ) -> Result<(), String> {
     let dims = StateDims {
-        n_weights: task.action_dim() * task.feature_dim(),
+        n_weights: config
+            .method
+            .get()
+            .policy()
+            .n_weights(task.action_dim(), task.feature_dim()),
         feature_dim: task.feature_dim(),
         horizon: task.horizon(),
     };

@@ -24,6 +24,7 @@
 //! checkpointed; this is written on nalgebra, which the crate already uses.
 
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
+use policy::ControllerClass;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
@@ -60,15 +61,21 @@ pub struct CmaEsSettings {
     /// in configs written before it existed: off).
     #[serde(default)]
     pub normalise_features: bool,
+    /// Class of the candidates (`--policy`; absent in configs written before cma-es had one:
+    /// linear).
+    #[serde(default)]
+    pub policy: ControllerClass,
 }
 
 impl CmaEsSettings {
-    /// The defaults of `cma-es` on a task: σ₀ the task's initial exploration std, the default λ.
+    /// The defaults of `cma-es` on a task: σ₀ the task's initial exploration std, the default λ,
+    /// the task's controller class.
     pub fn defaults(d: &EnvDefaults) -> Self {
         CmaEsSettings {
             cma_sigma: d.init_std,
             cma_population: 0,
             normalise_features: false,
+            policy: d.policy,
         }
     }
 }
@@ -92,6 +99,9 @@ impl MethodConfig for CmaEsSettings {
     fn normalises_features(&self) -> bool {
         self.normalise_features
     }
+    fn policy(&self) -> ControllerClass {
+        self.policy
+    }
     /// λ: a generation is not cut short. With the default population λ is not known here, and
     /// a last generation of the budget smaller than λ (at least 2) updates as a generation of
     /// that many candidates.
@@ -103,6 +113,13 @@ impl MethodConfig for CmaEsSettings {
     }
     fn validate(&self) -> Result<(), TrainError> {
         bounds::positive("--cma-sigma", self.cma_sigma, MAX_SCALE)?;
+        if self.normalise_features && !self.policy.is_linear() {
+            return Err(TrainError::invalid(
+                "--normalise-features",
+                format!("with --policy {}", self.policy),
+                "the normaliser folds into linear controllers only",
+            ));
+        }
         if self.cma_population == 1 {
             return Err(TrainError::invalid(
                 "--cma-population",

@@ -108,7 +108,8 @@ fn off_bpg_se_trains_with_its_defaults_and_resumes_after_sigint_bit_identically(
             .as_array()
             .unwrap()
             .len(),
-        10
+        6,
+        "one length-scale per weight of the reacher's diagonal servo"
     );
     assert_eq!(
         ckpt["state"]["estimator"]["memory"]["entries"]

@@ -980,8 +980,8 @@ fn out_of_range_flags_are_refused_up_front_naming_the_flag() {
     ];
     // an arm of 204 joints on its tip chain (34 nested bodies of 6 hinges each: MuJoCo allows
     // at most 6 degrees of freedom per body, and its XML reader limits nesting; no contacts, so
-    // that targets are reachable), and controllers of 10⁵–10⁶ weights: refused before anything is
-    // written, naming the flag and the memory
+    // that targets are reachable), and controllers of 10⁵–10⁶ weights (its linear servo; the
+    // diagonal one has 612): refused before anything is written, naming the flag and the memory
     let arm = scratch("bounds-arm.xml");
     let mut xml = String::from("<mujoco><option timestep=\"0.01\"/><worldbody>");
     for b in 0..34 {
@@ -1007,7 +1007,9 @@ fn out_of_range_flags_are_refused_up_front_naming_the_flag() {
     let a = arm.to_str().unwrap();
     let model_cases: [(&[&str], &[&str]); 6] = [
         (
-            &["train", "--env", "reach", "--model", a, "--out", o],
+            &[
+                "train", "--env", "reach", "--model", a, "--policy", "linear", "--out", o,
+            ],
             &["--model", "204 actions", "GiB"],
         ),
         (

@@ -562,11 +562,11 @@ fn the_reacher_s_fine_bar_shares_starts_by_default_and_each_flag_still_wins() {
             "{flags:?}: {config}"
         );
     }
-    // bpg's KL bound: its own at the default bar, the task's near −3.75, a flag's anywhere.
+    // bpg's KL bound: its own at the default bar, the fine bar's near −3.75, a flag's anywhere.
     let cases: [(&[&str], f64); 3] = [
         (&[], 0.3),
-        (&["--threshold", "-3.75"], 0.1),
-        (&["--threshold", "-3.75", "--kl", "0.2"], 0.2),
+        (&["--threshold", "-3.75"], 0.2),
+        (&["--threshold", "-3.75", "--kl", "0.15"], 0.15),
     ];
     for (i, (flags, kl)) in cases.into_iter().enumerate() {
         let config = config_of(&format!("fine-bar-bpg-{i}"), "bpg", flags);

@@ -314,9 +314,9 @@ mod tests {
         };
         let kl = |env, m| leaf(env, m, "kl");
         for (env, m, want) in [
-            ("arm7", Method::OffBpg, 0.3),
-            ("arm7", Method::Bpg, 0.5),
-            ("arm7", Method::Mc, 0.3),
+            ("arm7", Method::OffBpg, 0.7),
+            ("arm7", Method::Bpg, 0.7),
+            ("arm7", Method::Mc, 0.7),
             ("pendulum", Method::OffBpgSe, 1.0),
             ("pendulum", Method::Bpg, 0.7),
             ("pendulum", Method::OffBpg, 0.5),
@@ -326,14 +326,14 @@ mod tests {
         assert_eq!(leaf("pendulum", Method::OffBpg, "trust_region"), Some(0.75));
         assert_eq!(leaf("reacher", Method::OffBpg, "trust_region"), Some(1.0));
         for (env, m, want) in [
-            ("reacher", Method::OffBpg, 0.1),
+            ("reacher", Method::OffBpg, 0.3),
             ("reacher", Method::Bpg, 0.3),
             ("reacher", Method::OffBpgSe, 0.05),
             ("pendulum", Method::OffBpg, 2.0),
             ("pendulum", Method::Bpg, 0.5),
             ("pendulum", Method::Mc, 1.0),
-            ("arm7", Method::OffBpg, 1.5),
-            ("arm7", Method::Bpg, 1.0),
+            ("arm7", Method::OffBpg, 2.0),
+            ("arm7", Method::Bpg, 2.0),
             ("arm7", Method::Mc, 1.0),
             ("arm7", Method::OffBpgSe, 0.1),
             ("reach", Method::OffBpg, 1.0),
@@ -352,24 +352,24 @@ mod tests {
             c.run.shared_starts && radii(&c) == Some(true),
             "{changed:?}"
         );
-        assert_eq!(changed, ["shared_starts", "random_radii"]);
-        // bpg has no radii to set, and its KL bound of the default bar goes back to 0.1
+        assert_eq!(changed, ["shared_starts", "random_radii", "kl"]);
+        // bpg has no radii to set, and its KL bound of the default bar, 0.3, becomes 0.2
         let kl = |c: &TrainConfig| c.leaves().get("kl").and_then(Value::as_f64);
         assert_eq!(kl(&at("reacher", Method::Bpg, json!({})).0), Some(0.3));
         let (c, changed) = at("reacher", Method::Bpg, json!({"threshold": -4.0}));
-        assert!(c.run.shared_starts && radii(&c).is_none() && kl(&c) == Some(0.1));
+        assert!(c.run.shared_starts && radii(&c).is_none() && kl(&c) == Some(0.2));
         assert_eq!(changed, ["shared_starts", "kl"]);
         let (c, changed) = at(
             "reacher",
             Method::Bpg,
-            json!({"threshold": -4.0, "kl": 0.2}),
+            json!({"threshold": -4.0, "kl": 0.15}),
         );
         assert!(
-            kl(&c) == Some(0.2) && changed == ["shared_starts"],
+            kl(&c) == Some(0.15) && changed == ["shared_starts"],
             "{changed:?}"
         );
         let (c, _) = at("reacher", Method::OffBpg, json!({"threshold": -4.0}));
-        assert_eq!(kl(&c), Some(0.1));
+        assert_eq!(kl(&c), Some(0.2));
         // below the cut, without a threshold, or on a task without a fine bar: nothing
         for (env, flags) in [
             ("reacher", json!({"threshold": -5.0})),
@@ -403,13 +403,13 @@ mod tests {
             Method::OffBpg,
             json!({"threshold": -3.75, "bq_model": 2, "start_kernel": 1.0}),
         );
-        assert!(!c.run.shared_starts && changed == ["random_radii"]);
+        assert!(!c.run.shared_starts && changed == ["random_radii", "kl"]);
         let (c, changed) = at(
             "reacher",
             Method::OffBpg,
             json!({"threshold": -3.75, "pick_shape": "three-level"}),
         );
-        assert!(radii(&c) == Some(false) && changed == ["shared_starts"]);
+        assert!(radii(&c) == Some(false) && changed == ["shared_starts", "kl"]);
     }
 
     #[test]
@@ -450,10 +450,10 @@ mod tests {
         for m in [Method::OffBpgSe, Method::Ars] {
             assert!(!shared(&at("arm7", m, json!({})).0), "{m:?}");
         }
-        // arm7's batches: 7 for off-bpg, 10 for bpg, the task's 5 for mc
+        // arm7's batches: 7 for off-bpg and bpg, the task's 5 for mc
         let samples = |env, m| at(env, m, json!({})).0.leaves()["samples"].clone();
         assert_eq!(samples("arm7", Method::OffBpg), json!(7));
-        assert_eq!(samples("arm7", Method::Bpg), json!(10));
+        assert_eq!(samples("arm7", Method::Bpg), json!(7));
         assert_eq!(samples("arm7", Method::Mc), json!(5));
         // a user's arm: the methods arm7 shares starts for share them (off-bpg-se and ars
         // are not measured there), and off-bpg's batches are 7
@@ -468,6 +468,49 @@ mod tests {
         }
         assert_eq!(samples("reach", Method::OffBpg), json!(7));
         assert_eq!(samples("reach", Method::Bpg), json!(5));
+    }
+
+    #[test]
+    fn the_reacher_and_arm7_take_the_diagonal_servo_and_give_way_to_flags_that_exclude_it() {
+        let class = |c: &TrainConfig| {
+            c.leaves()
+                .get("policy")
+                .and_then(Value::as_str)
+                .map(str::to_string)
+        };
+        let diag = Some("diagonal-servo".to_string());
+        let linear = Some("linear".to_string());
+        for env in ["reacher", "arm7"] {
+            for m in [Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs] {
+                let (c, changed) = at(env, m, json!({}));
+                assert!(class(&c) == diag && changed.is_empty(), "{env} {m:?}");
+            }
+            for flags in [
+                json!({"exploration": "action"}),
+                json!({"features": "raw-bias"}),
+                json!({"normalise_features": true}),
+            ] {
+                let (c, changed) = at(env, Method::Bpg, flags.clone());
+                assert!(
+                    class(&c) == linear && changed == ["policy"],
+                    "{env} {flags}"
+                );
+            }
+            // a class given is kept: with action exploration it is refused by name
+            let flags = json!({"policy": "diagonal-servo", "exploration": "action"});
+            let flags = flags.as_object().unwrap();
+            let mut c = TrainConfig::defaults(env, Method::Bpg).unwrap();
+            c.overlay(flags, true).unwrap();
+            assert!(c.apply_flag_dependent_defaults(flags).unwrap().is_empty());
+            let err = c.validate().unwrap_err().to_string();
+            assert!(err.contains("--policy"), "{err}");
+        }
+        // a user's arm keeps the linear servo (the diagonal one is not measured there yet)
+        for env in ["pendulum", "reach"] {
+            assert_eq!(class(&at(env, Method::OffBpg, json!({})).0), linear);
+        }
+        // ars is linear and has no class to choose
+        assert_eq!(class(&at("reacher", Method::Ars, json!({})).0), None);
     }
 
     #[test]

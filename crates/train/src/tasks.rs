@@ -78,7 +78,7 @@ pub static TASKS: [TaskSpec; 4] = [
         name: "reacher",
         features: "joint-servo",
         defaults: EnvDefaults {
-            policy: policy::ControllerClass::Linear,
+            policy: policy::ControllerClass::DiagonalServo,
             samples: 5,
             budget: 2000,
             threshold: -6.0,
@@ -96,12 +96,18 @@ pub static TASKS: [TaskSpec; 4] = [
             ars_top: 4,
             trust_region: 1.0,
         },
+        // The diagonal servo: 6 weights against the linear servo's 10 (tuning seeds 10–39,
+        // medians): off-bpg 30 against 60 (fewer rollouts on 27 seeds, more on 3), bpg 45
+        // against 80 (20 / 10). With it off-bpg takes a KL bound of 0.3: 25 against 30 (15 /
+        // 5; 0.05 gave 40); for bpg 0.6 is a draw (42.5, 11 / 12) and 0.1 slower (50).
+        // The figures below are the linear servo's.
         // off-bpg-se: a KL bound of 0.05 per update (0.1 reaches -6 about as fast on seeds
         // 0-9 but is slower on seeds 10-19 and random-walks more on the plateau).
         // bpg: a KL bound of 0.3 (tuning seeds 10–39: median 80 against 97.5 at 0.1; 40–69:
         // 85 against 87.5; 0.5 gave 80 and 90).
         tune: |m| match m {
             MethodSettings::OffBpgSe(s) => s.update.kl = 0.05,
+            MethodSettings::OffBpg(s) => s.update.kl = 0.3,
             MethodSettings::Bpg(s) => s.update.kl = 0.3,
             _ => {}
         },
@@ -112,14 +118,19 @@ pub static TASKS: [TaskSpec; 4] = [
         // 10–39, 0.2 reached the bar on 2 of 4 seeds). The cut holds from both sides on tuning
         // seeds 10–39: at −5.5 the −6 settings need 85 (off-bpg) and 127.5 (bpg) against 130
         // and 155 with these, at −4.5 these need 212.5 and 217.5 against 10/30 reached and 310.
+        // With the diagonal servo (tuning seeds 10–39) off-bpg needs 330 (28/30) against the
+        // linear servo's 470 (fewer on 19 seeds, more on 11) and takes a KL bound of 0.2
+        // there: 342.5 (fewer on 16 seeds, more on 11 than at 0.1; 0.05 gave 425); without
+        // random radii it reaches the bar on 1 of 30 seeds. bpg needs 427.5 against 567.5 (23 /
+        // 7) and takes 0.2 too: 362.5 (fewer on 20 seeds, more on 9 than at 0.1).
         fine_bar: Some(FineBar {
             above: -5.0,
             shared_starts: true,
             random_radii: true,
-            tune: |m| {
-                if let MethodSettings::Bpg(s) = m {
-                    s.update.kl = 0.1;
-                }
+            tune: |m| match m {
+                MethodSettings::OffBpg(s) => s.update.kl = 0.2,
+                MethodSettings::Bpg(s) => s.update.kl = 0.2,
+                _ => {}
             },
         }),
         shared_starts: &[],
@@ -191,10 +202,23 @@ pub static TASKS: [TaskSpec; 4] = [
     // fewer rollouts on 21 seeds and more on 7; 0.2 and 0.7 are slower on seeds 10–29). For
     // off-bpg 0.5 is a draw (300 against 315, fewer on 13 seeds and more on 15), so it keeps
     // the task's 0.3.
+    // The figures above are the linear servo's (105 weights). With the diagonal servo (21
+    // weights; tuning seeds 10–39, medians, shared starts) off-bpg needs 119 against 185.5
+    // (fewer rollouts on 26 seeds, more on 4) at the settings above, and takes a KL bound of
+    // 2 and an initial std of 0.7: 77 (against 0.5 and 3: 77, fewer on 13 seeds and more on
+    // 8; 0.3 and 3: 98; 0.7 and 4: 80.5; batches of 5 or 10 were slower). bpg needs 150
+    // against 260 (26 / 4) and takes batches of 7, a KL bound of 2 and an initial std of 0.7:
+    // 105 (an initial std of 1 was a draw, 98, fewer on 12 seeds and more on 11; batches of 5
+    // 130, of 10 110). mc with the mirrored orthogonal design needs 135 against 267.5 (27 /
+    // 2) and takes an initial std of 0.7: 95 (against 0.5: 107.5, fewer on 15 seeds and more
+    // on 7; a KL bound of 2 with either was a draw, batches of 7 slower). cma-es needs 169
+    // against 323 (25 / 5) and takes σ₀ 0.5: 149.5 (28 / 2 against the linear servo; 0.7
+    // gave 169, 1 195).
     TaskSpec {
         name: "arm7",
         features: "joint-servo",
         defaults: EnvDefaults {
+            policy: policy::ControllerClass::DiagonalServo,
             kl: 1.0,
             ..reach_defaults(ARM7_THRESHOLD)
         },
@@ -202,12 +226,16 @@ pub static TASKS: [TaskSpec; 4] = [
             MethodSettings::OffBpgSe(s) => s.update.kl = 0.1,
             MethodSettings::OffBpg(s) => {
                 s.batch.samples = 7;
-                s.update.kl = 1.5;
+                s.update.kl = 2.0;
+                s.update.init_std = 0.7;
             }
             MethodSettings::Bpg(s) => {
-                s.update.init_std = 0.5;
-                s.batch.samples = 10;
+                s.batch.samples = 7;
+                s.update.kl = 2.0;
+                s.update.init_std = 0.7;
             }
+            MethodSettings::Mc(s) => s.update.init_std = 0.7,
+            MethodSettings::CmaEs(s) => s.cma_sigma = 0.5,
             _ => {}
         },
         fine_bar: None,

@@ -80,7 +80,7 @@ fn batch_estimate(
                     start_seed: start
                         .unwrap_or_else(|| stream_seed(seed, Purpose::Start, i as u64)),
                     weights: q.weights.clone(),
-                    class: Default::default(),
+                    class: p.class,
                     noise: None,
                     record: false,
                 })

@@ -317,6 +317,8 @@ mod tests {
             ("arm7", Method::OffBpg, 0.7),
             ("arm7", Method::Bpg, 0.7),
             ("arm7", Method::Mc, 0.7),
+            ("reach", Method::OffBpg, 0.7),
+            ("reach", Method::Bpg, 0.3),
             ("pendulum", Method::OffBpgSe, 1.0),
             ("pendulum", Method::Bpg, 0.7),
             ("pendulum", Method::OffBpg, 0.5),
@@ -336,7 +338,7 @@ mod tests {
             ("arm7", Method::Bpg, 2.0),
             ("arm7", Method::Mc, 1.0),
             ("arm7", Method::OffBpgSe, 0.1),
-            ("reach", Method::OffBpg, 1.0),
+            ("reach", Method::OffBpg, 2.0),
             ("reach", Method::Bpg, 1.0),
             ("reach", Method::Mc, 1.0),
             ("reach", Method::OffBpgSe, 0.3),
@@ -471,7 +473,7 @@ mod tests {
     }
 
     #[test]
-    fn the_reacher_and_arm7_take_the_diagonal_servo_and_give_way_to_flags_that_exclude_it() {
+    fn the_reacher_and_the_arms_take_the_diagonal_servo_and_give_way_to_flags_that_exclude_it() {
         let class = |c: &TrainConfig| {
             c.leaves()
                 .get("policy")
@@ -480,7 +482,7 @@ mod tests {
         };
         let diag = Some("diagonal-servo".to_string());
         let linear = Some("linear".to_string());
-        for env in ["reacher", "arm7"] {
+        for env in ["reacher", "arm7", "reach"] {
             for m in [Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs] {
                 let (c, changed) = at(env, m, json!({}));
                 assert!(class(&c) == diag && changed.is_empty(), "{env} {m:?}");
@@ -505,10 +507,7 @@ mod tests {
             let err = c.validate().unwrap_err().to_string();
             assert!(err.contains("--policy"), "{err}");
         }
-        // a user's arm keeps the linear servo (the diagonal one is not measured there yet)
-        for env in ["pendulum", "reach"] {
-            assert_eq!(class(&at(env, Method::OffBpg, json!({})).0), linear);
-        }
+        assert_eq!(class(&at("pendulum", Method::OffBpg, json!({})).0), linear);
         // ars is linear and has no class to choose
         assert_eq!(class(&at("reacher", Method::Ars, json!({})).0), None);
     }

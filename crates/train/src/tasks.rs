@@ -260,13 +260,15 @@ pub static TASKS: [TaskSpec; 4] = [
         name: "reach",
         features: "joint-servo",
         defaults: EnvDefaults {
+            policy: policy::ControllerClass::DiagonalServo,
             kl: 0.3,
             ..reach_defaults(0.0)
         },
         tune: |m| match m {
             MethodSettings::OffBpg(s) => {
                 s.batch.samples = 7;
-                s.update.kl = 1.0;
+                s.update.kl = 2.0;
+                s.update.init_std = 0.7;
             }
             MethodSettings::Bpg(s) => s.update.kl = 1.0,
             MethodSettings::Mc(s) => s.update.kl = 1.0,
@@ -284,6 +286,13 @@ pub static TASKS: [TaskSpec; 4] = [
         // / 112 against 976 (14/20) / 6/20 reached / 140, and mc's mirrored orthogonal design
         // with shared starts and KL 1 340 / 207.5 / 90 against 750 / 370 / 167.5 (425 / 265 /
         // 137.5 with shared starts at KL 0.3).
+        // Those figures are the linear servo's. With the diagonal servo (tuning seeds 10–29,
+        // torque / servo / gripper arm) off-bpg needs 101.5 / 77 / 49 against 283.5 / 185.5 /
+        // 94.5 (fewer rollouts on 20 / 17 / 15 seeds, more on 0 / 3 / 2) and takes arm7's KL
+        // bound of 2 and initial std of 0.7: 87.5 / 70 / 35 (fewer on 11 / 9 / 14 seeds, more
+        // on 7 / 7 / 4). bpg needs 162.5 (19/20) / 100 / 70 against 447.5 / 275 / 110 and keeps
+        // its settings (arm7's gave 147 / 115.5 / 59.5, more rollouts on 9 / 12 / 7 seeds and
+        // fewer on 11 / 8 / 12).
         shared_starts: ARMS_SHARE_STARTS,
     },
 ];

@@ -302,8 +302,13 @@ mod tests {
         (c, changed)
     }
 
+    /// The value of the configuration's leaf `key`, if it has one.
+    fn leaf(c: &TrainConfig, key: &str) -> Option<Value> {
+        c.leaves().get(key).cloned()
+    }
+
     fn radii(c: &TrainConfig) -> Option<bool> {
-        c.leaves().get("random_radii").and_then(Value::as_bool)
+        leaf(c, "random_radii")?.as_bool()
     }
 
     #[test]
@@ -474,14 +479,9 @@ mod tests {
 
     #[test]
     fn the_reacher_and_the_arms_take_the_diagonal_servo_and_give_way_to_flags_that_exclude_it() {
-        let class = |c: &TrainConfig| {
-            c.leaves()
-                .get("policy")
-                .and_then(Value::as_str)
-                .map(str::to_string)
-        };
-        let diag = Some("diagonal-servo".to_string());
-        let linear = Some("linear".to_string());
+        let class = |c: &TrainConfig| leaf(c, "policy");
+        let diag = Some(json!("diagonal-servo"));
+        let linear = Some(json!("linear"));
         for env in ["reacher", "arm7", "reach"] {
             for m in [Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs] {
                 let (c, changed) = at(env, m, json!({}));
@@ -514,11 +514,7 @@ mod tests {
 
     #[test]
     fn the_pendulums_feature_normaliser_gives_way_to_flags_that_exclude_it() {
-        let norm = |c: &TrainConfig| {
-            c.leaves()
-                .get("normalise_features")
-                .and_then(Value::as_bool)
-        };
+        let norm = |c: &TrainConfig| leaf(c, "normalise_features")?.as_bool();
         for m in [Method::OffBpg, Method::Bpg, Method::Mc] {
             let (c, changed) = at("pendulum", m, json!({}));
             assert!(norm(&c) == Some(true) && changed.is_empty(), "{m:?}");

@@ -131,15 +131,17 @@ pub struct UpdateArgs {
     #[arg(long, value_name = "RULE")]
     pub update: Option<UpdateRule>,
     /// KL bound δ of the natural step [default: per task and method: pendulum 1 (off-bpg 2,
-    /// bpg 0.5), reacher 0.1 (bpg 0.3 at thresholds up to −5, off-bpg-se 0.05), arm7 1
-    /// (off-bpg 1.5, off-bpg-se 0.1), reach 0.3 (off-bpg, bpg and mc 1)].
+    /// bpg 0.5), reacher 0.1 (off-bpg and bpg 0.3 at thresholds up to −5 and 0.2 above,
+    /// off-bpg-se 0.05), arm7 1 (off-bpg and bpg 2, off-bpg-se 0.1), reach 0.3 (off-bpg 2,
+    /// bpg and mc 1)].
     #[arg(long, value_name = "NATS")]
     pub kl: Option<f64>,
     /// Step size α of the plain step [default: per task].
     #[arg(long, value_name = "ALPHA")]
     pub step_size: Option<f64>,
     /// Initial exploration std (s or σ) [default: per task and method: pendulum 0.5
-    /// (bpg 0.7, off-bpg-se 1), reacher 0.3, arm7 0.3 (bpg 0.5), reach 0.3].
+    /// (bpg 0.7, off-bpg-se 1), reacher 0.3, arm7 0.3 (off-bpg, bpg and mc 0.7), reach 0.3
+    /// (off-bpg 0.7)].
     #[arg(long, value_name = "STD")]
     pub init_std: Option<f64>,
     /// Floor of every exploration std [default: 0.001].

@@ -138,7 +138,7 @@ impl MethodConfig for CmaEsSettings {
 #[derive(Debug, Clone, Default, clap::Args, Serialize)]
 #[command(next_help_heading = "CMA-ES")]
 pub struct CmaEsArgs {
-    /// CMA-ES: initial step size σ₀ (C₀ = I) [default: the task's --init-std].
+    /// CMA-ES: initial step size σ₀ (C₀ = I) [default: the task's --init-std; arm7 0.5].
     #[arg(long, value_name = "SIGMA")]
     pub cma_sigma: Option<f64>,
     /// CMA-ES: candidates per generation λ, one rollout each (0: 4 + ⌊3 ln n⌋ for n weights)

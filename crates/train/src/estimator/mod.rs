@@ -142,7 +142,7 @@ impl BatchSettings {
 #[command(next_help_heading = "Batch")]
 pub struct BatchArgs {
     /// Rollouts per policy update, M (off-bpg, bpg, mc, off-bpg-se) [default: per task and
-    /// method, 5; on arm7 off-bpg 7 and bpg 10, on a user's arm (reach) off-bpg 7].
+    /// method, 5; on arm7 off-bpg and bpg 7, on a user's arm (reach) off-bpg 7].
     #[arg(long, value_name = "M")]
     pub samples: Option<usize>,
     /// Where exploration noise enters: parameter (w ~ N(m, s²) per episode) or action
@@ -154,7 +154,7 @@ pub struct BatchArgs {
     /// joint-servo or jacobian-transpose features), tanh-servo (b·tanh(W φ / b)),
     /// gain-schedule:K (servo gains scheduled by K RBFs in time, ProMP-style), mlp:H (servo
     /// plus a tanh layer of H units); all but linear need parameter exploration (ars is
-    /// linear) [default: linear].
+    /// linear) [default: diagonal-servo on the reacher and the arms, linear on the pendulum].
     #[arg(long, value_name = "CLASS")]
     pub policy: Option<ControllerClass>,
     /// Run each batch as mirrored pairs ε, −ε, both of a pair from one start state and each

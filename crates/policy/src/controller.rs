@@ -69,14 +69,24 @@ impl ControllerClass {
     pub const KNOWN: &'static str =
         "linear, tanh-servo, gain-schedule[:K], mlp[:H], diagonal-servo";
 
-    /// Number of weights w for `act_dim` actions and `feat_dim` features.
+    /// Number of weights w for `act_dim` actions and `feat_dim` features, `usize::MAX` where
+    /// the count overflows (no weight vector has that length, so a length check against it
+    /// fails; [`ControllerClass::checked_n_weights`] tells the two apart).
     pub fn n_weights(self, act_dim: usize, feat_dim: usize) -> usize {
-        let af = act_dim * feat_dim;
+        self.checked_n_weights(act_dim, feat_dim)
+            .unwrap_or(usize::MAX)
+    }
+
+    /// [`ControllerClass::n_weights`], or None where the count overflows `usize`.
+    pub fn checked_n_weights(self, act_dim: usize, feat_dim: usize) -> Option<usize> {
+        let af = act_dim.checked_mul(feat_dim)?;
         match self {
-            ControllerClass::Linear | ControllerClass::TanhServo => af,
-            ControllerClass::GainSchedule { basis } => af * (basis + 1),
-            ControllerClass::Mlp { hidden } => af + hidden * (feat_dim + 1) + act_dim * hidden,
-            ControllerClass::DiagonalServo => 3 * act_dim,
+            ControllerClass::Linear | ControllerClass::TanhServo => Some(af),
+            ControllerClass::GainSchedule { basis } => af.checked_mul(basis.checked_add(1)?),
+            ControllerClass::Mlp { hidden } => af
+                .checked_add(hidden.checked_mul(feat_dim.checked_add(1)?)?)?
+                .checked_add(act_dim.checked_mul(hidden)?),
+            ControllerClass::DiagonalServo => act_dim.checked_mul(3),
         }
     }
 
@@ -393,6 +403,14 @@ mod tests {
         );
         assert_eq!(ControllerClass::DiagonalServo.n_weights(A, F), 6);
         assert_eq!(ControllerClass::DiagonalServo.n_weights(7, 15), 21);
+        assert_eq!(
+            ControllerClass::Linear.checked_n_weights(usize::MAX, 2),
+            None
+        );
+        assert_eq!(
+            ControllerClass::Mlp { hidden: usize::MAX }.checked_n_weights(1, 1),
+            None
+        );
         for c in [
             ControllerClass::Linear,
             ControllerClass::GainSchedule { basis: 2 },

@@ -201,17 +201,7 @@ pub fn check_controller(
             ));
         }
     }
-    // The count of ControllerClass::n_weights, without overflow.
-    let af = action_dim.checked_mul(feature_dim);
-    let d = match class {
-        C::DiagonalServo => action_dim.checked_mul(3),
-        C::Linear | C::TanhServo => af,
-        C::GainSchedule { basis } => af.and_then(|af| af.checked_mul(basis.checked_add(1)?)),
-        C::Mlp { hidden } => (|| {
-            af?.checked_add(hidden.checked_mul(feature_dim.checked_add(1)?)?)?
-                .checked_add(action_dim.checked_mul(hidden)?)
-        })(),
-    };
+    let d = class.checked_n_weights(action_dim, feature_dim);
     if d.is_some_and(|d| d <= MAX_WEIGHTS) {
         return Ok(());
     }

@@ -22,6 +22,9 @@
 //!   posterior covariance in standardised coordinates — inside the trust region
 //!   |w_j − m_j| ≤ r s_j, on the design made of the reused points and the picks so far, with the
 //!   last fitted hyperparameters (the covariance does not depend on returns).
+//! - Passive picks (`--passive-picks`): the rollouts are drawn from the policy as bpg draws
+//!   them, and the model, reuse and update stay the same: the passive counterpart, so that a
+//!   comparison of the two measures the active picks alone.
 //! - Reuse (`--reuse N`, [`super::reuse`]): the N past rollouts with the largest kernel mean
 //!   z(w_i) under the current measure stay in the design; no importance weights are needed.
 //!
@@ -37,8 +40,8 @@ use super::reuse::{batch_centre, pool_capacity, Memory, Past};
 use super::sampler::{build_sampler, SamplerSettings};
 use super::BatchSettings;
 use super::{
-    finite, gp, save_checked, state_error, wrong_kind, Estimate, Estimator, EstimatorState, Needs,
-    Outcome, PlanCtx, Planned, StateDims,
+    finite, gp, passive_plan, save_checked, state_error, wrong_kind, Estimate, Estimator,
+    EstimatorState, Needs, Outcome, PlanCtx, Planned, StateDims,
 };
 use crate::defaults::EnvDefaults;
 use crate::error::TrainError;
@@ -71,6 +74,10 @@ pub struct SeSettings {
     pub sampler: SamplerSettings,
     /// One SE length-scale shared by every weight instead of one per weight (ARD).
     pub shared_lengthscale: bool,
+    /// Draw the rollouts from the policy instead of picking them: the same SE model and
+    /// reuse window, sampled passively (absent in configs written before it existed: active).
+    #[serde(default)]
+    pub passive_picks: bool,
 }
 
 impl SeSettings {
@@ -86,6 +93,7 @@ impl SeSettings {
             },
             sampler: SamplerSettings::with_trust_region(DEFAULT_TRUST_REGION),
             shared_lengthscale: false,
+            passive_picks: false,
         }
     }
 }
@@ -136,6 +144,7 @@ impl SeSettings {
             track_std: TRACK_STD,
             learn_std: true,
             shared_lengthscale: self.shared_lengthscale,
+            passive: self.passive_picks,
         }
     }
 }
@@ -148,6 +157,11 @@ pub struct SeArgs {
     /// d ≈ 100 the fit then costs two one-dimensional searches instead of d + 1.
     #[arg(long)]
     pub shared_lengthscale: bool,
+    /// Draw every rollout from the policy instead of picking it by the posterior variance:
+    /// the passive counterpart of off-bpg-se, with the same SE model and reuse window, so
+    /// that the two differ by the active picks alone.
+    #[arg(long)]
+    pub passive_picks: bool,
 }
 
 /// The length-scale search of `off-bpg-se`: one length-scale per weight (ARD), or one shared
@@ -179,6 +193,8 @@ pub struct SeParams {
     pub learn_std: bool,
     /// One length-scale shared by every weight instead of one per weight.
     pub shared_lengthscale: bool,
+    /// Draw the rollouts from the policy instead of picking them.
+    pub passive: bool,
 }
 
 /// What is carried between updates.
@@ -314,6 +330,9 @@ impl Estimator for OffBpgSe {
     }
 
     fn plan(&mut self, ctx: &PlanCtx<'_>) -> Result<Vec<Planned>, TrainError> {
+        if self.settings.passive {
+            return Ok(passive_plan(ctx));
+        }
         let p = ctx.policy;
         let s = self.settings.sampler;
         let sampler = build_sampler(s)?;
@@ -542,6 +561,54 @@ mod tests {
             rel_err(&g2[..3], &truth2[..3]) < 0.25,
             "{g2:?} vs {truth2:?}"
         );
+    }
+
+    #[test]
+    fn passive_picks_are_the_policys_draws_and_still_fit_the_gradient() {
+        // With --passive-picks the plan is the passive draw every passive method makes
+        // (ε ~ N(0, I) from the episode's stream), marked passive, and differs from the active
+        // picks; the SE quadrature on 40 such draws still finds R = −|w|²'s mean gradient.
+        let task = Quadratic {
+            target: vec![0.0; 3],
+            noise: 0.0,
+        };
+        let mut c = TrainConfig::defaults("pendulum", Method::OffBpgSe).unwrap();
+        c.set("init_std", 0.5).unwrap();
+        c.set("passive_picks", true).unwrap();
+        let crate::MethodSettings::OffBpgSe(s) = &c.method else {
+            unreachable!()
+        };
+        let p = policy();
+        let ctx = PlanCtx {
+            policy: &p,
+            iteration: 0,
+            count: 6,
+            first_episode: 0,
+            seed: 3,
+            horizon: 1,
+            start_seeds: &[],
+            start_block: 0,
+            shared_starts: false,
+            task: None,
+        };
+        let plan = OffBpgSe::new(s.params()).plan(&ctx).unwrap();
+        let drawn = passive_plan(&ctx);
+        assert_eq!(plan.len(), 6);
+        for (a, b) in plan.iter().zip(&drawn) {
+            assert_eq!((&a.eps, &a.weights, a.active), (&b.eps, &b.weights, false));
+        }
+        let mut active = s.params();
+        active.passive = false;
+        let picked = OffBpgSe::new(active).plan(&ctx).unwrap();
+        assert!(picked.iter().all(|q| q.active));
+        assert_ne!(picked[0].eps, plan[0].eps);
+
+        let mut e = OffBpgSe::new(s.params());
+        let (g, rets) = batch(&mut e, &p, &task, 0, 40);
+        let sd = crate::stats::std_dev(&rets);
+        let g: Vec<f64> = g.iter().map(|v| v * sd).collect();
+        let truth = task.true_gradient(&p.mean, &p.std());
+        assert!(rel_err(&g[..3], &truth[..3]) < 0.3, "{g:?} vs {truth:?}");
     }
 
     #[test]

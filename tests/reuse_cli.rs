@@ -101,7 +101,7 @@ fn off_bpg_se_trains_with_its_defaults_and_resumes_after_sigint_bit_identically(
     let config = json(&full.join("config.json"));
     assert_eq!(config["method"]["method"], "off-bpg-se");
     assert_eq!(config["method"]["reuse"]["reuse"], 100);
-    assert_eq!(config["method"]["batch"]["samples"], 5);
+    assert_eq!(config["method"]["batch"]["samples"], 3);
     let ckpt = json(&full.join("checkpoint.json"));
     assert_eq!(
         ckpt["state"]["estimator"]["lengthscales"]
@@ -153,8 +153,9 @@ fn off_bpg_se_trains_with_its_defaults_and_resumes_after_sigint_bit_identically(
 
 #[test]
 fn reuse_and_off_bpg_se_are_refused_where_they_do_not_apply_and_write_nothing() {
-    let cases: [&[&str]; 3] = [
+    let cases: [&[&str]; 4] = [
         &["--env", "pendulum", "--method", "mc", "--reuse", "5"],
+        &["--env", "reacher", "--method", "off-bpg", "--passive-picks"],
         &[
             "--env",
             "pendulum",
@@ -180,7 +181,7 @@ fn reuse_and_off_bpg_se_are_refused_where_they_do_not_apply_and_write_nothing() 
         assert!(!o.status.success(), "{c:?} was accepted");
         let err = stderr(&o);
         assert!(
-            err.contains("--reuse") || err.contains("action"),
+            err.contains("--reuse") || err.contains("action") || err.contains("--passive-picks"),
             "{c:?}: {err}"
         );
         assert!(!out.exists(), "{c:?} created {}", out.display());

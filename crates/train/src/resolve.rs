@@ -335,7 +335,7 @@ mod tests {
         for (env, m, want) in [
             ("reacher", Method::OffBpg, 0.3),
             ("reacher", Method::Bpg, 0.3),
-            ("reacher", Method::OffBpgSe, 0.05),
+            ("reacher", Method::OffBpgSe, 0.3),
             ("pendulum", Method::OffBpg, 2.0),
             ("pendulum", Method::Bpg, 0.5),
             ("pendulum", Method::Mc, 1.0),
@@ -350,6 +350,10 @@ mod tests {
         ] {
             assert_eq!(kl(env, m), Some(want), "{env} {m:?}");
         }
+        // off-bpg-se's batches of 3 on the reacher, the task's 5 for the others
+        assert_eq!(leaf("reacher", Method::OffBpgSe, "samples"), Some(3.0));
+        assert_eq!(leaf("reacher", Method::OffBpg, "samples"), Some(5.0));
+        assert_eq!(leaf("pendulum", Method::OffBpgSe, "samples"), Some(5.0));
     }
 
     #[test]
@@ -377,6 +381,17 @@ mod tests {
         );
         let (c, _) = at("reacher", Method::OffBpg, json!({"threshold": -4.0}));
         assert_eq!(kl(&c), Some(0.2));
+        // off-bpg-se goes back to its batches of 5 at 0.05 there, and a flag given still wins
+        let samples = |c: &TrainConfig| c.leaves().get("samples").and_then(Value::as_f64);
+        let (c, changed) = at("reacher", Method::OffBpgSe, json!({"threshold": -3.75}));
+        assert_eq!((samples(&c), kl(&c)), (Some(5.0), Some(0.05)));
+        assert_eq!(changed, ["shared_starts", "kl", "samples"]);
+        let (c, _) = at(
+            "reacher",
+            Method::OffBpgSe,
+            json!({"threshold": -3.75, "samples": 4}),
+        );
+        assert_eq!((samples(&c), kl(&c)), (Some(4.0), Some(0.05)));
         // below the cut, without a threshold, or on a task without a fine bar: nothing
         for (env, flags) in [
             ("reacher", json!({"threshold": -5.0})),

@@ -100,13 +100,20 @@ pub static TASKS: [TaskSpec; 4] = [
         // medians): off-bpg 30 against 60 (fewer rollouts on 27 seeds, more on 3), bpg 45
         // against 80 (20 / 10). With it off-bpg takes a KL bound of 0.3: 25 against 30 (15 /
         // 5; 0.05 gave 40); for bpg 0.6 is a draw (42.5, 11 / 12) and 0.1 slower (50).
+        // off-bpg-se (tuning seeds 10–39, the diagonal servo): batches of 3 and a KL bound of
+        // 0.3 need 21 rollouts against 30 at the linear servo's 5 and 0.05 (fewer on 21 seeds,
+        // more on 9); 0.1, 0.2 and 0.5 at batches of 3 gave 25.5, 22.5 and 22.5, batches of 2
+        // 19 and 22 with censored runs, trust regions 1 and 2 24 and 25.5, an initial std of
+        // 0.5 27. Its passive picks (`--passive-picks`) need 43.5 with these, 40 at their own
+        // best (batches of 5, 0.3).
         // The figures below are the linear servo's.
-        // off-bpg-se: a KL bound of 0.05 per update (0.1 reaches -6 about as fast on seeds
-        // 0-9 but is slower on seeds 10-19 and random-walks more on the plateau).
         // bpg: a KL bound of 0.3 (tuning seeds 10–39: median 80 against 97.5 at 0.1; 40–69:
         // 85 against 87.5; 0.5 gave 80 and 90).
         tune: |m| match m {
-            MethodSettings::OffBpgSe(s) => s.update.kl = 0.05,
+            MethodSettings::OffBpgSe(s) => {
+                s.batch.samples = 3;
+                s.update.kl = 0.3;
+            }
             MethodSettings::OffBpg(s) => s.update.kl = 0.3,
             MethodSettings::Bpg(s) => s.update.kl = 0.3,
             _ => {}
@@ -127,9 +134,19 @@ pub static TASKS: [TaskSpec; 4] = [
             above: -5.0,
             shared_starts: true,
             random_radii: true,
+            // off-bpg-se does not reach the fine bar with the diagonal servo (tuning seeds
+            // 10–19, budget 1000, one start per batch like the others): batches of 5 at KL
+            // 0.05 (its linear-servo settings) reach it on 2 of 10 seeds, the −6 settings (3 at
+            // 0.3) on none (0 of 20 on seeds 10–29), 3 at 0.1 on none (1 of 20), 5 at 0.2 on 1; a start
+            // per episode changes little (5 at 0.05: 2 of 10, 3 at 0.1: 1 of 10). Its runs end
+            // near −4.
             tune: |m| match m {
                 MethodSettings::OffBpg(s) => s.update.kl = 0.2,
                 MethodSettings::Bpg(s) => s.update.kl = 0.2,
+                MethodSettings::OffBpgSe(s) => {
+                    s.batch.samples = 5;
+                    s.update.kl = 0.05;
+                }
                 _ => {}
             },
         }),

@@ -136,10 +136,10 @@ pub static TASKS: [TaskSpec; 4] = [
             random_radii: true,
             // off-bpg-se does not reach the fine bar with the diagonal servo (tuning seeds
             // 10–19, budget 1000, one start per batch like the others): batches of 5 at KL
-            // 0.05 (its linear-servo settings) reach it on 2 of 10 seeds, the −6 settings (3 at
-            // 0.3) on none (0 of 20 on seeds 10–29), 3 at 0.1 on none (1 of 20), 5 at 0.2 on 1; a start
-            // per episode changes little (5 at 0.05: 2 of 10, 3 at 0.1: 1 of 10). Its runs end
-            // near −4.
+            // 0.05 (its linear-servo settings) reach it on 2 of 10 seeds, the −6 settings (3
+            // at 0.3) on none (0 of 20 on seeds 10–29), 3 at 0.1 on none (1 of 20), 5 at 0.2
+            // on 1; a start per episode changes little (5 at 0.05: 2 of 10, 3 at 0.1: 1 of
+            // 10). Its runs end near −4.
             tune: |m| match m {
                 MethodSettings::OffBpg(s) => s.update.kl = 0.2,
                 MethodSettings::Bpg(s) => s.update.kl = 0.2,

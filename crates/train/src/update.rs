@@ -132,8 +132,8 @@ pub struct UpdateArgs {
     pub update: Option<UpdateRule>,
     /// KL bound δ of the natural step [default: per task and method: pendulum 1 (off-bpg 2,
     /// bpg 0.5), reacher 0.1 (off-bpg and bpg 0.3 at thresholds up to −5 and 0.2 above,
-    /// off-bpg-se 0.3), arm7 1 (off-bpg and bpg 2, off-bpg-se 0.1), reach 0.3 (off-bpg 2,
-    /// bpg and mc 1)].
+    /// off-bpg-se 0.3 up to −5 and 0.05 above), arm7 1 (off-bpg and bpg 2, off-bpg-se 0.1),
+    /// reach 0.3 (off-bpg 2, bpg and mc 1)].
     #[arg(long, value_name = "NATS")]
     pub kl: Option<f64>,
     /// Step size α of the plain step [default: per task].

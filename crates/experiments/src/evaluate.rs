@@ -46,6 +46,15 @@ impl Starts {
     }
 }
 
+/// The start states an evaluation runs: `episodes` positions from `first` in the family
+/// `starts`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StartSpan {
+    pub starts: Starts,
+    pub first: u64,
+    pub episodes: usize,
+}
+
 /// Mean return of a fixed controller and its Monte Carlo error.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct EvalStats {
@@ -82,20 +91,22 @@ pub fn mean_std_stderr(returns: &[f64]) -> (f64, f64, f64) {
 }
 
 /// Run the controller `weights` of `class` (for `linear` row-major, action × feature, the
-/// task's feature map; for the other classes their layout, [`policy::ControllerClass`]) on
-/// `episodes` starts from `first` in the family `starts`, over a pool of `threads`; `progress`
-/// is called with the number of episodes finished so far, in chunks.
-#[allow(clippy::too_many_arguments)]
+/// task's feature map; for the other classes their layout, [`policy::ControllerClass`]) on the
+/// starts of `span`, over a pool of `threads`; `progress` is called with the number of
+/// episodes finished so far, in chunks.
 pub fn evaluate(
     task: &dyn Task,
     weights: &[f64],
     class: policy::ControllerClass,
-    starts: Starts,
-    first: u64,
-    episodes: usize,
+    span: StartSpan,
     threads: usize,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<EvalStats, ExperimentError> {
+    let StartSpan {
+        starts,
+        first,
+        episodes,
+    } = span;
     let expected = class.n_weights(task.action_dim(), task.feature_dim());
     if weights.len() != expected {
         return Err(ExperimentError::invalid(
@@ -278,16 +289,14 @@ pub fn run(req: &EvaluateRequest, progress: &dyn Progress) -> Result<Evaluation,
         None => return Err(ExperimentError::NoController),
     };
     progress.start(req.episodes as u64);
-    let stats = evaluate(
-        &task,
-        &weights,
-        class,
-        req.starts,
-        req.first_start,
-        req.episodes,
-        req.threads,
-        &|done| progress.set_position(done as u64),
-    )?;
+    let span = StartSpan {
+        starts: req.starts,
+        first: req.first_start,
+        episodes: req.episodes,
+    };
+    let stats = evaluate(&task, &weights, class, span, req.threads, &|done| {
+        progress.set_position(done as u64)
+    })?;
     progress.finish();
     Ok(Evaluation { env, stats })
 }
@@ -412,20 +421,27 @@ mod tests {
             noise: 0.5,
         };
         let w = [0.0, 0.0];
-        let a = evaluate(&task, &w, LINEAR, Starts::Plain, 0, 4000, 1, &|_| {}).unwrap();
-        let b = evaluate(&task, &w, LINEAR, Starts::Plain, 0, 4000, 3, &|_| {}).unwrap();
+        let span = |starts, episodes| StartSpan {
+            starts,
+            first: 0,
+            episodes,
+        };
+        let plain = span(Starts::Plain, 4000);
+        let a = evaluate(&task, &w, LINEAR, plain, 1, &|_| {}).unwrap();
+        let b = evaluate(&task, &w, LINEAR, plain, 3, &|_| {}).unwrap();
         assert_eq!(a, b);
         assert!((a.mean + 2.0).abs() < 4.0 * a.stderr, "{a:?}");
         assert!((a.std - 0.5).abs() < 0.05, "{a:?}");
-        let h = evaluate(&task, &w, LINEAR, Starts::HeldOut, 0, 100, 2, &|_| {}).unwrap();
+        let h = evaluate(&task, &w, LINEAR, span(Starts::HeldOut, 100), 2, &|_| {}).unwrap();
         assert_ne!(
             h.mean,
-            evaluate(&task, &w, LINEAR, Starts::Plain, 0, 100, 2, &|_| {})
+            evaluate(&task, &w, LINEAR, span(Starts::Plain, 100), 2, &|_| {})
                 .unwrap()
                 .mean
         );
-        assert!(evaluate(&task, &[0.0], LINEAR, Starts::Plain, 0, 10, 1, &|_| {}).is_err());
-        assert!(evaluate(&task, &w, LINEAR, Starts::Plain, 0, 0, 1, &|_| {}).is_err());
+        let ten = span(Starts::Plain, 10);
+        assert!(evaluate(&task, &[0.0], LINEAR, ten, 1, &|_| {}).is_err());
+        assert!(evaluate(&task, &w, LINEAR, span(Starts::Plain, 0), 1, &|_| {}).is_err());
     }
 
     #[test]

@@ -476,16 +476,29 @@ mod tests {
         p
     }
 
-    /// Plan, run and estimate one batch of `count` on `task` at `p`; the gradient is rescaled by
-    /// the spread of the design's returns (the estimators work on standardised returns).
-    fn batch(
-        e: &mut dyn Estimator,
-        p: &PolicyState,
-        task: &Quadratic,
-        iteration: usize,
-        count: usize,
-    ) -> (Vec<f64>, Vec<f64>) {
-        let ctx = PlanCtx {
+    /// R(w) = −|w|² on three weights, without noise.
+    fn bowl() -> Quadratic {
+        Quadratic {
+            target: vec![0.0; 3],
+            noise: 0.0,
+        }
+    }
+
+    /// off-bpg-se's parameters on the pendulum's defaults with an initial std of 0.5 and the
+    /// setting `key` = `value`.
+    fn se_params(key: &str, value: serde_json::Value) -> SeParams {
+        let mut c = TrainConfig::defaults("pendulum", Method::OffBpgSe).unwrap();
+        c.set("init_std", 0.5).unwrap();
+        c.set(key, value).unwrap();
+        let crate::MethodSettings::OffBpgSe(s) = &c.method else {
+            unreachable!()
+        };
+        s.params()
+    }
+
+    /// The plan context of batch `iteration` of `count` episodes at `p` (run seed 3).
+    fn plan_ctx(p: &PolicyState, iteration: usize, count: usize) -> PlanCtx<'_> {
+        PlanCtx {
             policy: p,
             iteration,
             count,
@@ -496,7 +509,19 @@ mod tests {
             start_block: 0,
             shared_starts: false,
             task: None,
-        };
+        }
+    }
+
+    /// Plan, run and estimate one batch of `count` on `task` at `p`; the gradient is rescaled by
+    /// the spread of the design's returns (the estimators work on standardised returns).
+    fn batch(
+        e: &mut dyn Estimator,
+        p: &PolicyState,
+        task: &Quadratic,
+        iteration: usize,
+        count: usize,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let ctx = plan_ctx(p, iteration, count);
         let plan = e.plan(&ctx).unwrap();
         let outs: Vec<Outcome> = plan
             .iter()
@@ -530,17 +555,8 @@ mod tests {
         // R(w) = −|w|²: ∇_m η = −2m, ∂η/∂log s = −2s². 30 active picks without noise must give
         // both within 25%; then after θ moves, 10 new picks plus the 30 reused pairs (rescored at
         // the new θ, no importance weights) must again match the new true gradient.
-        let task = Quadratic {
-            target: vec![0.0; 3],
-            noise: 0.0,
-        };
-        let mut c = TrainConfig::defaults("pendulum", Method::OffBpgSe).unwrap();
-        c.set("init_std", 0.5).unwrap();
-        c.set("reuse", 30).unwrap();
-        let crate::MethodSettings::OffBpgSe(s) = &c.method else {
-            unreachable!()
-        };
-        let mut e = OffBpgSe::new(s.params());
+        let task = bowl();
+        let mut e = OffBpgSe::new(se_params("reuse", serde_json::json!(30)));
         let p = policy();
         let (g, rets) = batch(&mut e, &p, &task, 0, 30);
         let sd = crate::stats::std_dev(&rets);
@@ -569,42 +585,23 @@ mod tests {
         // With --passive-picks the plan is the passive draw every passive method makes
         // (ε ~ N(0, I) from the episode's stream), marked passive, and differs from the active
         // picks; the SE quadrature on 40 such draws still finds R = −|w|²'s mean gradient.
-        let task = Quadratic {
-            target: vec![0.0; 3],
-            noise: 0.0,
-        };
-        let mut c = TrainConfig::defaults("pendulum", Method::OffBpgSe).unwrap();
-        c.set("init_std", 0.5).unwrap();
-        c.set("passive_picks", true).unwrap();
-        let crate::MethodSettings::OffBpgSe(s) = &c.method else {
-            unreachable!()
-        };
+        let task = bowl();
+        let passive = se_params("passive_picks", serde_json::json!(true));
         let p = policy();
-        let ctx = PlanCtx {
-            policy: &p,
-            iteration: 0,
-            count: 6,
-            first_episode: 0,
-            seed: 3,
-            horizon: 1,
-            start_seeds: &[],
-            start_block: 0,
-            shared_starts: false,
-            task: None,
-        };
-        let plan = OffBpgSe::new(s.params()).plan(&ctx).unwrap();
+        let ctx = plan_ctx(&p, 0, 6);
+        let plan = OffBpgSe::new(passive).plan(&ctx).unwrap();
         let drawn = passive_plan(&ctx);
         assert_eq!(plan.len(), 6);
         for (a, b) in plan.iter().zip(&drawn) {
             assert_eq!((&a.eps, &a.weights, a.active), (&b.eps, &b.weights, false));
         }
-        let mut active = s.params();
+        let mut active = passive;
         active.passive = false;
         let picked = OffBpgSe::new(active).plan(&ctx).unwrap();
         assert!(picked.iter().all(|q| q.active));
         assert_ne!(picked[0].eps, plan[0].eps);
 
-        let mut e = OffBpgSe::new(s.params());
+        let mut e = OffBpgSe::new(passive);
         let (g, rets) = batch(&mut e, &p, &task, 0, 40);
         let sd = crate::stats::std_dev(&rets);
         let g: Vec<f64> = g.iter().map(|v| v * sd).collect();
@@ -616,10 +613,7 @@ mod tests {
     fn reuse_bpg_uses_rescored_old_pairs() {
         // Passive BPG with reuse: after a move, the estimate from 100 reused + 20 new samples is
         // closer to the truth than the one from the 20 new samples alone (seeds fixed).
-        let task = Quadratic {
-            target: vec![0.0; 3],
-            noise: 0.0,
-        };
+        let task = bowl();
         let p = policy();
         let mut q = p.clone();
         q.mean = vec![0.4, -0.2, 0.1];

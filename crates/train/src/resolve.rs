@@ -365,7 +365,7 @@ mod tests {
         );
         assert_eq!(changed, ["shared_starts", "random_radii", "kl"]);
         // bpg has no radii to set, and its KL bound of the default bar, 0.3, becomes 0.2
-        let kl = |c: &TrainConfig| c.leaves().get("kl").and_then(Value::as_f64);
+        let kl = |c: &TrainConfig| leaf(c, "kl")?.as_f64();
         assert_eq!(kl(&at("reacher", Method::Bpg, json!({})).0), Some(0.3));
         let (c, changed) = at("reacher", Method::Bpg, json!({"threshold": -4.0}));
         assert!(c.run.shared_starts && radii(&c).is_none() && kl(&c) == Some(0.2));
@@ -382,7 +382,7 @@ mod tests {
         let (c, _) = at("reacher", Method::OffBpg, json!({"threshold": -4.0}));
         assert_eq!(kl(&c), Some(0.2));
         // off-bpg-se goes back to its batches of 5 at 0.05 there, and a flag given still wins
-        let samples = |c: &TrainConfig| c.leaves().get("samples").and_then(Value::as_f64);
+        let samples = |c: &TrainConfig| leaf(c, "samples")?.as_f64();
         let (c, changed) = at("reacher", Method::OffBpgSe, json!({"threshold": -3.75}));
         assert_eq!((samples(&c), kl(&c)), (Some(5.0), Some(0.05)));
         assert_eq!(changed, ["shared_starts", "kl", "samples"]);

@@ -30,6 +30,18 @@ fn linear_instead(
     exploration == Some("action") || features == "raw-bias" || normalised == Some(true)
 }
 
+/// The active sampler's flags: `--passive-picks` draws every rollout from the policy, so they
+/// would have no effect with it.
+const SAMPLER_FLAGS: &[(&str, &str)] = &[
+    ("trust_region", "--trust-region"),
+    ("sampler_starts", "--sampler-starts"),
+    ("sampler_steps", "--sampler-steps"),
+    ("sampler_tolerance", "--sampler-tolerance"),
+    ("sampler_memory", "--sampler-memory"),
+    ("pick_shape", "--pick-shape"),
+    ("start_pool", "--start-pool"),
+];
+
 /// Any of `keys` is among the flags given.
 fn any_given(flags: &serde_json::Map<String, serde_json::Value>, keys: &[&str]) -> bool {
     keys.iter().any(|k| flags.contains_key(*k))
@@ -88,11 +100,22 @@ impl TrainConfig {
     /// features, the feature normaliser), its default feature normaliser to a flag that
     /// excludes it, and its default shared starts to a flag that chooses the starts another
     /// way ([`OTHER_STARTS`]), then a fine bar's defaults ([`TrainConfig::apply_fine_bar`]).
-    /// Returns the names of the settings it changed.
+    /// Returns the names of the settings it changed, or an error naming an active sampler's
+    /// flag given with `--passive-picks`, where it would have no effect ([`SAMPLER_FLAGS`]).
     pub fn apply_flag_dependent_defaults(
         &mut self,
         flags: &serde_json::Map<String, serde_json::Value>,
     ) -> Result<Vec<String>, TrainError> {
+        if flags.get("passive_picks") == Some(&serde_json::Value::Bool(true)) {
+            if let Some((key, flag)) = SAMPLER_FLAGS.iter().find(|(k, _)| flags.contains_key(*k)) {
+                return Err(TrainError::invalid(
+                    flag,
+                    &flags[*key],
+                    "an active sampler's flag, with no effect under --passive-picks, which \
+                     draws every rollout from the policy",
+                ));
+            }
+        }
         let mut changed = Vec::new();
         if linear_instead(&self.leaves(), flags, &self.task.features) {
             self.set("policy", policy::ControllerClass::Linear)?;
@@ -573,5 +596,31 @@ mod tests {
             Some(false)
         );
         assert_eq!(norm(&at("pendulum", Method::Ars, json!({})).0), None);
+    }
+
+    #[test]
+    fn passive_picks_refuse_the_active_samplers_flags_by_name() {
+        for (key, value, flag) in [
+            ("trust_region", json!(2.0), "--trust-region"),
+            ("sampler_starts", json!(16), "--sampler-starts"),
+            ("start_pool", json!(4), "--start-pool"),
+        ] {
+            let mut flags = Map::new();
+            flags.insert("passive_picks".into(), json!(true));
+            flags.insert(key.into(), value);
+            let mut c = TrainConfig::defaults("reacher", Method::OffBpgSe).unwrap();
+            c.overlay(&flags, true).unwrap();
+            let err = c.apply_flag_dependent_defaults(&flags).unwrap_err();
+            let err = err.to_string();
+            assert!(
+                err.contains(flag) && err.contains("--passive-picks"),
+                "{err}"
+            );
+        }
+        // the same flags with the active picks, and the passive picks alone, are accepted
+        let (c, _) = at("reacher", Method::OffBpgSe, json!({"trust_region": 2.0}));
+        assert_eq!(leaf(&c, "trust_region"), Some(json!(2.0)));
+        let (c, _) = at("reacher", Method::OffBpgSe, json!({"passive_picks": true}));
+        assert_eq!(leaf(&c, "passive_picks"), Some(json!(true)));
     }
 }

@@ -159,8 +159,8 @@ pub struct SeArgs {
     pub shared_lengthscale: bool,
     /// Draw every rollout from the policy instead of picking it by the posterior variance:
     /// the passive counterpart of off-bpg-se, with the same SE model and reuse window, so
-    /// that the two differ by the active picks alone (the active sampler's flags then have no
-    /// effect).
+    /// that the two differ by the active picks alone (the active sampler's flags, which would
+    /// have no effect, are refused with it).
     #[arg(long)]
     pub passive_picks: bool,
 }

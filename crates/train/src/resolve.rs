@@ -386,26 +386,31 @@ mod tests {
             c.run.shared_starts && radii(&c) == Some(true),
             "{changed:?}"
         );
+        // off-bpg keeps its batches of 5 there; its KL bound of 0.3 becomes 0.2
         assert_eq!(changed, ["shared_starts", "random_radii", "kl"]);
-        // bpg has no radii to set, and its KL bound of the default bar, 0.3, becomes 0.2
         let kl = |c: &TrainConfig| leaf(c, "kl")?.as_f64();
-        assert_eq!(kl(&at("reacher", Method::Bpg, json!({})).0), Some(0.3));
+        let samples = |c: &TrainConfig| leaf(c, "samples")?.as_f64();
+        assert_eq!((samples(&c), kl(&c)), (Some(5.0), Some(0.2)));
+        let c = at("reacher", Method::OffBpg, json!({})).0;
+        assert_eq!((samples(&c), kl(&c)), (Some(5.0), Some(0.3)));
+        // bpg has no radii to set; its batches of 5 at KL 0.3 of the default bar become 6 at
+        // 0.2
+        let c = at("reacher", Method::Bpg, json!({})).0;
+        assert_eq!((samples(&c), kl(&c)), (Some(5.0), Some(0.3)));
         let (c, changed) = at("reacher", Method::Bpg, json!({"threshold": -4.0}));
-        assert!(c.run.shared_starts && radii(&c).is_none() && kl(&c) == Some(0.2));
-        assert_eq!(changed, ["shared_starts", "kl"]);
+        assert!(c.run.shared_starts && radii(&c).is_none());
+        assert_eq!((samples(&c), kl(&c)), (Some(6.0), Some(0.2)));
+        assert_eq!(changed, ["shared_starts", "kl", "samples"]);
         let (c, changed) = at(
             "reacher",
             Method::Bpg,
             json!({"threshold": -4.0, "kl": 0.15}),
         );
         assert!(
-            kl(&c) == Some(0.15) && changed == ["shared_starts"],
+            kl(&c) == Some(0.15) && changed == ["shared_starts", "samples"],
             "{changed:?}"
         );
-        let (c, _) = at("reacher", Method::OffBpg, json!({"threshold": -4.0}));
-        assert_eq!(kl(&c), Some(0.2));
         // off-bpg-se goes back to its batches of 5 at 0.05 there, and a flag given still wins
-        let samples = |c: &TrainConfig| leaf(c, "samples")?.as_f64();
         let (c, changed) = at("reacher", Method::OffBpgSe, json!({"threshold": -3.75}));
         assert_eq!((samples(&c), kl(&c)), (Some(5.0), Some(0.05)));
         assert_eq!(changed, ["shared_starts", "kl", "samples"]);
@@ -442,7 +447,8 @@ mod tests {
             Method::Bpg,
             json!({"threshold": -3.75, "stratified_starts": true}),
         );
-        assert!(!c.run.shared_starts && c.run.stratified_starts && changed == ["kl"]);
+        assert!(!c.run.shared_starts && c.run.stratified_starts);
+        assert_eq!(changed, ["kl", "samples"]);
         let (c, changed) = at(
             "reacher",
             Method::OffBpg,

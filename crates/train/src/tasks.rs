@@ -100,6 +100,11 @@ pub static TASKS: [TaskSpec; 4] = [
         // medians): off-bpg 30 against 60 (fewer rollouts on 27 seeds, more on 3), bpg 45
         // against 80 (20 / 10). With it off-bpg takes a KL bound of 0.3: 25 against 30 (15 /
         // 5; 0.05 gave 40); for bpg 0.6 is a draw (42.5, 11 / 12) and 0.1 slower (50).
+        // Both keep batches of 5 there. bpg's of 4 gave 42 against 45 on tuning seeds 10–39
+        // (fewer rollouts on 20 seeds, more on 10, geometric mean of the ratios 0.81) but 52
+        // against 47.5 on 40–69 (16 / 14, gm 1.13); its batches of 3 and 6 gave 42 (gm 0.99,
+        // 0.98) on 10–39. off-bpg's of 4 gave 26 (gm 1.07) on 10–39 and 24 against 25 (gm
+        // 0.89) on 40–69, of 6 24 (gm 1.00) and 30 (gm 1.07), of 3 39 (gm 1.22, 10–39).
         // off-bpg-se (tuning seeds 10–39, the diagonal servo): batches of 3 and a KL bound of
         // 0.3 need 21 rollouts against 30 at the linear servo's 5 and 0.05 (fewer on 21 seeds,
         // more on 9); 0.1, 0.2 and 0.5 at batches of 3 gave 25.5, 22.5 and 22.5, batches of 2
@@ -130,6 +135,14 @@ pub static TASKS: [TaskSpec; 4] = [
         // there: 342.5 (fewer on 16 seeds, more on 11 than at 0.1; 0.05 gave 425); without
         // random radii it reaches the bar on 1 of 30 seeds. bpg needs 427.5 against 567.5 (23 /
         // 7) and takes 0.2 too: 362.5 (fewer on 20 seeds, more on 9 than at 0.1).
+        // bpg then takes batches of 6, on both tuning sets: 294 (29/30) against 362.5 on seeds
+        // 10–39 (fewer rollouts on 16 seeds, more on 14, geometric mean of the ratios 0.87),
+        // 348 (30/30) against 407.5 (26/30) on 40–69 (19 / 11, gm 0.78); its 0.2 stays (0.15
+        // and 0.3 with them gave 318 and 336, batches of 4, 7 and 8 318, 329 and 356, on
+        // 10–39). off-bpg keeps 5: its batches of 6 gave 300 (30/30; gm 0.84) on 10–39 but
+        // 351 against 287.5 (gm 1.18) on 40–69, and with a KL bound of 0.3 297 (gm 0.75
+        // against 5 at 0.2) and 342 (gm 1.26); batches of 4, 7 and 8 gave 338 (26/30), 318.5
+        // and 336, an initial std of 0.2 or 0.4 710 (23/30) and 385 (10–39).
         fine_bar: Some(FineBar {
             above: -5.0,
             shared_starts: true,
@@ -142,7 +155,10 @@ pub static TASKS: [TaskSpec; 4] = [
             // 10). Its runs end near −4.
             tune: |m| match m {
                 MethodSettings::OffBpg(s) => s.update.kl = 0.2,
-                MethodSettings::Bpg(s) => s.update.kl = 0.2,
+                MethodSettings::Bpg(s) => {
+                    s.batch.samples = 6;
+                    s.update.kl = 0.2;
+                }
                 MethodSettings::OffBpgSe(s) => {
                     s.batch.samples = 5;
                     s.update.kl = 0.05;

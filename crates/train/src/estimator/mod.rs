@@ -142,8 +142,8 @@ impl BatchSettings {
 #[command(next_help_heading = "Batch")]
 pub struct BatchArgs {
     /// Rollouts per policy update, M (off-bpg, bpg, mc, off-bpg-se) [default: per task and
-    /// method, 5; on the reacher off-bpg-se 3 at thresholds up to −5, on arm7 off-bpg and
-    /// bpg 7, on a user's arm (reach) off-bpg 7].
+    /// method, 5; on the reacher off-bpg-se 3 at thresholds up to −5 and bpg 6 above; on
+    /// arm7 off-bpg and bpg 7, on a user's arm (reach) off-bpg 7].
     #[arg(long, value_name = "M")]
     pub samples: Option<usize>,
     /// Where exploration noise enters: parameter (w ~ N(m, s²) per episode) or action

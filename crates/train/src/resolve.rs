@@ -347,6 +347,7 @@ mod tests {
             ("arm7", Method::Mc, 0.7),
             ("reach", Method::OffBpg, 0.7),
             ("reach", Method::Bpg, 0.3),
+            ("reach", Method::Mc, 0.5),
             ("pendulum", Method::OffBpgSe, 1.0),
             ("pendulum", Method::Bpg, 0.7),
             ("pendulum", Method::OffBpg, 0.5),

@@ -304,7 +304,10 @@ pub static TASKS: [TaskSpec; 4] = [
                 s.update.init_std = 0.7;
             }
             MethodSettings::Bpg(s) => s.update.kl = 1.0,
-            MethodSettings::Mc(s) => s.update.kl = 1.0,
+            MethodSettings::Mc(s) => {
+                s.update.kl = 1.0;
+                s.update.init_std = 0.5;
+            }
             _ => {}
         },
         fine_bar: None,
@@ -325,7 +328,12 @@ pub static TASKS: [TaskSpec; 4] = [
         // bound of 2 and initial std of 0.7: 87.5 / 70 / 35 (fewer on 11 / 9 / 14 seeds, more
         // on 7 / 7 / 4). bpg needs 162.5 (19/20) / 100 / 70 against 447.5 / 275 / 110 and keeps
         // its settings (arm7's gave 147 / 115.5 / 59.5, more rollouts on 9 / 12 / 7 seeds and
-        // fewer on 11 / 8 / 12).
+        // fewer on 11 / 8 / 12). mc with the mirrored orthogonal design takes an initial std of
+        // 0.5: 102.5 / 110 / 50 against 120 / 95 / 75 at the task's 0.3 (fewer rollouts on
+        // 7 / 9 / 15 seeds, more on 9 / 9 / 4; geometric mean of the ratios 1.13 / 0.95 / 0.71,
+        // 0.91 over the three arms); 0.7 gave 150 / 112.5 / 57.5 (1.30 / 1.17 / 0.80). cma-es
+        // keeps σ₀ 0.3: 0.5 gave 132 / 96 / 77 against 114 / 102 / 88 (1.15 / 1.39 / 0.82),
+        // 0.7 168 (19/20) / 186 (19/20) / 71.5.
         shared_starts: ARMS_SHARE_STARTS,
     },
 ];

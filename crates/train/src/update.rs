@@ -141,7 +141,7 @@ pub struct UpdateArgs {
     pub step_size: Option<f64>,
     /// Initial exploration std (s or σ) [default: per task and method: pendulum 0.5
     /// (bpg 0.7, off-bpg-se 1), reacher 0.3, arm7 0.3 (off-bpg, bpg and mc 0.7), reach 0.3
-    /// (off-bpg 0.7)].
+    /// (off-bpg 0.7, mc 0.5)].
     #[arg(long, value_name = "STD")]
     pub init_std: Option<f64>,
     /// Floor of every exploration std [default: 0.001].

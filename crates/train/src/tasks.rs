@@ -331,7 +331,8 @@ pub static TASKS: [TaskSpec; 4] = [
         // fewer on 11 / 8 / 12). mc with the mirrored orthogonal design takes an initial std of
         // 0.5: 102.5 / 110 / 50 against 120 / 95 / 75 at the task's 0.3 (fewer rollouts on
         // 7 / 9 / 15 seeds, more on 9 / 9 / 4; geometric mean of the ratios 1.13 / 0.95 / 0.71,
-        // 0.91 over the three arms); 0.7 gave 150 / 112.5 / 57.5 (1.30 / 1.17 / 0.80). cma-es
+        // 0.91 over the three arms; mc's random design takes it too, not measured there); 0.7
+        // gave 150 / 112.5 / 57.5 (1.30 / 1.17 / 0.80). cma-es
         // keeps σ₀ 0.3: 0.5 gave 132 / 96 / 77 against 114 / 102 / 88 (1.15 / 1.39 / 0.82),
         // 0.7 168 (19/20) / 186 (19/20) / 71.5.
         shared_starts: ARMS_SHARE_STARTS,

@@ -3,6 +3,7 @@
 //! Errors of the other crates are wrapped, never flattened into text: their message is reached
 //! through [`std::error::Error::source`], and no variant repeats its cause in its own message.
 
+use std::borrow::Cow;
 use std::path::PathBuf;
 
 /// Everything that can go wrong while configuring, training or checkpointing.
@@ -11,7 +12,7 @@ pub enum TrainError {
     /// A configuration value is out of range or inconsistent with another one.
     #[error("invalid value for {flag}: {value} ({reason})")]
     InvalidConfig {
-        flag: &'static str,
+        flag: Cow<'static, str>,
         value: String,
         reason: String,
     },
@@ -109,9 +110,13 @@ pub enum TrainError {
 }
 
 impl TrainError {
-    pub(crate) fn invalid(flag: &'static str, value: impl ToString, reason: impl ToString) -> Self {
+    pub(crate) fn invalid(
+        flag: impl Into<Cow<'static, str>>,
+        value: impl ToString,
+        reason: impl ToString,
+    ) -> Self {
         TrainError::InvalidConfig {
-            flag,
+            flag: flag.into(),
             value: value.to_string(),
             reason: reason.to_string(),
         }

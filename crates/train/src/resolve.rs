@@ -7,6 +7,7 @@
 use crate::config::{EvalSettings, RunSettings, TaskSettings, TrainConfig};
 use crate::error::TrainError;
 use crate::estimator::registry::{Method, MethodSettings};
+use crate::estimator::sampler::SamplerSettings;
 use crate::tasks;
 
 /// The flags that choose a batch's starts other than by sharing one: a task's or a fine bar's
@@ -30,17 +31,15 @@ fn linear_instead(
     exploration == Some("action") || features == "raw-bias" || normalised == Some(true)
 }
 
-/// The active sampler's flags: `--passive-picks` draws every rollout from the policy, so they
-/// would have no effect with it.
-const SAMPLER_FLAGS: &[(&str, &str)] = &[
-    ("trust_region", "--trust-region"),
-    ("sampler_starts", "--sampler-starts"),
-    ("sampler_steps", "--sampler-steps"),
-    ("sampler_tolerance", "--sampler-tolerance"),
-    ("sampler_memory", "--sampler-memory"),
-    ("pick_shape", "--pick-shape"),
-    ("start_pool", "--start-pool"),
-];
+/// The leaves of the active sampler's settings, each named after its flag: `--passive-picks`
+/// draws every rollout from the policy, so they would have no effect with it.
+fn sampler_keys() -> Vec<String> {
+    let settings = SamplerSettings::with_trust_region(1.0);
+    match serde_json::to_value(settings) {
+        Ok(serde_json::Value::Object(map)) => map.into_iter().map(|(k, _)| k).collect(),
+        _ => Vec::new(),
+    }
+}
 
 /// Any of `keys` is among the flags given.
 fn any_given(flags: &serde_json::Map<String, serde_json::Value>, keys: &[&str]) -> bool {
@@ -101,16 +100,16 @@ impl TrainConfig {
     /// excludes it, and its default shared starts to a flag that chooses the starts another
     /// way ([`OTHER_STARTS`]), then a fine bar's defaults ([`TrainConfig::apply_fine_bar`]).
     /// Returns the names of the settings it changed, or an error naming an active sampler's
-    /// flag given with `--passive-picks`, where it would have no effect ([`SAMPLER_FLAGS`]).
+    /// flag given with `--passive-picks`, where it would have no effect ([`sampler_keys`]).
     pub fn apply_flag_dependent_defaults(
         &mut self,
         flags: &serde_json::Map<String, serde_json::Value>,
     ) -> Result<Vec<String>, TrainError> {
         if flags.get("passive_picks") == Some(&serde_json::Value::Bool(true)) {
-            if let Some((key, flag)) = SAMPLER_FLAGS.iter().find(|(k, _)| flags.contains_key(*k)) {
+            if let Some(key) = sampler_keys().iter().find(|k| flags.contains_key(*k)) {
                 return Err(TrainError::invalid(
-                    flag,
-                    &flags[*key],
+                    crate::config::flag_of(key),
+                    &flags[key],
                     "an active sampler's flag, with no effect under --passive-picks, which \
                      draws every rollout from the policy",
                 ));
@@ -607,6 +606,9 @@ mod tests {
 
     #[test]
     fn passive_picks_refuse_the_active_samplers_flags_by_name() {
+        // every leaf of the sampler's settings, read from the settings themselves
+        let keys = sampler_keys();
+        assert_eq!(keys.len(), 7, "{keys:?}");
         for (key, value, flag) in [
             ("trust_region", json!(2.0), "--trust-region"),
             ("sampler_starts", json!(16), "--sampler-starts"),

@@ -1,4 +1,5 @@
-//! End-to-end tests of rollout reuse and the SE kernel on the built binary: `--reuse N`, `--method off-bpg-se` and
+//! End-to-end tests of rollout reuse and the SE kernel on the built binary: `--reuse N`,
+//! Off-BPG's `--past-design K` (past controllers in the design only), `--method off-bpg-se` and
 //! `offbpg bench-pick`.
 
 mod common;
@@ -68,6 +69,138 @@ fn reuse_keeps_a_bounded_window_in_the_checkpoint_and_does_not_depend_on_threads
         std::fs::remove_dir_all(&out).unwrap();
     }
     assert_eq!(curves[0], curves[1], "results depend on --threads");
+}
+
+#[test]
+fn past_design_keeps_its_window_and_resumes_bit_identically_whatever_the_threads() {
+    let args = |out: &Path, threads: &str| -> Vec<String> {
+        with_out(
+            &[
+                "--quiet",
+                "train",
+                "--env",
+                "arm7",
+                "--past-design",
+                "14",
+                "--budget",
+                "140",
+                "--keep-going",
+                "--eval-episodes",
+                "2",
+                "--log-every",
+                "50",
+                "--threads",
+                threads,
+                "--out",
+            ],
+            out,
+        )
+    };
+    let full = scratch("past-full");
+    let o = bin().args(args(&full, "1")).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(json(&full.join("config.json"))["method"]["past_design"], 14);
+    let ckpt = json(&full.join("checkpoint.json"));
+    // the window holds the last 4 × K = 56 of the 140 rollouts
+    let entries = ckpt["state"]["estimator"]["past"]["entries"]
+        .as_array()
+        .unwrap();
+    assert_eq!(entries.len(), 56);
+    assert_eq!(entries.last().unwrap()["episode"], 139);
+    assert_eq!(entries[0]["weights"].as_array().unwrap().len(), 21);
+
+    let cut = scratch("past-cut");
+    let status = interrupt_after_start(&args(&cut, "2"), &cut);
+    if status.code() == Some(130) {
+        let o = run(&[
+            "--quiet",
+            "train",
+            "--resume",
+            cut.to_str().unwrap(),
+            "--threads",
+            "2",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    } else {
+        // the run finished before the signal arrived: nothing to resume, still comparable
+        assert!(status.success(), "{status:?}");
+    }
+    let (a, b) = (
+        json(&full.join("checkpoint.json")),
+        json(&cut.join("checkpoint.json")),
+    );
+    assert_eq!(a["state"]["policy"], b["state"]["policy"]);
+    assert_eq!(a["state"]["estimator"], b["state"]["estimator"]);
+    for file in ["curve.csv", "episodes.mcap"] {
+        assert_eq!(
+            std::fs::read(full.join(file)).unwrap(),
+            std::fs::read(cut.join(file)).unwrap(),
+            "{file}"
+        );
+    }
+    std::fs::remove_dir_all(&full).unwrap();
+    std::fs::remove_dir_all(&cut).unwrap();
+}
+
+#[test]
+fn past_design_is_refused_where_it_does_not_apply_and_writes_nothing() {
+    let cases: [(&[&str], &str); 6] = [
+        (&["--method", "bpg", "--past-design", "5"], "--past-design"),
+        (
+            &["--past-design", "5", "--reuse", "5"],
+            "--past-design: with --reuse",
+        ),
+        (
+            &["--past-design", "5", "--stop-error", "0.3"],
+            "--past-design: with --stop-error",
+        ),
+        (
+            &[
+                "--past-design",
+                "5",
+                "--exploration",
+                "action",
+                "--policy",
+                "linear",
+            ],
+            "--past-design: action",
+        ),
+        (
+            &[
+                "--past-design",
+                "5",
+                "--bq-model",
+                "2",
+                "--start-kernel",
+                "0.5",
+                "--shared-starts=false",
+                "--random-radii=false",
+            ],
+            "--past-design: with --start-kernel",
+        ),
+        // the start-state quadrature runs on one batch: not beside reused rollouts either
+        (
+            &[
+                "--reuse",
+                "5",
+                "--bq-model",
+                "2",
+                "--start-kernel",
+                "0.5",
+                "--shared-starts=false",
+                "--random-radii=false",
+            ],
+            "--start-kernel: with --reuse",
+        ),
+    ];
+    for (k, (c, want)) in cases.iter().enumerate() {
+        let out = scratch(&format!("past-refused-{k}"));
+        let o = train(&out, c);
+        assert!(!o.status.success(), "{c:?} was accepted");
+        let err = stderr(&o);
+        assert!(err.contains(want), "{c:?}: {err}");
+        assert!(!out.exists(), "{c:?} created {}", out.display());
+    }
 }
 
 #[test]

@@ -23,7 +23,9 @@ use serde::{Deserialize, Serialize};
 
 use super::bq::{self, BqModel, BqSettings};
 use super::method::MethodConfig;
-use super::reuse::{ReuseBpg, ReuseSettings};
+use super::reuse::{
+    fisher_usefulness, pool_capacity, standardised, Memory, ReuseBpg, ReuseSettings,
+};
 use super::sampler::{
     pick_parameter_sequence, pick_sequence, pick_start_sequence, random_radii, PickShape,
     SamplerSettings,
@@ -39,7 +41,7 @@ use crate::seeds::{stream, stream_seed, Purpose};
 use crate::task::NoiseSeq;
 use crate::update::UpdateSettings;
 use crate::vocab::Exploration;
-use policy::feature_gram;
+use policy::{feature_gram, PolicyState};
 
 /// `off-bpg`: BPG with every sample picked by the active sampler.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,6 +55,10 @@ pub struct OffBpgSettings {
     /// Keep the signs of each pick and draw its magnitudes |ε_j| from |N(0, 1)| (parameter
     /// exploration).
     pub random_radii: bool,
+    /// Past rollouts whose controllers the picks are chosen beside, as if they were in the
+    /// design, without entering the estimate (0 = none; parameter exploration).
+    #[serde(default)]
+    pub past_design: usize,
 }
 
 /// The flags that only `off-bpg` has.
@@ -66,6 +72,14 @@ pub struct OffBpgArgs {
     #[arg(long, value_name = "BOOL", num_args = 0..=1, require_equals = true,
           default_missing_value = "true")]
     pub random_radii: Option<bool>,
+    /// Choose each batch's picks beside the controllers of K past rollouts (the K nearest the
+    /// policy among the last 4K, re-standardised at it), as if they were already in the
+    /// design: the picks then fill the directions those leave uncertain, so consecutive
+    /// batches explore complementary directions. The estimate still uses the batch's own
+    /// rollouts only (parameter exploration; not with --reuse, --stop-error or
+    /// --start-kernel) [default: off].
+    #[arg(long, value_name = "K")]
+    pub past_design: Option<usize>,
 }
 
 impl MethodConfig for OffBpgSettings {
@@ -95,6 +109,7 @@ impl MethodConfig for OffBpgSettings {
             self.reuse.reuse,
         )?;
         self.sampler.validate()?;
+        self.validate_past_design()?;
         if self.sampler.pick_shape == PickShape::ThreeLevel
             && self.batch.exploration != Exploration::Parameter
         {
@@ -132,8 +147,50 @@ impl MethodConfig for OffBpgSettings {
             Bpg::active(self.batch.exploration, model, noise, self.sampler)
                 .with_random_radii(self.random_radii)
                 .with_pairs(self.batch.paired_starts)
-                .with_starts(&self.bq),
+                .with_starts(&self.bq)
+                .with_past_design(self.past_design),
         )
+    }
+}
+
+impl OffBpgSettings {
+    /// `--past-design`: at most [`crate::bounds::MAX_SAMPLES`] rollouts, and only where the
+    /// picks are controllers planned in one go on the ε of the batch (parameter exploration,
+    /// no growth by the posterior, no start model, and not beside `--reuse`, which has a design
+    /// of its own).
+    fn validate_past_design(&self) -> Result<(), TrainError> {
+        let k = self.past_design;
+        crate::bounds::at_most("--past-design", k, crate::bounds::MAX_SAMPLES)?;
+        if k == 0 {
+            return Ok(());
+        }
+        let conflict = if self.batch.exploration != Exploration::Parameter {
+            Some((
+                self.batch.exploration.name(),
+                "past controllers can only join the design in parameter exploration",
+            ))
+        } else if self.reuse.reuse > 0 {
+            Some((
+                "with --reuse",
+                "--reuse already puts its past rollouts in the design, and in the estimate: use one or the other",
+            ))
+        } else if self.bq.stop_error > 0.0 {
+            Some((
+                "with --stop-error",
+                "a batch that stops early leaves picks it never ran: use one or the other",
+            ))
+        } else if self.bq.models_starts() {
+            Some((
+                "with --start-kernel",
+                "the start-state quadrature plans its picks with their starts: use one or the other",
+            ))
+        } else {
+            None
+        };
+        match conflict {
+            Some((value, reason)) => Err(TrainError::invalid("--past-design", value, reason)),
+            None => Ok(()),
+        }
     }
 }
 
@@ -193,6 +250,7 @@ pub fn off_bpg_defaults(d: &EnvDefaults) -> OffBpgSettings {
         reuse: ReuseSettings::default(),
         sampler: SamplerSettings::with_trust_region(d.trust_region),
         random_radii: false,
+        past_design: 0,
     }
 }
 
@@ -211,6 +269,9 @@ pub fn bpg_defaults(d: &EnvDefaults) -> BpgSettings {
 pub struct LastBatch {
     /// Features of each episode (row-major step × feature).
     pub features: Vec<Vec<f64>>,
+    /// The past rollouts Off-BPG's picks are chosen beside (`--past-design`).
+    #[serde(default, skip_serializing_if = "Memory::is_empty")]
+    pub past: Memory,
 }
 
 impl LastBatch {
@@ -244,6 +305,8 @@ pub struct Bpg {
     /// task has given them.
     starts: Option<BqSettings>,
     factor: Option<StartFactor>,
+    /// `--past-design`: how many past rollouts the picks are chosen beside.
+    past_design: usize,
 }
 
 impl Bpg {
@@ -259,7 +322,29 @@ impl Bpg {
             paired: false,
             starts: None,
             factor: None,
+            past_design: 0,
         }
+    }
+
+    /// Off-BPG choosing its picks beside the controllers of `k` past rollouts
+    /// (`--past-design`, parameter exploration): the `k` nearest the policy (the largest
+    /// density under it) among the last 4k, re-standardised at it, join the design before the
+    /// first pick, and stay out of the estimate. The BQ variance needs no returns, so they
+    /// steer the picks to the directions the past batches left uncertain: consecutive batches
+    /// explore complementary directions, as the picks of one batch do. The estimate is the
+    /// batch's own quadrature, whatever the design.
+    pub fn with_past_design(mut self, k: usize) -> Self {
+        self.past_design = k;
+        self
+    }
+
+    /// The past controllers the picks are chosen beside, in ε at the current policy.
+    fn past_design(&self, p: &PolicyState) -> Vec<Vec<f64>> {
+        let past = &self.last.past;
+        past.select(self.past_design, |e| fisher_usefulness(p, e))
+            .into_iter()
+            .map(|i| standardised(p, &past.entries[i].weights))
+            .collect()
     }
 
     /// The start-state quadrature (`--start-kernel`, Model 2, parameter exploration): the
@@ -407,7 +492,7 @@ impl Bpg {
             self.model,
             noise,
             n,
-            &[],
+            &self.past_design(p),
             ctx.count,
             s,
             self.paired,
@@ -627,6 +712,12 @@ impl Estimator for Bpg {
             if self.needs().features {
                 self.last.features = outcomes.iter().map(|o| o.features.clone()).collect();
             }
+            if self.past_design > 0 {
+                self.last.past.extend(
+                    Memory::batch(ctx, plan, outcomes, 0.0),
+                    pool_capacity(self.past_design),
+                );
+            }
             fit
         };
         Ok(Estimate {
@@ -643,7 +734,9 @@ impl Estimator for Bpg {
         let EstimatorState::LastBatch(last) = state else {
             return Err(wrong_kind(self.name(), "last-batch", &state));
         };
-        last.check(dims).map_err(|r| state_error(self.name(), r))?;
+        last.check(dims)
+            .and_then(|()| last.past.check(dims.n_weights, self.past_design))
+            .map_err(|r| state_error(self.name(), r))?;
         self.last = last;
         Ok(())
     }
@@ -684,5 +777,121 @@ mod tests {
         let mut again = corners;
         random_radii(&mut again, &mut rand_chacha::ChaCha8Rng::seed_from_u64(3));
         assert_eq!(again, picks);
+    }
+
+    fn ctx(p: &PolicyState, iteration: usize) -> PlanCtx<'_> {
+        PlanCtx {
+            policy: p,
+            iteration,
+            count: 5,
+            first_episode: 5 * iteration as u64,
+            seed: 11,
+            horizon: 1,
+            start_seeds: &[],
+            task: None,
+            start_block: 0,
+            shared_starts: true,
+        }
+    }
+
+    /// Returns of a bowl at the weights, a stand-in for rollouts.
+    fn bowl(plan: &[Planned]) -> Vec<Outcome> {
+        plan.iter()
+            .map(|pl| Outcome {
+                ret: -pl.weights.iter().map(|w| (w - 0.3).powi(2)).sum::<f64>(),
+                ..Outcome::default()
+            })
+            .collect()
+    }
+
+    fn sampler() -> SamplerSettings {
+        SamplerSettings {
+            trust_region: 1.0,
+            sampler_starts: 4,
+            sampler_steps: 40,
+            sampler_tolerance: 0.0,
+            sampler_memory: 0,
+            pick_shape: PickShape::Box,
+            start_pool: 1,
+        }
+    }
+
+    /// The posterior variance of the gradient (Model 1, whitened) after the points of `plans`.
+    fn variance_after(n: usize, plans: &[&[Planned]]) -> f64 {
+        use gp_core::VarianceObjective;
+        let mut q = gp_core::WhitenedModel1::new(n, BqModel::One.noise(0.01, 2 * n)).unwrap();
+        for pl in plans.iter().flat_map(|p| p.iter()) {
+            q.add_point(&pl.eps).unwrap();
+        }
+        q.variance()
+    }
+
+    #[test]
+    fn picks_beside_a_past_design_fill_what_it_left_uncertain() {
+        let n = 6;
+        let p = PolicyState::parameter(1, n, 0.5);
+        let mut beside =
+            Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler()).with_past_design(5);
+        let first = beside.plan(&ctx(&p, 0)).unwrap();
+        beside.estimate(&ctx(&p, 0), &first, &bowl(&first)).unwrap();
+        assert_eq!(beside.last.past.entries.len(), 5);
+        assert_eq!(beside.past_design(&p).len(), 5);
+        let second = beside.plan(&ctx(&p, 1)).unwrap();
+        // The same iteration planned without the past batch in its design.
+        let alone = Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler())
+            .plan(&ctx(&p, 1))
+            .unwrap();
+        assert_ne!(second, alone);
+        // Together with the past batch, the picks chosen beside it leave the gradient less
+        // uncertain than picks chosen as if nothing had been sampled.
+        let (v_beside, v_alone) = (
+            variance_after(n, &[&first, &second]),
+            variance_after(n, &[&first, &alone]),
+        );
+        assert!(v_beside < 0.95 * v_alone, "{v_beside} {v_alone}");
+        // Alone, the second batch is the first again: the same stream with no past.
+        let repeat = Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler())
+            .plan(&ctx(&p, 1))
+            .unwrap();
+        assert_eq!(alone, repeat);
+    }
+
+    #[test]
+    fn a_past_design_steers_the_picks_and_stays_out_of_the_estimate() {
+        let n = 6;
+        let p = PolicyState::parameter(1, n, 0.5);
+        let mut beside =
+            Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler()).with_past_design(5);
+        let first = beside.plan(&ctx(&p, 0)).unwrap();
+        beside.estimate(&ctx(&p, 0), &first, &bowl(&first)).unwrap();
+        let second = beside.plan(&ctx(&p, 1)).unwrap();
+        let out = bowl(&second);
+        let with_past = beside.estimate(&ctx(&p, 1), &second, &out).unwrap();
+        let own = Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler())
+            .estimate(&ctx(&p, 1), &second, &out)
+            .unwrap();
+        assert_eq!(with_past.gradient, own.gradient);
+        assert_eq!(with_past.return_mean, own.return_mean);
+        // The window keeps at most 4 × 5 past rollouts, and the state round-trips.
+        for it in 2..8 {
+            let plan = beside.plan(&ctx(&p, it)).unwrap();
+            beside.estimate(&ctx(&p, it), &plan, &bowl(&plan)).unwrap();
+        }
+        assert_eq!(beside.last.past.entries.len(), 20);
+        let state = beside.save_state().unwrap();
+        let mut resumed =
+            Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler()).with_past_design(5);
+        let dims = StateDims {
+            n_weights: n,
+            feature_dim: 1,
+            horizon: 1,
+        };
+        resumed.load_state(state.clone(), &dims).unwrap();
+        assert_eq!(resumed.last, beside.last);
+        // A window larger than the run's keeps is a corrupt checkpoint.
+        let mut small =
+            Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler()).with_past_design(2);
+        let err = small.load_state(state, &dims).unwrap_err().to_string();
+        assert!(err.contains("capacity 8"), "{err}");
     }
 }

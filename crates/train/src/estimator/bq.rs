@@ -138,13 +138,21 @@ impl BqSettings {
 
     /// The batch bounds of `--stop-error`: at least `samples` and at most [`MAX_SAMPLES`]
     /// rollouts, grown in whole mirrored pairs with `paired`, and not with `reuse` (whose
-    /// window mixes batches, so a part of a batch is no posterior of its own).
+    /// window mixes batches, so a part of a batch is no posterior of its own). The start-state
+    /// quadrature is not run with `reuse` either.
     pub fn validate_batch(
         &self,
         samples: usize,
         paired: bool,
         reuse: usize,
     ) -> Result<(), TrainError> {
+        if reuse > 0 && self.models_starts() {
+            return Err(TrainError::invalid(
+                "--start-kernel",
+                "with --reuse",
+                "the start-state quadrature runs on one batch and its starts: use one or the other",
+            ));
+        }
         if self.stop_error == 0.0 {
             return Ok(());
         }

@@ -960,6 +960,7 @@ mod tests {
                 config(Method::OffBpg, 0),
                 EstimatorState::LastBatch(bpg::LastBatch {
                     features: vec![vec![0.0; 6], vec![0.0; 7]],
+                    past: Default::default(),
                 }),
                 "features of episode 1 have 7 entries",
             ),
@@ -967,6 +968,7 @@ mod tests {
                 config(Method::Bpg, 0),
                 EstimatorState::LastBatch(bpg::LastBatch {
                     features: vec![vec![0.0; 33]],
+                    past: Default::default(),
                 }),
                 "within the horizon 10",
             ),

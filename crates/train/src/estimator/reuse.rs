@@ -117,6 +117,11 @@ pub struct Memory {
 }
 
 impl Memory {
+    /// No rollout is kept.
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
     /// Append a batch and drop the oldest entries beyond `capacity`.
     pub fn extend(&mut self, batch: impl IntoIterator<Item = Past>, capacity: usize) {
         self.entries.extend(batch);
@@ -163,7 +168,7 @@ impl Memory {
         let cap = pool_capacity(reuse);
         if self.entries.len() > cap {
             return Err(format!(
-                "the reuse memory holds {} rollouts, more than its capacity {cap}",
+                "the window of past rollouts holds {} rollouts, more than its capacity {cap}",
                 self.entries.len()
             ));
         }

@@ -98,7 +98,9 @@ impl TrainConfig {
     /// class gives way to the linear servo where a flag excludes it (action exploration, raw
     /// features, the feature normaliser), its default feature normaliser to a flag that
     /// excludes it, and its default shared starts to a flag that chooses the starts another
-    /// way ([`OTHER_STARTS`]), then a fine bar's defaults ([`TrainConfig::apply_fine_bar`]).
+    /// way ([`OTHER_STARTS`]), then a fine bar's defaults ([`TrainConfig::apply_fine_bar`]),
+    /// and last a task's default `--past-design` to a flag it cannot run with (`--reuse`,
+    /// `--stop-error`, `--start-kernel`, action exploration).
     /// Returns the names of the settings it changed, or an error naming an active sampler's
     /// flag given with `--passive-picks`, where it would have no effect ([`sampler_keys`]).
     pub fn apply_flag_dependent_defaults(
@@ -138,6 +140,15 @@ impl TrainConfig {
             changed.push("shared_starts".to_string());
         }
         changed.extend(self.apply_fine_bar(flags)?);
+        if let MethodSettings::OffBpg(s) = &mut self.method {
+            if s.past_design > 0
+                && !flags.contains_key("past_design")
+                && s.validate_past_design().is_err()
+            {
+                s.past_design = 0;
+                changed.push("past_design".to_string());
+            }
+        }
         Ok(changed)
     }
 
@@ -373,10 +384,46 @@ mod tests {
         ] {
             assert_eq!(kl(env, m), Some(want), "{env} {m:?}");
         }
+        // off-bpg chooses its picks beside two past batches on arm7 only
+        assert_eq!(leaf("arm7", Method::OffBpg, "past_design"), Some(14.0));
+        for env in ["reacher", "pendulum", "reach"] {
+            assert_eq!(leaf(env, Method::OffBpg, "past_design"), Some(0.0), "{env}");
+        }
         // off-bpg-se's batches of 3 on the reacher, the task's 5 for the others
         assert_eq!(leaf("reacher", Method::OffBpgSe, "samples"), Some(3.0));
         assert_eq!(leaf("reacher", Method::OffBpg, "samples"), Some(5.0));
         assert_eq!(leaf("pendulum", Method::OffBpgSe, "samples"), Some(5.0));
+    }
+
+    #[test]
+    fn a_default_past_design_gives_way_to_the_flags_it_cannot_run_with() {
+        let past = |c: &TrainConfig| leaf(c, "past_design").and_then(|v| v.as_u64());
+        for flags in [
+            json!({"reuse": 5}),
+            json!({"stop_error": 0.3}),
+            json!({"exploration": "action"}),
+            json!({"bq_model": 2, "start_kernel": 0.5}),
+        ] {
+            let (c, changed) = at("arm7", Method::OffBpg, flags.clone());
+            assert_eq!(past(&c), Some(0), "{flags}");
+            assert!(
+                changed.contains(&"past_design".to_string()),
+                "{flags} {changed:?}"
+            );
+        }
+        let (c, changed) = at("arm7", Method::OffBpg, json!({"kl": 1.0}));
+        assert_eq!((past(&c), changed.len()), (Some(14), 0));
+        // given as a flag it stays, and the conflict is an error naming it
+        let mut c = TrainConfig::defaults("arm7", Method::OffBpg).unwrap();
+        let flags = json!({"past_design": 14, "reuse": 5});
+        let flags = flags.as_object().unwrap();
+        c.overlay(flags, true).unwrap();
+        c.apply_flag_dependent_defaults(flags).unwrap();
+        let err = c.validate().unwrap_err().to_string();
+        assert!(
+            err.contains("--past-design") && err.contains("--reuse"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -488,7 +535,8 @@ mod tests {
             Method::OffBpg,
             json!({"bq_model": 2, "start_kernel": 0.5}),
         );
-        assert!(!shared(&c) && changed == ["shared_starts"]);
+        // (and off-bpg's past design, which the start model plans without)
+        assert!(!shared(&c) && changed == ["shared_starts", "past_design"]);
         // given with a design it excludes, the flag is kept and the pair refused by name
         let flags = json!({"shared_starts": true, "stratified_starts": true});
         let flags = flags.as_object().unwrap();

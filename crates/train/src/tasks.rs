@@ -247,6 +247,14 @@ pub static TASKS: [TaskSpec; 4] = [
     // on 7; a KL bound of 2 with either was a draw, batches of 7 slower). cma-es needs 169
     // against 323 (25 / 5) and takes σ₀ 0.5: 149.5 (28 / 2 against the linear servo; 0.7
     // gave 169, 1 195).
+    // off-bpg then chooses its picks beside the controllers of two past batches
+    // (`--past-design 14`): a batch of 7 spans a third of the 21 mean weights, and the picks
+    // beside the past fill directions the last batches left out. Tuning seeds 10–39 / 40–69 /
+    // 70–99, budget 400, medians and the geometric mean of the per-seed ratios: 56 / 63 / 84
+    // against 77 / 91 / 98 (0.84 / 0.84 / 0.81; fewer rollouts on 18 / 19 / 16 seeds, more on
+    // 11 / 10 / 11); 21 gave 0.91 / 0.97 / 0.66, 28 0.93 and 7 1.09 (10–39). On the reacher
+    // (6 weights, batches of 5), the pendulum (5, batches of 5) and the three test arms (15,
+    // 18 and 12 weights, batches of 7) it does not pay.
     TaskSpec {
         name: "arm7",
         features: "joint-servo",
@@ -261,6 +269,7 @@ pub static TASKS: [TaskSpec; 4] = [
                 s.batch.samples = 7;
                 s.update.kl = 2.0;
                 s.update.init_std = 0.7;
+                s.past_design = 14;
             }
             MethodSettings::Bpg(s) => {
                 s.batch.samples = 7;

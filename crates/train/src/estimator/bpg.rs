@@ -77,7 +77,7 @@ pub struct OffBpgArgs {
     /// design: the picks then fill the directions those leave uncertain, so consecutive
     /// batches explore complementary directions. The estimate still uses the batch's own
     /// rollouts only (parameter exploration; not with --reuse, --stop-error or
-    /// --start-kernel) [default: off].
+    /// --start-kernel) [default: arm7 14, two batches; else off].
     #[arg(long, value_name = "K")]
     pub past_design: Option<usize>,
 }
@@ -158,7 +158,7 @@ impl OffBpgSettings {
     /// picks are controllers planned in one go on the ε of the batch (parameter exploration,
     /// no growth by the posterior, no start model, and not beside `--reuse`, which has a design
     /// of its own).
-    fn validate_past_design(&self) -> Result<(), TrainError> {
+    pub(crate) fn validate_past_design(&self) -> Result<(), TrainError> {
         let k = self.past_design;
         crate::bounds::at_most("--past-design", k, crate::bounds::MAX_SAMPLES)?;
         if k == 0 {

@@ -250,9 +250,9 @@ pub static TASKS: [TaskSpec; 4] = [
     // off-bpg then chooses its picks beside the controllers of two past batches
     // (`--past-design 14`): a batch of 7 spans a third of the 21 mean weights, and the picks
     // beside the past fill directions the last batches left out. Tuning seeds 10–39 / 40–69 /
-    // 70–99, budget 400, medians and the geometric mean of the per-seed ratios: 56 / 63 / 84
-    // against 77 / 91 / 98 (0.84 / 0.84 / 0.81; fewer rollouts on 18 / 19 / 16 seeds, more on
-    // 11 / 10 / 11); 21 gave 0.91 / 0.97 / 0.66, 28 0.93 and 7 1.09 (10–39). On the reacher
+    // 70–99, budget 400, medians and the geometric mean of the per-seed ratios: 59.5 / 63 / 84
+    // against 77 / 91 / 98 (0.86 / 0.86 / 0.81; fewer rollouts on 17 / 17 / 16 seeds, more on
+    // 11 / 12 / 11); 21 gave 0.91 / 0.97 / 0.66, 28 0.93 and 7 1.09 (10–39). On the reacher
     // (6 weights, batches of 5), the pendulum (5, batches of 5) and the three test arms (15,
     // 18 and 12 weights, batches of 7) it does not pay.
     TaskSpec {

@@ -28,6 +28,45 @@ fn train(out: &Path, extra: &[&str]) -> Output {
     bin().args(&args).output().unwrap()
 }
 
+/// Interrupt the run of `args` (writing to `cut`) with SIGINT once it has started, and resume
+/// it on 2 threads; a run that finished before the signal arrived is left as it is.
+fn interrupt_and_resume(args: &[String], cut: &Path) {
+    let status = interrupt_after_start(args, cut);
+    if status.code() == Some(130) {
+        let o = run(&[
+            "--quiet",
+            "train",
+            "--resume",
+            cut.to_str().unwrap(),
+            "--threads",
+            "2",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    } else {
+        // the run finished before the signal arrived: nothing to resume, still comparable
+        assert!(status.success(), "{status:?}");
+    }
+}
+
+/// The runs in `full` and `cut` ended in the same policy, curve and estimator state, with the
+/// same bytes in `files`.
+fn assert_same_run(full: &Path, cut: &Path, files: &[&str]) {
+    let (a, b) = (
+        json(&full.join("checkpoint.json")),
+        json(&cut.join("checkpoint.json")),
+    );
+    for key in ["policy", "curve", "estimator"] {
+        assert_eq!(a["state"][key], b["state"][key], "{key}");
+    }
+    for file in files {
+        assert_eq!(
+            std::fs::read(full.join(file)).unwrap(),
+            std::fs::read(cut.join(file)).unwrap(),
+            "{file}"
+        );
+    }
+}
+
 #[test]
 fn reuse_keeps_a_bounded_window_in_the_checkpoint_and_does_not_depend_on_threads() {
     let flags = [
@@ -110,34 +149,8 @@ fn past_design_keeps_its_window_and_resumes_bit_identically_whatever_the_threads
     assert_eq!(entries[0]["weights"].as_array().unwrap().len(), 21);
 
     let cut = scratch("past-cut");
-    let status = interrupt_after_start(&args(&cut, "2"), &cut);
-    if status.code() == Some(130) {
-        let o = run(&[
-            "--quiet",
-            "train",
-            "--resume",
-            cut.to_str().unwrap(),
-            "--threads",
-            "2",
-        ]);
-        assert!(o.status.success(), "{}", stderr(&o));
-    } else {
-        // the run finished before the signal arrived: nothing to resume, still comparable
-        assert!(status.success(), "{status:?}");
-    }
-    let (a, b) = (
-        json(&full.join("checkpoint.json")),
-        json(&cut.join("checkpoint.json")),
-    );
-    assert_eq!(a["state"]["policy"], b["state"]["policy"]);
-    assert_eq!(a["state"]["estimator"], b["state"]["estimator"]);
-    for file in ["curve.csv", "episodes.mcap"] {
-        assert_eq!(
-            std::fs::read(full.join(file)).unwrap(),
-            std::fs::read(cut.join(file)).unwrap(),
-            "{file}"
-        );
-    }
+    interrupt_and_resume(&args(&cut, "2"), &cut);
+    assert_same_run(&full, &cut, &["curve.csv", "episodes.mcap"]);
     std::fs::remove_dir_all(&full).unwrap();
     std::fs::remove_dir_all(&cut).unwrap();
 }
@@ -254,32 +267,8 @@ fn off_bpg_se_trains_with_its_defaults_and_resumes_after_sigint_bit_identically(
     assert_eq!(ckpt["state"]["active_picks"], 300);
 
     let cut = scratch("se-cut");
-    let status = interrupt_after_start(&args(&cut), &cut);
-    if status.code() == Some(130) {
-        let o = run(&[
-            "--quiet",
-            "train",
-            "--resume",
-            cut.to_str().unwrap(),
-            "--threads",
-            "2",
-        ]);
-        assert!(o.status.success(), "{}", stderr(&o));
-    } else {
-        // the run finished before the signal arrived: nothing to resume, still comparable
-        assert!(status.success(), "{status:?}");
-    }
-    let (a, b) = (
-        json(&full.join("checkpoint.json")),
-        json(&cut.join("checkpoint.json")),
-    );
-    assert_eq!(a["state"]["policy"], b["state"]["policy"]);
-    assert_eq!(a["state"]["curve"], b["state"]["curve"]);
-    assert_eq!(a["state"]["estimator"], b["state"]["estimator"]);
-    assert_eq!(
-        std::fs::read(full.join("curve.csv")).unwrap(),
-        std::fs::read(cut.join("curve.csv")).unwrap()
-    );
+    interrupt_and_resume(&args(&cut), &cut);
+    assert_same_run(&full, &cut, &["curve.csv"]);
     std::fs::remove_dir_all(&full).unwrap();
     std::fs::remove_dir_all(&cut).unwrap();
 }

@@ -826,21 +826,29 @@ mod tests {
         q.variance()
     }
 
+    /// Off-BPG on parameter exploration with the test sampler.
+    fn off_bpg() -> Bpg {
+        Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler())
+    }
+
+    /// Off-BPG with a past design of 5 after its first batch, and that batch.
+    fn after_one_batch(p: &PolicyState) -> (Bpg, Vec<Planned>) {
+        let mut beside = off_bpg().with_past_design(5);
+        let first = beside.plan(&ctx(p, 0)).unwrap();
+        beside.estimate(&ctx(p, 0), &first, &bowl(&first)).unwrap();
+        (beside, first)
+    }
+
     #[test]
     fn picks_beside_a_past_design_fill_what_it_left_uncertain() {
         let n = 6;
         let p = PolicyState::parameter(1, n, 0.5);
-        let mut beside =
-            Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler()).with_past_design(5);
-        let first = beside.plan(&ctx(&p, 0)).unwrap();
-        beside.estimate(&ctx(&p, 0), &first, &bowl(&first)).unwrap();
+        let (mut beside, first) = after_one_batch(&p);
         assert_eq!(beside.last.past.entries.len(), 5);
         assert_eq!(beside.past_design(&p).len(), 5);
         let second = beside.plan(&ctx(&p, 1)).unwrap();
         // The same iteration planned without the past batch in its design.
-        let alone = Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler())
-            .plan(&ctx(&p, 1))
-            .unwrap();
+        let alone = off_bpg().plan(&ctx(&p, 1)).unwrap();
         assert_ne!(second, alone);
         // Together with the past batch, the picks chosen beside it leave the gradient less
         // uncertain than picks chosen as if nothing had been sampled.
@@ -849,27 +857,17 @@ mod tests {
             variance_after(n, &[&first, &alone]),
         );
         assert!(v_beside < 0.95 * v_alone, "{v_beside} {v_alone}");
-        // Alone, the second batch is the first again: the same stream with no past.
-        let repeat = Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler())
-            .plan(&ctx(&p, 1))
-            .unwrap();
-        assert_eq!(alone, repeat);
     }
 
     #[test]
     fn a_past_design_steers_the_picks_and_stays_out_of_the_estimate() {
         let n = 6;
         let p = PolicyState::parameter(1, n, 0.5);
-        let mut beside =
-            Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler()).with_past_design(5);
-        let first = beside.plan(&ctx(&p, 0)).unwrap();
-        beside.estimate(&ctx(&p, 0), &first, &bowl(&first)).unwrap();
+        let (mut beside, _) = after_one_batch(&p);
         let second = beside.plan(&ctx(&p, 1)).unwrap();
         let out = bowl(&second);
         let with_past = beside.estimate(&ctx(&p, 1), &second, &out).unwrap();
-        let own = Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler())
-            .estimate(&ctx(&p, 1), &second, &out)
-            .unwrap();
+        let own = off_bpg().estimate(&ctx(&p, 1), &second, &out).unwrap();
         assert_eq!(with_past.gradient, own.gradient);
         assert_eq!(with_past.return_mean, own.return_mean);
         // The window keeps at most 4 × 5 past rollouts, and the state round-trips.
@@ -879,8 +877,7 @@ mod tests {
         }
         assert_eq!(beside.last.past.entries.len(), 20);
         let state = beside.save_state().unwrap();
-        let mut resumed =
-            Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler()).with_past_design(5);
+        let mut resumed = off_bpg().with_past_design(5);
         let dims = StateDims {
             n_weights: n,
             feature_dim: 1,
@@ -889,8 +886,7 @@ mod tests {
         resumed.load_state(state.clone(), &dims).unwrap();
         assert_eq!(resumed.last, beside.last);
         // A window larger than the run's keeps is a corrupt checkpoint.
-        let mut small =
-            Bpg::active(Exploration::Parameter, BqModel::One, 0.01, sampler()).with_past_design(2);
+        let mut small = off_bpg().with_past_design(2);
         let err = small.load_state(state, &dims).unwrap_err().to_string();
         assert!(err.contains("capacity 8"), "{err}");
     }

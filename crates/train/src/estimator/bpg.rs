@@ -885,7 +885,7 @@ mod tests {
         };
         resumed.load_state(state.clone(), &dims).unwrap();
         assert_eq!(resumed.last, beside.last);
-        // A window larger than the run's keeps is a corrupt checkpoint.
+        // A window larger than the run keeps is a corrupt checkpoint.
         let mut small = off_bpg().with_past_design(2);
         let err = small.load_state(state, &dims).unwrap_err().to_string();
         assert!(err.contains("capacity 8"), "{err}");

@@ -23,9 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use super::bq::{self, BqModel, BqSettings};
 use super::method::MethodConfig;
-use super::reuse::{
-    fisher_usefulness, pool_capacity, standardised, Memory, ReuseBpg, ReuseSettings,
-};
+use super::reuse::{pool_capacity, Memory, ReuseBpg, ReuseSettings};
 use super::sampler::{
     pick_parameter_sequence, pick_sequence, pick_start_sequence, random_radii, PickShape,
     SamplerSettings,
@@ -340,10 +338,10 @@ impl Bpg {
 
     /// The past controllers the picks are chosen beside, in ε at the current policy.
     fn past_design(&self, p: &PolicyState) -> Vec<Vec<f64>> {
-        let past = &self.last.past;
-        past.select(self.past_design, |e| fisher_usefulness(p, e))
-            .into_iter()
-            .map(|i| standardised(p, &past.entries[i].weights))
+        self.last
+            .past
+            .nearest(p, self.past_design)
+            .map(|(_, eps)| eps)
             .collect()
     }
 

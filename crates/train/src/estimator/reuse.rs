@@ -152,6 +152,21 @@ impl Memory {
         idx
     }
 
+    /// The `n` entries nearest `policy` (the largest density under it, [`fisher_usefulness`]),
+    /// each with its weights re-standardised at it ([`standardised`]), in chronological order.
+    pub fn nearest<'a>(
+        &'a self,
+        policy: &'a PolicyState,
+        n: usize,
+    ) -> impl Iterator<Item = (&'a Past, Vec<f64>)> + 'a {
+        self.select(n, |p| fisher_usefulness(policy, p))
+            .into_iter()
+            .map(move |i| {
+                let p = &self.entries[i];
+                (p, standardised(policy, &p.weights))
+            })
+    }
+
     /// Every weight and return is finite.
     pub fn check_finite(&self) -> Result<(), String> {
         for (i, p) in self.entries.iter().enumerate() {
@@ -277,12 +292,8 @@ impl ReuseBpg {
     /// ε' of the reused pairs at the current policy, with their returns.
     fn reused(&self, policy: &PolicyState) -> Vec<(Vec<f64>, f64)> {
         self.memory
-            .select(self.reuse, |p| fisher_usefulness(policy, p))
-            .into_iter()
-            .map(|i| {
-                let p = &self.memory.entries[i];
-                (standardised(policy, &p.weights), p.ret - p.centre)
-            })
+            .nearest(policy, self.reuse)
+            .map(|(p, eps)| (eps, p.ret - p.centre))
             .collect()
     }
 

@@ -7,7 +7,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-use common::{bin, interrupt_after_start, json, run, stderr, with_out};
+use common::{bin, interrupt_after_start, json, resume, run, stderr, with_out};
 
 fn scratch(name: &str) -> PathBuf {
     common::scratch("offbpg-reuse", name)
@@ -33,14 +33,7 @@ fn train(out: &Path, extra: &[&str]) -> Output {
 fn interrupt_and_resume(args: &[String], cut: &Path) {
     let status = interrupt_after_start(args, cut);
     if status.code() == Some(130) {
-        let o = run(&[
-            "--quiet",
-            "train",
-            "--resume",
-            cut.to_str().unwrap(),
-            "--threads",
-            "2",
-        ]);
+        let o = resume(cut, "2");
         assert!(o.status.success(), "{}", stderr(&o));
     } else {
         // the run finished before the signal arrived: nothing to resume, still comparable

@@ -4,7 +4,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{bin, interrupt_after_start, json, run, stderr, with_out};
+use common::{bin, interrupt_after_start, json, resume, run, stderr, with_out};
 
 fn scratch(name: &str) -> PathBuf {
     common::scratch("offbpg-cli", name)
@@ -222,14 +222,7 @@ fn sigint_then_resume_matches_an_uninterrupted_run() {
             "the log is finished on Ctrl-C"
         );
         assert_eq!(ckpt["state"]["finished"], false);
-        let o = run(&[
-            "--quiet",
-            "train",
-            "--resume",
-            cut.to_str().unwrap(),
-            "--threads",
-            "2",
-        ]);
+        let o = resume(&cut, "2");
         assert!(o.status.success(), "{}", stderr(&o));
         assert!(!cut.join("episodes.previous.mcap").exists());
     } else {

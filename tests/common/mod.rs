@@ -16,6 +16,18 @@ pub fn run(args: &[&str]) -> Output {
     bin().args(args).output().expect("binary runs")
 }
 
+/// Resumes the interrupted run in `dir` (`train --resume DIR`) on `threads` threads, to the end.
+pub fn resume(dir: &Path, threads: &str) -> Output {
+    run(&[
+        "--quiet",
+        "train",
+        "--resume",
+        dir.to_str().unwrap(),
+        "--threads",
+        threads,
+    ])
+}
+
 pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }

@@ -575,3 +575,71 @@ fn the_reacher_s_fine_bar_shares_starts_by_default_and_each_flag_still_wins() {
     assert!(!o.status.success() && stderr(&o).contains("--shared-starts"));
     assert!(!out.exists());
 }
+
+#[test]
+fn the_passive_orthogonal_designs_train_end_to_end_with_the_same_log_on_any_thread_count() {
+    for (method, flag, design) in [
+        ("mc", "--design", "mirrored-orthogonal"),
+        ("mc", "--design", "mirrored-orthogonal-across-batches"),
+        (
+            "bpg",
+            "--passive-design",
+            "mirrored-orthogonal-across-batches",
+        ),
+    ] {
+        let mut logs = Vec::new();
+        for threads in ["1", "2"] {
+            let out = scratch(&format!("{method}-{design}-{threads}"));
+            let mut args = tiny(&out);
+            // batches of 4 over the pendulum's 5 weights: the across-batches design carries
+            // its blocks over five batches, across the ends of two blocks
+            let at = args.iter().position(|a| a == "--budget").unwrap();
+            args[at + 1] = "20".into();
+            let at = args.iter().position(|a| a == "--samples").unwrap();
+            args[at + 1] = "4".into();
+            args.extend(["--method", method, flag, design, "--threads", threads].map(String::from));
+            let o = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+            assert!(o.status.success(), "{method} {design}: {}", stderr(&o));
+            let config = json(&out.join("config.json"));
+            let leaf = flag.trim_start_matches("--").replace('-', "_");
+            assert_eq!(config["method"][leaf.as_str()], design, "{config}");
+            logs.push(std::fs::read(out.join("episodes.mcap")).unwrap());
+            std::fs::remove_dir_all(&out).unwrap();
+        }
+        assert!(
+            logs[0] == logs[1],
+            "{method} {design}: the log depends on the thread count"
+        );
+    }
+    // a design passive BPG cannot run with, or a method without one: refused, nothing written
+    for (extra, named) in [
+        (
+            &["--method", "bpg", "--reuse", "5"][..],
+            "--passive-design: mirrored-orthogonal with --reuse",
+        ),
+        (
+            &["--method", "off-bpg"][..],
+            "--passive-design does not apply to method off-bpg",
+        ),
+        (
+            &[
+                "--method",
+                "bpg",
+                "--exploration",
+                "action",
+                "--policy",
+                "linear",
+            ][..],
+            "--passive-design: mirrored-orthogonal",
+        ),
+    ] {
+        let out = scratch("passive-design-refused");
+        let mut args = tiny(&out);
+        args.extend(["--passive-design", "mirrored-orthogonal"].map(String::from));
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let o = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(!o.status.success(), "{extra:?} ran");
+        assert!(stderr(&o).contains(named), "{extra:?}: {}", stderr(&o));
+        assert!(!out.exists(), "{extra:?} wrote {}", out.display());
+    }
+}

@@ -31,6 +31,9 @@ pub enum Purpose {
     /// The candidates a herded batch start is chosen from (`--herd-starts`), `index` =
     /// iteration × [`crate::starts::HERD_CANDIDATES`] + candidate.
     HerdPool = 9,
+    /// The orthonormal block of directions `index` that consecutive batches share
+    /// (`--design mirrored-orthogonal-across-batches`).
+    DesignBlock = 10,
 }
 
 /// Run seeds reserved for tuning. Every default of this crate was chosen on run seeds inside

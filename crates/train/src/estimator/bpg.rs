@@ -22,6 +22,7 @@ use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
 use super::bq::{self, BqModel, BqSettings};
+use super::mc::PassiveDesign;
 use super::method::MethodConfig;
 use super::reuse::{pool_capacity, Memory, ReuseBpg, ReuseSettings};
 use super::sampler::{
@@ -200,6 +201,21 @@ pub struct BpgSettings {
     pub update: UpdateSettings,
     pub bq: BqSettings,
     pub reuse: ReuseSettings,
+    /// How the batch is drawn in parameter exploration (absent in configs written before it
+    /// existed: random, from the policy).
+    #[serde(default)]
+    pub passive_design: PassiveDesign,
+}
+
+/// The flags that only `bpg` has.
+#[derive(Debug, Clone, Default, clap::Args, Serialize)]
+#[command(next_help_heading = "Passive BPG (bpg)")]
+pub struct BpgArgs {
+    /// How passive BPG draws its batch in parameter exploration: random (from the policy),
+    /// mirrored-orthogonal or mirrored-orthogonal-across-batches (`mc`'s --design, under
+    /// Bayesian quadrature; not with --reuse or --stop-error) [default: random].
+    #[arg(long, value_name = "DESIGN")]
+    pub passive_design: Option<PassiveDesign>,
 }
 
 impl MethodConfig for BpgSettings {
@@ -224,7 +240,26 @@ impl MethodConfig for BpgSettings {
             self.batch.samples,
             self.batch.paired_starts,
             self.reuse.reuse,
-        )
+        )?;
+        self.passive_design
+            .validate("--passive-design", self.batch.exploration)?;
+        let conflict = if self.passive_design == PassiveDesign::Random {
+            None
+        } else if self.reuse.reuse > 0 {
+            Some("--reuse")
+        } else if self.bq.stop_error > 0.0 {
+            Some("--stop-error")
+        } else {
+            None
+        };
+        match conflict {
+            Some(flag) => Err(TrainError::invalid(
+                "--passive-design",
+                format!("{} with {flag}", self.passive_design.name()),
+                "the design is drawn for batches of --samples, without reuse: use one or the other",
+            )),
+            None => Ok(()),
+        }
     }
     fn build(&self) -> Box<dyn Estimator> {
         let (model, noise) = (self.bq.model(), self.bq.bq_noise);
@@ -234,7 +269,8 @@ impl MethodConfig for BpgSettings {
         Box::new(
             Bpg::passive(self.batch.exploration, model, noise)
                 .with_pairs(self.batch.paired_starts)
-                .with_starts(&self.bq),
+                .with_starts(&self.bq)
+                .with_passive_design(self.passive_design, self.batch.samples),
         )
     }
 }
@@ -259,6 +295,7 @@ pub fn bpg_defaults(d: &EnvDefaults) -> BpgSettings {
         update: UpdateSettings::of_task(d),
         bq: BqSettings::default(),
         reuse: ReuseSettings::default(),
+        passive_design: PassiveDesign::Random,
     }
 }
 
@@ -305,6 +342,9 @@ pub struct Bpg {
     factor: Option<StartFactor>,
     /// `--past-design`: how many past rollouts the picks are chosen beside.
     past_design: usize,
+    /// Passive BPG's design (`--passive-design`) and batch size ([`PassiveDesign::plan`]).
+    passive_design: PassiveDesign,
+    samples: usize,
 }
 
 impl Bpg {
@@ -321,7 +361,17 @@ impl Bpg {
             starts: None,
             factor: None,
             past_design: 0,
+            passive_design: PassiveDesign::Random,
+            samples: 0,
         }
+    }
+
+    /// Passive BPG drawing its batches of `samples` by `design` in parameter exploration
+    /// (`--passive-design`).
+    pub fn with_passive_design(mut self, design: PassiveDesign, samples: usize) -> Self {
+        self.passive_design = design;
+        self.samples = samples;
+        self
     }
 
     /// Off-BPG choosing its picks beside the controllers of `k` past rollouts
@@ -674,10 +724,8 @@ impl Estimator for Bpg {
 
     fn plan(&mut self, ctx: &PlanCtx<'_>) -> Result<Vec<Planned>, TrainError> {
         match (self.active, self.exploration) {
-            (None, Exploration::Parameter) if self.paired => {
-                let mut plan = passive_plan(ctx);
-                pair_up(ctx.policy, &mut plan);
-                Ok(plan)
+            (None, Exploration::Parameter) => {
+                Ok(self.passive_design.plan(ctx, self.samples, self.paired))
             }
             (None, _) => Ok(passive_plan(ctx)),
             (Some(s), Exploration::Parameter) if self.starts.is_some() => {
@@ -887,5 +935,53 @@ mod tests {
         let mut small = off_bpg().with_past_design(2);
         let err = small.load_state(state, &dims).unwrap_err().to_string();
         assert!(err.contains("capacity 8"), "{err}");
+    }
+
+    #[test]
+    fn passive_bpg_draws_the_passive_designs_of_mc_and_refuses_what_they_cannot_run_with() {
+        let n = 6;
+        let p = PolicyState::parameter(1, n, 0.5);
+        for design in [
+            PassiveDesign::Random,
+            PassiveDesign::MirroredOrthogonal,
+            PassiveDesign::MirroredOrthogonalAcrossBatches,
+        ] {
+            let mut bpg = Bpg::passive(Exploration::Parameter, BqModel::One, 0.01)
+                .with_passive_design(design, 5);
+            let mut mc = crate::TrainConfig::defaults("reacher", crate::Method::Mc).unwrap();
+            mc.set("design", design).unwrap();
+            mc.set("samples", 5).unwrap();
+            let mut mc = mc.method.build();
+            for it in 0..3 {
+                let plan = bpg.plan(&ctx(&p, it)).unwrap();
+                assert_eq!(plan, mc.plan(&ctx(&p, it)).unwrap(), "{design:?} {it}");
+                assert!(plan.iter().all(|pl| !pl.active));
+            }
+        }
+        // the random design is the passive plan of before
+        let plan = Bpg::passive(Exploration::Parameter, BqModel::One, 0.01)
+            .plan(&ctx(&p, 1))
+            .unwrap();
+        assert_eq!(plan, super::super::passive_plan(&ctx(&p, 1)));
+        let mut c = crate::TrainConfig::defaults("reacher", crate::Method::Bpg).unwrap();
+        c.set(
+            "passive_design",
+            PassiveDesign::MirroredOrthogonalAcrossBatches,
+        )
+        .unwrap();
+        c.validate().unwrap();
+        for (flag, value) in [
+            ("reuse", serde_json::json!(5)),
+            ("stop_error", serde_json::json!(0.5)),
+        ] {
+            let mut with = c.clone();
+            with.set(flag, value).unwrap();
+            let err = with.validate().unwrap_err().to_string();
+            let named = format!("--{}", flag.replace('_', "-"));
+            assert!(
+                err.contains("--passive-design") && err.contains(&named),
+                "{err}"
+            );
+        }
     }
 }

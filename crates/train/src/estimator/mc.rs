@@ -8,6 +8,13 @@
 //! estimate is unbiased, while the batch covers the directions evenly: the passive
 //! quasi-Monte-Carlo design, the baseline for what Bayesian quadrature's choice adds beyond
 //! orthogonality.
+//!
+//! `--design mirrored-orthogonal-across-batches` carries each block of n orthonormal
+//! directions across consecutive batches: a batch of M takes the next ⌈M/2⌉ directions of the
+//! block, and a new block starts once n have been used. Where a batch spans only part of the
+//! n directions, consecutive batches then explore complementary ones: the passive counterpart
+//! of Off-BPG's picks beside past batches (`--past-design`), which are chosen where the past
+//! left the gradient uncertain.
 
 use serde::{Deserialize, Serialize};
 
@@ -31,18 +38,22 @@ pub struct McSettings {
     /// How the batch's exploration is drawn in parameter exploration (absent in configs
     /// written before it existed: random).
     #[serde(default)]
-    pub design: McDesign,
+    pub design: PassiveDesign,
 }
 
-/// How `mc` draws the ε of a batch (parameter exploration).
+/// How a passive batch's ε are drawn (parameter exploration): `mc`'s `--design`, `bpg`'s
+/// `--passive-design`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
-pub enum McDesign {
+pub enum PassiveDesign {
     /// Independent draws from the policy.
     #[default]
     Random,
     /// Mirrored pairs ±r q of orthonormal directions q with χ_n radii r.
     MirroredOrthogonal,
+    /// The same pairs, each block of n orthonormal directions carried across consecutive
+    /// batches.
+    MirroredOrthogonalAcrossBatches,
 }
 
 /// The flags of [`McSettings`].
@@ -51,9 +62,12 @@ pub enum McDesign {
 pub struct McArgs {
     /// How the batch is drawn in parameter exploration: random (from the policy) or
     /// mirrored-orthogonal (pairs ±r q of orthonormal directions, radii r ~ χ_n: passive PGPE's
-    /// quasi-Monte-Carlo design) [default: random].
+    /// quasi-Monte-Carlo design), or mirrored-orthogonal-across-batches (the same pairs, with
+    /// each block of orthonormal directions carried on across consecutive batches, so that
+    /// batches smaller than twice the weights explore complementary directions)
+    /// [default: random].
     #[arg(long, value_name = "DESIGN")]
-    pub design: Option<McDesign>,
+    pub design: Option<PassiveDesign>,
 }
 
 /// `count` exploration vectors of `n` coordinates: mirrored pairs ±r q, the q orthonormal in
@@ -95,13 +109,127 @@ pub fn mirrored_orthogonal(n: usize, count: usize, rng: &mut impl rand::Rng) -> 
     out
 }
 
+/// The `count` exploration vectors of a batch whose directions are numbers `first`, `first` +
+/// 1, ... of the run's sequence of orthonormal blocks of `n` (block b drawn from stream
+/// (seed, [`Purpose::DesignBlock`], b) by Gram–Schmidt of Gaussian vectors): mirrored pairs
+/// ±r q, each r the length of an independent N(0, I_n) draw from `rng` (an odd count ends
+/// with an unpaired +r q). Each ε is N(0, I) on its own, and the directions of consecutive
+/// batches are orthogonal until a block is used up.
+pub fn mirrored_orthogonal_across(
+    n: usize,
+    count: usize,
+    seed: u64,
+    first: u64,
+    rng: &mut impl rand::Rng,
+) -> Vec<Vec<f64>> {
+    use rand_distr::{Distribution, StandardNormal};
+    let n64 = n.max(1) as u64;
+    let mut block_index = first / n64;
+    let mut block = orthonormal_block(n, &mut stream(seed, Purpose::DesignBlock, block_index));
+    let mut out = Vec::with_capacity(count + 1);
+    let mut k = first;
+    while out.len() < count {
+        if k / n64 != block_index {
+            block_index = k / n64;
+            block = orthonormal_block(n, &mut stream(seed, Purpose::DesignBlock, block_index));
+        }
+        let q = &block[(k % n64) as usize];
+        let r = (0..n)
+            .map(|_| {
+                let x: f64 = StandardNormal.sample(&mut *rng);
+                x * x
+            })
+            .sum::<f64>()
+            .sqrt();
+        out.push(q.iter().map(|x| r * x).collect::<Vec<f64>>());
+        out.push(q.iter().map(|x| -r * x).collect());
+        k += 1;
+    }
+    out.truncate(count);
+    out
+}
+
+/// `n` orthonormal vectors of `n` coordinates: Gram–Schmidt of Gaussian draws (uniformly
+/// distributed over the orthogonal group), redrawing any draw that falls in the span so far.
+fn orthonormal_block(n: usize, rng: &mut impl rand::Rng) -> Vec<Vec<f64>> {
+    use rand_distr::{Distribution, StandardNormal};
+    let mut block: Vec<Vec<f64>> = Vec::with_capacity(n);
+    while block.len() < n {
+        let mut q: Vec<f64> = (0..n).map(|_| StandardNormal.sample(&mut *rng)).collect();
+        // twice, for orthogonality to rounding in the later vectors of a long block
+        for _ in 0..2 {
+            for b in &block {
+                let d: f64 = q.iter().zip(b).map(|(x, y)| x * y).sum();
+                q.iter_mut().zip(b).for_each(|(x, y)| *x -= d * y);
+            }
+        }
+        let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if norm.is_nan() || norm <= 1e-12 {
+            continue;
+        }
+        q.iter_mut().for_each(|x| *x /= norm);
+        block.push(q);
+    }
+    block
+}
+
+impl PassiveDesign {
+    /// The design's name, as its flag takes it.
+    pub fn name(self) -> String {
+        clap::ValueEnum::to_possible_value(&self)
+            .map(|v| v.get_name().to_owned())
+            .unwrap_or_default()
+    }
+
+    /// Every design but `random` draws controllers: it needs parameter exploration.
+    pub fn validate(self, flag: &'static str, exploration: Exploration) -> Result<(), TrainError> {
+        if self != PassiveDesign::Random && exploration != Exploration::Parameter {
+            return Err(TrainError::invalid(
+                flag,
+                self.name(),
+                "the design draws controllers: it needs parameter exploration",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The plan of a passive batch in parameter exploration, with batches of `samples`
+    /// (iteration i's batch takes the directions from i × ⌈samples/2⌉ on, across batches);
+    /// `paired` runs each mirrored pair on a start of its own (`--paired-starts`: the random
+    /// design mirrors every other draw; the orthogonal designs are made of pairs already).
+    pub fn plan(self, ctx: &PlanCtx<'_>, samples: usize, paired: bool) -> Vec<Planned> {
+        if self == PassiveDesign::Random {
+            let mut plan = passive_plan(ctx);
+            if paired {
+                pair_up(ctx.policy, &mut plan);
+            }
+            return plan;
+        }
+        let mut rng = stream(ctx.seed, Purpose::Explore, ctx.first_episode);
+        let n = ctx.policy.n_weights();
+        let eps = if self == PassiveDesign::MirroredOrthogonalAcrossBatches {
+            let first = ctx.iteration as u64 * samples.div_ceil(2) as u64;
+            mirrored_orthogonal_across(n, ctx.count, ctx.seed, first, &mut rng)
+        } else {
+            mirrored_orthogonal(n, ctx.count, &mut rng)
+        };
+        let mut plan = active_parameter_plan(ctx.policy, eps);
+        // drawn by a fixed rule, not chosen by a sampler
+        plan.iter_mut().for_each(|p| p.active = false);
+        if paired {
+            mark_pairs(&mut plan);
+        }
+        plan
+    }
+}
+
 impl McSettings {
     /// The defaults of `mc` on a task.
     pub fn defaults(d: &EnvDefaults) -> Self {
         McSettings {
             batch: BatchSettings::of_task(d.samples, d),
             update: UpdateSettings::of_task(d),
-            design: McDesign::Random,
+            design: PassiveDesign::Random,
         }
     }
 }
@@ -119,20 +247,14 @@ impl MethodConfig for McSettings {
     fn validate(&self) -> Result<(), TrainError> {
         self.batch.validate()?;
         self.update.validate()?;
-        if self.design != McDesign::Random && self.batch.exploration != Exploration::Parameter {
-            return Err(TrainError::invalid(
-                "--design",
-                "mirrored-orthogonal",
-                "the design draws controllers: it needs parameter exploration",
-            ));
-        }
-        Ok(())
+        self.design.validate("--design", self.batch.exploration)
     }
     fn build(&self) -> Box<dyn Estimator> {
         Box::new(MonteCarlo {
             exploration: self.batch.exploration,
             design: self.design,
             paired: self.batch.paired_starts,
+            samples: self.batch.samples,
         })
     }
 }
@@ -141,18 +263,20 @@ impl MethodConfig for McSettings {
 #[derive(Debug, Clone)]
 pub struct MonteCarlo {
     exploration: Exploration,
-    design: McDesign,
-    /// `--paired-starts`: mirrored pairs, each on a start of its own (the random design
-    /// mirrors every other draw; the mirrored-orthogonal design is made of pairs already).
+    design: PassiveDesign,
+    /// `--paired-starts` ([`PassiveDesign::plan`]).
     paired: bool,
+    /// Rollouts per update ([`PassiveDesign::plan`]).
+    samples: usize,
 }
 
 impl MonteCarlo {
     pub fn new(exploration: Exploration) -> Self {
         MonteCarlo {
             exploration,
-            design: McDesign::Random,
+            design: PassiveDesign::Random,
             paired: false,
+            samples: 0,
         }
     }
 }
@@ -173,22 +297,7 @@ impl Estimator for MonteCarlo {
         if self.exploration != Exploration::Parameter {
             return Ok(passive_plan(ctx));
         }
-        if self.design == McDesign::Random {
-            let mut plan = passive_plan(ctx);
-            if self.paired {
-                pair_up(ctx.policy, &mut plan);
-            }
-            return Ok(plan);
-        }
-        let mut rng = stream(ctx.seed, Purpose::Explore, ctx.first_episode);
-        let eps = mirrored_orthogonal(ctx.policy.n_weights(), ctx.count, &mut rng);
-        let mut plan = active_parameter_plan(ctx.policy, eps);
-        // drawn by a fixed rule, not chosen by a sampler
-        plan.iter_mut().for_each(|p| p.active = false);
-        if self.paired {
-            mark_pairs(&mut plan);
-        }
-        Ok(plan)
+        Ok(self.design.plan(ctx, self.samples, self.paired))
     }
 
     fn estimate(
@@ -240,14 +349,108 @@ mod tests {
     }
 
     #[test]
+    fn blocks_carried_across_batches_make_consecutive_batches_complementary() {
+        let n = 6;
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        let unit = |v: &[f64]| {
+            let r = dot(v, v).sqrt();
+            v.iter().map(|x| x / r).collect::<Vec<f64>>()
+        };
+        // batches of 4 take two directions each: batches 0, 1 and 2 use up block 0
+        let batch = |i: u64, rng_index: u64| {
+            let mut rng = stream(9, Purpose::Explore, rng_index);
+            mirrored_orthogonal_across(n, 4, 9, 2 * i, &mut rng)
+        };
+        let batches: Vec<Vec<Vec<f64>>> = (0..4).map(|i| batch(i, 100 + i)).collect();
+        for b in &batches {
+            assert_eq!(b.len(), 4);
+            for pair in b.chunks(2) {
+                assert!(pair[0].iter().zip(&pair[1]).all(|(x, y)| x + y == 0.0));
+            }
+        }
+        let dirs: Vec<Vec<f64>> = batches
+            .iter()
+            .flat_map(|b| [unit(&b[0]), unit(&b[2])])
+            .collect();
+        // the six directions of batches 0–2 are orthonormal: together they span every weight
+        for i in 0..6 {
+            for j in 0..i {
+                let c = dot(&dirs[i], &dirs[j]);
+                assert!(c.abs() < 1e-12, "directions {i} and {j}: {c}");
+            }
+        }
+        let mut frame = vec![vec![0.0; n]; n];
+        for q in &dirs[..6] {
+            for a in 0..n {
+                for b in 0..n {
+                    frame[a][b] += q[a] * q[b];
+                }
+            }
+        }
+        for (a, row) in frame.iter().enumerate() {
+            for (b, v) in row.iter().enumerate() {
+                let want = if a == b { 1.0 } else { 0.0 };
+                assert!((v - want).abs() < 1e-12, "Σ q qᵀ [{a}][{b}] = {v}");
+            }
+        }
+        // batch 3 starts block 1, drawn afresh: not orthogonal to block 0 in general
+        let worst = dirs[..6]
+            .iter()
+            .map(|q| dot(q, &dirs[6]).abs())
+            .fold(0.0, f64::max);
+        assert!(worst > 1e-3, "block 1 repeats block 0's span: {worst}");
+        // the directions depend on the seed and the batch's place only, the radii on the rng
+        let again = batch(1, 7);
+        assert!(dot(&unit(&again[0]), &dirs[2]) > 1.0 - 1e-12);
+        assert_ne!(again[0], batches[1][0]);
+        // an odd batch ends on an unpaired +r q: three directions
+        let mut rng = stream(9, Purpose::Explore, 5);
+        let odd = mirrored_orthogonal_across(n, 5, 9, 0, &mut rng);
+        assert_eq!(odd.len(), 5);
+        assert!(dot(&unit(&odd[4]), &dirs[2]) > 1.0 - 1e-12);
+    }
+
+    #[test]
+    fn each_draw_carried_across_batches_is_standard_normal_on_its_own() {
+        // batches of 2 in 3 coordinates, over many batches: E ε = 0, E ε εᵀ = I
+        let n = 3;
+        let mut mean = [0.0; 3];
+        let mut second = [[0.0; 3]; 3];
+        let batches = 30_000u64;
+        for i in 0..batches {
+            let mut rng = stream(11, Purpose::Explore, i);
+            let e = mirrored_orthogonal_across(n, 1, 11, i, &mut rng);
+            for a in 0..n {
+                mean[a] += e[0][a];
+                for b in 0..n {
+                    second[a][b] += e[0][a] * e[0][b];
+                }
+            }
+        }
+        let m = batches as f64;
+        for a in 0..n {
+            assert!((mean[a] / m).abs() < 0.03, "E ε_{a} = {}", mean[a] / m);
+            for b in 0..n {
+                let want = if a == b { 1.0 } else { 0.0 };
+                let v = second[a][b] / m;
+                assert!((v - want).abs() < 0.04, "E ε_{a} ε_{b} = {v}");
+            }
+        }
+    }
+
+    #[test]
     fn the_design_needs_parameter_exploration_and_reads_from_older_configs() {
         let mut c = crate::TrainConfig::defaults("pendulum", crate::Method::Mc).unwrap();
         // the pendulum's normaliser needs parameter exploration
         c.set("normalise_features", false).unwrap();
-        c.set("design", McDesign::MirroredOrthogonal).unwrap();
+        c.set("design", PassiveDesign::MirroredOrthogonal).unwrap();
         c.validate().unwrap();
         c.set("exploration", Exploration::Action).unwrap();
         assert!(c.validate().unwrap_err().to_string().contains("--design"));
+        c.set("design", PassiveDesign::MirroredOrthogonalAcrossBatches)
+            .unwrap();
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains("--design") && err.contains("mirrored-orthogonal-across-batches"));
         // a config written before the design existed is random
         let mut v = serde_json::to_value(&c).unwrap();
         v["method"].as_object_mut().unwrap().remove("design");
@@ -255,6 +458,6 @@ mod tests {
         let crate::MethodSettings::Mc(m) = back.method else {
             unreachable!()
         };
-        assert_eq!(m.design, McDesign::Random);
+        assert_eq!(m.design, PassiveDesign::Random);
     }
 }

@@ -12,7 +12,7 @@ use policy::{Normaliser, PolicyState};
 use serde::{Deserialize, Serialize};
 
 use super::ars::{ArsArgs, ArsSettings};
-use super::bpg::{self, BpgSettings, OffBpgArgs, OffBpgSettings};
+use super::bpg::{self, BpgArgs, BpgSettings, OffBpgArgs, OffBpgSettings};
 use super::bq::BqArgs;
 use super::cmaes::{CmaEsArgs, CmaEsSettings};
 use super::mc::{McArgs, McSettings};
@@ -233,6 +233,8 @@ pub struct MethodArgs {
     pub sampler: SamplerArgs,
     #[command(flatten)]
     pub off_bpg: OffBpgArgs,
+    #[command(flatten)]
+    pub bpg: BpgArgs,
     #[command(flatten)]
     pub mc: McArgs,
     #[command(flatten)]

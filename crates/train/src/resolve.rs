@@ -6,6 +6,7 @@
 
 use crate::config::{EvalSettings, RunSettings, TaskSettings, TrainConfig};
 use crate::error::TrainError;
+use crate::estimator::mc::PassiveDesign;
 use crate::estimator::registry::{Method, MethodSettings};
 use crate::estimator::sampler::SamplerSettings;
 use crate::tasks;
@@ -99,8 +100,9 @@ impl TrainConfig {
     /// features, the feature normaliser), its default feature normaliser to a flag that
     /// excludes it, and its default shared starts to a flag that chooses the starts another
     /// way ([`OTHER_STARTS`]), then a fine bar's defaults ([`TrainConfig::apply_fine_bar`]),
-    /// and last a task's default `--past-design` to a flag it cannot run with (`--reuse`,
-    /// `--stop-error`, `--start-kernel`, action exploration).
+    /// and last a task's default `--past-design` (off-bpg) or `--passive-design` (bpg) to a
+    /// flag it cannot run with (`--reuse`, `--stop-error`, `--start-kernel` for the first,
+    /// action exploration).
     /// Returns the names of the settings it changed, or an error naming an active sampler's
     /// flag given with `--passive-picks`, where it would have no effect ([`sampler_keys`]).
     pub fn apply_flag_dependent_defaults(
@@ -147,6 +149,15 @@ impl TrainConfig {
             {
                 s.past_design = 0;
                 changed.push("past_design".to_string());
+            }
+        }
+        if let MethodSettings::Bpg(s) = &mut self.method {
+            if s.passive_design != PassiveDesign::Random
+                && !flags.contains_key("passive_design")
+                && s.validate_passive_design().is_err()
+            {
+                s.passive_design = PassiveDesign::Random;
+                changed.push("passive_design".to_string());
             }
         }
         Ok(changed)
@@ -393,6 +404,20 @@ mod tests {
         assert_eq!(leaf("reacher", Method::OffBpgSe, "samples"), Some(3.0));
         assert_eq!(leaf("reacher", Method::OffBpg, "samples"), Some(5.0));
         assert_eq!(leaf("pendulum", Method::OffBpgSe, "samples"), Some(5.0));
+        // passive BPG carries its orthogonal blocks across batches on every task, at the
+        // reacher's fine bar too; mc keeps its random draws unless --design says otherwise
+        let design = |env, m, flags: Value| {
+            let c = at(env, m, flags).0;
+            c.leaves()["passive_design"].as_str().map(String::from)
+        };
+        let across = Some("mirrored-orthogonal-across-batches".to_string());
+        for env in ["reacher", "pendulum", "arm7", "reach"] {
+            assert_eq!(design(env, Method::Bpg, json!({})), across, "{env}");
+        }
+        let fine = json!({"threshold": -3.75});
+        assert_eq!(design("reacher", Method::Bpg, fine), across);
+        let mc = at("arm7", Method::Mc, json!({})).0;
+        assert_eq!(mc.leaves()["design"], "random");
     }
 
     #[test]
@@ -422,6 +447,38 @@ mod tests {
         let err = c.validate().unwrap_err().to_string();
         assert!(
             err.contains("--past-design") && err.contains("--reuse"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_default_passive_design_gives_way_to_the_flags_it_cannot_run_with() {
+        let design =
+            |c: &TrainConfig| leaf(c, "passive_design").and_then(|v| v.as_str().map(String::from));
+        let across = Some("mirrored-orthogonal-across-batches".to_string());
+        for flags in [
+            json!({"reuse": 5}),
+            json!({"stop_error": 0.3}),
+            json!({"exploration": "action"}),
+        ] {
+            let (c, changed) = at("arm7", Method::Bpg, flags.clone());
+            assert_eq!(design(&c).as_deref(), Some("random"), "{flags}");
+            assert!(
+                changed.contains(&"passive_design".to_string()),
+                "{flags} {changed:?}"
+            );
+        }
+        let (c, changed) = at("arm7", Method::Bpg, json!({"kl": 1.0}));
+        assert_eq!((design(&c), changed.len()), (across, 0));
+        // given as a flag it stays, and the conflict is an error naming it
+        let mut c = TrainConfig::defaults("arm7", Method::Bpg).unwrap();
+        let flags = json!({"passive_design": "mirrored-orthogonal", "reuse": 5});
+        let flags = flags.as_object().unwrap();
+        c.overlay(flags, true).unwrap();
+        c.apply_flag_dependent_defaults(flags).unwrap();
+        let err = c.validate().unwrap_err().to_string();
+        assert!(
+            err.contains("--passive-design") && err.contains("--reuse"),
             "{err}"
         );
     }
@@ -585,17 +642,21 @@ mod tests {
                 json!({"normalise_features": true}),
             ] {
                 let (c, changed) = at(env, Method::Bpg, flags.clone());
-                assert!(
-                    class(&c) == linear && changed == ["policy"],
-                    "{env} {flags}"
-                );
+                // bpg's orthogonal design draws controllers, so it gives way to actions too
+                let want: &[&str] = if flags.get("exploration").is_some() {
+                    &["policy", "passive_design"]
+                } else {
+                    &["policy"]
+                };
+                assert!(class(&c) == linear && changed == want, "{env} {flags}");
             }
             // a class given is kept: with action exploration it is refused by name
             let flags = json!({"policy": "diagonal-servo", "exploration": "action"});
             let flags = flags.as_object().unwrap();
             let mut c = TrainConfig::defaults(env, Method::Bpg).unwrap();
             c.overlay(flags, true).unwrap();
-            assert!(c.apply_flag_dependent_defaults(flags).unwrap().is_empty());
+            let changed = c.apply_flag_dependent_defaults(flags).unwrap();
+            assert_eq!(changed, ["passive_design"]);
             let err = c.validate().unwrap_err().to_string();
             assert!(err.contains("--policy"), "{err}");
         }
@@ -612,10 +673,12 @@ mod tests {
             assert!(norm(&c) == Some(true) && changed.is_empty(), "{m:?}");
             assert_eq!(norm(&at("reacher", m, json!({})).0), Some(false), "{m:?}");
             let (c, changed) = at("pendulum", m, json!({"exploration": "action"}));
-            assert!(
-                norm(&c) == Some(false) && changed == ["normalise_features"],
-                "{m:?}"
-            );
+            let want: &[&str] = if m == Method::Bpg {
+                &["normalise_features", "passive_design"]
+            } else {
+                &["normalise_features"]
+            };
+            assert!(norm(&c) == Some(false) && changed == want, "{m:?}");
         }
         for flags in [json!({"reuse": 5}), json!({"policy": "tanh-servo"})] {
             let (c, changed) = at("pendulum", Method::OffBpg, flags.clone());

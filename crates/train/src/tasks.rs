@@ -3,6 +3,7 @@
 
 use crate::defaults::EnvDefaults;
 use crate::error::TrainError;
+use crate::estimator::mc::PassiveDesign;
 use crate::estimator::registry::{Method, MethodSettings};
 
 /// One task: its name, its controller features and its defaults.
@@ -47,6 +48,21 @@ pub const ARM7_THRESHOLD: f64 = -33.3;
 /// The methods that share each batch's start by default on the arms (arm7 and a user's arm):
 /// the best for each of them on arm7 and on every test arm of models/arms/.
 const ARMS_SHARE_STARTS: &[Method] = &[Method::OffBpg, Method::Bpg, Method::Mc, Method::CmaEs];
+
+/// Passive BPG's design on every task: mirrored orthogonal pairs whose blocks of directions
+/// carry on across batches (`--passive-design mirrored-orthogonal-across-batches`), so that
+/// consecutive batches explore complementary directions without any choice by the posterior.
+/// bpg at its own best is then the passive counterpart of Off-BPG's picks beside past batches.
+/// Tuning seeds, medians against random draws from the policy, and the geometric mean of the
+/// per-seed ratios (budget 400 on arm7 and the test arms): arm7 84 / 91 / 77 against 105 /
+/// 119 / 105 on seeds 10–39 / 40–69 / 70–99 (0.84 / 0.77 / 0.76; fewer rollouts on 20 / 16 /
+/// 19 seeds, more on 9 / 13 / 8); the reacher at −6 30 against 45 (0.81, 19 / 10; 10–39);
+/// the pendulum 57.5 (28/30) against 62.5 (26/30) (0.84, 17 / 12; 10–39); the torque, servo
+/// and gripper test arms 97.5 / 82.5 / 60 against 162.5 (18/20) / 100 (19/20) / 70 (0.56 /
+/// 0.85 / 0.72; 10–29). The design within one batch only (`mirrored-orthogonal`) gave arm7 98
+/// / 91 / 119 (0.98 / 0.77 / 1.13). mc gains as much from it (`--design`, a flag there):
+/// arm7 70 / 85 / 75 against 95 / 82.5 / 107.5 (0.77 / 0.90 / 0.76).
+const ACROSS_BATCHES: PassiveDesign = PassiveDesign::MirroredOrthogonalAcrossBatches;
 
 /// The defaults of the reach tasks (untuned, the reacher's rates, unless a task sets its own)
 /// with `threshold`.
@@ -114,13 +130,17 @@ pub static TASKS: [TaskSpec; 4] = [
         // The figures below are the linear servo's.
         // bpg: a KL bound of 0.3 (tuning seeds 10–39: median 80 against 97.5 at 0.1; 40–69:
         // 85 against 87.5; 0.5 gave 80 and 90).
+        // bpg and the other passive designs, with the diagonal servo: see [`ACROSS_BATCHES`].
         tune: |m| match m {
             MethodSettings::OffBpgSe(s) => {
                 s.batch.samples = 3;
                 s.update.kl = 0.3;
             }
             MethodSettings::OffBpg(s) => s.update.kl = 0.3,
-            MethodSettings::Bpg(s) => s.update.kl = 0.3,
+            MethodSettings::Bpg(s) => {
+                s.update.kl = 0.3;
+                s.passive_design = ACROSS_BATCHES;
+            }
             _ => {}
         },
         // Near Gymnasium's −3.75 one start per batch and random radii are the best of every
@@ -216,6 +236,7 @@ pub static TASKS: [TaskSpec; 4] = [
                 s.batch.normalise_features = true;
                 s.update.kl = 0.5;
                 s.update.init_std = 0.7;
+                s.passive_design = ACROSS_BATCHES;
             }
             MethodSettings::Mc(s) => s.batch.normalise_features = true,
             MethodSettings::CmaEs(s) => s.normalise_features = true,
@@ -275,6 +296,7 @@ pub static TASKS: [TaskSpec; 4] = [
                 s.batch.samples = 7;
                 s.update.kl = 2.0;
                 s.update.init_std = 0.7;
+                s.passive_design = ACROSS_BATCHES;
             }
             MethodSettings::Mc(s) => s.update.init_std = 0.7,
             MethodSettings::CmaEs(s) => s.cma_sigma = 0.5,
@@ -312,7 +334,10 @@ pub static TASKS: [TaskSpec; 4] = [
                 s.update.kl = 2.0;
                 s.update.init_std = 0.7;
             }
-            MethodSettings::Bpg(s) => s.update.kl = 1.0,
+            MethodSettings::Bpg(s) => {
+                s.update.kl = 1.0;
+                s.passive_design = ACROSS_BATCHES;
+            }
             MethodSettings::Mc(s) => {
                 s.update.kl = 1.0;
                 s.update.init_std = 0.5;

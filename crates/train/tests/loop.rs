@@ -10,8 +10,10 @@ use train::{Checkpoint, Exploration, Method, RunEnd, TrainConfig, TrainState, Tr
 
 fn config(method: Method, exploration: Exploration, threads: usize) -> TrainConfig {
     let mut c = TrainConfig::defaults("pendulum", method).unwrap();
-    // the pendulum's normaliser is a case of its own (start_cases)
+    // the pendulum's normaliser is a case of its own (start_cases), and bpg's passive design
+    // (which --stop-error and action exploration exclude) has tests of its own
     c.set_if_applies("normalise_features", false);
+    c.set_if_applies("passive_design", train::estimator::mc::PassiveDesign::Random);
     c.set_if_applies("exploration", exploration);
     c.set_if_applies("threads", threads);
     c.set_if_applies("seed", 7);

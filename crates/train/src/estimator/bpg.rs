@@ -241,6 +241,26 @@ impl MethodConfig for BpgSettings {
             self.batch.paired_starts,
             self.reuse.reuse,
         )?;
+        self.validate_passive_design()
+    }
+    fn build(&self) -> Box<dyn Estimator> {
+        let (model, noise) = (self.bq.model(), self.bq.bq_noise);
+        if self.reuse.reuse > 0 {
+            return Box::new(ReuseBpg::new(model, noise, None, self.reuse.reuse));
+        }
+        Box::new(
+            Bpg::passive(self.batch.exploration, model, noise)
+                .with_pairs(self.batch.paired_starts)
+                .with_starts(&self.bq)
+                .with_passive_design(self.passive_design, self.batch.samples),
+        )
+    }
+}
+
+impl BpgSettings {
+    /// A design other than random draws controllers for batches of `--samples`, without
+    /// reuse (parameter exploration, no `--reuse`, no `--stop-error`).
+    pub(crate) fn validate_passive_design(&self) -> Result<(), TrainError> {
         self.passive_design
             .validate("--passive-design", self.batch.exploration)?;
         let conflict = if self.passive_design == PassiveDesign::Random {
@@ -260,18 +280,6 @@ impl MethodConfig for BpgSettings {
             )),
             None => Ok(()),
         }
-    }
-    fn build(&self) -> Box<dyn Estimator> {
-        let (model, noise) = (self.bq.model(), self.bq.bq_noise);
-        if self.reuse.reuse > 0 {
-            return Box::new(ReuseBpg::new(model, noise, None, self.reuse.reuse));
-        }
-        Box::new(
-            Bpg::passive(self.batch.exploration, model, noise)
-                .with_pairs(self.batch.paired_starts)
-                .with_starts(&self.bq)
-                .with_passive_design(self.passive_design, self.batch.samples),
-        )
     }
 }
 

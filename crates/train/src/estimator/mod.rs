@@ -659,8 +659,13 @@ mod tests {
 
     fn config(method: Method, reuse: usize) -> TrainConfig {
         let mut c = TrainConfig::defaults("pendulum", method).unwrap();
-        // the pendulum's feature normaliser has tests of its own (tests/loop.rs, resolve)
+        // the pendulum's feature normaliser and bpg's passive design have tests of their own
+        // (tests/loop.rs, resolve, mc), and --reuse excludes the design
         c.set_if_applies("normalise_features", false);
+        c.set_if_applies(
+            "passive_design",
+            crate::estimator::mc::PassiveDesign::Random,
+        );
         // Each method takes the settings it has.
         let flags = serde_json::json!({
             "exploration": "parameter", "reuse": reuse, "samples": 4, "ars_directions": 2,

@@ -317,8 +317,12 @@ mod tests {
         // off-bpg-se runs in parameter exploration only.
         for m in Method::ALL {
             let mut c = TrainConfig::defaults("pendulum", m).unwrap();
-            // the pendulum's normaliser needs parameter exploration
+            // the pendulum's normaliser and bpg's passive design need parameter exploration
             c.set_if_applies("normalise_features", false);
+            c.set_if_applies(
+                "passive_design",
+                crate::estimator::mc::PassiveDesign::Random,
+            );
             let has = c.set("exploration", Exploration::Action).is_ok();
             assert_eq!(has, !matches!(m, Method::Ars | Method::CmaEs), "{m}");
             if has {

@@ -621,6 +621,12 @@ mod tests {
         let mut errs = Vec::new();
         for reuse in [0, 100] {
             let mut c = TrainConfig::defaults("pendulum", Method::Bpg).unwrap();
+            // the same draws from the policy with and without reuse
+            c.set(
+                "passive_design",
+                crate::estimator::mc::PassiveDesign::Random,
+            )
+            .unwrap();
             c.set("reuse", reuse).unwrap();
             let mut e: Box<dyn Estimator> = if reuse == 0 {
                 c.method.build()
@@ -654,8 +660,13 @@ mod tests {
 
     fn config(method: Method, reuse: usize, threads: usize) -> TrainConfig {
         let mut c = TrainConfig::defaults("pendulum", method).unwrap();
-        // the pendulum's feature normaliser has tests of its own (tests/loop.rs, resolve)
+        // the pendulum's feature normaliser and bpg's passive design have tests of their own
+        // (tests/loop.rs, resolve, mc), and --reuse excludes the design
         c.set_if_applies("normalise_features", false);
+        c.set_if_applies(
+            "passive_design",
+            crate::estimator::mc::PassiveDesign::Random,
+        );
         c.set("exploration", Exploration::Parameter).unwrap();
         c.set("threads", threads).unwrap();
         c.set("seed", 7).unwrap();
@@ -779,6 +790,11 @@ mod tests {
         let err = c.set("reuse", 5).unwrap_err().to_string();
         assert!(err.contains("--reuse") && err.contains("mc"), "{err}");
         let mut c = TrainConfig::defaults("reacher", Method::Bpg).unwrap();
+        c.set(
+            "passive_design",
+            crate::estimator::mc::PassiveDesign::Random,
+        )
+        .unwrap();
         c.set("reuse", 5).unwrap();
         c.validate().unwrap();
         c.set("exploration", Exploration::Action).unwrap();

@@ -13,7 +13,10 @@ fn config(method: Method, exploration: Exploration, threads: usize) -> TrainConf
     // the pendulum's normaliser is a case of its own (start_cases), and bpg's passive design
     // (which --stop-error and action exploration exclude) has tests of its own
     c.set_if_applies("normalise_features", false);
-    c.set_if_applies("passive_design", train::estimator::mc::PassiveDesign::Random);
+    c.set_if_applies(
+        "passive_design",
+        train::estimator::mc::PassiveDesign::Random,
+    );
     c.set_if_applies("exploration", exploration);
     c.set_if_applies("threads", threads);
     c.set_if_applies("seed", 7);

@@ -86,17 +86,11 @@ pub fn mirrored_orthogonal(n: usize, count: usize, rng: &mut impl rand::Rng) -> 
         }
         // the next direction: a Gaussian draw made orthogonal to the block (Gram–Schmidt)
         let mut q = gauss(rng);
-        for b in &block {
-            let d: f64 = q.iter().zip(b).map(|(x, y)| x * y).sum();
-            q.iter_mut().zip(b).for_each(|(x, y)| *x -= d * y);
-        }
-        let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
-        if norm.is_nan() || norm <= 1e-12 {
+        if !orthonormalise(&mut q, &block, 1) {
             continue;
         }
-        q.iter_mut().for_each(|x| *x /= norm);
         block.push(q.clone());
-        let r = gauss(rng).iter().map(|x| x * x).sum::<f64>().sqrt();
+        let r = chi_radius(n, rng);
         let e: Vec<f64> = q.iter().map(|x| r * x).collect();
         out.push(e.iter().map(|x| -x).collect());
         out.push(e);
@@ -122,7 +116,6 @@ pub fn mirrored_orthogonal_across(
     first: u64,
     rng: &mut impl rand::Rng,
 ) -> Vec<Vec<f64>> {
-    use rand_distr::{Distribution, StandardNormal};
     let n64 = n.max(1) as u64;
     let mut block_index = first / n64;
     let mut block = orthonormal_block(n, &mut stream(seed, Purpose::DesignBlock, block_index));
@@ -134,13 +127,7 @@ pub fn mirrored_orthogonal_across(
             block = orthonormal_block(n, &mut stream(seed, Purpose::DesignBlock, block_index));
         }
         let q = &block[(k % n64) as usize];
-        let r = (0..n)
-            .map(|_| {
-                let x: f64 = StandardNormal.sample(&mut *rng);
-                x * x
-            })
-            .sum::<f64>()
-            .sqrt();
+        let r = chi_radius(n, rng);
         out.push(q.iter().map(|x| r * x).collect::<Vec<f64>>());
         out.push(q.iter().map(|x| -r * x).collect());
         k += 1;
@@ -157,20 +144,40 @@ fn orthonormal_block(n: usize, rng: &mut impl rand::Rng) -> Vec<Vec<f64>> {
     while block.len() < n {
         let mut q: Vec<f64> = (0..n).map(|_| StandardNormal.sample(&mut *rng)).collect();
         // twice, for orthogonality to rounding in the later vectors of a long block
-        for _ in 0..2 {
-            for b in &block {
-                let d: f64 = q.iter().zip(b).map(|(x, y)| x * y).sum();
-                q.iter_mut().zip(b).for_each(|(x, y)| *x -= d * y);
-            }
+        if orthonormalise(&mut q, &block, 2) {
+            block.push(q);
         }
-        let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
-        if norm.is_nan() || norm <= 1e-12 {
-            continue;
-        }
-        q.iter_mut().for_each(|x| *x /= norm);
-        block.push(q);
     }
     block
+}
+
+/// Makes `q` orthogonal to the orthonormal `block` (`passes` rounds of Gram–Schmidt) and of
+/// unit length; false where it fell in the block's span.
+fn orthonormalise(q: &mut [f64], block: &[Vec<f64>], passes: usize) -> bool {
+    for _ in 0..passes {
+        for b in block {
+            let d: f64 = q.iter().zip(b).map(|(x, y)| x * y).sum();
+            q.iter_mut().zip(b).for_each(|(x, y)| *x -= d * y);
+        }
+    }
+    let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+    if norm.is_nan() || norm <= 1e-12 {
+        return false;
+    }
+    q.iter_mut().for_each(|x| *x /= norm);
+    true
+}
+
+/// A χ_n radius: the length of an N(0, I_n) draw.
+fn chi_radius(n: usize, rng: &mut (impl rand::Rng + ?Sized)) -> f64 {
+    use rand_distr::{Distribution, StandardNormal};
+    (0..n)
+        .map(|_| {
+            let x: f64 = StandardNormal.sample(&mut *rng);
+            x * x
+        })
+        .sum::<f64>()
+        .sqrt()
 }
 
 impl PassiveDesign {

@@ -586,6 +586,8 @@ fn the_passive_orthogonal_designs_train_end_to_end_with_the_same_log_on_any_thre
             "--passive-design",
             "mirrored-orthogonal-across-batches",
         ),
+        // off-bpg weighing that design against its picks
+        ("off-bpg", "--cover-candidate", "true"),
     ] {
         let mut logs = Vec::new();
         for threads in ["1", "2"] {
@@ -597,12 +599,15 @@ fn the_passive_orthogonal_designs_train_end_to_end_with_the_same_log_on_any_thre
             args[at + 1] = "20".into();
             let at = args.iter().position(|a| a == "--samples").unwrap();
             args[at + 1] = "4".into();
-            args.extend(["--method", method, flag, design, "--threads", threads].map(String::from));
+            let value = format!("{flag}={design}");
+            args.extend(["--method", method, &value, "--threads", threads].map(String::from));
             let o = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
             assert!(o.status.success(), "{method} {design}: {}", stderr(&o));
             let config = json(&out.join("config.json"));
             let leaf = flag.trim_start_matches("--").replace('-', "_");
-            assert_eq!(config["method"][leaf.as_str()], design, "{config}");
+            let recorded = &config["method"][leaf.as_str()];
+            let recorded = recorded.as_str().map_or(recorded.to_string(), String::from);
+            assert_eq!(recorded, design, "{config}");
             logs.push(std::fs::read(out.join("episodes.mcap")).unwrap());
             std::fs::remove_dir_all(&out).unwrap();
         }

@@ -26,8 +26,8 @@ use super::mc::PassiveDesign;
 use super::method::MethodConfig;
 use super::reuse::{pool_capacity, Memory, ReuseBpg, ReuseSettings};
 use super::sampler::{
-    pick_parameter_sequence, pick_sequence, pick_start_sequence, random_radii, PickShape,
-    SamplerSettings,
+    design_variance, pick_parameter_sequence, pick_sequence, pick_start_sequence, random_radii,
+    PickShape, SamplerSettings,
 };
 use super::{
     active_parameter_plan, batch_returns, combine, pair_up, passive_plan, save_checked,
@@ -58,6 +58,11 @@ pub struct OffBpgSettings {
     /// design, without entering the estimate (0 = none; parameter exploration).
     #[serde(default)]
     pub past_design: usize,
+    /// Weigh the passive design carried across batches against the picks on the BQ variance
+    /// and run whichever leaves less (parameter exploration; absent in configs written before
+    /// it existed: off).
+    #[serde(default)]
+    pub cover_candidate: bool,
 }
 
 /// The flags that only `off-bpg` has.
@@ -79,6 +84,15 @@ pub struct OffBpgArgs {
     /// --start-kernel) [default: arm7 14, two batches; else off].
     #[arg(long, value_name = "K")]
     pub past_design: Option<usize>,
+    /// Weigh, in each batch, the passive design carried across batches (bpg's mirrored
+    /// orthogonal pairs, --passive-design mirrored-orthogonal-across-batches) against the
+    /// picks on the posterior variance of the gradient, the picks' own objective, and run
+    /// whichever leaves less: a second candidate for the greedy sampler (parameter
+    /// exploration; not with --reuse, --stop-error, --start-kernel or --paired-starts)
+    /// [default: off].
+    #[arg(long, value_name = "BOOL", num_args = 0..=1, require_equals = true,
+          default_missing_value = "true")]
+    pub cover_candidate: Option<bool>,
 }
 
 impl MethodConfig for OffBpgSettings {
@@ -109,6 +123,7 @@ impl MethodConfig for OffBpgSettings {
         )?;
         self.sampler.validate()?;
         self.validate_past_design()?;
+        self.validate_cover_candidate()?;
         if self.sampler.pick_shape == PickShape::ThreeLevel
             && self.batch.exploration != Exploration::Parameter
         {
@@ -147,12 +162,44 @@ impl MethodConfig for OffBpgSettings {
                 .with_random_radii(self.random_radii)
                 .with_pairs(self.batch.paired_starts)
                 .with_starts(&self.bq)
-                .with_past_design(self.past_design),
+                .with_past_design(self.past_design)
+                .with_cover_candidate(self.cover_candidate, self.batch.samples),
         )
     }
 }
 
 impl OffBpgSettings {
+    /// `--cover-candidate`: a batch planned in one go on the ε of `--samples` rollouts
+    /// (parameter exploration, no growth by the posterior, no start model, no reuse window, no
+    /// mirrored picks, which the cover has of its own).
+    pub(crate) fn validate_cover_candidate(&self) -> Result<(), TrainError> {
+        if !self.cover_candidate {
+            return Ok(());
+        }
+        let conflict = if self.batch.exploration != Exploration::Parameter {
+            Some(self.batch.exploration.name())
+        } else if self.reuse.reuse > 0 {
+            Some("with --reuse")
+        } else if self.bq.stop_error > 0.0 {
+            Some("with --stop-error")
+        } else if self.bq.models_starts() {
+            Some("with --start-kernel")
+        } else if self.batch.paired_starts {
+            Some("with --paired-starts")
+        } else {
+            None
+        };
+        match conflict {
+            Some(value) => Err(TrainError::invalid(
+                "--cover-candidate",
+                value,
+                "the cover is a batch of --samples controllers in parameter exploration, \
+                 weighed as one design: use one or the other",
+            )),
+            None => Ok(()),
+        }
+    }
+
     /// `--past-design`: at most [`crate::bounds::MAX_SAMPLES`] rollouts, and only where the
     /// picks are controllers planned in one go on the ε of the batch (parameter exploration,
     /// no growth by the posterior, no start model, and not beside `--reuse`, which has a design
@@ -293,6 +340,7 @@ pub fn off_bpg_defaults(d: &EnvDefaults) -> OffBpgSettings {
         sampler: SamplerSettings::with_trust_region(d.trust_region),
         random_radii: false,
         past_design: 0,
+        cover_candidate: false,
     }
 }
 
@@ -353,6 +401,8 @@ pub struct Bpg {
     /// Passive BPG's design (`--passive-design`) and batch size ([`PassiveDesign::plan`]).
     passive_design: PassiveDesign,
     samples: usize,
+    /// `--cover-candidate`: the passive cover weighed against the picks.
+    cover_candidate: bool,
 }
 
 impl Bpg {
@@ -371,7 +421,18 @@ impl Bpg {
             past_design: 0,
             passive_design: PassiveDesign::Random,
             samples: 0,
+            cover_candidate: false,
         }
+    }
+
+    /// Off-BPG weighing the passive design carried across batches (batches of `samples`)
+    /// against its picks on the posterior variance of the gradient (`--cover-candidate`,
+    /// parameter exploration): Algorithm 1's greedy picks optimise that variance one point at
+    /// a time, and an even cover of the directions across batches can leave less.
+    pub fn with_cover_candidate(mut self, on: bool, samples: usize) -> Self {
+        self.cover_candidate = on;
+        self.samples = samples;
+        self
     }
 
     /// Passive BPG drawing its batches of `samples` by `design` in parameter exploration
@@ -544,16 +605,29 @@ impl Bpg {
         let n = p.n_weights();
         let noise = self.model.noise(self.noise_rel, 2 * n);
         let mut rng = stream(ctx.seed, Purpose::Pick, ctx.iteration as u64);
+        let past = self.past_design(p);
         let mut picks = pick_parameter_sequence(
             self.model,
             noise,
             n,
-            &self.past_design(p),
+            &past,
             ctx.count,
             s,
             self.paired,
             &mut rng,
         )?;
+        if self.cover_candidate {
+            let cover =
+                PassiveDesign::MirroredOrthogonalAcrossBatches.plan(ctx, self.samples, false);
+            let eps: Vec<Vec<f64>> = cover.iter().map(|pl| pl.eps.clone()).collect();
+            let v = |batch: &[Vec<f64>]| {
+                let design: Vec<Vec<f64>> = past.iter().chain(batch).cloned().collect();
+                design_variance(self.model, noise, n, &design)
+            };
+            if v(&eps)? < v(&picks)? {
+                return Ok(cover);
+            }
+        }
         if self.random_radii {
             random_radii(&mut picks, &mut rng);
         }
@@ -988,6 +1062,90 @@ mod tests {
             let named = format!("--{}", flag.replace('_', "-"));
             assert!(
                 err.contains("--passive-design") && err.contains(&named),
+                "{err}"
+            );
+        }
+    }
+
+    #[test]
+    fn weighed_against_the_passive_cover_the_picks_leave_the_least_gradient_variance() {
+        // Algorithm 1 minimises the posterior variance of the gradient one pick at a time:
+        // within a batch its picks beat random draws and the mirrored orthogonal designs on
+        // that objective, but over two batches the orthogonal cover carried across them
+        // leaves less than picks beside the past batch. Weighing the cover against the picks
+        // in each batch (`--cover-candidate`) keeps the better of the two batch by batch.
+        let n = 6;
+        let p = PolicyState::parameter(1, n, 0.5);
+        let designs = [
+            PassiveDesign::Random,
+            PassiveDesign::MirroredOrthogonal,
+            PassiveDesign::MirroredOrthogonalAcrossBatches,
+        ];
+        let (mut one, mut two) = ([0.0; 3], [0.0; 3]);
+        let (mut picks_one, mut picks_two, mut weighed_two) = (0.0, 0.0, 0.0);
+        let runs = 20;
+        fn two_batches(mut e: Bpg, p: &PolicyState, seed: u64) -> (f64, f64) {
+            let at = |it: usize| PlanCtx { seed, ..ctx(p, it) };
+            let first = e.plan(&at(0)).unwrap();
+            e.estimate(&at(0), &first, &bowl(&first)).unwrap();
+            let second = e.plan(&at(1)).unwrap();
+            let n = p.n_weights();
+            (
+                variance_after(n, &[&first]),
+                variance_after(n, &[&first, &second]),
+            )
+        }
+        for r in 0..runs {
+            let at = |it: usize| PlanCtx {
+                seed: 100 + r,
+                ..ctx(&p, it)
+            };
+            for (k, d) in designs.iter().enumerate() {
+                let first = d.plan(&at(0), 5, false);
+                let second = d.plan(&at(1), 5, false);
+                one[k] += variance_after(n, &[&first]) / runs as f64;
+                two[k] += variance_after(n, &[&first, &second]) / runs as f64;
+            }
+            let (v1, v2) = two_batches(off_bpg().with_past_design(5), &p, 100 + r);
+            picks_one += v1 / runs as f64;
+            picks_two += v2 / runs as f64;
+            let weighed = off_bpg().with_past_design(5).with_cover_candidate(true, 5);
+            weighed_two += two_batches(weighed, &p, 100 + r).1 / runs as f64;
+        }
+        eprintln!("one batch: picks {picks_one:.3}, random / orthogonal / across {one:.3?}");
+        eprintln!(
+            "two batches: picks {picks_two:.3}, weighed {weighed_two:.3}, random / orthogonal / \
+             across {two:.3?}"
+        );
+        assert!(one.iter().all(|v| picks_one < *v), "{picks_one} {one:?}");
+        assert!(two[2] < picks_two, "{two:?} {picks_two}");
+        // batch by batch, the cover complements its own first batch, not the picks'
+        assert!(weighed_two < picks_two, "{weighed_two} {picks_two}");
+    }
+
+    #[test]
+    fn the_cover_candidate_is_refused_where_the_batch_is_not_one_design_of_controllers() {
+        let mut c = crate::TrainConfig::defaults("reacher", crate::Method::OffBpg).unwrap();
+        c.set("cover_candidate", true).unwrap();
+        c.validate().unwrap();
+        for (flag, value, named) in [
+            ("reuse", serde_json::json!(5), "with --reuse"),
+            ("stop_error", serde_json::json!(0.5), "with --stop-error"),
+            (
+                "paired_starts",
+                serde_json::json!(true),
+                "with --paired-starts",
+            ),
+            ("exploration", serde_json::json!("action"), "action"),
+        ] {
+            let mut with = c.clone();
+            with.set(flag, value).unwrap();
+            if flag == "exploration" {
+                with.set("policy", "linear").unwrap();
+            }
+            let err = with.validate().unwrap_err().to_string();
+            assert!(
+                err.contains("--cover-candidate") && err.contains(named),
                 "{err}"
             );
         }

@@ -207,6 +207,31 @@ pub(super) fn pick_parameter_sequence(
     }
 }
 
+/// The posterior variance of the gradient after the points `design` (ε coordinates, `n`
+/// weights), under the objective [`pick_parameter_sequence`] picks on.
+pub(super) fn design_variance(
+    model: BqModel,
+    noise: f64,
+    n: usize,
+    design: &[Vec<f64>],
+) -> Result<f64, TrainError> {
+    fn after<Q: VarianceObjective>(mut q: Q, design: &[Vec<f64>]) -> Result<f64, TrainError> {
+        for x in design {
+            q.add_point(x).map_err(gp)?;
+        }
+        Ok(q.variance())
+    }
+    match model {
+        BqModel::One => after(WhitenedModel1::new(n, noise).map_err(gp)?, design),
+        BqModel::Two => {
+            let score = ParameterSpaceScore::new(DVector::from_element(n, 1.0)).map_err(gp)?;
+            let q = Quadrature::new(LinearFisher::new(score, 1.0, 1.0).map_err(gp)?, noise)
+                .map_err(gp)?;
+            after(q, design)
+        }
+    }
+}
+
 /// Add `design` to `q`, then pick `count` points one after another, adding each (and with
 /// `mirrored`, after each pick its mirror, while the count allows).
 fn run_picks<Q: VarianceObjective>(

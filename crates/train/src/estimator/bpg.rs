@@ -258,9 +258,11 @@ pub struct BpgSettings {
 #[derive(Debug, Clone, Default, clap::Args, Serialize)]
 #[command(next_help_heading = "Passive BPG (bpg)")]
 pub struct BpgArgs {
-    /// How passive BPG draws its batch in parameter exploration: random (from the policy),
-    /// mirrored-orthogonal or mirrored-orthogonal-across-batches (`mc`'s --design, under
-    /// Bayesian quadrature; not with --reuse or --stop-error) [default: random].
+    /// How passive BPG draws its batch in parameter exploration: random (from the policy, as
+    /// the paper's Algorithm 2), mirrored-orthogonal or mirrored-orthogonal-across-batches
+    /// (`mc`'s --design, under Bayesian quadrature; not with --reuse or --stop-error)
+    /// [default: mirrored-orthogonal-across-batches on every task, random with --reuse,
+    /// --stop-error or action exploration].
     #[arg(long, value_name = "DESIGN")]
     pub passive_design: Option<PassiveDesign>,
 }

@@ -60,11 +60,11 @@ pub enum PassiveDesign {
 #[derive(Debug, Clone, Default, clap::Args, Serialize)]
 #[command(next_help_heading = "Monte-Carlo policy gradient (mc)")]
 pub struct McArgs {
-    /// How the batch is drawn in parameter exploration: random (from the policy) or
+    /// How the batch is drawn in parameter exploration: random (from the policy),
     /// mirrored-orthogonal (pairs ±r q of orthonormal directions, radii r ~ χ_n: passive PGPE's
-    /// quasi-Monte-Carlo design), or mirrored-orthogonal-across-batches (the same pairs, with
+    /// quasi-Monte-Carlo design) or mirrored-orthogonal-across-batches (the same pairs, with
     /// each block of orthonormal directions carried on across consecutive batches, so that
-    /// batches smaller than twice the weights explore complementary directions)
+    /// batches of fewer than twice the weights explore complementary directions)
     /// [default: random].
     #[arg(long, value_name = "DESIGN")]
     pub design: Option<PassiveDesign>,

@@ -6,7 +6,7 @@
 
 use crate::config::{EvalSettings, RunSettings, TaskSettings, TrainConfig};
 use crate::error::TrainError;
-use crate::estimator::mc::PassiveDesign;
+use crate::estimator::design::PassiveDesign;
 use crate::estimator::registry::{Method, MethodSettings};
 use crate::estimator::sampler::SamplerSettings;
 use crate::tasks;

@@ -3,7 +3,7 @@
 
 use crate::defaults::EnvDefaults;
 use crate::error::TrainError;
-use crate::estimator::mc::PassiveDesign;
+use crate::estimator::design::PassiveDesign;
 use crate::estimator::registry::{Method, MethodSettings};
 
 /// One task: its name, its controller features and its defaults.

@@ -15,7 +15,7 @@ fn config(method: Method, exploration: Exploration, threads: usize) -> TrainConf
     c.set_if_applies("normalise_features", false);
     c.set_if_applies(
         "passive_design",
-        train::estimator::mc::PassiveDesign::Random,
+        train::estimator::design::PassiveDesign::Random,
     );
     c.set_if_applies("exploration", exploration);
     c.set_if_applies("threads", threads);

@@ -22,7 +22,7 @@ use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
 use super::bq::{self, BqModel, BqSettings};
-use super::mc::PassiveDesign;
+use super::design::PassiveDesign;
 use super::method::MethodConfig;
 use super::reuse::{pool_capacity, Memory, ReuseBpg, ReuseSettings};
 use super::sampler::{

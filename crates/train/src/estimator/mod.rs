@@ -14,6 +14,7 @@ pub mod ars;
 pub mod bpg;
 pub mod bq;
 pub mod cmaes;
+pub mod design;
 pub mod mc;
 pub mod method;
 pub mod registry;
@@ -664,7 +665,7 @@ mod tests {
         c.set_if_applies("normalise_features", false);
         c.set_if_applies(
             "passive_design",
-            crate::estimator::mc::PassiveDesign::Random,
+            crate::estimator::design::PassiveDesign::Random,
         );
         // Each method takes the settings it has.
         let flags = serde_json::json!({

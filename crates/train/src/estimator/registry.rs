@@ -321,7 +321,7 @@ mod tests {
             c.set_if_applies("normalise_features", false);
             c.set_if_applies(
                 "passive_design",
-                crate::estimator::mc::PassiveDesign::Random,
+                crate::estimator::design::PassiveDesign::Random,
             );
             let has = c.set("exploration", Exploration::Action).is_ok();
             assert_eq!(has, !matches!(m, Method::Ars | Method::CmaEs), "{m}");

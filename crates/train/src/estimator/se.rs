@@ -624,7 +624,7 @@ mod tests {
             // the same draws from the policy with and without reuse
             c.set(
                 "passive_design",
-                crate::estimator::mc::PassiveDesign::Random,
+                crate::estimator::design::PassiveDesign::Random,
             )
             .unwrap();
             c.set("reuse", reuse).unwrap();
@@ -665,7 +665,7 @@ mod tests {
         c.set_if_applies("normalise_features", false);
         c.set_if_applies(
             "passive_design",
-            crate::estimator::mc::PassiveDesign::Random,
+            crate::estimator::design::PassiveDesign::Random,
         );
         c.set("exploration", Exploration::Parameter).unwrap();
         c.set("threads", threads).unwrap();
@@ -792,7 +792,7 @@ mod tests {
         let mut c = TrainConfig::defaults("reacher", Method::Bpg).unwrap();
         c.set(
             "passive_design",
-            crate::estimator::mc::PassiveDesign::Random,
+            crate::estimator::design::PassiveDesign::Random,
         )
         .unwrap();
         c.set("reuse", 5).unwrap();
